@@ -6,7 +6,9 @@ the region. Per frame (:class:`micromacro.trajectory.Frame`):
 
 * ``density`` :math:`\sum m_p / V`, ``volume_fraction`` :math:`\nu = \sum V_p / V`;
 * ``kinetic_stress`` :math:`\frac1V \sum m_p v'_p \otimes v'_p` (fluctuations about the
-  mass-weighted mean velocity), ``contact_stress``
+  mass-weighted mean velocity and, in a deforming cell, about the cell's affine flow
+  :math:`L_c (x - o)`: :math:`v' = v - L_c (x - o) - \langle v - L_c (x - o)\rangle`),
+  ``contact_stress``
   :math:`-\frac1V \sum_p \sum_{c\ni p} f_{pc} \otimes (x_c - x_p)` (each contact gives
   :math:`-f\otimes l/2` to each of its particles; a wall contact to its one particle), both
   **positive in compression**; ``stress`` their sum, ``pressure`` = tr/d;
@@ -16,10 +18,15 @@ the region. Per frame (:class:`micromacro.trajectory.Frame`):
 * ``coordination_number`` :math:`Z = \sum_p C_p / N` and ``coordination_number_nonrattler``
   with rattlers (fewer than d + 1 pair contacts, removed iteratively) excluded, and the
   ``rattler_fraction``;
+* ``velocity_gradient``: the mass-weighted least-squares fit of :math:`v = v_0 + L x` to the
+  particles (centres wrapped into the cell, velocities of the wrapped images: in a cell
+  deforming with :math:`L_c` the velocity jumps by :math:`L_c h_a` across the boundary of cell
+  vector :math:`h_a`), so an affine field :math:`u = L (x - o) + u_0` gives :math:`L` exactly,
+  tilted cell or not; ``cell_velocity_gradient`` :math:`L_c` is the imposed one, which by the
+  divergence theorem is the exact REV mean of :math:`\nabla u` over a fully periodic cell;
 * ``spin_density`` :math:`\frac1V \sum V_p \omega_p`, the mean rotation
   :math:`\bar\omega` and ``eigen_rotation`` :math:`\omega^* = \bar\omega - W` with
-  :math:`W` the rotation rate of the mean velocity gradient (fitted by least squares to the
-  particle velocities);
+  :math:`W` the rotation rate of the fitted mean velocity gradient;
 * normal forces :math:`f_n = -f\cdot n` (positive repulsive): ``mean_repulsive_force``,
   ``mean_attractive_force`` (mean of the negative ones, a negative number), the
   distribution of :math:`f_n/\langle |f_n| \rangle` (``force_pdf`` on ``force_bin``) and
@@ -62,7 +69,7 @@ def find_rattlers(frame: Frame, min_contacts: int | None = None) -> np.ndarray:
         rattler |= new
 
 
-def _region_mask(frame: Frame, region) -> tuple[np.ndarray, float]:
+def _region_mask(frame: Frame, region, position) -> tuple[np.ndarray, float]:
     if region is None:
         return np.ones(frame.n_particles, bool), frame.cell_volume
     lo, hi = (np.asarray(r, float) for r in region)
@@ -70,7 +77,7 @@ def _region_mask(frame: Frame, region) -> tuple[np.ndarray, float]:
         raise ValueError(
             f"region: expected (lower, upper) with {frame.dim} values each, lower < upper"
         )
-    inside = np.all((frame.position >= lo) & (frame.position < hi), axis=1)
+    inside = np.all((position >= lo) & (position < hi), axis=1)
     return inside, float(np.prod(hi - lo))
 
 
@@ -92,12 +99,14 @@ def volume_average(frame: Frame, region=None, *, force_bins: int = 20) -> xr.Dat
         See the module docstring; tensors on dims ("i", "j"), stresses positive in compression.
     """
     d = frame.dim
-    inside, vol = _region_mask(frame, region)
-    m, v = frame.mass[inside], frame.velocity[inside]
+    position, velocity = frame.wrapped()
+    inside, vol = _region_mask(frame, region, position)
+    m, v = frame.mass[inside], velocity[inside]
     vp = frame.particle_volume
     mass = m.sum()
     vmean = (m[:, None] * v).sum(0) / mass if mass > 0 else np.zeros(d)
-    dv = v - vmean
+    dv = v - (position[inside] - frame.origin) @ frame.cell_velocity_gradient.T
+    dv -= (m[:, None] * dv).sum(0) / mass if mass > 0 else 0.0
     kin = (m[:, None, None] * dv[:, :, None] * dv[:, None, :]).sum(0) / vol
 
     ci, cj = frame.contact_i, frame.contact_j
@@ -139,7 +148,7 @@ def volume_average(frame: Frame, region=None, *, force_bins: int = 20) -> xr.Dat
     spin = (vp[inside][:, None] * omega).sum(0) / vol
     nu = vp[inside].sum() / vol
     mean_rot = spin / nu if nu > 0 else np.full(omega.shape[1], np.nan)
-    grad = _fit_velocity_gradient(frame.position[inside], v, m)
+    grad = _fit_velocity_gradient(position[inside], v, m)
     if d == 2:
         w_rot = np.array([0.5 * (grad[1, 0] - grad[0, 1])])
     else:
@@ -208,6 +217,9 @@ def volume_average(frame: Frame, region=None, *, force_bins: int = 20) -> xr.Dat
         "mean_rotation": rot(mean_rot, "rad s-1", "volume-weighted mean particle angular velocity"),
         "eigen_rotation": rot(eigen, "rad s-1", "eigen-rotation omega* = omega - W"),
         "velocity_gradient": ten(grad, "s-1", "least-squares mean velocity gradient du_i/dx_j"),
+        "cell_velocity_gradient": ten(
+            frame.cell_velocity_gradient, "s-1", "imposed velocity gradient of the cell"
+        ),
         "mean_repulsive_force": sca(
             rep.mean() if rep.size else 0.0, "N", "mean repulsive normal force"
         ),

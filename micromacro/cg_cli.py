@@ -7,6 +7,12 @@ Examples::
     micromacro cg run.nc -o avg.nc --average
     micromacro cg atoms.dump --local pairs.dump -o fields.nc --width 1e-3 --grid 16 16 16
 
+The grid: by default it follows each frame's cell (``--grid`` points per axis on the box
+``[o, o + diag(H)]`` of every frame, a fundamental domain also of a sheared cell), so a
+deforming cell is resolved frame by frame; if the cell changes, the output carries reduced
+coordinates (see :mod:`micromacro.cg.stream`). ``--fixed-grid`` takes the first selected
+frame's box for all frames, and ``--lower``/``--upper`` give a fixed box (m) explicitly.
+
 The same from Python: :func:`micromacro.cg.stream.coarse_grain_trajectory` and
 :func:`micromacro.averages.volume_average`.
 """
@@ -37,6 +43,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--grid", type=int, nargs="+", help="points per axis over the cell")
     p.add_argument("--lower", type=float, nargs="+", help="grid lower corner (m), default 0")
     p.add_argument("--upper", type=float, nargs="+", help="grid upper corner (m), default cell")
+    p.add_argument(
+        "--fixed-grid",
+        action="store_true",
+        help="one lab-frame grid on the first selected frame's cell (default: follow each cell)",
+    )
     p.add_argument("--contact-point", action="store_true", help="contact-point approximation")
     p.add_argument("--frames", default=":", help="python slice of frames, e.g. 10: or ::2")
     p.add_argument("--time-average", action="store_true", help="average over the frames")
@@ -57,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     """``micromacro cg TRAJECTORY``: coarse-grain a trajectory or dump; returns the exit code."""
     args = _parser().parse_args(argv)
     from micromacro.averages import volume_average
-    from micromacro.cg.fields import Grid
+    from micromacro.cg.fields import CellGrid, Grid
     from micromacro.cg.stream import coarse_grain_trajectory
     from micromacro.trajectory import get_frame, read_trajectory, write_trajectory
 
@@ -88,7 +99,12 @@ def main(argv: list[str] | None = None) -> int:
             if args.width is None or args.grid is None:
                 print("micromacro cg: --width and --grid are required for fields", file=sys.stderr)
                 return 2
-            frame0 = get_frame(ds, 0)
+            nf = ds.sizes["frame"]
+            sel = list(range(nf))[frames]
+            if not sel:
+                print(f"micromacro cg: --frames: {args.frames!r} selects no frame", file=sys.stderr)
+                return 2
+            frame0 = get_frame(ds, sel[0])
             ds.close()
             d = frame0.dim
             n = args.grid * d if len(args.grid) == 1 else args.grid
@@ -97,9 +113,19 @@ def main(argv: list[str] | None = None) -> int:
                     f"micromacro cg: --grid: need 1 or {d} values, got {args.grid}", file=sys.stderr
                 )
                 return 2
-            lower = np.zeros(d) if args.lower is None else np.asarray(args.lower, float)
-            upper = np.diag(frame0.cell) if args.upper is None else np.asarray(args.upper, float)
-            grid = Grid.box(lower, upper, n, centred=True)
+            if args.lower is None and args.upper is None and not args.fixed_grid:
+                grid = CellGrid(n)
+            else:
+                if args.lower is None or args.upper is None:
+                    Grid.for_cell(frame0, n)  # refuses a cell whose box is no fundamental domain
+                lo = frame0.origin
+                hi = frame0.origin + np.diag(frame0.cell)
+                lower = lo if args.lower is None else np.asarray(args.lower, float)
+                upper = hi if args.upper is None else np.asarray(args.upper, float)
+                if lower.shape != (d,) or upper.shape != (d,):
+                    print(f"micromacro cg: --lower/--upper: need {d} values", file=sys.stderr)
+                    return 2
+                grid = Grid.box(lower, upper, n, centred=True)
             opts = {"contact_point": args.contact_point, "threads": args.threads}
             if args.cutoff is not None:
                 opts["cutoff"] = args.cutoff

@@ -58,6 +58,12 @@ VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
         "particle angular velocity",
     ),
     "cell": (("frame", "i", "j"), "m", "periodic cell matrix (columns are cell vectors)"),
+    "cell_origin": (("spatial",), "m", "origin of the cell"),
+    "velocity_gradient": (
+        ("frame", "i", "j"),
+        "s-1",
+        "imposed velocity gradient of the cell (dH/dt = L H)",
+    ),
     "periodic": (("spatial",), "1", "periodicity flag of each cell vector"),
     "contact_count": (("frame",), "1", "number of contacts in each frame"),
     "contact_i": (("contact",), "1", "index of particle i"),
@@ -132,6 +138,15 @@ class Frame:
         Force on each wall, N.
     history : dict
         Contact history arrays (``contact_tangential_spring`` ...), only those present.
+    origin : ndarray (d,)
+        Origin o of the cell, m (default 0): the cell is ``o + cell [0, 1)^d``.
+    cell_velocity_gradient : ndarray (d, d)
+        Imposed velocity gradient L of a deforming cell, 1/s (``dH/dt = L H``; default 0).
+        A periodic image ``x + H n`` of a particle moves with ``v + L H n``: across a sheared
+        (Lees-Edwards) boundary the velocity jumps by the imposed gradient times the cell
+        vector. ``velocity`` always holds the full (lab-frame) velocities; a file that stores
+        peculiar velocities (relative to ``L (x - o)``, as our DEM does) is converted by
+        :func:`get_frame`.
     """
 
     time: float
@@ -152,6 +167,37 @@ class Frame:
     wall_position: np.ndarray
     wall_force: np.ndarray
     history: dict = field(default_factory=dict)
+    origin: np.ndarray | None = None
+    cell_velocity_gradient: np.ndarray | None = None
+
+    def __post_init__(self):
+        d = self.position.shape[1]
+        self.origin = np.zeros(d) if self.origin is None else np.asarray(self.origin, float)
+        if self.cell_velocity_gradient is None:
+            self.cell_velocity_gradient = np.zeros((d, d))
+        else:
+            self.cell_velocity_gradient = np.asarray(self.cell_velocity_gradient, float)
+        if self.origin.shape != (d,):
+            raise TrajectoryError(f"origin: expected shape ({d},), got {self.origin.shape}")
+        if self.cell_velocity_gradient.shape != (d, d):
+            raise TrajectoryError(
+                f"cell_velocity_gradient: expected shape ({d}, {d}), "
+                f"got {self.cell_velocity_gradient.shape}"
+            )
+
+    def wrapped(self) -> tuple[np.ndarray, np.ndarray]:
+        """Positions wrapped into the cell along its periodic vectors, and matching velocities.
+
+        A centre that lies outside (a dump written between re-neighbourings) is moved by a
+        lattice vector ``H n`` into ``o + H [0, 1)``; its velocity changes by ``L H n`` (the
+        image's velocity in a deforming cell). Returns ``(position (N, d), velocity (N, d))``.
+        """
+        s = (self.position - self.origin) @ np.linalg.inv(self.cell).T
+        n = np.where(self.periodic, -np.floor(s), 0.0)
+        if not np.any(n):
+            return self.position, self.velocity
+        shift = n @ self.cell.T
+        return self.position + shift, self.velocity + shift @ self.cell_velocity_gradient.T
 
     @property
     def dim(self) -> int:
@@ -228,6 +274,8 @@ class TrajectoryBuilder:
     wall_normal : array (W, d), optional
         Unit normals of planar walls (pointing into the domain).
     species : array (N,) of int, optional
+    origin : array (d,), optional
+        Origin of the cell (m), default 0; the cell is ``origin + cell [0, 1)^d``.
     attrs : dict, optional
         Extra provenance attributes (``input`` is stored as JSON, ``seed`` as given).
 
@@ -250,6 +298,7 @@ class TrajectoryBuilder:
         periodic,
         wall_normal=None,
         species=None,
+        origin=None,
         attrs: dict | None = None,
     ):
         if dim not in (2, 3):
@@ -282,6 +331,7 @@ class TrajectoryBuilder:
         if np.any(np.abs(norms - 1) > 1e-9):
             raise TrajectoryError("wall_normal: normals must be unit vectors")
         self.species = None if species is None else _as(species, (n,), "species", dtype=np.int64)
+        self.origin = np.zeros(dim) if origin is None else _as(origin, (dim,), "origin")
         self.attrs = dict(attrs or {})
         self.frames: list[Frame] = []
 
@@ -302,13 +352,17 @@ class TrajectoryBuilder:
         contact_branch=None,
         contact_overlap=None,
         cell=None,
+        cell_velocity_gradient=None,
         wall_position=None,
         wall_force=None,
         **history,
     ) -> Frame:
         """Append one frame; returns it as a :class:`Frame`.
 
-        Missing velocities are zero. A missing ``contact_branch`` is computed from the
+        Velocities are the full (lab-frame) ones; ``cell_velocity_gradient`` is the imposed
+        velocity gradient L of a deforming cell (``dH/dt = L H``, 1/s; default 0), which sets
+        the velocity of periodic images (``v + L H n``). Missing velocities are zero. A missing
+        ``contact_branch`` is computed from the
         positions (minimum image; for walls twice the distance to the wall plane along
         ``-normal``). A missing ``contact_overlap`` is ``r_i + r_j - |l|`` (walls
         ``r_i - |l|/2``). History arrays are passed by their contract names.
@@ -322,6 +376,13 @@ class TrajectoryBuilder:
         else:
             omega = _as(np.reshape(angular_velocity, (n, nrot)), (n, nrot), "angular_velocity")
         cell = self.cell if cell is None else _as(cell, (d, d), "cell")
+        if abs(np.linalg.det(cell)) <= 0:
+            raise TrajectoryError("cell: singular cell matrix")
+        grad = (
+            np.zeros((d, d))
+            if cell_velocity_gradient is None
+            else _as(cell_velocity_gradient, (d, d), "cell_velocity_gradient")
+        )
         ci = np.asarray(contact_i, dtype=np.int64).ravel()
         cj = np.asarray(contact_j, dtype=np.int64).ravel()
         c = ci.size
@@ -389,6 +450,8 @@ class TrajectoryBuilder:
             if wall_force is None
             else _as(wall_force, (w, d), "wall_force"),
             history=hist,
+            origin=self.origin,
+            cell_velocity_gradient=grad,
         )
         self.frames.append(frame)
         return frame
@@ -409,6 +472,8 @@ class TrajectoryBuilder:
             "velocity": np.stack([f.velocity for f in fr]),
             "angular_velocity": np.stack([f.angular_velocity for f in fr]),
             "cell": np.stack([f.cell for f in fr]),
+            "cell_origin": self.origin,
+            "velocity_gradient": np.stack([f.cell_velocity_gradient for f in fr]),
             "periodic": self.periodic.astype(np.int8),
             "contact_count": np.array([f.n_contacts for f in fr], dtype=np.int64),
             "contact_i": np.concatenate([f.contact_i for f in fr]),
@@ -535,10 +600,20 @@ def get_frame(ds: xr.Dataset, k: int, *, offsets: np.ndarray | None = None) -> F
     wall_position = (
         np.asarray(ds["wall_position"][k].values) if "wall_position" in ds else np.zeros((w, d))
     )
+    origin = np.asarray(ds["cell_origin"].values, float) if "cell_origin" in ds else np.zeros(d)
+    grad = (
+        np.asarray(ds["velocity_gradient"][k].values, float)
+        if "velocity_gradient" in ds and ds["velocity_gradient"].dims == ("frame", "i", "j")
+        else np.zeros((d, d))
+    )
+    position = np.asarray(ds["position"][k].values, float)
+    velocity = np.asarray(ds["velocity"][k].values, float)
+    if is_peculiar(ds):
+        velocity = velocity + (position - origin) @ grad.T
     return Frame(
         time=float(ds["time"][k].values),
-        position=np.asarray(ds["position"][k].values, float),
-        velocity=np.asarray(ds["velocity"][k].values, float),
+        position=position,
+        velocity=velocity,
         angular_velocity=omega,
         radius=radius,
         mass=mass,
@@ -558,7 +633,19 @@ def get_frame(ds: xr.Dataset, k: int, *, offsets: np.ndarray | None = None) -> F
         if "wall_force" in ds
         else np.zeros((w, d)),
         history={name: np.asarray(ds[name][sl].values) for name in HISTORY_VARIABLES if name in ds},
+        origin=origin,
+        cell_velocity_gradient=grad,
     )
+
+
+def is_peculiar(ds: xr.Dataset) -> bool:
+    """True if the file's ``velocity`` is peculiar (relative to the cell's affine flow).
+
+    Marked by ``velocity:reference = "peculiar"`` or, as our DEM writes it, by "peculiar" in
+    the variable's ``long_name``. :func:`get_frame` then adds ``L (x - o)``.
+    """
+    attrs = ds["velocity"].attrs
+    return attrs.get("reference") == "peculiar" or "peculiar" in str(attrs.get("long_name", ""))
 
 
 def iter_frames(ds: xr.Dataset, frames=None) -> Iterator[Frame]:

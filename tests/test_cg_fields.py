@@ -263,8 +263,12 @@ def test_bad_input_is_refused():
     with pytest.raises(ValueError, match="width"):
         Kernel("lucy", -1.0, 2)
     frame = random_frame()
-    with pytest.raises(ValueError, match="half the period"):
-        coarse_grain(frame, Grid.for_cell(frame, 8), "gaussian", 2.0)
+    with pytest.raises(ValueError, match="grid: 2D grid for a 3D frame"):
+        coarse_grain(random_frame(dim=3, n=10), Grid.for_cell(frame, 8), "lucy", 1.0)
+    # a general (non-triangular) cell has no box-shaped fundamental domain: name it
+    frame.cell = np.array([[8.0, 1.0], [1.0, 8.0]])
+    with pytest.raises(ValueError, match="not triangular"):
+        Grid.for_cell(frame, 8)
 
 
 def test_kernel_line_integral_matches_quadrature():

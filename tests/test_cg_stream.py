@@ -78,5 +78,5 @@ def test_cli_fields_and_averages(traj, tmp_path, capsys):
     out2 = tmp_path / "a.nc"
     assert main([str(traj), "-o", str(out2), "--average"]) == 0
     assert xr.open_dataset(out2).sizes["time"] == 4
-    assert main([str(traj), "-o", str(out), "--width", "5.0", "--grid", "8"]) == 2
-    assert "half the period" in capsys.readouterr().err
+    assert main([str(traj), "-o", str(out), "--width", "1.0", "--grid", "8", "9", "7"]) == 2
+    assert "--grid: need 1 or 2 values" in capsys.readouterr().err

@@ -6,7 +6,22 @@
 processing of files larger than memory, optionally on Dask).
 """
 
-from micromacro.cg.fields import CGWidthWarning, CoarseGrainer, Grid, coarse_grain, integrate
+from micromacro.cg.fields import (
+    CellGrid,
+    CGWidthWarning,
+    CoarseGrainer,
+    Grid,
+    coarse_grain,
+    integrate,
+)
 from micromacro.cg.kernels import Kernel
 
-__all__ = ["CGWidthWarning", "CoarseGrainer", "Grid", "Kernel", "coarse_grain", "integrate"]
+__all__ = [
+    "CGWidthWarning",
+    "CellGrid",
+    "CoarseGrainer",
+    "Grid",
+    "Kernel",
+    "coarse_grain",
+    "integrate",
+]

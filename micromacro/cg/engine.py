@@ -1,14 +1,24 @@
-"""Numba scatter kernels: particle and contact-segment sums onto a regular grid.
+"""Numba scatter kernel: particle and contact-segment sums onto a regular grid.
 
-Every routine costs O(N x kernel support): for each particle (or contact segment) the
-grid-index range covered by its support is computed directly from the grid's origin and
-spacing (a regular grid is its own bin structure), so no pair of far-apart particle and
-grid point is ever visited. Periodic axes are handled by images of the particle (the
-cutoff must be below half the period, checked by the caller).
+One routine, :func:`scatter`, adds for every item ``k`` (a particle, a contact point, or a
+contact segment from ``start[k]`` to ``start[k] + seg[k]``) its properties times the kernel
+(``phi`` at a point, or its exact line integral ``psi`` along a segment) to the grid
+points within its support, and optionally ``gprops`` times the kernel gradient. The cost
+is O(N x kernel support): the grid-index range covered by an item is computed directly from
+the grid's origin and spacing (a regular grid is its own bin structure), so no far-apart
+pair of item and grid point is ever visited.
 
-Parallelism follows STYLE.md: the particles are split into ``nchunks`` contiguous chunks,
-one per thread (``prange``), each scattering into its own buffer; the buffers are summed
-afterwards (no races, one parallel launch per call).
+Periodic images are not handled here: the caller passes the images (ghosts) that reach the
+grid (:func:`periodic_images`), so the kernel is the same for orthorhombic and sheared
+(tilted, Lees-Edwards) cells, and any cutoff is allowed.
+
+Parallelism without races or per-thread buffers (STYLE.md): the items are sorted into slabs
+along one grid axis, each slab at least ``2 c + e`` wide (``c`` the cutoff, ``e`` the
+largest extent of an item along that axis). Items of slabs two apart can never write the
+same grid point, so all even slabs are scattered in parallel, then all odd slabs: two
+parallel launches, one shared output array. The slabs (and the order of the items in them)
+do not depend on the number of threads, so the sum at every grid point is accumulated in
+the same order on 1 or n threads: the results are bit-identical.
 
 Everything is 3D: 2D data are padded with ``z = 0`` and a grid with a single ``z`` point;
 the kernel normalisation carries the dimension.
@@ -16,6 +26,7 @@ the kernel normalisation carries the dimension.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numba as nb
@@ -40,138 +51,221 @@ def _index_range(lo, hi, origin, h, n):
     return k0, k1
 
 
+@nb.njit(cache=True, inline="always")
+def _scatter_one(k, start, seg, props, gprops, segments, origin, spacing, shape, kind, w, c, a,
+                 out, gout):  # fmt: skip
+    """Add item k's contribution to out (G, P) and gout (G, Pg, 3)."""
+    np_ = props.shape[1]
+    npg = gprops.shape[1]
+    ny, nz = shape[1], shape[2]
+    c2 = c * c
+    x0, y0, z0 = start[k, 0], start[k, 1], start[k, 2]
+    bx, by, bz = 0.0, 0.0, 0.0
+    if segments:
+        bx, by, bz = seg[k, 0], seg[k, 1], seg[k, 2]
+    ix0, ix1 = _index_range(min(x0, x0 + bx) - c, max(x0, x0 + bx) + c, origin[0], spacing[0],
+                            shape[0])  # fmt: skip
+    if ix1 <= ix0:
+        return
+    iy0, iy1 = _index_range(min(y0, y0 + by) - c, max(y0, y0 + by) + c, origin[1], spacing[1], ny)
+    if iy1 <= iy0:
+        return
+    iz0, iz1 = _index_range(min(z0, z0 + bz) - c, max(z0, z0 + bz) + c, origin[2], spacing[2], nz)
+    r2 = 0.0
+    for ix in range(ix0, ix1):
+        dx = origin[0] + ix * spacing[0] - x0
+        for iy in range(iy0, iy1):
+            dy = origin[1] + iy * spacing[1] - y0
+            dxy = dx * dx + dy * dy
+            if not segments and dxy >= c2:
+                continue
+            base = (ix * ny + iy) * nz
+            for iz in range(iz0, iz1):
+                dz = origin[2] + iz * spacing[2] - z0
+                if segments:
+                    val = _psi(-dx, -dy, -dz, bx, by, bz, kind, w, c, a)
+                    if val == 0.0:
+                        continue
+                else:
+                    r2 = dxy + dz * dz
+                    if r2 >= c2:
+                        continue
+                    val = _phi(r2, kind, w, c, a)
+                g = base + iz
+                for q in range(np_):
+                    out[g, q] += val * props[k, q]
+                if npg > 0:
+                    dp = _dphi_over_r(r2, kind, w, c, a)
+                    for q in range(npg):
+                        v = dp * gprops[k, q]
+                        gout[g, q, 0] += v * dx
+                        gout[g, q, 1] += v * dy
+                        gout[g, q, 2] += v * dz
+
+
 @nb.njit(cache=True, parallel=True)
-def scatter_points(pos, props, gprops, origin, spacing, shape, box, kind, w, c, a, nchunks):
-    """Sum ``props[p] phi(r - x_p)`` and ``gprops[p] grad phi(r - x_p)`` onto the grid.
+def _scatter_slabs(start, seg, props, gprops, segments, order, slab_start, origin, spacing, shape,
+                   kind, w, c, a, out, gout):  # fmt: skip
+    nslab = slab_start.size - 1
+    for colour in range(2):
+        for s in nb.prange((nslab - colour + 1) // 2):
+            slab = 2 * s + colour
+            for idx in range(slab_start[slab], slab_start[slab + 1]):
+                _scatter_one(order[idx], start, seg, props, gprops, segments, origin, spacing,
+                             shape, kind, w, c, a, out, gout)  # fmt: skip
+
+
+def scatter(start, props, origin, spacing, shape, kernel_params, *, seg=None, gprops=None):
+    """Sum item properties times the kernel onto a regular grid (race-free, threaded).
 
     Parameters
     ----------
-    pos : (N, 3) float64
+    start : (N, 3) float64
+        Item positions (points) or segment starts, m (2D: z = 0).
     props : (N, P) float64
-    gprops : (N, Pg) float64 (Pg may be 0)
-    origin, spacing : (3,) float64 -- grid point k is origin + k * spacing
+        Values to spread; ``out[g] = sum_k props[k] phi(r_g - start_k)`` for points, and with
+        ``psi_k(r) = int_0^1 phi(r - start_k - s seg_k) ds`` for segments.
+    origin, spacing : (3,) float64
+        Grid point ``(i, j, l)`` is ``origin + (i, j, l) * spacing``.
     shape : (3,) int64
-    box : (3,) float64 -- period of each axis, 0 where not periodic
-    kind, w, c, a : kernel id, width, cutoff, normalisation
-    nchunks : int -- number of per-thread buffers
+    kernel_params : (kind, w, c, a)
+        From :meth:`micromacro.cg.kernels.Kernel.params`.
+    seg : (N, 3) float64, optional
+        Segment vectors (m); points if omitted.
+    gprops : (N, Pg) float64, optional
+        Points only: ``gout[g] = sum_k gprops[k] grad phi(r_g - start_k)`` (1/m).
 
     Returns
     -------
-    out : (nchunks, G, P), gout : (nchunks, G, Pg, 3) -- to be summed over axis 0.
+    out : (G, P) float64, gout : (G, Pg, 3) float64 with ``G = prod(shape)`` (x slowest).
+    The number of threads is Numba's current setting.
     """
-    n = pos.shape[0]
-    np_ = props.shape[1]
-    npg = gprops.shape[1]
-    nx, ny, nz = shape[0], shape[1], shape[2]
-    g_total = nx * ny * nz
-    out = np.zeros((nchunks, g_total, np_))
-    gout = np.zeros((nchunks, g_total, npg, 3))
-    chunk = (n + nchunks - 1) // nchunks
-    c2 = c * c
-    for t in nb.prange(nchunks):
-        for p in range(t * chunk, min(n, (t + 1) * chunk)):
-            for sx in range(-1, 2):
-                if box[0] == 0.0 and sx != 0:
-                    continue
-                px = pos[p, 0] + sx * box[0]
-                ix0, ix1 = _index_range(px - c, px + c, origin[0], spacing[0], nx)
-                if ix1 <= ix0:
-                    continue
-                for sy in range(-1, 2):
-                    if box[1] == 0.0 and sy != 0:
-                        continue
-                    py = pos[p, 1] + sy * box[1]
-                    iy0, iy1 = _index_range(py - c, py + c, origin[1], spacing[1], ny)
-                    if iy1 <= iy0:
-                        continue
-                    for sz in range(-1, 2):
-                        if box[2] == 0.0 and sz != 0:
-                            continue
-                        pz = pos[p, 2] + sz * box[2]
-                        iz0, iz1 = _index_range(pz - c, pz + c, origin[2], spacing[2], nz)
-                        for ix in range(ix0, ix1):
-                            dx = origin[0] + ix * spacing[0] - px
-                            for iy in range(iy0, iy1):
-                                dy = origin[1] + iy * spacing[1] - py
-                                dxy = dx * dx + dy * dy
-                                if dxy >= c2:
-                                    continue
-                                base = (ix * ny + iy) * nz
-                                for iz in range(iz0, iz1):
-                                    dz = origin[2] + iz * spacing[2] - pz
-                                    r2 = dxy + dz * dz
-                                    if r2 >= c2:
-                                        continue
-                                    phi = _phi(r2, kind, w, c, a)
-                                    g = base + iz
-                                    for q in range(np_):
-                                        out[t, g, q] += phi * props[p, q]
-                                    if npg > 0:
-                                        dp = _dphi_over_r(r2, kind, w, c, a)
-                                        for q in range(npg):
-                                            v = dp * gprops[p, q]
-                                            gout[t, g, q, 0] += v * dx
-                                            gout[t, g, q, 1] += v * dy
-                                            gout[t, g, q, 2] += v * dz
+    kind, w, c, a = kernel_params
+    start = np.ascontiguousarray(start, dtype=np.float64)
+    props = np.ascontiguousarray(props, dtype=np.float64)
+    n = start.shape[0]
+    segments = seg is not None
+    seg = np.zeros((0, 3)) if seg is None else np.ascontiguousarray(seg, dtype=np.float64)
+    if gprops is None or segments:
+        gprops = np.zeros((n, 0))
+    gprops = np.ascontiguousarray(gprops, dtype=np.float64)
+    shape = np.asarray(shape, dtype=np.int64)
+    origin = np.asarray(origin, dtype=np.float64)
+    spacing = np.asarray(spacing, dtype=np.float64)
+    g_total = int(np.prod(shape))
+    out = np.zeros((g_total, props.shape[1]))
+    gout = np.zeros((g_total, gprops.shape[1], 3))
+    if n == 0:
+        return out, gout
+    order, slab_start = _slabs(start, seg if segments else None, origin, spacing, shape, c)
+    _scatter_slabs(start, seg, props, gprops, segments, order, slab_start, origin, spacing, shape,
+                   int(kind), float(w), float(c), float(a), out, gout)  # fmt: skip
     return out, gout
 
 
-@nb.njit(cache=True, parallel=True)
-def scatter_segments(start, seg, props, origin, spacing, shape, box, kind, w, c, a, nchunks):
-    """Sum ``props[k] psi_k(r)`` onto the grid; ``psi_k(r) = int_0^1 phi(r - x_k - s b_k) ds``.
+def _slabs(start, seg, origin, spacing, shape, c):
+    """Sort items into slabs along the longest grid axis, each >= 2c + extent wide.
 
-    The line integral is exact (see :mod:`micromacro.cg.kernels`). Arguments as in
-    :func:`scatter_points`; returns ``out (nchunks, G, P)``.
+    Returns ``order`` (items, slab by slab, lexicographic by grid cell within a slab for
+    locality) and ``slab_start`` (offsets, length nslab + 1).
     """
-    n = start.shape[0]
-    np_ = props.shape[1]
-    nx, ny, nz = shape[0], shape[1], shape[2]
-    out = np.zeros((nchunks, nx * ny * nz, np_))
-    chunk = (n + nchunks - 1) // nchunks
-    for t in nb.prange(nchunks):
-        for k in range(t * chunk, min(n, (t + 1) * chunk)):
-            bx, by, bz = seg[k, 0], seg[k, 1], seg[k, 2]
-            for sx in range(-1, 2):
-                if box[0] == 0.0 and sx != 0:
-                    continue
-                x0 = start[k, 0] + sx * box[0]
-                ix0, ix1 = _index_range(
-                    min(x0, x0 + bx) - c, max(x0, x0 + bx) + c, origin[0], spacing[0], nx
-                )
-                if ix1 <= ix0:
-                    continue
-                for sy in range(-1, 2):
-                    if box[1] == 0.0 and sy != 0:
-                        continue
-                    y0 = start[k, 1] + sy * box[1]
-                    iy0, iy1 = _index_range(
-                        min(y0, y0 + by) - c, max(y0, y0 + by) + c, origin[1], spacing[1], ny
-                    )
-                    if iy1 <= iy0:
-                        continue
-                    for sz in range(-1, 2):
-                        if box[2] == 0.0 and sz != 0:
-                            continue
-                        z0 = start[k, 2] + sz * box[2]
-                        iz0, iz1 = _index_range(
-                            min(z0, z0 + bz) - c, max(z0, z0 + bz) + c, origin[2], spacing[2], nz
-                        )
-                        for ix in range(ix0, ix1):
-                            ax = x0 - (origin[0] + ix * spacing[0])
-                            for iy in range(iy0, iy1):
-                                ay = y0 - (origin[1] + iy * spacing[1])
-                                base = (ix * ny + iy) * nz
-                                for iz in range(iz0, iz1):
-                                    az = z0 - (origin[2] + iz * spacing[2])
-                                    psi = _psi(ax, ay, az, bx, by, bz, kind, w, c, a)
-                                    if psi == 0.0:
-                                        continue
-                                    g = base + iz
-                                    for q in range(np_):
-                                        out[t, g, q] += psi * props[k, q]
-    return out
+    axis = int(np.argmax(shape))
+    lo = start if seg is None else np.minimum(start, start + seg)
+    ext = 0.0 if seg is None else float(np.abs(seg[:, axis]).max())
+    width = (2.0 * c + ext) * (1.0 + 1e-9) + 1e-300  # margin: round-off in the slab keys
+    span = (shape[axis] - 1) * spacing[axis]
+    nslab = max(1, int(span // width) + 1) if shape[axis] > 1 else 1
+    key = np.floor((lo[:, axis] - origin[axis]) / width)
+    slab = np.clip(key, 0, nslab - 1).astype(np.int64)
+    cells = np.floor((lo - origin) / np.where(shape > 1, spacing, np.inf)).astype(np.int64)
+    cells = np.clip(cells, -1, shape)  # (N, 3), clipped so that the key does not overflow
+    m = shape + 2
+    fine = ((cells[:, 0] + 1) * m[1] + cells[:, 1] + 1) * m[2] + cells[:, 2] + 1
+    order = np.lexsort((fine, slab)).astype(np.int64)
+    slab_start = np.searchsorted(slab[order], np.arange(nslab + 1)).astype(np.int64)
+    return order, slab_start
 
 
-def reduce_chunks(arr: np.ndarray) -> np.ndarray:
-    """Sum the per-thread buffers (axis 0)."""
-    return arr[0] if arr.shape[0] == 1 else arr.sum(axis=0)
+def image_shifts(cell, periodic, lo, hi, reach, extent_lo, extent_hi):
+    """Lattice vectors ``H n`` whose images of the items can reach the box [lo, hi].
+
+    Parameters
+    ----------
+    cell : (d, d)
+        Cell matrix H (columns = cell vectors), m.
+    periodic : (d,) bool
+        Only periodic cell vectors generate images.
+    lo, hi : (d,)
+        Box of the grid points, m.
+    reach : float
+        Cutoff plus the largest segment extent, m.
+    extent_lo, extent_hi : (d,)
+        Bounding box of the items themselves, m.
+
+    Returns
+    -------
+    (S, d) float array of shifts, ``n = 0`` first, and the (S, d) integers n.
+    """
+    d = cell.shape[0]
+    inv = np.linalg.inv(cell)
+    # the items' bounding box, shifted by H n, must meet the grid box widened by reach
+    corners = np.array(list(itertools.product(*[(0.0, 1.0)] * d)))
+    a = np.asarray(lo) - reach - np.asarray(extent_hi)
+    b = np.asarray(hi) + reach - np.asarray(extent_lo)
+    # H n in [a, b]: bound n through the reduced coordinates of that box's corners
+    s = (a + corners * (b - a)) @ inv.T
+    nlo = np.where(periodic, np.floor(s.min(0)) - 1, 0).astype(int)
+    nhi = np.where(periodic, np.ceil(s.max(0)) + 1, 0).astype(int)
+    ns = np.array(
+        list(itertools.product(*[range(x, y + 1) for x, y in zip(nlo, nhi, strict=True)]))
+    )
+    shifts = ns @ cell.T
+    keep = np.all((shifts >= a - 1e-12 * np.abs(a).max()) & (shifts <= b + 1e-12 * np.abs(b).max()),
+                  axis=1)  # fmt: skip
+    keep |= np.all(ns == 0, axis=1)
+    ns, shifts = ns[keep], shifts[keep]
+    first = np.argsort(np.abs(ns).sum(1), kind="stable")
+    return shifts[first], ns[first]
+
+
+def periodic_images(cell, periodic, lo, hi, reach, start, seg=None):
+    """The items and their periodic images that reach the grid box [lo, hi].
+
+    Parameters
+    ----------
+    cell, periodic, lo, hi, reach
+        As for :func:`image_shifts`.
+    start : (N, d)
+        Item positions (or segment starts), wrapped into the cell, m.
+    seg : (N, d), optional
+        Segment vectors, m.
+
+    Returns
+    -------
+    index : (M,) int
+        Source item of each image (the items themselves come first, all of them).
+    shift : (M, d) float
+        Lattice vector ``H n`` of each image, m (add it to ``start``).
+
+    The velocity of an image in a cell deforming with velocity gradient L is
+    ``v + L shift``.
+    """
+    start = np.asarray(start, float)
+    d = start.shape[1]
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    if seg is None:
+        elo = ehi = start
+    else:
+        elo, ehi = np.minimum(start, start + seg), np.maximum(start, start + seg)
+    if start.shape[0] == 0:
+        return np.zeros(0, np.int64), np.zeros((0, d))
+    shifts, _ = image_shifts(cell, periodic, lo, hi, reach, elo.min(0), ehi.max(0))
+    idx = [np.arange(start.shape[0])]
+    sh = [np.zeros((start.shape[0], d))]
+    for t in shifts[1:]:
+        inside = np.all((elo + t <= hi + reach) & (ehi + t >= lo - reach), axis=1)
+        k = np.flatnonzero(inside)
+        if k.size:
+            idx.append(k)
+            sh.append(np.broadcast_to(t, (k.size, d)))
+    return np.concatenate(idx), np.concatenate(sh)

@@ -46,7 +46,7 @@ import numpy as np
 import xarray as xr
 
 from micromacro import __version__
-from micromacro.cg.engine import reduce_chunks, scatter_points, scatter_segments
+from micromacro.cg.engine import periodic_images, scatter
 from micromacro.cg.kernels import Kernel
 from micromacro.trajectory import Frame
 
@@ -117,9 +117,27 @@ class Grid:
 
     @classmethod
     def for_cell(cls, frame: Frame, n) -> Grid:
-        """Cell-centred grid covering the (orthorhombic) cell of ``frame``."""
-        diag = np.diag(frame.cell)
-        return cls.box(np.zeros(frame.dim), diag, n, centred=True)
+        """Cell-centred grid on the box ``[o, o + diag(H)]`` of ``frame``'s cell.
+
+        For an orthorhombic cell that is the cell; for a sheared (tilted) cell with a
+        triangular matrix H (LAMMPS' and our DEM's convention: each cell vector leans only
+        along the axes before it) that box is another fundamental domain of the same
+        periodic lattice, so the grid covers every point of the periodic system exactly once
+        (and integrals over it are integrals over the cell). Other cells are refused: give
+        the box with :meth:`box`.
+        """
+        h = np.asarray(frame.cell, float)
+        triangular = np.all(np.triu(h, 1) == 0) or np.all(np.tril(h, -1) == 0)
+        if not triangular or np.any(np.diag(h) <= 0):
+            raise ValueError(
+                f"cell: {h.tolist()} is not triangular with a positive diagonal, so the box "
+                "[o, o + diag(H)] is not a fundamental domain; give the grid box explicitly"
+            )
+        return cls.box(frame.origin, frame.origin + np.diag(h), n, centred=True)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lowest and highest grid coordinate per axis (m)."""
+        return np.array([a[0] for a in self.axes]), np.array([a[-1] for a in self.axes])
 
     @classmethod
     def line(cls, axis: int, coords, at) -> Grid:
@@ -148,6 +166,42 @@ class Grid:
             spacing[a] = ax[1] - ax[0] if ax.size > 1 else 1.0
             shape[a] = ax.size
         return origin, spacing, shape
+
+
+@dataclass(frozen=True)
+class CellGrid:
+    """A grid that follows each frame's cell (for trajectories whose cell deforms).
+
+    For every frame, :meth:`for_frame` gives ``Grid.for_cell(frame, n)``: cell-centred points
+    at the reduced coordinates ``(k + 1/2) / n_a`` of the box ``[o, o + diag(H)]`` of that
+    frame (see :meth:`Grid.for_cell`). Time averages over such a grid are taken at fixed
+    reduced coordinates (co-moving with the cell).
+
+    Parameters
+    ----------
+    n : int or sequence of int
+        Points per axis (one value for all axes).
+    """
+
+    n: tuple
+
+    def __post_init__(self):
+        n = tuple(int(k) for k in np.atleast_1d(self.n))
+        if any(k < 1 for k in n):
+            raise ValueError(f"grid: need at least one point per axis, got {list(n)}")
+        object.__setattr__(self, "n", n)
+
+    def for_frame(self, frame: Frame) -> Grid:
+        """The grid on this frame's cell."""
+        n = self.n * frame.dim if len(self.n) == 1 else self.n
+        if len(n) != frame.dim:
+            raise ValueError(f"grid: need 1 or {frame.dim} point counts, got {list(self.n)}")
+        return Grid.for_cell(frame, n)
+
+    def reduced(self, dim: int) -> tuple:
+        """Reduced coordinates of the points along each axis, in (0, 1)."""
+        n = self.n * dim if len(self.n) == 1 else self.n
+        return tuple((np.arange(k) + 0.5) / k for k in n)
 
 
 def _pad3(a: np.ndarray) -> np.ndarray:
@@ -249,22 +303,6 @@ class CoarseGrainer:
     def _check(self, frame: Frame):
         if frame.dim != self.grid.dim:
             raise ValueError(f"grid: {self.grid.dim}D grid for a {frame.dim}D frame")
-        box = np.zeros(3)
-        for a in range(frame.dim):
-            if frame.periodic[a]:
-                off = frame.cell[:, a].copy()
-                off[a] = 0.0
-                if np.any(off != 0.0):
-                    raise NotImplementedError(
-                        "cell: coarse-graining supports orthorhombic cells only "
-                        f"(cell vector {a} is not axis-aligned)"
-                    )
-                box[a] = frame.cell[a, a]
-                if self.kernel.cutoff >= 0.5 * box[a]:
-                    raise ValueError(
-                        f"width: cutoff {self.kernel.cutoff:g} m must be below half the period "
-                        f"{box[a]:g} m of axis {AXES[a]}"
-                    )
         mean_d = 2.0 * float(np.mean(frame.radius))
         if self.kernel.width < 0.25 * mean_d:
             warnings.warn(
@@ -273,16 +311,24 @@ class CoarseGrainer:
                 CGWidthWarning,
                 stacklevel=3,
             )
-        return box
+
+    def _images(self, frame: Frame, start, seg=None):
+        """Source index and lattice shift of every periodic image reaching the grid."""
+        lo, hi = self.grid.bounds()
+        return periodic_images(frame.cell, frame.periodic, lo, hi, self.kernel.cutoff, start, seg)
 
     def _raw_sums(self, frame: Frame) -> dict:
-        box = self._check(frame)
+        self._check(frame)
         d = frame.dim
         nrot = frame.angular_velocity.shape[1]
-        n = frame.n_particles
-        m = frame.mass
-        vol = frame.particle_volume
-        v = frame.velocity
+        pos, vel = frame.wrapped()
+        grad_cell = frame.cell_velocity_gradient
+        # particles and their periodic images; an image x + H n moves with v + L H n
+        idx, shift = self._images(frame, pos)
+        n = idx.size
+        m = frame.mass[idx]
+        vol = frame.particle_volume[idx]
+        v = vel[idx] + shift @ grad_cell.T
         count, fab = particle_contact_stats(frame)
         props = np.concatenate(
             [
@@ -290,48 +336,43 @@ class CoarseGrainer:
                 m[:, None] * v,
                 (m[:, None, None] * v[:, :, None] * v[:, None, :]).reshape(n, d * d),
                 vol[:, None],
-                vol[:, None] * frame.angular_velocity,
-                (vol * count)[:, None],
-                (vol[:, None, None] * fab).reshape(n, d * d),
+                vol[:, None] * frame.angular_velocity[idx],
+                (vol * count[idx])[:, None],
+                (vol[:, None, None] * fab[idx]).reshape(n, d * d),
             ],
             axis=1,
         )
-        gprops = np.concatenate([m[:, None], m[:, None] * v], axis=1)
-        if self.kernel.name == "heaviside":
-            gprops = np.zeros((n, 0))
+        gprops = None
+        if self.kernel.name != "heaviside":
+            gprops = np.concatenate([m[:, None], m[:, None] * v], axis=1)
         origin, spacing, shape = self.grid._engine()
-        kind, w, c, a = self.kernel.params()
-        nchunks = self.threads or nb.get_num_threads()
+        params = self.kernel.params()
+        seg = frame.contact_segment()
+        start = pos[frame.contact_i]
+        cprops = -(frame.contact_force[:, :, None] * seg[:, None, :]).reshape(-1, d * d)
+        wall = frame.is_wall_contact
+        wpts = start[wall] + 0.5 * frame.contact_branch[wall]
+        nthreads = self.threads or nb.get_num_threads()
         old = nb.get_num_threads()
-        nb.set_num_threads(nchunks)
+        nb.set_num_threads(nthreads)
         try:
-            pos = _pad3(frame.position)
-            out, gout = scatter_points(
-                pos, props, gprops, origin, spacing, shape, box, kind, w, c, a, nchunks
+            out, gout = scatter(
+                _pad3(pos[idx] + shift), props, origin, spacing, shape, params, gprops=gprops
             )
-            out, gout = reduce_chunks(out), reduce_chunks(gout)
-            seg = frame.contact_segment()
-            cprops = -(frame.contact_force[:, :, None] * seg[:, None, :]).reshape(-1, d * d)
-            start = _pad3(frame.position[frame.contact_i])
             if self.contact_point:
-                cpos = frame.contact_point()
-                sc, _ = scatter_points(
-                    _pad3(cpos), cprops, np.zeros((len(cprops), 0)),
-                    origin, spacing, shape, box, kind, w, c, a, nchunks,
-                )  # fmt: skip
+                cpos = start + 0.5 * frame.contact_branch
+                k, sh = self._images(frame, cpos)
+                sc, _ = scatter(_pad3(cpos[k] + sh), cprops[k], origin, spacing, shape, params)
             else:
-                sc = scatter_segments(
-                    start, _pad3(seg), cprops, origin, spacing, shape, box, kind, w, c, a, nchunks
-                )
-            sc = reduce_chunks(sc)
-            wall = frame.is_wall_contact
-            tw, _ = scatter_points(
-                _pad3(frame.contact_point()[wall]),
-                np.ascontiguousarray(frame.contact_force[wall]),
-                np.zeros((int(wall.sum()), 0)),
-                origin, spacing, shape, box, kind, w, c, a, nchunks,
-            )  # fmt: skip
-            tw = reduce_chunks(tw)
+                k, sh = self._images(frame, start, seg)
+                sc, _ = scatter(
+                    _pad3(start[k] + sh), cprops[k], origin, spacing, shape, params,
+                    seg=_pad3(seg[k]),
+                )  # fmt: skip
+            k, sh = self._images(frame, wpts)
+            tw, _ = scatter(
+                _pad3(wpts[k] + sh), frame.contact_force[wall][k], origin, spacing, shape, params
+            )
         finally:
             nb.set_num_threads(old)
         k = 0
@@ -499,4 +540,4 @@ def integrate(ds: xr.Dataset, name: str) -> np.ndarray:
     return ds[name].sum(dims).values * h
 
 
-__all__ = ["CGWidthWarning", "CoarseGrainer", "Grid", "coarse_grain", "integrate"]
+__all__ = ["CGWidthWarning", "CellGrid", "CoarseGrainer", "Grid", "coarse_grain", "integrate"]
