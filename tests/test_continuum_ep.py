@@ -183,6 +183,48 @@ def test_cg_and_direct_solvers_agree():
     assert info["iterations"] > 1
 
 
+def test_amg_preconditioned_cg_gives_the_direct_solution():
+    # an elastic block under gravity, clamped at the base (SPD); the AMG-CG iterate
+    # must equal the SuperLU solution to the accuracy its residual tolerance implies:
+    # |u - u*| / |u*| <= cond(K) rtol, and with rtol = 1e-12 it is far below 1e-7
+    m = fe.MeshTri.init_tensor(np.linspace(0, 2, 33), np.linspace(0, 1, 17))
+    d = Discretisation(m, 2)
+    D = isotropic_stiffness(1e7, 4e6)
+    fixed = np.concatenate([d.dofs_where(lambda x, y: y < 1e-12, c) for c in (0, 1)])
+    load = Loading(fixed, f_ref=d.body_force((2e3, -1e4)))
+    u1, i1 = solve_linear(d, D, load, method="direct")
+    u2, i2 = solve_linear(d, D, load, method="amg", rtol=1e-12)
+    assert i1["method"] == "direct" and i2["method"] == "amg"
+    assert np.abs(u1 - u2).max() < 1e-7 * np.abs(u1).max()
+    # a multigrid preconditioner: a mesh-independent, small iteration count
+    assert 1 < i2["iterations"] < 60
+    # "auto" takes the direct solver at this size
+    _, i3 = solve_linear(d, D, load)
+    assert i3["method"] == "direct"
+
+
+def test_csr_pattern_matches_scipy_coo_assembly():
+    # the O(nnz) scatter map must reproduce scipy's COO -> CSR summation of duplicates
+    m = fe.MeshTri.init_tensor(np.linspace(0, 1, 5), np.linspace(0, 1, 4))
+    d = Discretisation(m, 2)
+    rng = np.random.default_rng(1)
+    D = rng.normal(size=(d.nqp, 4, 4))
+    K = d.stiffness(D)
+    Dq = D.reshape(d.ne, d.nq, 4, 4) * d.dx[:, :, None, None]
+    Ke = np.einsum("eqia,eqij,eqjb->eab", d.B, Dq, d.B)
+    rows = np.repeat(d._edofs[:, :, None], d.nbf, axis=2).ravel()
+    cols = np.repeat(d._edofs[:, None, :], d.nbf, axis=1).ravel()
+    import scipy.sparse as sp
+
+    K2 = sp.coo_matrix((Ke.ravel(), (rows, cols)), shape=K.shape).tocsr()
+    Ks = K.copy()
+    Ks.has_sorted_indices = False
+    Ks.sort_indices()
+    np.testing.assert_array_equal(Ks.indices, K.indices)  # columns sorted in every row
+    assert abs(K - K2).max() <= 1e-12 * abs(K2).max()
+    assert K.nnz == K2.nnz
+
+
 # ---------------------------------------------------------------- biaxial test
 
 

@@ -5,12 +5,16 @@ stresses and loads positive in compression, as the rest of the project does.
 """
 
 from continuum.elastoplastic.fem import (
+    AUTO_DIRECT_MAX,
     Discretisation,
     Loading,
     Result,
     SolverFailure,
     State,
     StepControl,
+    csr_pattern,
+    linear_solve,
+    rigid_body_modes,
     solve,
     solve_linear,
 )
@@ -24,6 +28,7 @@ from continuum.elastoplastic.material import (
 )
 
 __all__ = [
+    "AUTO_DIRECT_MAX",
     "Discretisation",
     "DruckerPrager",
     "LinearElastic",
@@ -33,9 +38,12 @@ __all__ = [
     "SolverFailure",
     "State",
     "StepControl",
+    "csr_pattern",
     "elastic_moduli",
     "isotropic_stiffness",
+    "linear_solve",
     "model_from_card",
+    "rigid_body_modes",
     "solve",
     "solve_linear",
 ]

@@ -15,6 +15,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -22,7 +23,83 @@ import skfem as fe
 
 
 class SolverFailure(RuntimeError):
-    """Newton did not converge even at the smallest allowed step."""
+    """Newton did not converge even at the smallest allowed step, or an iterative linear
+    solve did not reach its tolerance."""
+
+
+@numba.njit(cache=True)
+def _csr_pattern_kernel(edofs, n):
+    ne, nb = edofs.shape
+    m = ne * nb * nb
+    start = np.zeros(n + 1, np.int64)
+    for e in range(ne):
+        for a in range(nb):
+            start[edofs[e, a] + 1] += nb
+    for r in range(n):
+        start[r + 1] += start[r]
+    pos = start[:-1].copy()
+    bcol = np.empty(m, np.int64)
+    bidx = np.empty(m, np.int64)
+    for e in range(ne):
+        for a in range(nb):
+            r = edofs[e, a]
+            p = pos[r]
+            for c in range(nb):
+                bcol[p + c] = edofs[e, c]
+                bidx[p + c] = (e * nb + a) * nb + c
+            pos[r] = p + nb
+    indptr = np.zeros(n + 1, np.int64)
+    indices = np.empty(m, np.int32)
+    inv = np.empty(m, np.int64)
+    nnz = 0
+    for r in range(n):
+        s0, s1 = start[r], start[r + 1]
+        order = np.argsort(bcol[s0:s1])
+        last = -1
+        for k in order:
+            c = bcol[s0 + k]
+            if c != last:
+                indices[nnz] = c
+                nnz += 1
+                last = c
+            inv[bidx[s0 + k]] = nnz - 1
+        indptr[r + 1] = nnz
+    return indptr, indices[:nnz].copy(), inv
+
+
+def csr_pattern(edofs: np.ndarray, n: int):
+    """CSR sparsity pattern of a finite-element matrix and the scatter map of its
+    element matrices.
+
+    Parameters
+    ----------
+    edofs : ndarray of int, (ne, nbf)
+        Global DOFs of every element.
+    n : int
+        Number of global DOFs.
+
+    Returns
+    -------
+    indptr : ndarray of int64, (n + 1,)
+    indices : ndarray of int32, (nnz,)
+        Column indices, sorted within each row.
+    inv : ndarray of int64, (ne * nbf * nbf,)
+        Slot in the CSR data of entry ``(e, a, b)`` of the element matrices (C order), so
+        that ``np.bincount(inv, Ke.ravel(), minlength=nnz)`` is the assembled data.
+
+    Notes
+    -----
+    The entries are bucketed by row (a counting sort) and each row's few columns are
+    sorted on their own: O(nnz_elements) work and memory, where a global sort of the
+    (row, col) keys costs O(n log n) and dominated the set-up of large meshes.
+    """
+    edofs = np.ascontiguousarray(edofs, dtype=np.int64)
+    if edofs.ndim != 2 or (edofs.size and (edofs.min() < 0 or edofs.max() >= n)):
+        raise ValueError(f"edofs must be (ne, nbf) DOF indices in [0, {n}); got {edofs.shape}")
+    indptr, indices, inv = _csr_pattern_kernel(edofs, int(n))
+    if indptr[-1] < np.iinfo(np.int32).max:
+        indptr = indptr.astype(np.int32)
+    return indptr, indices, inv
 
 
 @dataclass
@@ -58,34 +135,33 @@ class Discretisation:
         b = self.basis
         ne, nq = b.nelems, b.X.shape[-1]
         self.ne, self.nq, self.N = ne, nq, b.N
-        grads = np.stack([bf[0].grad for bf in b.basis])  # (nbf, 2, 2, ne, nq)
-        vals = np.stack([np.array(bf[0]) for bf in b.basis])  # (nbf, 2, ne, nq)
-        nbf = grads.shape[0]
-        B = np.zeros((4, nbf, ne, nq))
-        B[0] = grads[:, 0, 0]
-        B[1] = grads[:, 1, 1]
-        B[3] = grads[:, 0, 1] + grads[:, 1, 0]
+        nbf = len(b.basis)
         x = b.mapping.F(b.X)  # (2, ne, nq) quadrature point coordinates
         self.xq = x
         if self.axisymmetric:
             r = x[0]
             if np.any(r <= 0):
                 raise ValueError("axisymmetric mesh must have quadrature points at r > 0")
-            B[2] = vals[:, 0] / r
             self.dx = b.dx * 2.0 * math.pi * r
         else:
             self.dx = b.dx.copy()
-        self.B = np.ascontiguousarray(B.transpose(2, 3, 0, 1))  # (ne, nq, 4, nbf)
+        # strain-displacement matrices, filled basis function by basis function straight
+        # into their final layout (ne, nq, 4, nbf)
+        B = np.zeros((ne, nq, 4, nbf))
+        for a, bf in enumerate(b.basis):
+            g = bf[0].grad  # (2 components, 2 derivatives, ne, nq)
+            B[:, :, 0, a] = g[0, 0]
+            B[:, :, 1, a] = g[1, 1]
+            B[:, :, 3, a] = g[0, 1] + g[1, 0]
+            if self.axisymmetric:
+                B[:, :, 2, a] = np.asarray(bf[0])[0] / r
+        self.B = B
         self.nbf = nbf
         dofs = b.element_dofs  # (nbf, ne)
-        rows = np.repeat(dofs.T[:, :, None], nbf, axis=2)  # (ne, a, b) -> row dof a
-        cols = np.repeat(dofs.T[:, None, :], nbf, axis=1)
-        key = rows.ravel().astype(np.int64) * self.N + cols.ravel()
-        uniq, self._inv = np.unique(key, return_inverse=True)
-        r_u, c_u = np.divmod(uniq, self.N)
-        self._indices = c_u.astype(np.int32)
-        self._indptr = np.searchsorted(r_u, np.arange(self.N + 1)).astype(np.int32)
-        self._edofs = dofs.T  # (ne, nbf)
+        self._edofs = np.ascontiguousarray(dofs.T)  # (ne, nbf)
+        # CSR pattern of the global matrix and, for every element-matrix entry, its slot
+        # in the CSR data (so an assembly is one bincount); bucketed by row in O(nnz)
+        self._indptr, self._indices, self._inv = csr_pattern(self._edofs, self.N)
         self.ux, self.uy = b.split_indices()
 
     @property
@@ -108,7 +184,9 @@ class Discretisation:
         """Tangent matrix int B^T D B dV from material tangents ``D`` (nqp, 4, 4)."""
         D = np.broadcast_to(D, (self.nqp, 4, 4)).reshape(self.ne, self.nq, 4, 4)
         DB = np.matmul(D * self.dx[:, :, None, None], self.B)  # (ne, nq, 4, nbf)
-        Ke = np.matmul(self.B.transpose(0, 1, 3, 2), DB).sum(axis=1)  # (ne, nbf, nbf)
+        # sum over quadrature points inside one product: (nbf, nq*4) @ (nq*4, nbf)
+        Bf = self.B.reshape(self.ne, self.nq * 4, self.nbf)
+        Ke = np.matmul(Bf.transpose(0, 2, 1), DB.reshape(Bf.shape))  # (ne, nbf, nbf)
         data = np.bincount(self._inv, Ke.ravel(), minlength=self._indices.size)
         return sp.csr_matrix((data, self._indices, self._indptr), shape=(self.N, self.N))
 
@@ -431,9 +509,166 @@ def solve(
     return Result(disc, state, converged, message, history, time.perf_counter() - t0, total_it)
 
 
-def solve_linear(disc, D, load: Loading, lam=1.0, method="direct", rtol=1e-10):
-    """One linear-elastic solve (tension positive); ``method`` 'direct' (SuperLU) or 'cg'
-    (conjugate gradients with a Jacobi preconditioner). Returns (u, info dict)."""
+#: ``method = "auto"`` solves systems up to this many unknowns with SuperLU and larger
+#: symmetric positive definite ones with AMG-preconditioned CG. Measured on the elastic
+#: plane-strain P2 benchmark (benchmarks/bench_continuum_ep.py): SuperLU is faster up to
+#: about 1e5 unknowns, AMG-CG beyond (its cost grows linearly, SuperLU's fill as N^1.5).
+AUTO_DIRECT_MAX = 150_000
+
+LINEAR_METHODS = ("auto", "direct", "amg", "cg")
+
+
+def rigid_body_modes(disc: Discretisation, dofs: np.ndarray | None = None) -> np.ndarray:
+    """The in-plane rigid-body modes (near null space of elasticity) at the DOFs.
+
+    Parameters
+    ----------
+    disc : Discretisation
+    dofs : ndarray of int, optional
+        Rows to keep (e.g. the free DOFs); default all.
+
+    Returns
+    -------
+    ndarray, (n, 3)
+        Translation along x, translation along y, rotation about z (``(-y, x)``, in m).
+        In axisymmetry only the axial translation is rigid; the three modes are still
+        the right coarse space for the AMG preconditioner (smooth, low-energy fields).
+    """
+    X = disc.basis.doflocs
+    B = np.zeros((disc.N, 3))
+    B[disc.ux, 0] = 1.0
+    B[disc.uy, 1] = 1.0
+    B[disc.ux, 2] = -X[1, disc.ux]
+    B[disc.uy, 2] = X[0, disc.uy]
+    return B if dofs is None else B[dofs]
+
+
+def linear_solve(
+    A,
+    b: np.ndarray,
+    method: str = "auto",
+    *,
+    rtol: float = 1e-10,
+    symmetric: bool = True,
+    near_nullspace: np.ndarray | None = None,
+    maxiter: int | None = None,
+):
+    """Solve the sparse system ``A x = b``.
+
+    Parameters
+    ----------
+    A : scipy.sparse matrix, (n, n)
+    b : ndarray, (n,)
+    method : {"auto", "direct", "amg", "cg"}
+        ``"direct"``: SuperLU (minimum-degree ordering on A^T + A). ``"amg"``: conjugate
+        gradients preconditioned by one V-cycle of pyamg's smoothed aggregation
+        (symmetric Gauss-Seidel smoothing, energy-minimising prolongation, the
+        ``near_nullspace`` as aggregation candidates); needs A symmetric positive
+        definite. ``"cg"``: conjugate gradients with a Jacobi (diagonal) preconditioner.
+        ``"auto"``: direct up to :data:`AUTO_DIRECT_MAX` unknowns or when A is not
+        ``symmetric``, AMG beyond.
+    rtol : float
+        Relative residual ``|b - A x| / |b|`` at which the iterative methods stop.
+    symmetric : bool
+        Whether A is symmetric positive definite (the iterative methods need it).
+    near_nullspace : ndarray (n, k), optional
+        Low-energy modes of A (for elasticity the rigid-body modes,
+        :func:`rigid_body_modes`); default the constant vector.
+    maxiter : int, optional
+        Iteration limit of the iterative methods (default 500 for AMG, 20000 for Jacobi).
+
+    Returns
+    -------
+    x : ndarray, (n,)
+    info : dict
+        ``method`` (the one used), ``iterations``, ``setup_s`` (AMG hierarchy; 0 else) and
+        ``solve_s`` (wall times, s).
+
+    Raises
+    ------
+    ValueError
+        An unknown method, or an iterative method on a matrix said not to be symmetric.
+    SolverFailure
+        CG did not reach ``rtol`` within ``maxiter`` iterations.
+    FloatingPointError
+        SuperLU found the matrix singular.
+    """
+    if method not in LINEAR_METHODS:
+        raise ValueError(f"linear solver method = {method!r}: use one of {list(LINEAR_METHODS)}")
+    n = A.shape[0]
+    if method == "auto":
+        method = "direct" if (n <= AUTO_DIRECT_MAX or not symmetric) else "amg"
+    if method in ("amg", "cg") and not symmetric:
+        raise ValueError(f"linear solver method = {method!r} needs a symmetric matrix")
+    t0 = time.perf_counter()
+    info = {"method": method, "setup_s": 0.0}
+    if method == "direct":
+        x = _lu_solve(A, b)
+        info["iterations"] = 1
+        info["solve_s"] = time.perf_counter() - t0
+        return x, info
+    A = sp.csr_matrix(A)
+    if method == "amg":
+        import pyamg
+
+        ml = pyamg.smoothed_aggregation_solver(
+            A,
+            B=near_nullspace,
+            symmetry="hermitian",
+            strength=("symmetric", {"theta": 0.0}),
+            smooth=("energy", {"krylov": "cg", "maxiter": 2}),
+            max_coarse=500,
+        )
+        M = ml.aspreconditioner(cycle="V")
+        maxiter = 500 if maxiter is None else maxiter
+    else:
+        dinv = 1.0 / A.diagonal()
+        M = spla.LinearOperator(A.shape, matvec=lambda v: dinv * v)
+        maxiter = 20000 if maxiter is None else maxiter
+    t1 = time.perf_counter()
+    info["setup_s"] = t1 - t0
+    count = [0]
+
+    def cb(_):
+        count[0] += 1
+
+    x, code = spla.cg(A, b, rtol=rtol, M=M, maxiter=maxiter, callback=cb)
+    info["iterations"] = count[0]
+    info["solve_s"] = time.perf_counter() - t1
+    if code != 0:
+        raise SolverFailure(
+            f"{method} (CG) did not reach rtol = {rtol:g} in {count[0]} iterations (info={code})"
+        )
+    return x, info
+
+
+def solve_linear(disc, D, load: Loading, lam=1.0, method="auto", rtol=1e-10):
+    """One linear-elastic solve (tension positive).
+
+    Parameters
+    ----------
+    disc : Discretisation
+    D : ndarray, (4, 4) or (nqp, 4, 4)
+        Elastic stiffness in Voigt form [xx, yy, zz, xy] (Pa), engineering shear strain.
+    load : Loading
+        Supports, prescribed displacements (m) and forces (N, or N/m in plane strain).
+    lam : float
+        Load factor.
+    method : {"auto", "direct", "amg", "cg"}
+        Linear solver, see :func:`linear_solve`; ``"auto"`` takes SuperLU up to
+        :data:`AUTO_DIRECT_MAX` unknowns and AMG-preconditioned CG (rigid-body modes as
+        near null space) above.
+    rtol : float
+        Relative residual of the iterative methods.
+
+    Returns
+    -------
+    u : ndarray, (N,)
+        Displacement (m).
+    info : dict
+        ``assembly_s`` (stiffness assembly, s), ``method`` used, ``iterations``,
+        ``setup_s`` (AMG hierarchy) and ``solve_s`` (s, includes ``setup_s``).
+    """
     t0 = time.perf_counter()
     K = disc.stiffness(D)
     t1 = time.perf_counter()
@@ -443,24 +678,18 @@ def solve_linear(disc, D, load: Loading, lam=1.0, method="direct", rtol=1e-10):
     u[load.driven] = load.driven_offset + lam * load.driven_values
     rhs = load.f_ext(disc.N, lam) - K @ u
     Kff = K[free][:, free]
-    info = {"assembly_s": t1 - t0}
-    if method == "direct":
-        u[free] = _lu_solve(Kff, rhs[free])
-        info["iterations"] = 1
-    elif method == "cg":
-        dinv = 1.0 / Kff.diagonal()
-        M = spla.LinearOperator(Kff.shape, matvec=lambda x: dinv * x)
-        count = [0]
-
-        def cb(_):
-            count[0] += 1
-
-        x, code = spla.cg(Kff, rhs[free], rtol=rtol, M=M, maxiter=20000, callback=cb)
-        if code != 0:
-            raise SolverFailure(f"cg did not converge (info={code}) in {count[0]} iterations")
-        u[free] = x
-        info["iterations"] = count[0]
-    else:
-        raise ValueError(f"method = {method!r}: use 'direct' or 'cg'")
-    info["solve_s"] = time.perf_counter() - t1
+    Dm = np.asarray(D)
+    sym = bool(np.allclose(Dm, np.swapaxes(Dm, -1, -2), rtol=1e-12, atol=0.0))
+    t2 = time.perf_counter()
+    x, sinfo = linear_solve(
+        Kff,
+        rhs[free],
+        method,
+        rtol=rtol,
+        symmetric=sym,
+        near_nullspace=rigid_body_modes(disc, free) if method in ("auto", "amg") else None,
+    )
+    u[free] = x
+    info = {"assembly_s": t1 - t0, **sinfo}
+    info["solve_s"] = time.perf_counter() - t2
     return u, info
