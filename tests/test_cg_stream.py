@@ -80,3 +80,44 @@ def test_cli_fields_and_averages(traj, tmp_path, capsys):
     assert xr.open_dataset(out2).sizes["time"] == 4
     assert main([str(traj), "-o", str(out), "--width", "1.0", "--grid", "8", "9", "7"]) == 2
     assert "--grid: need 1 or 2 values" in capsys.readouterr().err
+
+
+def test_cli_grid_follows_a_deforming_cell(tmp_path):
+    """A cell compressed and sheared frame by frame: the default grid is each frame's own
+    cell, so the density integrates to the total mass in every frame (frame 0's grid would
+    cover more than the later, smaller cells); fields match a per-frame CoarseGrainer."""
+    rng = np.random.default_rng(5)
+    n, L = 50, 8.0
+    s = rng.uniform(0, 1, (n, 2))
+    b = TrajectoryBuilder(np.full(n, 0.4), rng.uniform(1, 2, n), dim=2, cell=np.eye(2) * L,
+                          periodic=[1, 1])  # fmt: skip
+    for k in range(3):
+        cell = np.array([[L * (1 - 0.1 * k), 0.2 * k * L], [0.0, L * (1 - 0.05 * k)]])
+        b.add_frame(0.1 * k, s @ cell.T, rng.normal(size=(n, 2)), cell=cell)
+    path = write_trajectory(b.to_dataset(), tmp_path / "deform.nc")
+    out = tmp_path / "f.nc"
+    args = [str(path), "-o", str(out), "--width", "1.0", "--grid", "20", "--no-progress"]
+    assert main(args) == 0
+    ds = xr.open_dataset(out).load()
+    assert ds["x"].attrs["units"] == "1" and ds["x_position"].dims == ("time", "x")
+    frames = list(iter_frames(xr.open_dataset(path)))
+    for k, fr in enumerate(frames):
+        rho = ds["density"].isel(time=k)
+        h = np.diag(fr.cell) / 20
+        assert float(rho.sum()) * h.prod() == pytest.approx(fr.mass.sum(), rel=1e-4)
+        grid = Grid.for_cell(fr, 20)
+        np.testing.assert_allclose(ds["x_position"].isel(time=k).values, grid.axes[0])
+        one = CoarseGrainer(grid, "lucy", 1.0).compute(fr).fields
+        np.testing.assert_allclose(rho.values, one["density"].values, rtol=1e-12)
+    # frame 0's box for all frames (the old default, now explicit): the integral is off
+    args[2] = str(tmp_path / "fixed.nc")
+    assert main(args + ["--fixed-grid"]) == 0
+    fixed = xr.open_dataset(args[2]).load()
+    assert fixed["x"].attrs["units"] == "m"
+    m2 = float(fixed["density"].isel(time=2).sum()) * (L / 20) ** 2
+    assert abs(m2 / frames[2].mass.sum() - 1) > 0.1
+    # a co-moving time average keeps the reduced grid
+    args[2] = str(tmp_path / "avg.nc")
+    assert main(args + ["--time-average"]) == 0
+    avg = xr.open_dataset(args[2]).load()
+    np.testing.assert_allclose(avg["density"].values, ds["density"].mean("time").values)

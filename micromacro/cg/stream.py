@@ -126,7 +126,9 @@ def coarse_grain_trajectory(
         if moving:
             one = _to_reduced(one, grid)
         out.append(one.expand_dims(time=[t]))
-    merged = xr.concat(out, dim="time", combine_attrs="drop_conflicts")
+    merged = xr.concat(
+        out, dim="time", coords="different", compat="equals", combine_attrs="drop_conflicts"
+    )
     merged["time"].attrs.update({"units": "s", "long_name": "time"})
     merged.attrs["grid"] = (
         "cell (x, y[, z]: reduced coordinates; x_position ...: positions)"
