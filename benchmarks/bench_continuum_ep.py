@@ -2,9 +2,10 @@
 
 1. Strip footing (Tresca, phi = 0; and Mohr-Coulomb phi = 30 deg): error of the limit
    load against Prandtl and wall time for P1 / P2 and the element size at the footing edge.
-2. Elastic plane-strain solve towards 1e6 DOFs: assembly rate of our vectorised assembly
-   against scikit-fem's own ``BilinearForm`` assembly of ``linear_elasticity`` (the
-   baseline), and solve rates of SuperLU (direct) and scipy CG with a Jacobi (diagonal)
+2. Elastic plane-strain solve to 1e6 DOFs: set-up and assembly rates of our vectorised
+   assembly against scikit-fem's own ``BilinearForm`` assembly of ``linear_elasticity``
+   (the baseline), and solve rates of SuperLU (ours and ``skfem.solve``), scipy CG
+   preconditioned by pyamg's smoothed-aggregation AMG, and CG with a Jacobi (diagonal)
    preconditioner, in DOFs per second.
 
 Writes ``benchmarks/results/continuum_ep_footing.csv|png`` and
@@ -33,7 +34,11 @@ from tqdm import tqdm  # noqa: E402
 from constitutive.card import MaterialCard, Parameter  # noqa: E402
 from continuum.elastoplastic import Discretisation, Loading, isotropic_stiffness  # noqa: E402
 from continuum.elastoplastic import problems as P  # noqa: E402
-from continuum.elastoplastic.fem import SolverFailure, solve_linear  # noqa: E402
+from continuum.elastoplastic.fem import (  # noqa: E402
+    AUTO_DIRECT_MAX,
+    SolverFailure,
+    solve_linear,
+)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -77,41 +82,75 @@ def footing_cases(quick):
     return rows
 
 
-def scaling_cases(max_dofs, quick):
+def _skfem_direct(d, K, f, fixed):
+    """The scikit-fem way: condense the Dirichlet DOFs and call ``skfem.solve`` (scipy
+    ``spsolve``, SuperLU with its default COLAMD ordering)."""
+    t0 = time.perf_counter()
+    x = fe.solve(*fe.condense(K, f, D=fixed))
+    return x, time.perf_counter() - t0
+
+
+def scaling_cases(max_dofs, quick, direct_max=6e5, jacobi_max=1.4e5):
+    """Elastic plane-strain P2 block under gravity, clamped at the base, on n x n squares.
+
+    Times (s) of: our set-up (basis, B matrices, CSR pattern), our assembly and
+    scikit-fem's ``BilinearForm`` assembly; the solves with SuperLU (ours, minimum degree;
+    and scikit-fem's ``solve``), AMG-preconditioned CG (set-up and iterations) and
+    Jacobi-CG; every iterative solve to a relative residual of 1e-8.
+    """
     rows = []
     D = isotropic_stiffness(1e7, 4e6)
-    ns = [16, 32, 64] if quick else [32, 64, 128, 256, 362]
+    ns = [16, 32, 64] if quick else [32, 64, 128, 181, 256, 362]
+    nan = float("nan")
     for n in tqdm(ns, desc="scaling"):
+        if 2 * (2 * n + 1) ** 2 > max_dofs:
+            break
         m = fe.MeshTri.init_tensor(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1))
         t0 = time.perf_counter()
         d = Discretisation(m, 2)
         setup = time.perf_counter() - t0
-        if d.N > max_dofs:
-            break
         fixed = np.concatenate([d.dofs_where(lambda x, y: y < 1e-12, c) for c in (0, 1)])
         load = Loading(fixed, f_ref=d.body_force((0.0, -1e4)))
         t0 = time.perf_counter()
-        d.stiffness(D)
+        K = d.stiffness(D)
         ours = time.perf_counter() - t0
-        base = float("nan")
-        if d.N <= 3e5:
-            t0 = time.perf_counter()
-            linear_elasticity(1e7 - 8e6 / 3, 4e6).assemble(d.basis)
-            base = time.perf_counter() - t0
-        row = {"dofs": d.N, "setup_s": setup, "assembly_s": ours, "skfem_assembly_s": base}
-        for method in ("direct", "cg"):
-            if method == "direct" and d.N > 5e5:
-                row["direct_solve_s"] = float("nan")
-                continue
+        t0 = time.perf_counter()
+        Kb = linear_elasticity(1e7 - 8e6 / 3, 4e6).assemble(d.basis)
+        base = time.perf_counter() - t0
+        del Kb
+        row = {
+            "dofs": d.N,
+            "setup_s": setup,
+            "assembly_s": ours,
+            "skfem_assembly_s": base,
+            "direct_solve_s": nan,
+            "skfem_direct_solve_s": nan,
+            "amg_setup_s": nan,
+            "amg_solve_s": nan,
+            "amg_iterations": -1,
+            "cg_solve_s": nan,
+            "cg_iterations": -1,
+            "amg_vs_direct_max_rel_diff": nan,
+            "auto_method": "",
+        }
+        u_ref = None
+        if d.N <= direct_max:
+            u_ref, info = solve_linear(d, D, load, method="direct")
+            row["direct_solve_s"] = info["solve_s"]
+            _, row["skfem_direct_solve_s"] = _skfem_direct(d, K, load.f_ext(d.N, 1.0), fixed)
+        u, info = solve_linear(d, D, load, method="amg", rtol=1e-8)
+        row["amg_setup_s"] = info["setup_s"]
+        row["amg_solve_s"] = info["solve_s"] - info["setup_s"]
+        row["amg_iterations"] = info["iterations"]
+        if u_ref is not None:
+            row["amg_vs_direct_max_rel_diff"] = float(np.abs(u - u_ref).max() / np.abs(u_ref).max())
+        if d.N <= jacobi_max:
             try:
-                u, info = solve_linear(d, D, load, method=method, rtol=1e-8)
+                _, info = solve_linear(d, D, load, method="cg", rtol=1e-8)
+                row["cg_solve_s"], row["cg_iterations"] = info["solve_s"], info["iterations"]
             except SolverFailure as e:
-                print(f"{d.N} DOFs, {method}: {e}")
-                row[f"{method}_solve_s"], row["cg_iterations"] = float("nan"), -1
-                continue
-            row[f"{method}_solve_s"] = info["solve_s"]
-            if method == "cg":
-                row["cg_iterations"] = info["iterations"]
+                print(f"{d.N} DOFs, Jacobi-CG: {e}")
+        row["auto_method"] = "direct" if d.N <= AUTO_DIRECT_MAX else "amg"
         rows.append(row)
     return rows
 
@@ -178,30 +217,48 @@ def report_footing(frows, out):
 
 def report_scaling(srows, out):
     write_csv(srows, out / "continuum_ep_scaling.csv")
+    rate = lambda n, t: n / t if t == t and t > 0 else float("nan")
     print(
-        f"\n{'dofs':>8} {'ours asm DOF/s':>15} {'skfem asm DOF/s':>16} {'ratio':>6} "
-        f"{'LU DOF/s':>10} {'CG-Jacobi DOF/s':>16} {'CG it':>6}"
+        "\nrates in DOFs/s (P2 plane strain; ours | scikit-fem baseline)\n"
+        f"{'dofs':>8} {'setup':>8} {'asm ours':>9} {'asm skfem':>9} {'x':>5} "
+        f"{'LU ours':>8} {'LU skfem':>8} {'AMG-CG':>8} {'(setup+solve s)':>15} {'it':>3} "
+        f"{'Jac-CG':>8} {'it':>5}"
     )
     for r in srows:
         n = r["dofs"]
+        amg_t = r["amg_setup_s"] + r["amg_solve_s"]
         print(
-            f"{n:>8} {n / r['assembly_s']:>15.3g} {n / r['skfem_assembly_s']:>16.3g} "
-            f"{r['skfem_assembly_s'] / r['assembly_s']:>6.1f} {n / r['direct_solve_s']:>10.3g} "
-            f"{n / r['cg_solve_s']:>16.3g} {r['cg_iterations']:>6}"
+            f"{n:>8} {rate(n, r['setup_s']):>8.3g} {rate(n, r['assembly_s']):>9.3g} "
+            f"{rate(n, r['skfem_assembly_s']):>9.3g} "
+            f"{r['skfem_assembly_s'] / r['assembly_s']:>5.1f} "
+            f"{rate(n, r['direct_solve_s']):>8.3g} {rate(n, r['skfem_direct_solve_s']):>8.3g} "
+            f"{rate(n, amg_t):>8.3g} {r['amg_setup_s']:>7.2f}+{r['amg_solve_s']:<7.2f} "
+            f"{r['amg_iterations']:>3} {rate(n, r['cg_solve_s']):>8.3g} {r['cg_iterations']:>5}"
         )
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     dofs = np.array([r["dofs"] for r in srows])
+    col = lambda k: np.array([r[k] for r in srows], dtype=float)
     for key, lab in (
+        ("setup_s", "set-up (ours: basis, B, CSR pattern)"),
         ("assembly_s", "assembly (ours, vectorised)"),
         ("skfem_assembly_s", "assembly (skfem BilinearForm)"),
-        ("direct_solve_s", "solve: SuperLU"),
-        ("cg_solve_s", "solve: CG + Jacobi"),
     ):
-        ax.loglog(dofs, dofs / np.array([r[key] for r in srows]), "o-", label=lab)
-    ax.set_xlabel("DOFs (P2, plane strain)")
-    ax.set_ylabel("DOFs per second")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+        ax[0].loglog(dofs, dofs / col(key), "o-", label=lab)
+    ax[0].set_title("set-up and assembly")
+    for t, lab in (
+        (col("direct_solve_s"), "SuperLU (ours, MMD)"),
+        (col("skfem_direct_solve_s"), "SuperLU (skfem.solve)"),
+        (col("amg_setup_s") + col("amg_solve_s"), "AMG-CG (pyamg SA), set-up + solve"),
+        (col("cg_solve_s"), "Jacobi-CG"),
+    ):
+        ax[1].loglog(dofs, dofs / t, "o-", label=lab)
+    ax[1].axvline(AUTO_DIRECT_MAX, color="0.5", ls=":", label="auto: direct | AMG")
+    ax[1].set_title("linear solve (rtol 1e-8 for CG)")
+    for a in ax:
+        a.set_xlabel("DOFs (P2, plane strain)")
+        a.set_ylabel("DOFs per second")
+        a.grid(True, which="both", alpha=0.3)
+        a.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "continuum_ep_scaling.png", dpi=120)
 

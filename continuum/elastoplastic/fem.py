@@ -618,6 +618,9 @@ def linear_solve(
             strength=("symmetric", {"theta": 0.0}),
             smooth=("energy", {"krylov": "cg", "maxiter": 2}),
             max_coarse=500,
+            # sparse LU on the coarsest level: pyamg's default dense pseudo-inverse goes
+            # through multithreaded BLAS, which stalls on a busy machine
+            coarse_solver="splu",
         )
         M = ml.aspreconditioner(cycle="V")
         maxiter = 500 if maxiter is None else maxiter
