@@ -12,13 +12,14 @@ Periodic images are not handled here: the caller passes the images (ghosts) that
 grid (:func:`periodic_images`), so the kernel is the same for orthorhombic and sheared
 (tilted, Lees-Edwards) cells, and any cutoff is allowed.
 
-Parallelism without races or per-thread buffers (STYLE.md): the items are sorted into slabs
-along one grid axis, each slab at least ``2 c + e`` wide (``c`` the cutoff, ``e`` the
-largest extent of an item along that axis). Items of slabs two apart can never write the
-same grid point, so all even slabs are scattered in parallel, then all odd slabs: two
-parallel launches, one shared output array. The slabs (and the order of the items in them)
-do not depend on the number of threads, so the sum at every grid point is accumulated in
-the same order on 1 or n threads: the results are bit-identical.
+Parallelism without races or per-thread buffers (STYLE.md): the grid is cut into chunks of
+planes along its longest axis, and each chunk (one per ``prange`` iteration, several per
+thread) is owned by one thread, which adds the contributions of every item that reaches it,
+clipped to its own planes. No grid point is written by two threads, there is one output
+array and one parallel launch, and no kernel value is computed twice (only the index range
+of an item that straddles two chunks is). Items are sorted by grid cell (locality); every
+grid point sums its items in that one order whatever the number of chunks or threads, so
+the results on 1 and n threads are bit-identical.
 
 Everything is 3D: 2D data are padded with ``z = 0`` and a grid with a single ``z`` point;
 the kernel normalisation carries the dimension.
@@ -53,8 +54,9 @@ def _index_range(lo, hi, origin, h, n):
 
 @nb.njit(cache=True, inline="always")
 def _scatter_one(k, start, seg, props, gprops, segments, origin, spacing, shape, kind, w, c, a,
-                 out, gout):  # fmt: skip
-    """Add item k's contribution to out (G, P) and gout (G, Pg, 3)."""
+                 lim_lo, lim_hi, out, gout):  # fmt: skip
+    """Add item k's contribution to out (G, P) and gout (G, Pg, 3), on the grid-index box
+    [lim_lo, lim_hi) only."""
     np_ = props.shape[1]
     npg = gprops.shape[1]
     ny, nz = shape[1], shape[2]
@@ -65,12 +67,15 @@ def _scatter_one(k, start, seg, props, gprops, segments, origin, spacing, shape,
         bx, by, bz = seg[k, 0], seg[k, 1], seg[k, 2]
     ix0, ix1 = _index_range(min(x0, x0 + bx) - c, max(x0, x0 + bx) + c, origin[0], spacing[0],
                             shape[0])  # fmt: skip
+    ix0, ix1 = max(ix0, lim_lo[0]), min(ix1, lim_hi[0])
     if ix1 <= ix0:
         return
     iy0, iy1 = _index_range(min(y0, y0 + by) - c, max(y0, y0 + by) + c, origin[1], spacing[1], ny)
+    iy0, iy1 = max(iy0, lim_lo[1]), min(iy1, lim_hi[1])
     if iy1 <= iy0:
         return
     iz0, iz1 = _index_range(min(z0, z0 + bz) - c, max(z0, z0 + bz) + c, origin[2], spacing[2], nz)
+    iz0, iz1 = max(iz0, lim_lo[2]), min(iz1, lim_hi[2])
     r2 = 0.0
     for ix in range(ix0, ix1):
         dx = origin[0] + ix * spacing[0] - x0
@@ -104,15 +109,16 @@ def _scatter_one(k, start, seg, props, gprops, segments, origin, spacing, shape,
 
 
 @nb.njit(cache=True, parallel=True)
-def _scatter_slabs(start, seg, props, gprops, segments, order, slab_start, origin, spacing, shape,
-                   kind, w, c, a, out, gout):  # fmt: skip
-    nslab = slab_start.size - 1
-    for colour in range(2):
-        for s in nb.prange((nslab - colour + 1) // 2):
-            slab = 2 * s + colour
-            for idx in range(slab_start[slab], slab_start[slab + 1]):
-                _scatter_one(order[idx], start, seg, props, gprops, segments, origin, spacing,
-                             shape, kind, w, c, a, out, gout)  # fmt: skip
+def _scatter_chunks(start, seg, props, gprops, segments, order, first, last, row_lo, row_hi, axis,
+                    origin, spacing, shape, kind, w, c, a, out, gout):  # fmt: skip
+    for ch in nb.prange(row_lo.size):
+        lim_lo = np.zeros(3, np.int64)
+        lim_hi = shape.copy()
+        lim_lo[axis] = row_lo[ch]
+        lim_hi[axis] = row_hi[ch]
+        for idx in range(first[ch], last[ch]):
+            _scatter_one(order[idx], start, seg, props, gprops, segments, origin, spacing, shape,
+                         kind, w, c, a, lim_lo, lim_hi, out, gout)  # fmt: skip
 
 
 def scatter(start, props, origin, spacing, shape, kernel_params, *, seg=None, gprops=None):
@@ -157,33 +163,51 @@ def scatter(start, props, origin, spacing, shape, kernel_params, *, seg=None, gp
     gout = np.zeros((g_total, gprops.shape[1], 3))
     if n == 0:
         return out, gout
-    order, slab_start = _slabs(start, seg if segments else None, origin, spacing, shape, c)
-    _scatter_slabs(start, seg, props, gprops, segments, order, slab_start, origin, spacing, shape,
-                   int(kind), float(w), float(c), float(a), out, gout)  # fmt: skip
+    order, first, last, row_lo, row_hi, axis = _chunks(
+        start, seg if segments else None, origin, spacing, shape, c, 4 * nb.get_num_threads()
+    )
+    _scatter_chunks(start, seg, props, gprops, segments, order, first, last, row_lo, row_hi, axis,
+                    origin, spacing, shape, int(kind), float(w), float(c), float(a), out,
+                    gout)  # fmt: skip
     return out, gout
 
 
-def _slabs(start, seg, origin, spacing, shape, c):
-    """Sort items into slabs along the longest grid axis, each >= 2c + extent wide.
+def _chunks(start, seg, origin, spacing, shape, c, nchunks):
+    """Sort the items by grid cell and cut the grid into chunks of planes along its longest
+    axis; for each chunk, the range of sorted items that can reach it.
 
-    Returns ``order`` (items, slab by slab, lexicographic by grid cell within a slab for
-    locality) and ``slab_start`` (offsets, length nslab + 1).
+    Returns ``order`` (item indices, x-cell slowest), ``first``/``last`` (per chunk, a
+    range into ``order``), ``row_lo``/``row_hi`` (the chunk's planes) and the axis.
     """
     axis = int(np.argmax(shape))
+    n_axis = int(shape[axis])
     lo = start if seg is None else np.minimum(start, start + seg)
     ext = 0.0 if seg is None else float(np.abs(seg[:, axis]).max())
-    width = (2.0 * c + ext) * (1.0 + 1e-9) + 1e-300  # margin: round-off in the slab keys
-    span = (shape[axis] - 1) * spacing[axis]
-    nslab = max(1, int(span // width) + 1) if shape[axis] > 1 else 1
-    key = np.floor((lo[:, axis] - origin[axis]) / width)
-    slab = np.clip(key, 0, nslab - 1).astype(np.int64)
-    cells = np.floor((lo - origin) / np.where(shape > 1, spacing, np.inf)).astype(np.int64)
-    cells = np.clip(cells, -1, shape)  # (N, 3), clipped so that the key does not overflow
+    h = np.where(shape > 1, spacing, np.inf)
+    cells = np.floor((lo - origin) / h)
+    cells = np.clip(np.nan_to_num(cells), -1, shape).astype(np.int64)
+    # sort key: the cell along the chunk axis first, then the other two (x-major layout)
+    others = [a for a in range(3) if a != axis]
     m = shape + 2
-    fine = ((cells[:, 0] + 1) * m[1] + cells[:, 1] + 1) * m[2] + cells[:, 2] + 1
-    order = np.lexsort((fine, slab)).astype(np.int64)
-    slab_start = np.searchsorted(slab[order], np.arange(nslab + 1)).astype(np.int64)
-    return order, slab_start
+    key = ((cells[:, axis] + 1) * m[others[0]] + cells[:, others[0]] + 1) * m[others[1]] + (
+        cells[:, others[1]] + 1
+    )
+    order = np.argsort(key, kind="stable").astype(np.int64)
+    sorted_cell = cells[order, axis]
+    nch = max(1, min(int(nchunks), n_axis))
+    bounds = np.linspace(0, n_axis, nch + 1).round().astype(np.int64)
+    row_lo, row_hi = bounds[:-1], bounds[1:]
+    if n_axis > 1:
+        reach_lo = (c + ext) / spacing[axis]
+        reach_hi = c / spacing[axis]
+        kmin = np.floor(row_lo - reach_lo).astype(np.int64) - 1
+        kmax = np.floor(row_hi - 1 + reach_hi).astype(np.int64) + 1
+    else:
+        kmin = np.full(nch, -2, np.int64)
+        kmax = np.full(nch, n_axis + 2, np.int64)
+    first = np.searchsorted(sorted_cell, kmin, side="left").astype(np.int64)
+    last = np.searchsorted(sorted_cell, kmax, side="right").astype(np.int64)
+    return order, first, last, row_lo, row_hi, axis
 
 
 def image_shifts(cell, periodic, lo, hi, reach, extent_lo, extent_hi):
