@@ -8,8 +8,11 @@
    rho(x) = rho0 (1 + a sin(2 pi x / lambda)), for w/d in {0.25, 0.5, 1, 2, 4} and the
    three kernels: RMS error against the known field vs wall time (PNG + CSV).
 
-The NumPy baseline runs on the smallest size only (its cost, like Numba's, is linear in N).
-Thread scaling needs an otherwise idle machine; the load average is printed with the results.
+The NumPy baseline runs at the full size too, in chunks of items (bounded memory); it costs
+minutes. Thread scaling needs an otherwise idle machine: the load average is printed with
+the results, and so is the CPU time of each run (``process_time``): equal CPU time on 1 and
+2 threads means the threaded path does no extra work, whatever the wall-clock ratio on a
+loaded machine.
 
 Usage: python benchmarks/bench_cg.py [--quick]   (--quick: toy sizes, for the smoke test)
 """
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import time
 from pathlib import Path
 
@@ -89,14 +93,23 @@ def _psi_np(a_vec, b_vec, kern: Kernel):
     return out
 
 
-def numpy_points(pos, props, n, L, kern: Kernel):
+CHUNK = 50_000  # items per NumPy pass: temporaries of a few MB per stencil offset
+
+
+def numpy_points(pos, props, n, L, kern: Kernel, chunk=CHUNK):
     """Scatter props phi onto a periodic n^3 cell-centred grid: loop over stencil offsets,
-    vectorised over particles (O(N x support), like the Numba kernel)."""
+    vectorised over particles (O(N x support), like the Numba kernel), in chunks."""
+    out = np.zeros((n**3, props.shape[1]))
+    for a in range(0, len(pos), chunk):
+        _numpy_points(pos[a : a + chunk], props[a : a + chunk], n, L, kern, out)
+    return out
+
+
+def _numpy_points(pos, props, n, L, kern, out):
     h = L / n
     c = kern.cutoff
     base = np.floor(pos / h - 0.5).astype(int)
     s = int(np.ceil(c / h)) + 1
-    out = np.zeros((n**3, props.shape[1]))
     rng = range(-s + 1, s + 1)
     for ox in rng:
         for oy in rng:
@@ -112,18 +125,23 @@ def numpy_points(pos, props, n, L, kern: Kernel):
                 flat = np.ravel_multi_index(tuple((idx[m] % n).T), (n, n, n))
                 for q in range(props.shape[1]):
                     out[:, q] += np.bincount(flat, phi * props[m, q], minlength=n**3)
+
+
+def numpy_segments(start, seg, props, n, L, kern: Kernel, chunk=CHUNK):
+    """Contact stress with the exact branch integral, vectorised over contacts per offset."""
+    out = np.zeros((n**3, props.shape[1]))
+    reach = kern.cutoff + 0.5 * np.abs(seg).max()
+    for a in range(0, len(start), chunk):
+        sl = slice(a, a + chunk)
+        _numpy_segments(start[sl], seg[sl], props[sl], n, L, kern, reach, out)
     return out
 
 
-def numpy_segments(start, seg, props, n, L, kern: Kernel):
-    """Contact stress with the exact branch integral, vectorised over contacts per offset."""
+def _numpy_segments(start, seg, props, n, L, kern, reach, out):
     h = L / n
-    c = kern.cutoff
     mid = start + 0.5 * seg
-    reach = c + 0.5 * np.abs(seg).max()
     base = np.floor(mid / h - 0.5).astype(int)
     s = int(np.ceil(reach / h)) + 1
-    out = np.zeros((n**3, props.shape[1]))
     rng = range(-s + 1, s + 1)
     for ox in rng:
         for oy in rng:
@@ -138,7 +156,6 @@ def numpy_segments(start, seg, props, n, L, kern: Kernel):
                 flat = np.ravel_multi_index(tuple((idx[m] % n).T), (n, n, n))
                 for q in range(props.shape[1]):
                     out[:, q] += np.bincount(flat, psi[m] * props[m, q], minlength=n**3)
-    return out
 
 
 # ---------------------------------------------------------------- systems -------------
@@ -165,40 +182,39 @@ def packing(n_particles, n_contacts_per, nu=0.5, seed=1):
 
 
 def timed(fn, repeat=1):
-    best = np.inf
+    """Best wall time of ``repeat`` runs, and the process CPU time of that run (s)."""
+    best, cpu = np.inf, np.nan
     for _ in range(repeat):
+        c = time.process_time()
         t = time.perf_counter()
         fn()
-        best = min(best, time.perf_counter() - t)
-    return best
+        dt = time.perf_counter() - t
+        if dt < best:
+            best, cpu = dt, time.process_time() - c
+    return best, cpu
 
 
-def time_numba(frame, grid, kern, threads, what):
-    cg = CoarseGrainer(grid, kern, 1.0, threads=threads)
+def time_numba(frame, grid, threads, what, repeat=2):
+    """Wall and CPU time of the engine's scatter on ``threads`` threads (compiled first)."""
     from micromacro.cg import engine
 
     origin, spacing, shape = grid._engine()
-    box = np.diag(frame.cell).copy()
-    k, w, c, a = cg.kernel.params()
+    params = Kernel("lucy", 1.0, 3).params()
     if what == "points":
-        props = np.ones((frame.n_particles, 27))
-        gprops = np.ones((frame.n_particles, 4))
+        props = np.ones((frame.n_particles, 27))  # the particle fields of CoarseGrainer
+        gprops = np.ones((frame.n_particles, 4))  # density and momentum gradients
         pos = frame.position
-        fn = lambda: engine.scatter_points(
-            pos, props, gprops, origin, spacing, shape, box, k, w, c, a, threads
-        )
+        fn = lambda: engine.scatter(pos, props, origin, spacing, shape, params, gprops=gprops)
     else:
         props = np.ones((frame.n_contacts, 9))
         st = frame.position[frame.contact_i]
         sg = frame.contact_branch
-        fn = lambda: engine.scatter_segments(
-            st, sg, props, origin, spacing, shape, box, k, w, c, a, threads
-        )
+        fn = lambda: engine.scatter(st, props, origin, spacing, shape, params, seg=sg)
     old = nb.get_num_threads()
     nb.set_num_threads(threads)
     try:
         fn()  # compile / warm up
-        return timed(fn, 2)
+        return timed(fn, repeat)
     finally:
         nb.set_num_threads(old)
 
@@ -209,24 +225,26 @@ def bench_main(n_particles, grid_n, numpy_too=True):
     kern = Kernel("lucy", 1.0, 3)
     rows = []
     for what, count in (("points", frame.n_particles), ("segments", frame.n_contacts)):
-        t1 = time_numba(frame, grid, "lucy", 1, what)
-        t2 = time_numba(frame, grid, "lucy", min(2, nb.config.NUMBA_NUM_THREADS), what)
+        t1, c1 = time_numba(frame, grid, 1, what)
+        t2, c2 = time_numba(frame, grid, min(2, nb.config.NUMBA_NUM_THREADS), what)
         tn = np.nan
         if numpy_too:
             if what == "points":
                 props = np.ones((frame.n_particles, 27))
-                tn = timed(lambda p=props: numpy_points(frame.position, p, grid_n, L, kern))
+                tn, _ = timed(lambda p=props: numpy_points(frame.position, p, grid_n, L, kern))
             else:
                 props = np.ones((frame.n_contacts, 9))
                 st = frame.position[frame.contact_i]
-                tn = timed(
+                tn, _ = timed(
                     lambda p=props, st=st: numpy_segments(
                         st, frame.contact_branch, p, grid_n, L, kern
                     )
                 )
         rows.append(
             {"what": what, "count": count, "grid": grid_n, "numba_1": t1, "numba_2": t2,
-             "numpy": tn, "speedup_2_threads": t1 / t2, "numba_1_vs_numpy": tn / t1}
+             "numba_1_cpu": c1, "numba_2_cpu": c2, "numpy": tn, "speedup_2_threads": t1 / t2,
+             "cpu_ratio_2_over_1": c2 / c1, "numba_1_vs_numpy": tn / t1,
+             "load_average": os.getloadavg()[0]}
         )  # fmt: skip
     return rows
 
@@ -274,7 +292,7 @@ def accuracy_chart(n_particles, grid_n, out_prefix):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 cg.compute(frame)  # compile / warm
-                t = timed(lambda cg=cg: cg.compute(frame), 2)
+                t, _ = timed(lambda cg=cg: cg.compute(frame), 2)
                 rho = cg.fields["density"].values
             err = np.sqrt(((rho - rho_true[:, None, None]) ** 2).mean()) / rho_true.mean()
             rows.append({"kernel": kernel, "w_over_d": wd, "seconds": t, "rms_rel_error": err})
@@ -312,8 +330,6 @@ def main(argv=None):
         sizes, grid_n, acc_n, acc_g = [2000], 16, 20_000, 16
     else:
         sizes, grid_n, acc_n, acc_g = [25_000, 100_000], 64, 30_000, 32
-    import os
-
     print(f"load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     frame, L = packing(500, 3)
     err = check_numpy_matches(frame, L, 8)
@@ -321,14 +337,15 @@ def main(argv=None):
     assert err < 1e-10
     rows = []
     for n in sizes:
-        # the NumPy baseline costs minutes per 1e4 contacts on 64^3: run it on the smallest size
-        for r in bench_main(n, grid_n, numpy_too=(n == sizes[0])):
+        # the NumPy baseline costs minutes at full size: run it there (the issue's size)
+        for r in bench_main(n, grid_n, numpy_too=(n == sizes[-1])):
             rows.append(r)
             print(
                 f"{r['what']:9s} N={r['count']:>7d} grid={grid_n}^3"
                 f"  numba 1 thr {r['numba_1']:8.3f} s  2 thr {r['numba_2']:8.3f} s"
-                f" (x{r['speedup_2_threads']:.2f})  numpy {r['numpy']:8.2f} s"
-                f"  numpy/numba-1 = {r['numba_1_vs_numpy']:.1f}"
+                f" (wall x{r['speedup_2_threads']:.2f}, cpu 2/1 {r['cpu_ratio_2_over_1']:.2f})"
+                f"  numpy {r['numpy']:8.2f} s  numpy/numba-1 = {r['numba_1_vs_numpy']:.1f}"
+                f"  load {r['load_average']:.1f}"
             )
     # scaling with w (largest N, Numba 2 threads)
     frame, L = packing(sizes[-1], 3)
@@ -341,7 +358,7 @@ def main(argv=None):
             warnings.simplefilter("ignore")
             cg = CoarseGrainer(grid, "lucy", w, threads=min(2, nb.config.NUMBA_NUM_THREADS))
             cg.compute(frame)
-            t = timed(lambda cg=cg: cg.compute(frame))
+            t, _ = timed(lambda cg=cg: cg.compute(frame))
         wrows.append({"w_over_d": w, "seconds_all_fields_2_threads": t})
         print(f"all fields, N={frame.n_particles}, {frame.n_contacts} contacts, w/d={w}: {t:.3f} s")
     tag = "quick" if args.quick else "full"
