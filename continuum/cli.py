@@ -4,11 +4,16 @@ The TOML file has a ``[problem]`` table with ``type`` (``biaxial``, ``footing``,
 ``slope``, ``die``; ``inclined_plane`` and ``split_bottom`` go to :mod:`continuum.flow`)
 and the problem's parameters (the keyword arguments of the driver in
 :mod:`continuum.elastoplastic.problems`), an optional ``[solver]`` table (the fields of
-:class:`~continuum.elastoplastic.StepControl`) and optionally ``card = "path.json"``
-(relative to the TOML file) in ``[problem]``; ``--card`` overrides it.
+:class:`~continuum.elastoplastic.StepControl`; for the flow problems the keys of
+:data:`continuum.flow.problems.SCHEMA`, which also reads ``[model]`` and ``[mesh]``) and
+optionally ``card = "path.json"`` (relative to the TOML file) in ``[problem]``; ``--card``
+overrides it.
 
-Outputs in ``--out`` (default: beside the TOML): ``NAME.nc`` (xarray/netCDF, stresses
-positive in compression) and, for the elasto-plastic problems, ``NAME.vtu`` (VTK). A run
+An optional ``[output]`` table chooses the files: ``formats`` (a list of ``"netcdf"``,
+``"vtu"``, ``"xdmf"``; default ``["netcdf", "vtu"]``) and ``name`` (the file stem; default
+the TOML file's stem). Outputs go to ``--out`` (default: beside the TOML): ``NAME.nc``
+(xarray/netCDF, stresses positive in compression), ``NAME.vtu`` (VTK) and ``NAME.xdmf``
+(XDMF), the last two with the mesh and its fields (:func:`continuum.io.to_meshio`). A run
 whose Newton iterations failed still writes its last converged state and exits with 3.
 """
 
@@ -37,9 +42,6 @@ def load_config(path) -> dict:
         cfg = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as e:
         raise ConfigError(f"cannot read problem file {str(path)!r}: {e}") from e
-    unknown = set(cfg) - {"problem", "solver", "output"}
-    if unknown:
-        raise ConfigError(f"unknown table(s) {sorted(unknown)} in {path.name}")
     prob = cfg.get("problem")
     if not isinstance(prob, dict) or "type" not in prob:
         raise ConfigError(f"{path.name}: needs a [problem] table with a 'type'")
@@ -47,7 +49,44 @@ def load_config(path) -> dict:
         raise ConfigError(
             f"problem.type = {prob['type']!r}: use one of {list(EP_TYPES + FLOW_TYPES)}"
         )
+    tables = {"problem", "solver", "output"}
+    if prob["type"] in FLOW_TYPES:
+        tables |= {"model", "mesh"}
+    unknown = set(cfg) - tables
+    if unknown:
+        raise ConfigError(
+            f"unknown table(s) {sorted(unknown)} in {path.name} for problem.type = "
+            f"{prob['type']!r}; allowed: {sorted(tables)}"
+        )
+    output_options(cfg)
     return cfg
+
+
+def output_options(config: dict) -> dict:
+    """The ``[output]`` table with its defaults: ``formats`` (list of ``"netcdf"``,
+    ``"vtu"``, ``"xdmf"``; default ``["netcdf", "vtu"]``) and ``name`` (file stem or None).
+    A bad key or value is a :class:`ConfigError` naming it."""
+    from continuum.io import FORMATS
+
+    out = config.get("output", {})
+    if not isinstance(out, dict):
+        raise ConfigError(f"[output] must be a table, got {out!r}")
+    bad = set(out) - {"formats", "name"}
+    if bad:
+        raise ConfigError(f"unknown key(s) {sorted(bad)} in [output]; allowed: formats, name")
+    formats = out.get("formats", ["netcdf", "vtu"])
+    if (
+        not isinstance(formats, list)
+        or not formats
+        or any(not isinstance(f, str) or f not in FORMATS for f in formats)
+    ):
+        raise ConfigError(
+            f"output.formats = {formats!r}: a non-empty list of some of {list(FORMATS)}"
+        )
+    name = out.get("name")
+    if name is not None and (not isinstance(name, str) or not name or "/" in name):
+        raise ConfigError(f"output.name = {name!r}: a file stem (non-empty, no '/')")
+    return {"formats": formats, "name": name}
 
 
 def run(config: dict, card: MaterialCard, out_dir=None, name: str = "solution"):
@@ -60,6 +99,8 @@ def run(config: dict, card: MaterialCard, out_dir=None, name: str = "solution"):
     """
     ptype = config["problem"]["type"]
     out_dir = Path(out_dir) if out_dir is not None else None
+    opts = output_options(config)
+    name = opts["name"] or name
     if ptype in FLOW_TYPES:
         try:
             from continuum.flow import problems as flow_problems
@@ -68,12 +109,17 @@ def run(config: dict, card: MaterialCard, out_dir=None, name: str = "solution"):
                 f"problem.type = {ptype!r} needs continuum.flow.problems, which is not "
                 f"available: {e}"
             ) from e
-        ds = flow_problems.solve(config, card, out_dir)
+        # the card's path is the CLI's business (the card itself goes in as ``card``)
+        flow_cfg = {
+            **config,
+            "problem": {k: v for k, v in config["problem"].items() if k != "card"},
+        }
+        ds = flow_problems.solve(flow_cfg, card, None)
         files = []
         if out_dir is not None:
-            from continuum.io import write_netcdf
+            from continuum.io import write_results
 
-            files.append(write_netcdf(ds, out_dir / f"{name}.nc"))
+            files = write_results(ds, out_dir, name, opts["formats"])
         return ds, files, ds.attrs.get("status", "converged") != "failed"
     from continuum.elastoplastic import StepControl, problems
 
@@ -98,10 +144,9 @@ def run(config: dict, card: MaterialCard, out_dir=None, name: str = "solution"):
     ds = sol.dataset
     files = []
     if out_dir is not None:
-        from continuum.io import write_mesh, write_netcdf
+        from continuum.io import write_results
 
-        files.append(write_netcdf(ds, out_dir / f"{name}.nc"))
-        files.append(write_mesh(ds, out_dir / f"{name}.vtu"))
+        files = write_results(ds, out_dir, name, opts["formats"])
     return ds, files, sol.converged
 
 

@@ -7,9 +7,13 @@ x is the radius r, y the axis z and z the hoop direction theta (said in the attr
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import sys
 import tempfile
+import threading
+import types
 from pathlib import Path
 
 import numpy as np
@@ -162,65 +166,209 @@ def write_netcdf(ds: xr.Dataset, path) -> Path:
     return _atomic(Path(path), lambda tmp: ds.to_netcdf(tmp, engine="netcdf4"))
 
 
-def write_mesh(ds: xr.Dataset, path) -> Path:
-    """Write the field of a :func:`field_dataset` for ParaView: ``.vtu`` (VTK) or
-    ``.xdmf`` (XDMF with inline XML data, so no HDF5 library is needed).
+#: output formats of :func:`write_results` (``[output] formats`` of a problem file)
+FORMATS = ("netcdf", "vtu", "xdmf")
+_SUFFIX = {"netcdf": ".nc", "vtu": ".vtu", "xdmf": ".xdmf"}
 
-    Point data: displacement (m). Cell data: stress components (Pa, compression
-    positive) and equivalent plastic strain.
+_H5PY_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _h5py_optional():
+    """Let meshio's XDMF reader and writer run without h5py for inline XML data.
+
+    meshio imports h5py at the start of its XDMF writer and of every data-item read even
+    when the data are inline XML, which never touch it. Where h5py is missing a placeholder
+    module stands in for the duration of the call; any use of it (an HDF5 data item)
+    raises an ImportError that says so.
+    """
+    try:
+        import h5py  # noqa: F401
+
+        yield
+        return
+    except ImportError:
+        pass
+
+    def _missing(name):
+        raise ImportError(
+            f"h5py is not installed (needed for HDF5 data in XDMF, h5py.{name}); "
+            "continuum writes XDMF with inline XML data, which does not need it"
+        )
+
+    stub = types.ModuleType("h5py")
+    stub.__getattr__ = _missing
+    with _H5PY_LOCK:
+        sys.modules["h5py"] = stub
+        try:
+            yield
+        finally:
+            if sys.modules.get("h5py") is stub:
+                del sys.modules["h5py"]
+
+
+def to_meshio(ds: xr.Dataset):
+    """The mesh and fields of a problem dataset as a :class:`meshio.Mesh` (SI units).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A dataset of any continuum problem: elasto-plastic (:func:`field_dataset`:
+        biaxial, footing, slope, die) or flow (``inclined_plane``, ``split_bottom``).
+
+    Returns
+    -------
+    meshio.Mesh
+        Points are 3D (m). Elasto-plastic: triangles; point data ``displacement`` (m,
+        along +x, +y); cell data ``stress_xx, stress_yy, stress_zz, stress_xy`` (Pa,
+        element averages, **positive in compression**; in axisymmetry xx = rr, yy = zz,
+        zz = theta theta), ``plastic_strain_xx ... _xy`` (1, compression positive, tensor
+        shear) and ``equivalent_plastic_strain`` (1). Split-bottom cell: points (r, z, 0)
+        at the mesh vertices, triangles; point data ``angular_velocity`` (rad/s),
+        ``velocity`` (m/s, the azimuthal u_theta as the vector (0, 0, u_theta)),
+        ``shear_rate`` (1/s), ``pressure`` (Pa, compression positive),
+        ``inertial_number`` (1), ``well_posed`` (1 where mu(I) is well-posed or not
+        flowing, 0 elsewhere) and ``fluidity`` (1/s, nonlocal model). Inclined plane:
+        points (0, 0, z) at every DOF (z the height above the base, m), line cells
+        between neighbours; point data ``velocity`` (m/s, the down-slope velocity as the
+        vector (u, 0, 0)), ``shear_rate``, ``pressure``, ``shear_stress`` (Pa),
+        ``inertial_number``, ``well_posed``, ``velocity_bagnold`` and ``fluidity``
+        where present (NaN inertial numbers at the free surface, where P = 0, are kept).
+    """
+    import meshio
+
+    problem = ds.attrs.get("problem")
+    f64 = lambda v: np.asarray(v, dtype=np.float64)
+    if "triangles" in ds and "x_node" in ds.coords:  # elasto-plastic field_dataset
+        n = ds.sizes["node"]
+        pts = np.column_stack([f64(ds["x_node"]), f64(ds["y_node"]), np.zeros(n)])
+        disp = np.column_stack([f64(ds["displacement"]), np.zeros(n)])
+        s = f64(ds["stress"])
+        e = f64(ds["plastic_strain"])
+        cell_data = {}
+        for name, t in (("stress", s), ("plastic_strain", e)):
+            for a, b, lab in ((0, 0, "xx"), (1, 1, "yy"), (2, 2, "zz"), (0, 1, "xy")):
+                cell_data[f"{name}_{lab}"] = [np.ascontiguousarray(t[:, a, b])]
+        cell_data["equivalent_plastic_strain"] = [f64(ds["equivalent_plastic_strain"])]
+        return meshio.Mesh(
+            pts,
+            [("triangle", np.asarray(ds["triangles"].values, dtype=np.int64))],
+            point_data={"displacement": disp},
+            cell_data=cell_data,
+        )
+    if problem == "split_bottom":
+        tri = np.asarray(ds["cells"].values, dtype=np.int64)
+        nv = int(tri.max()) + 1  # the vertices are the first DOFs (P1 and P2 alike)
+        pts = np.column_stack([f64(ds["r"])[:nv], f64(ds["z"])[:nv], np.zeros(nv)])
+        pd = {}
+        for k in (
+            "angular_velocity",
+            "shear_rate",
+            "pressure",
+            "inertial_number",
+            "well_posed",
+            "fluidity",
+        ):
+            if k in ds:
+                pd[k] = f64(ds[k])[:nv]
+        pd["velocity"] = np.column_stack([np.zeros(nv), np.zeros(nv), f64(ds["velocity"])[:nv]])
+        return meshio.Mesh(pts, [("triangle", tri)], point_data=pd)
+    if problem == "inclined_plane":
+        z = f64(ds["z"])
+        nz = z.size
+        pts = np.column_stack([np.zeros(nz), np.zeros(nz), z])
+        lines = np.column_stack([np.arange(nz - 1), np.arange(1, nz)]).astype(np.int64)
+        pd = {}
+        for k in (
+            "shear_rate",
+            "pressure",
+            "shear_stress",
+            "inertial_number",
+            "well_posed",
+            "fluidity",
+        ):
+            if k in ds:
+                pd[k] = f64(ds[k])
+        for k in ("velocity", "velocity_bagnold"):
+            if k in ds:
+                pd[k] = np.column_stack([f64(ds[k]), np.zeros(nz), np.zeros(nz)])
+        return meshio.Mesh(pts, [("line", lines)], point_data=pd)
+    raise ValueError(
+        f"dataset of problem = {problem!r} has no mesh to write (expected an elasto-plastic "
+        "field dataset, or problem 'inclined_plane' / 'split_bottom')"
+    )
+
+
+def write_mesh(ds: xr.Dataset, path) -> Path:
+    """Write the mesh and fields of a problem dataset for ParaView, with meshio.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        Any continuum problem's dataset (see :func:`to_meshio` for the fields, their names
+        and units).
+    path : str or Path
+        ``.vtu`` (VTK XML unstructured grid, binary, zlib) or ``.xdmf`` (XDMF 3 with inline
+        XML data: one self-contained file, no HDF5 library needed).
+
+    Returns
+    -------
+    Path
+        The file, written atomically (temporary file, then rename).
     """
     import meshio
 
     path = Path(path)
-    pts = np.column_stack([ds["x_node"].values, ds["y_node"].values, np.zeros(ds.sizes["node"])])
-    disp = np.column_stack([ds["displacement"].values, np.zeros(ds.sizes["node"])])
-    s = ds["stress"].values
-    cell_data = {
-        "stress_xx": [s[:, 0, 0]],
-        "stress_yy": [s[:, 1, 1]],
-        "stress_zz": [s[:, 2, 2]],
-        "stress_xy": [s[:, 0, 1]],
-        "equivalent_plastic_strain": [ds["equivalent_plastic_strain"].values],
-    }
-    m = meshio.Mesh(
-        pts,
-        [("triangle", ds["triangles"].values)],
-        point_data={"displacement": disp},
-        cell_data=cell_data,
-    )
+    if path.suffix not in (".vtu", ".xdmf"):
+        raise ValueError(f"mesh file {str(path)!r}: use a .vtu or .xdmf suffix")
+    m = to_meshio(ds)
     if path.suffix == ".xdmf":
-        # meshio's XDMF writer needs h5py even for XML data; XDMF 3 with inline XML
-        # data items is simple enough to write here
-        return _atomic(path, lambda tmp: Path(tmp).write_text(_xdmf(pts, ds, disp, cell_data)))
+
+        def _write(tmp):
+            with _h5py_optional():
+                meshio.xdmf.write(tmp, m, data_format="XML")
+
+        return _atomic(path, _write)
     return _atomic(path, lambda tmp: meshio.write(tmp, m, file_format="vtu"))
 
 
-def _xml_item(a, fmt="%.17g"):
-    a = np.atleast_2d(np.asarray(a).T).T if np.ndim(a) == 1 else np.asarray(a)
-    dims = " ".join(str(d) for d in a.shape)
-    typ = (
-        'DataType="Int" Precision="8"' if a.dtype.kind in "iu" else 'DataType="Float" Precision="8"'
-    )
-    rows = "\n".join(" ".join(fmt % v for v in row) for row in a.reshape(a.shape[0], -1))
-    return f'<DataItem Dimensions="{dims}" {typ} Format="XML">\n{rows}\n</DataItem>'
+def read_mesh(path):
+    """Read a ``.vtu`` or ``.xdmf`` file written by :func:`write_mesh` with meshio.
+
+    Returns
+    -------
+    meshio.Mesh
+    """
+    import meshio
+
+    with _h5py_optional():
+        return meshio.read(path)
 
 
-def _xdmf(pts, ds, disp, cell_data):
-    tri = ds["triangles"].values
-    attrs = [
-        f'<Attribute Name="displacement" AttributeType="Vector" Center="Node">'
-        f"{_xml_item(disp)}</Attribute>"
-    ]
-    for k, (v,) in cell_data.items():
-        attrs.append(
-            f'<Attribute Name="{k}" AttributeType="Scalar" Center="Cell">'
-            f"{_xml_item(v[:, None])}</Attribute>"
-        )
-    return (
-        '<?xml version="1.0"?>\n<Xdmf Version="3.0"><Domain><Grid Name="solution">\n'
-        f'<Topology TopologyType="Triangle" NumberOfElements="{len(tri)}">'
-        f"{_xml_item(tri, '%d')}</Topology>\n"
-        f'<Geometry GeometryType="XYZ">{_xml_item(pts)}</Geometry>\n'
-        + "\n".join(attrs)
-        + "\n</Grid></Domain></Xdmf>\n"
-    )
+def write_results(ds: xr.Dataset, out_dir, name: str, formats=("netcdf", "vtu")) -> list[Path]:
+    """Write a problem dataset in the requested formats.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+    out_dir : str or Path
+        Folder (created if missing).
+    name : str
+        File stem: ``NAME.nc``, ``NAME.vtu``, ``NAME.xdmf``.
+    formats : sequence of {"netcdf", "vtu", "xdmf"}
+        netCDF4 (the full dataset, CF-1.10, compression positive), VTK and XDMF (mesh
+        and fields, :func:`to_meshio`).
+
+    Returns
+    -------
+    list of Path
+    """
+    bad = [f for f in formats if f not in FORMATS]
+    if bad:
+        raise ValueError(f"output formats {bad}: use some of {list(FORMATS)}")
+    out = Path(out_dir)
+    files = []
+    for f in dict.fromkeys(formats):
+        target = out / f"{name}{_SUFFIX[f]}"
+        files.append(write_netcdf(ds, target) if f == "netcdf" else write_mesh(ds, target))
+    return files

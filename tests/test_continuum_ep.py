@@ -464,7 +464,7 @@ def test_cli_solves_a_biaxial_toml_and_writes_files(tmp_path):
 
 
 def test_netcdf_round_trip_is_identical(tmp_path):
-    from continuum.io import write_mesh, write_netcdf
+    from continuum.io import write_netcdf
 
     card = make_card(
         youngs_modulus=1e8, poisson_ratio=0.3, cohesion=1e4, friction_angle=0.5, dilatancy_angle=0.1
@@ -473,14 +473,30 @@ def test_netcdf_round_trip_is_identical(tmp_path):
     write_netcdf(ds, tmp_path / "a.nc")
     with xr.open_dataset(tmp_path / "a.nc") as back:
         xr.testing.assert_identical(back.load(), ds)
-    import xml.etree.ElementTree as ET
 
-    root = ET.parse(write_mesh(ds, tmp_path / "a.xdmf")).getroot()
-    topo = root.find(".//Topology")
-    assert int(topo.get("NumberOfElements")) == ds.sizes["element"]
-    item = root.find(".//Attribute[@Name='displacement']/DataItem")
-    disp = np.array(item.text.split(), dtype=float).reshape(-1, 3)
-    np.testing.assert_array_equal(disp[:, :2], ds["displacement"].values)
+
+@pytest.mark.parametrize("suffix", [".vtu", ".xdmf"])
+def test_vtk_and_xdmf_round_trip_mesh_and_fields(tmp_path, suffix):
+    from continuum.io import read_mesh, write_mesh
+
+    card = make_card(**SOIL, friction_angle=0.5, dilatancy_angle=0.1)
+    ds = P.footing(card, order=2, h_edge=0.5, h_far=1.0, settlement=0.02).dataset
+    assert ds.equivalent_plastic_strain.values.max() > 0  # a plastic state, not zeros
+    m = read_mesh(write_mesh(ds, tmp_path / f"f{suffix}"))
+    np.testing.assert_array_equal(m.points[:, 0], ds.x_node.values)
+    np.testing.assert_array_equal(m.points[:, 1], ds.y_node.values)
+    (cells,) = m.cells
+    assert cells.type == "triangle"
+    np.testing.assert_array_equal(cells.data, ds.triangles.values)
+    np.testing.assert_array_equal(m.point_data["displacement"][:, :2], ds.displacement.values)
+    for name in ("stress", "plastic_strain"):
+        for (a, b), lab in zip(
+            [(0, 0), (1, 1), (2, 2), (0, 1)], ["xx", "yy", "zz", "xy"], strict=True
+        ):
+            (v,) = m.cell_data[f"{name}_{lab}"]
+            np.testing.assert_array_equal(v, ds[name].values[:, a, b])
+    (v,) = m.cell_data["equivalent_plastic_strain"]
+    np.testing.assert_array_equal(v, ds.equivalent_plastic_strain.values)
 
 
 def _doc_blocks():

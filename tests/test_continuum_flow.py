@@ -276,3 +276,57 @@ def test_benchmark_smoke(tmp_path):
     assert mod.main(["--quick", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "continuum_flow_split_bottom.csv").exists()
     assert (tmp_path / "continuum_flow_split_bottom.png").exists()
+
+
+# --- VTK / XDMF output and the command line ----------------------------------------------
+@pytest.mark.parametrize("suffix", [".vtu", ".xdmf"])
+def test_flow_results_round_trip_through_vtk_and_xdmf(tmp_path, suffix):
+    from continuum.io import read_mesh, write_mesh
+
+    ip = solve(plane(25.0, mesh__elements=6, mesh__order=2), CARD)
+    sb = solve(split(0.025, mesh__nr=12, mesh__nz=4, mesh__order=2), CARD)
+    # inclined plane: a polyline through every DOF at (0, 0, z)
+    m = read_mesh(write_mesh(ip, tmp_path / f"ip{suffix}"))
+    np.testing.assert_array_equal(m.points[:, 2], ip.z.values)
+    np.testing.assert_array_equal(m.points[:, :2], 0.0)
+    (cells,) = m.cells
+    assert cells.type == "line" and cells.data.shape == (ip.sizes["z"] - 1, 2)
+    np.testing.assert_array_equal(m.point_data["velocity"][:, 0], ip.velocity.values)
+    for k in ("pressure", "shear_rate", "shear_stress", "inertial_number", "well_posed"):
+        np.testing.assert_array_equal(m.point_data[k], ip[k].values.astype(float), err_msg=k)
+    # split bottom: the P1 triangles at the vertices, which are the first DOFs
+    m = read_mesh(write_mesh(sb, tmp_path / f"sb{suffix}"))
+    (cells,) = m.cells
+    np.testing.assert_array_equal(cells.data, sb.cells.values)
+    nv = m.points.shape[0]
+    assert nv == (12 + 1) * (4 + 1) < sb.sizes["dof"]  # P2: vertices only
+    np.testing.assert_array_equal(m.points[:, 0], sb.r.values[:nv])
+    np.testing.assert_array_equal(m.points[:, 1], sb.z.values[:nv])
+    np.testing.assert_array_equal(m.point_data["velocity"][:, 2], sb.velocity.values[:nv])
+    for k in ("angular_velocity", "pressure", "fluidity", "well_posed"):
+        np.testing.assert_array_equal(m.point_data[k], sb[k].values[:nv].astype(float))
+
+
+def test_cli_solves_flow_problems_with_output_formats(tmp_path):
+    from continuum.cli import main
+    from continuum.io import read_mesh
+
+    CARD.save(tmp_path / "card.json")
+    (tmp_path / "ip.toml").write_text(
+        '[problem]\ntype = "inclined_plane"\ncard = "card.json"\nangle = 25.0\n'
+        '[mesh]\nelements = 8\n[output]\nformats = ["netcdf", "xdmf"]\nname = "plane"\n'
+    )
+    assert main([str(tmp_path / "ip.toml"), "--out", str(tmp_path / "out")]) == 0
+    assert sorted(f.name for f in (tmp_path / "out").iterdir()) == ["plane.nc", "plane.xdmf"]
+    ds = xr.load_dataset(tmp_path / "out" / "plane.nc")
+    m = read_mesh(tmp_path / "out" / "plane.xdmf")
+    np.testing.assert_array_equal(m.point_data["velocity"][:, 0], ds.velocity.values)
+    # the velocity is the Bagnold profile, not just any array
+    assert ds.attrs["relative_l2_error_vs_bagnold"] < 1e-2
+    # a bad output option is refused by name, before any work
+    (tmp_path / "bad.toml").write_text(
+        '[problem]\ntype = "inclined_plane"\n[output]\nformats = ["vtk"]\n'
+    )
+    assert main([str(tmp_path / "bad.toml"), "--card", str(tmp_path / "card.json")]) == 2
+    (tmp_path / "bad2.toml").write_text('[problem]\ntype = "biaxial"\n[mesh]\nnr = 3\n')
+    assert main([str(tmp_path / "bad2.toml"), "--card", str(tmp_path / "card.json")]) == 2
