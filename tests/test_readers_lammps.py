@@ -17,7 +17,9 @@ from micromacro.trajectory import (
 )
 
 
-def synthetic(dim=3, frames=3, seed=7, walls=True):
+def synthetic(dim=3, frames=3, seed=7, walls=True, sheared=False):
+    """Random frames; ``sheared``: a cell with growing xy tilt (and xz, yz in 3D) whose
+    origin is off zero, fully periodic (binary fractions, so the box bounds are exact)."""
     rng = np.random.default_rng(seed)
     n, c = 12, 20
     L = 5.0
@@ -27,8 +29,9 @@ def synthetic(dim=3, frames=3, seed=7, walls=True):
         rng.uniform(1.0, 2.0, n),
         dim=dim,
         cell=np.eye(dim) * L,
-        periodic=[True] * (dim - 1) + [False],
+        periodic=[True] * dim if sheared else [True] * (dim - 1) + [False],
         wall_normal=normal,
+        origin=np.full(dim, -0.5) if sheared else None,
         attrs={"seed": seed},
     )
     nrot = 1 if dim == 2 else 3
@@ -37,6 +40,11 @@ def synthetic(dim=3, frames=3, seed=7, walls=True):
         cj = (ci + 1 + rng.integers(0, n - 1, c)) % n
         if walls:
             cj[:3] = -1
+        cell = np.eye(dim) * L
+        if sheared:
+            cell[0, 1] = 0.625 * k
+            if dim == 3:
+                cell[0, 2], cell[1, 2] = -0.25 * k, 0.5
         b.add_frame(
             0.1 * k,
             rng.uniform(0, L, (n, dim)),
@@ -47,6 +55,7 @@ def synthetic(dim=3, frames=3, seed=7, walls=True):
             contact_force=rng.normal(size=(c, dim)),
             wall_position=np.zeros((1, dim)) if walls else None,
             wall_force=rng.normal(size=(1, dim)) if walls else None,
+            cell=cell,
         )
     return b.to_dataset()
 
@@ -72,8 +81,11 @@ def test_netcdf_round_trip_identical(tmp_path, dim):
 
 
 @pytest.mark.parametrize("dim", [2, 3])
-def test_lammps_dump_round_trip_unchanged(tmp_path, dim):
-    ds = synthetic(dim)
+@pytest.mark.parametrize("sheared", [False, True])
+def test_lammps_dump_round_trip_unchanged(tmp_path, dim, sheared):
+    ds = synthetic(dim, sheared=sheared, walls=not sheared)
+    if sheared:
+        assert ds["cell"].values[-1, 0, 1] != 0 and ds["cell_origin"].values[0] == -0.5
     write_lammps_dump(ds, tmp_path / "a.dump", tmp_path / "c.dump")
     back = read_lammps_dump(tmp_path / "a.dump", tmp_path / "c.dump", dim=dim)
     keep = [v for v in ds.variables if v != "species"]

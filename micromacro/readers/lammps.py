@@ -201,7 +201,12 @@ def read_lammps_dump(
     Returns
     -------
     xarray.Dataset
-        Contract 1 (validated), positions shifted so that the box origin is 0.
+        Contract 1 (validated). The box origin of the first frame is the cell origin; should
+        a later frame's box move (``fix deform`` changing ``xlo`` ...), its positions are
+        shifted by the difference, so that every frame's cell starts at that origin. A dump
+        carries no cell velocity gradient: the frames have ``L = 0``, so in a deforming
+        cell the velocities of periodic images are not shifted (see
+        :class:`micromacro.trajectory.Frame`).
     """
     if dim not in (2, 3):
         raise ValueError(f"dim: must be 2 or 3, got {dim!r}")
@@ -242,6 +247,7 @@ def read_lammps_dump(
         dim=dim,
         cell=cell3[:dim, :dim],
         periodic=first["periodic"][:dim],
+        origin=origin[:dim],
         wall_normal=None if walls0 is None else walls0[:, 0:dim],
         species=None if species is None else species[order].astype(np.int64),
         attrs={
@@ -263,6 +269,7 @@ def read_lammps_dump(
         if not np.array_equal(fid[o], ids_sorted):
             raise DumpFormatError(f"{atoms}: timestep {fr['step']}: atom ids differ from frame 0")
         org, cell3 = fr["box"]
+        org = org - origin  # a moved box: shift to the first frame's origin
         pos = np.stack([_col(fr, [a], atoms)[o] - org[k] for k, a in enumerate(axes)], 1)
         vel = np.stack(
             [
@@ -344,6 +351,32 @@ def read_lammps_dump(
     return b.to_dataset()
 
 
+def _box_item(cell, origin, flags) -> str:
+    """ITEM: BOX BOUNDS of a cell (orthorhombic, or triclinic with the bounding-box bounds)."""
+    d = cell.shape[0]
+    if np.any(np.tril(cell, -1) != 0):
+        raise ValueError(
+            f"cell: {cell.tolist()} is not upper triangular; LAMMPS boxes are (a along x, "
+            "b in the xy plane)"
+        )
+    h = np.zeros((3, 3))
+    h[:d, :d] = cell
+    o = np.zeros(3)
+    o[:d] = origin
+    if d == 2:
+        h[2, 2], o[2] = 1.0, -0.5
+    lo, hi = o, o + np.diag(h)
+    xy, xz, yz = h[0, 1], h[0, 2], h[1, 2]
+    if xy == 0 and xz == 0 and yz == 0:
+        bounds = [f"{float(lo[a])!r} {float(hi[a])!r}" for a in range(3)]
+        return f"ITEM: BOX BOUNDS {flags}\n" + "\n".join(bounds) + "\n"
+    bx = (lo[0] + min(0.0, xy, xz, xy + xz), hi[0] + max(0.0, xy, xz, xy + xz))
+    by = (lo[1] + min(0.0, yz), hi[1] + max(0.0, yz))
+    rows = [(*bx, xy), (*by, xz), (lo[2], hi[2], yz)]
+    body = "\n".join(" ".join(repr(float(v)) for v in r) for r in rows)
+    return f"ITEM: BOX BOUNDS xy xz yz {flags}\n{body}\n"
+
+
 def _fmt(a) -> str:
     return " ".join(repr(float(v)) for v in a)
 
@@ -351,8 +384,10 @@ def _fmt(a) -> str:
 def write_lammps_dump(ds: xr.Dataset, atoms: str | os.PathLike, local: str | os.PathLike) -> None:
     """Write a contract-1 dataset as LAMMPS text dumps (atoms and contacts), exactly.
 
-    Orthorhombic cells only (``cell`` diagonal). In 2D the z columns are 0 and the z bounds
-    ``-0.5 0.5``; read back with ``dim=2``.
+    Orthorhombic or sheared cells in LAMMPS' convention (upper-triangular ``cell``: the
+    tilts xy, xz, yz are written as a triclinic box) with the cell origin as the box origin.
+    In 2D the z columns are 0 and the z bounds ``-0.5 0.5``; read back with ``dim=2``. The
+    cell velocity gradient is not part of a dump (see :func:`read_lammps_dump`).
     """
     d = ds.sizes["spatial"]
     nf = ds.sizes["frame"]
@@ -363,12 +398,7 @@ def write_lammps_dump(ds: xr.Dataset, atoms: str | os.PathLike, local: str | os.
     with open(atoms, "w") as fa, open(local, "w") as fl:
         for k in range(nf):
             fr = get_frame(ds, k, offsets=offsets)
-            if np.any(fr.cell != np.diag(np.diag(fr.cell))):
-                raise ValueError("cell: write_lammps_dump supports orthorhombic cells only")
-            bounds = [f"0 {float(h)!r}" for h in np.diag(fr.cell)] + (
-                ["-0.5 0.5"] if d == 2 else []
-            )
-            box = f"ITEM: BOX BOUNDS {flags}\n" + "\n".join(bounds) + "\n"
+            box = _box_item(fr.cell, fr.origin, flags)
             n = fr.n_particles
             pad = np.zeros((n, 3))
             pos, vel, om = pad.copy(), pad.copy(), pad.copy()
