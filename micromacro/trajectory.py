@@ -24,6 +24,7 @@ This module holds
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import tempfile
@@ -253,6 +254,57 @@ def minimum_image(delta: np.ndarray, cell: np.ndarray, periodic: np.ndarray) -> 
     frac = delta @ inv.T
     frac = frac - np.where(periodic, np.round(frac), 0.0)
     return frac @ cell.T
+
+
+def triangular_basis(cell: np.ndarray, periodic, max_index: int = 6) -> np.ndarray:
+    """An upper-triangular basis of the same periodic lattice as ``cell`` (m).
+
+    A sheared cell may be stored with any basis of its lattice (our DEM's tilt remap, for
+    instance, also takes the tilted y vector off the x vector). The triangular basis
+    (LAMMPS' convention: a along x, b in the xy plane) has a box ``[0, diag]`` that is a
+    fundamental domain of the lattice. Built from lattice vectors ``H n`` with
+    ``|n_a| <= max_index``: the shortest one along x, then the one of smallest positive y in
+    the xy plane, then the one of smallest positive z. A cell that is triangular already
+    is returned as is.
+
+    Raises
+    ------
+    ValueError
+        If no such basis exists within ``max_index`` (e.g. a lattice with no vector along
+        x), or if a non-periodic cell vector is not axis-aligned.
+    """
+    h = np.asarray(cell, float)
+    d = h.shape[0]
+    if np.all(np.tril(h, -1) == 0) and np.all(np.diag(h) > 0):
+        return h
+    if not np.all(np.asarray(periodic, bool)):
+        raise ValueError(
+            f"cell: {h.tolist()} is not upper triangular and not periodic along every cell "
+            "vector: no box-shaped fundamental domain; give the grid box explicitly"
+        )
+    rng = range(-max_index, max_index + 1)
+    ns = np.array([n for n in itertools.product(rng, repeat=d) if any(n)])
+    vec = ns @ h.T
+    tol = 1e-9 * np.abs(h).max()
+    basis = np.zeros((d, d))
+    for a in range(d):
+        # lattice vectors in the span of e_0..e_a with a positive component a
+        ok = np.all(np.abs(vec[:, a + 1 :]) < tol, axis=1) & (vec[:, a] > tol)
+        if not ok.any():
+            raise ValueError(
+                f"cell: no lattice vector of {h.tolist()} spans axis {a} within index "
+                f"{max_index}; give the grid box explicitly"
+            )
+        k = np.flatnonzero(ok)[np.argmin(vec[ok, a])]
+        basis[:, a] = vec[k]
+        basis[a + 1 :, a] = 0.0
+    # reduce the tilts into [0, 1) of the diagonal (the lattice does not change)
+    for b in range(1, d):
+        for a in range(b - 1, -1, -1):
+            basis[:, b] -= np.floor(basis[a, b] / basis[a, a]) * basis[:, a]
+    if abs(abs(np.linalg.det(basis)) - abs(np.linalg.det(h))) > 1e-9 * abs(np.linalg.det(h)):
+        raise ValueError(f"cell: could not find a triangular basis of {h.tolist()}")
+    return basis
 
 
 class TrajectoryBuilder:

@@ -15,7 +15,7 @@ import pytest
 
 from micromacro.averages import volume_average
 from micromacro.cg import CoarseGrainer, Grid, coarse_grain, integrate
-from micromacro.trajectory import TrajectoryBuilder, get_frame
+from micromacro.trajectory import TrajectoryBuilder, get_frame, triangular_basis
 
 
 def tilted_cell(dim, L=6.0):
@@ -256,3 +256,27 @@ def test_threads_give_bit_identical_fields():
     two = CoarseGrainer(grid, "lucy", 1.0, threads=2).compute(frame).fields
     for name in ("density", "velocity_gradient", "contact_stress", "fabric"):
         np.testing.assert_array_equal(one[name].values, two[name].values, err_msg=name)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_any_basis_of_a_sheared_lattice_gives_the_same_fields(dim):
+    """A cell stored in another basis of its lattice (as our DEM's tilt remap leaves it):
+    triangular_basis recovers the LAMMPS-style basis, and the fields are unchanged."""
+    cell, grad = tilted_cell(dim), shear_gradient(dim)
+    frame = random_frame(dim, cell, grad)
+    u = np.eye(dim, dtype=int)
+    u[1, 0] = -1  # x vector minus the tilted y vector: not triangular any more
+    if dim == 3:
+        u[2, 1] = 1
+    other = cell @ u
+    assert np.any(np.tril(other, -1) != 0) and round(abs(np.linalg.det(u))) == 1
+    tri = triangular_basis(other, [True] * dim)
+    np.testing.assert_allclose(np.diag(tri), np.diag(cell), rtol=1e-12)
+    grid = Grid.for_cell(frame, 8)
+    ref = coarse_grain(frame, grid, "lucy", 0.9)
+    frame.cell = other
+    np.testing.assert_allclose(Grid.for_cell(frame, 8).axes[0], grid.axes[0], rtol=1e-12)
+    again = coarse_grain(frame, grid, "lucy", 0.9)
+    for name in FIELDS:
+        np.testing.assert_allclose(again[name].values, ref[name].values, rtol=1e-10,
+                                   atol=1e-12, err_msg=name)  # fmt: skip

@@ -48,7 +48,7 @@ import xarray as xr
 from micromacro import __version__
 from micromacro.cg.engine import periodic_images, scatter
 from micromacro.cg.kernels import Kernel
-from micromacro.trajectory import Frame
+from micromacro.trajectory import Frame, triangular_basis
 
 AXES = ("x", "y", "z")
 
@@ -119,20 +119,16 @@ class Grid:
     def for_cell(cls, frame: Frame, n) -> Grid:
         """Cell-centred grid on the box ``[o, o + diag(H)]`` of ``frame``'s cell.
 
-        For an orthorhombic cell that is the cell; for a sheared (tilted) cell with a
-        triangular matrix H (LAMMPS' and our DEM's convention: each cell vector leans only
-        along the axes before it) that box is another fundamental domain of the same
-        periodic lattice, so the grid covers every point of the periodic system exactly once
-        (and integrals over it are integrals over the cell). Other cells are refused: give
-        the box with :meth:`box`.
+        For an orthorhombic cell that is the cell; for a sheared (tilted) cell with an
+        upper-triangular matrix H (LAMMPS' convention: each cell vector leans only along
+        the axes before it) that box is another fundamental domain of the same periodic
+        lattice, so the grid covers every point of the periodic system exactly once (and
+        integrals over it are integrals over the cell). A fully periodic cell stored with
+        another basis of its lattice is first given its triangular basis
+        (:func:`micromacro.trajectory.triangular_basis`); other cells are refused: give the
+        box with :meth:`box`.
         """
-        h = np.asarray(frame.cell, float)
-        triangular = np.all(np.triu(h, 1) == 0) or np.all(np.tril(h, -1) == 0)
-        if not triangular or np.any(np.diag(h) <= 0):
-            raise ValueError(
-                f"cell: {h.tolist()} is not triangular with a positive diagonal, so the box "
-                "[o, o + diag(H)] is not a fundamental domain; give the grid box explicitly"
-            )
+        h = triangular_basis(frame.cell, frame.periodic)
         return cls.box(frame.origin, frame.origin + np.diag(h), n, centred=True)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from micromacro.trajectory import TrajectoryBuilder, get_frame, minimum_image
+from micromacro.trajectory import TrajectoryBuilder, get_frame, minimum_image, triangular_basis
 
 DEFAULT_LOCAL = {
     "i": "i",
@@ -351,14 +351,13 @@ def read_lammps_dump(
     return b.to_dataset()
 
 
-def _box_item(cell, origin, flags) -> str:
-    """ITEM: BOX BOUNDS of a cell (orthorhombic, or triclinic with the bounding-box bounds)."""
+def _box_item(cell, origin, flags, periodic) -> str:
+    """ITEM: BOX BOUNDS of a cell (orthorhombic, or triclinic with the bounding-box bounds).
+
+    A cell in another basis of its lattice is written in its upper-triangular basis (LAMMPS
+    boxes have a along x and b in the xy plane)."""
     d = cell.shape[0]
-    if np.any(np.tril(cell, -1) != 0):
-        raise ValueError(
-            f"cell: {cell.tolist()} is not upper triangular; LAMMPS boxes are (a along x, "
-            "b in the xy plane)"
-        )
+    cell = triangular_basis(cell, periodic)
     h = np.zeros((3, 3))
     h[:d, :d] = cell
     o = np.zeros(3)
@@ -384,8 +383,8 @@ def _fmt(a) -> str:
 def write_lammps_dump(ds: xr.Dataset, atoms: str | os.PathLike, local: str | os.PathLike) -> None:
     """Write a contract-1 dataset as LAMMPS text dumps (atoms and contacts), exactly.
 
-    Orthorhombic or sheared cells in LAMMPS' convention (upper-triangular ``cell``: the
-    tilts xy, xz, yz are written as a triclinic box) with the cell origin as the box origin.
+    Orthorhombic or sheared cells (the tilts xy, xz, yz of the upper-triangular basis of
+    the cell's lattice are written as a triclinic box) with the cell origin as the box origin.
     In 2D the z columns are 0 and the z bounds ``-0.5 0.5``; read back with ``dim=2``. The
     cell velocity gradient is not part of a dump (see :func:`read_lammps_dump`).
     """
@@ -398,7 +397,7 @@ def write_lammps_dump(ds: xr.Dataset, atoms: str | os.PathLike, local: str | os.
     with open(atoms, "w") as fa, open(local, "w") as fl:
         for k in range(nf):
             fr = get_frame(ds, k, offsets=offsets)
-            box = _box_item(fr.cell, fr.origin, flags)
+            box = _box_item(fr.cell, fr.origin, flags, fr.periodic)
             n = fr.n_particles
             pad = np.zeros((n, 3))
             pos, vel, om = pad.copy(), pad.copy(), pad.copy()
