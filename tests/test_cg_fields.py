@@ -267,7 +267,7 @@ def test_bad_input_is_refused():
         coarse_grain(random_frame(dim=3, n=10), Grid.for_cell(frame, 8), "lucy", 1.0)
     # a general (non-triangular) cell has no box-shaped fundamental domain: name it
     frame.cell = np.array([[8.0, 1.0], [1.0, 8.0]])
-    with pytest.raises(ValueError, match="not triangular"):
+    with pytest.raises(ValueError, match="give the grid box explicitly"):
         Grid.for_cell(frame, 8)
 
 
