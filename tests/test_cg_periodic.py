@@ -280,3 +280,21 @@ def test_any_basis_of_a_sheared_lattice_gives_the_same_fields(dim):
     for name in FIELDS:
         np.testing.assert_allclose(again[name].values, ref[name].values, rtol=1e-10,
                                    atol=1e-12, err_msg=name)  # fmt: skip
+
+
+def test_line_and_plane_grids_are_the_full_grid_restricted():
+    """Grid.line and Grid.plane evaluate the same fields as the full grid at those points
+    (in a sheared periodic cell, images included)."""
+    cell, grad = tilted_cell(3), shear_gradient(3)
+    frame = random_frame(3, cell, grad)
+    full = Grid.for_cell(frame, 6)
+    ax = full.axes
+    ref = coarse_grain(frame, full, "lucy", 0.9)
+    line = coarse_grain(frame, Grid.line(1, ax[1], [ax[0][2], 0.0, ax[2][4]]), "lucy", 0.9)
+    plane = coarse_grain(frame, Grid.plane(2, ax[0], ax[1], ax[2][0]), "lucy", 0.9)
+    for name in ("density", "contact_stress", "velocity_gradient"):
+        a = ref[name].values
+        np.testing.assert_allclose(line[name].values[0, :, 0], a[2, :, 4], rtol=1e-12,
+                                   atol=1e-14, err_msg=name)  # fmt: skip
+        np.testing.assert_allclose(plane[name].values[:, :, 0], a[:, :, 0], rtol=1e-12,
+                                   atol=1e-14, err_msg=name)  # fmt: skip
