@@ -88,6 +88,7 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     q = args.quick
+    toy = {"relax_ratio": 1e-2} if q else {}  # quick: a packing, not a quiet one
     rows = []
 
     def row(case, cfg, ds, prep, test, steps, seed=None):
@@ -115,14 +116,16 @@ def main(argv=None):
     # compile the 2D and 3D kernels first: JIT time is not part of any figure
     for dim in (2,) if q else (2, 3):
         extra = {} if dim == 2 else {"distribution": "monodisperse"}
-        run_protocol({"type": "deviatoric", "strain": 1e-3, "N": 30, "dimension": dim, **extra})
+        run_protocol(
+            {"type": "deviatoric", "strain": 1e-3, "N": 30, "dimension": dim, **extra, **toy}
+        )
 
     # 1. the default biaxial test
     print("== default biaxial test (mu = 0.5, 10 % axial strain, I = 1e-3)")
     for dim in (2,) if q else (2, 3):
         cfg = default_config(dim)
         if q:
-            cfg = parse({"type": "biaxial", "strain": 0.005, "N": 40, "outputs": 10})
+            cfg = parse({"type": "biaxial", "strain": 0.005, "N": 30, "outputs": 10, **toy})
         ds, prep, test, steps = run_timed(cfg)
         r = row("default_biaxial", cfg, ds, prep, test, steps)
         print(
@@ -134,10 +137,12 @@ def main(argv=None):
 
     # 2. cost against N
     print("== cost against N (2D biaxial, 2 % axial strain, I = 1e-3)")
-    ns = (40, 80) if q else (200, 400, 800, 1600)
+    ns = (30, 60) if q else (200, 400, 800, 1600)
     first = None
     for n in ns:
-        cfg = parse({"type": "biaxial", "strain": 0.005 if q else 0.02, "N": n, "outputs": 20})
+        cfg = parse(
+            {"type": "biaxial", "strain": 0.005 if q else 0.02, "N": n, "outputs": 20, **toy}
+        )
         ds, prep, test, steps = run_timed(cfg)
         r = row("scaling_N", cfg, ds, prep, test, steps)
         first = first or (n, test / steps)
@@ -151,7 +156,7 @@ def main(argv=None):
     # 3. cost and accuracy against I, on the same packings
     inerts = (1e-2, 1e-3) if q else (1e-2, 1e-3, 1e-4)
     seeds = range(args.seeds if args.seeds is not None else (1 if q else 2))
-    n_acc = 40 if q else 400
+    n_acc = 30 if q else 400
     strain = 0.005 if q else 0.05
     print(f"== cost and peak angle against I (2D, N = {n_acc}, {100 * strain:g} % axial strain)")
     acc = {}
@@ -166,6 +171,7 @@ def main(argv=None):
                     "seed": seed,
                     "inertial_number": inert,
                     "outputs": 100,
+                    **toy,
                 }
             )
 

@@ -7,7 +7,7 @@ order lag with time constant ``tau = 1 / (M g)``. M is bounded above by the cont
 stiffness per particle size, ``M <= k2 / d_mean^(d-2)`` (a packing is softer than its
 contacts), so ``g = d_mean^(d-2) / (k2 tau)`` gives a lag of at least ``tau``. The lag must be
 longer than the time the stress needs to cross the cell (a sound wave, ``~ n t_c`` for n
-particles across) or the servo overshoots; ``tau = servo_tau * t_c`` with ``servo_tau = 40`` by
+particles across) or the servo overshoots; ``tau = servo_tau * t_c`` with ``servo_tau = 10`` by
 default. The rate is clipped to ``max_rate`` (the rate at the preparation's inertial number)
 so that a loose gas is compressed at a controlled speed. In a test at strain rate
 ``gamma_dot`` the steady-state error is about ``tau d sigma/dt / M ~ tau gamma_dot`` relative,
