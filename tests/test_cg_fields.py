@@ -298,3 +298,68 @@ def test_time_average_and_threads_agree():
     np.testing.assert_allclose(
         cg.fields["density"].values, 0.5 * (one["density"].values + b["density"].values)
     )
+
+
+def janssen_lattice(nx=8, ny=60, mu=0.5, K=0.4, m=1.0, g=9.81):
+    """Square lattice of disks (d = 1) between two frictional side walls, on a floor, in
+    exact balance. Row k carries a horizontal compression P_k = K sigma_k (sigma_k the mean
+    vertical stress at its centres); the side walls hold it with friction mu P_k upward, and
+    tangential forces on the horizontal contacts spread that friction over the row, so every
+    column carries the same vertical force V_k through its contacts above row k (Janssen's
+    assumption of a uniform vertical stress across the silo)."""
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    x, y = np.meshgrid(np.arange(nx) + 0.5, np.arange(ny) + 0.5, indexing="ij")
+    pos = np.stack([x.ravel(), y.ravel()], 1)
+    b = TrajectoryBuilder(
+        np.full(nx * ny, 0.5), np.full(nx * ny, m), dim=2, cell=np.diag([nx, ny + 10.0]),
+        periodic=[0, 0], wall_normal=[[0, 1.0], [1.0, 0], [-1.0, 0]],
+    )  # fmt: skip
+    V = np.zeros(ny)  # V[k]: vertical force of each column's contact from row k to k + 1
+    ci, cj, f = [], [], []
+    for k in range(ny - 1, -1, -1):
+        P = K * (V[k] + 0.5 * m * g)
+        T = np.cumsum(np.full(nx, 2 * mu * P / nx)) - mu * P  # T[a]: on (a, k) from (a + 1, k)
+        for a in range(nx):
+            p = idx[a, k]
+            if k + 1 < ny:
+                ci.append(p), cj.append(idx[a, k + 1]), f.append([0.0, -V[k]])
+            if a + 1 < nx:
+                ci.append(p), cj.append(idx[a + 1, k]), f.append([-P, T[a]])
+            if a == 0:
+                ci.append(p), cj.append(-2), f.append([P, mu * P])
+            if a == nx - 1:
+                ci.append(p), cj.append(-3), f.append([-P, mu * P])
+        below = V[k] + m * g - 2 * mu * P / nx
+        if k > 0:
+            V[k - 1] = below
+        else:
+            for a in range(nx):
+                ci.append(idx[a, 0]), cj.append(-1), f.append([0.0, below])
+    frame = b.add_frame(0.0, pos, contact_i=ci, contact_j=cj, contact_force=f,
+                        wall_position=[[0, 0], [0, 0], [nx, 0]])  # fmt: skip
+    net = np.zeros_like(pos)
+    fc, cja = np.asarray(f), np.asarray(cj)
+    np.add.at(net, np.asarray(ci), fc)
+    np.add.at(net, cja[cja >= 0], -fc[cja >= 0])
+    net[:, 1] -= m * g
+    assert np.abs(net).max() < 1e-9 * m * g * ny  # every particle in balance
+    return frame, V
+
+
+def test_column_between_frictional_walls_gives_janssen_profile():
+    """sigma_yy in the middle of a silo: the CG of the balanced network follows the Janssen
+    law sigma = sigma_inf (1 - exp(-z / lambda)), lambda = W / (2 mu K), sigma_inf = rho g
+    lambda, far below the hydrostatic rho g z it would have without wall friction."""
+    nx, ny, mu, K, g = 8, 60, 0.5, 0.4, 9.81
+    frame, V = janssen_lattice(nx, ny, mu, K, g=g)
+    ks = np.arange(4, ny - 4)
+    xs = nx / 2 - 0.5 + (np.arange(8) + 0.5) / 8  # one lattice period across the middle
+    ds = coarse_grain(frame, Grid((xs, ks + 1.0)), "lucy", 1.0)
+    syy = ds["stress"].sel(i="y", j="y").mean("x").values
+    # CG = the network's vertical force per column width (smoothing error ~ (w/lambda)^2)
+    np.testing.assert_allclose(syy, V[ks], rtol=5e-3)  # measured 2.5e-3
+    lam = nx / (2 * mu * K)
+    z = ny - (ks + 1.0)  # depth of the contact plane below the free surface
+    janssen = g * lam * (1 - np.exp(-z / lam))
+    np.testing.assert_allclose(syy, janssen, rtol=0.03)  # measured 2.0 %: rows, O(1/lambda)
+    assert syy[0] < 0.4 * g * z[0]  # the walls carry most of the weight (measured 1/3)
