@@ -100,6 +100,8 @@ def scaling_cases(max_dofs, quick, direct_max=6e5, jacobi_max=1.4e5):
     """
     rows = []
     D = isotropic_stiffness(1e7, 4e6)
+    # load the compiled CSR-pattern kernel (Numba cache) before timing
+    Discretisation(fe.MeshTri.init_tensor(np.linspace(0, 1, 3), np.linspace(0, 1, 3)), 2)
     ns = [16, 32, 64] if quick else [32, 64, 128, 181, 256, 362]
     nan = float("nan")
     for n in tqdm(ns, desc="scaling"):

@@ -509,8 +509,9 @@ def test_docs_examples_run(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     blocks = _doc_blocks()
     assert blocks
+    ns = {}  # one namespace per page, as tests/test_docs.py runs them
     for code in blocks:
-        exec(compile(code, "docs/continuum.md", "exec"), {})
+        exec(compile(code, "docs/continuum.md", "exec"), ns)
 
 
 def test_benchmark_script_runs_at_toy_size():

@@ -197,6 +197,14 @@ def test_fenistein_band_centre_with_nonlocal_model():
         widths.append(ds.attrs["band_width_m"])
     # the band widens with depth, and is several grains wide
     assert np.all(np.diff(widths) > 0) and widths[0] > 2 * D
+    # Fenistein & van Hecke: W ~ H^(2/3) d^(1/3). The exponent fitted over the three
+    # depths is 0.76 on this mesh (the band width converges only slowly with h); a local,
+    # gradient-free model would give a width of a grain or two, nearly independent of H
+    H = np.array([0.015, 0.025, 0.035])
+    exponent = np.polyfit(np.log(H), np.log(widths), 1)[0]
+    assert abs(exponent - 2 / 3) < 0.15, exponent
+    prefactor = np.array(widths) / (H ** (2 / 3) * D ** (1 / 3))
+    assert np.all((prefactor > 0.5) & (prefactor < 1.5)), prefactor
 
 
 def test_local_model_in_split_bottom_is_reported_ill_posed():
