@@ -5,8 +5,10 @@
   tangents, P1/P2 triangles, Newton with line search and automatic step control; the
   biaxial, footing, slope and die problems.
 - :mod:`continuum.flow` — steady dense granular flow (mu(I), nonlocal fluidity).
-- :mod:`continuum.io` — datasets (netCDF, CF-1.10, compression positive) and VTK/XDMF.
-- :mod:`continuum.cli` — ``micromacro solve PROBLEM.toml [--card CARD.json] [--out DIR]``.
+- :mod:`continuum.io` — datasets (netCDF, CF-1.10, compression positive) and, for every
+  problem, VTK (.vtu) and XDMF files through meshio.
+- :mod:`continuum.cli` — ``micromacro solve PROBLEM.toml [--card CARD.json] [--out DIR]``,
+  with the files chosen by the problem file's ``[output] formats``.
 
 Public inputs and outputs use the project convention: SI units, stress and strain
 positive in compression.
