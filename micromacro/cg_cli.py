@@ -37,6 +37,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--local-columns", help='JSON map, e.g. {"i": "c_pp[1]", ...}')
     p.add_argument("--dim", type=int, default=3, help="dimension of a LAMMPS dump (2 or 3)")
     p.add_argument("--dt", type=float, help="time step of a LAMMPS dump without ITEM: TIME (s)")
+    p.add_argument(
+        "--velocity-gradient",
+        help="JSON d x d matrix: the imposed velocity gradient of a LAMMPS dump's deforming box "
+        "(1/s, e.g. [[0, 2.0], [0, 0]] for simple shear u_x = 2 y); a dump does not record it",
+    )
     p.add_argument("--kernel", default="lucy", choices=["gaussian", "lucy", "heaviside"])
     p.add_argument("--width", type=float, help="kernel width w (m)")
     p.add_argument("--cutoff", type=float, help="Gaussian cutoff (m), default 3w")
@@ -82,8 +87,16 @@ def main(argv: list[str] | None = None) -> int:
     if src.suffix != ".nc":
         from micromacro.readers import read_lammps_dump
 
-        cols = json.loads(args.local_columns) if args.local_columns else None
-        ds = read_lammps_dump(src, args.local, dim=args.dim, dt=args.dt, local_columns=cols)
+        try:
+            cols = json.loads(args.local_columns) if args.local_columns else None
+            grad = json.loads(args.velocity_gradient) if args.velocity_gradient else None
+            ds = read_lammps_dump(
+                src, args.local, dim=args.dim, dt=args.dt, local_columns=cols,
+                velocity_gradient=grad,
+            )  # fmt: skip
+        except ValueError as err:  # also json.JSONDecodeError and DumpFormatError
+            print(f"micromacro cg: {err}", file=sys.stderr)
+            return 2
         tmpdir = tempfile.TemporaryDirectory()
         src = write_trajectory(ds, Path(tmpdir.name) / "trajectory.nc")
     ds = read_trajectory(src)

@@ -298,3 +298,34 @@ def test_line_and_plane_grids_are_the_full_grid_restricted():
                                    atol=1e-14, err_msg=name)  # fmt: skip
         np.testing.assert_allclose(plane[name].values[:, :, 0], a[:, :, 0], rtol=1e-12,
                                    atol=1e-14, err_msg=name)  # fmt: skip
+
+
+def test_sheared_lammps_dump_through_the_cli(tmp_path):
+    """The LAMMPS path: a sheared box written as a triclinic dump, read by `micromacro cg`
+    with the box's velocity gradient (which a dump does not record): the imposed gradient
+    everywhere; without it the images across the sheared boundary move wrongly."""
+    import json
+
+    import xarray as xr
+
+    from micromacro.cg_cli import main
+    from micromacro.readers import write_lammps_dump
+
+    b_frame, grad = sheared_lattice(2, m=6)
+    b = TrajectoryBuilder(b_frame.radius, b_frame.mass, dim=2, cell=b_frame.cell,
+                          periodic=[1, 1], origin=b_frame.origin)  # fmt: skip
+    b.add_frame(0.0, b_frame.position, b_frame.velocity, contact_i=b_frame.contact_i,
+                contact_j=b_frame.contact_j, contact_force=b_frame.contact_force,
+                contact_branch=b_frame.contact_branch)  # fmt: skip
+    atoms, local = tmp_path / "a.dump", tmp_path / "c.dump"
+    write_lammps_dump(b.to_dataset(), atoms, local)
+    args = [str(atoms), "--local", str(local), "--dim", "2", "--kernel", "gaussian",
+            "--width", "1.0", "--cutoff", "7.0", "--grid", "12", "--no-progress"]  # fmt: skip
+    ok, bad = tmp_path / "ok.nc", tmp_path / "bad.nc"
+    assert main(args + ["-o", str(ok), "--velocity-gradient", json.dumps(grad.tolist())]) == 0
+    assert main(args + ["-o", str(bad)]) == 0
+    lg = xr.open_dataset(ok)["velocity_gradient"].values.reshape(-1, 2, 2)
+    assert np.abs(lg - grad).max() < 1e-6 * grad[0, 1]
+    lb = xr.open_dataset(bad)["velocity_gradient"].values.reshape(-1, 2, 2)
+    assert np.abs(lb - grad).max() > 0.5 * grad[0, 1]
+    assert main(args + ["-o", str(ok), "--velocity-gradient", "[[0, 1]]"]) == 2

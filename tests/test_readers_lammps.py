@@ -56,6 +56,7 @@ def synthetic(dim=3, frames=3, seed=7, walls=True, sheared=False):
             wall_position=np.zeros((1, dim)) if walls else None,
             wall_force=rng.normal(size=(1, dim)) if walls else None,
             cell=cell,
+            cell_velocity_gradient=np.eye(dim, k=1) * 0.5 if sheared else None,
         )
     return b.to_dataset()
 
@@ -87,7 +88,11 @@ def test_lammps_dump_round_trip_unchanged(tmp_path, dim, sheared):
     if sheared:
         assert ds["cell"].values[-1, 0, 1] != 0 and ds["cell_origin"].values[0] == -0.5
     write_lammps_dump(ds, tmp_path / "a.dump", tmp_path / "c.dump")
-    back = read_lammps_dump(tmp_path / "a.dump", tmp_path / "c.dump", dim=dim)
+    # a dump does not record the box's velocity gradient: it is given back explicitly
+    grad = ds["velocity_gradient"].values if sheared else None
+    back = read_lammps_dump(
+        tmp_path / "a.dump", tmp_path / "c.dump", dim=dim, velocity_gradient=grad
+    )
     keep = [v for v in ds.variables if v != "species"]
     xr.testing.assert_identical(strip(back[keep]), strip(ds[keep]))
 

@@ -180,6 +180,7 @@ def read_lammps_dump(
     dt: float | None = None,
     local_columns: dict | None = None,
     density: float | None = None,
+    velocity_gradient=None,
 ) -> xr.Dataset:
     """Read LAMMPS/LIGGGHTS text dumps into a contract-1 dataset.
 
@@ -197,22 +198,35 @@ def read_lammps_dump(
         Our names -> dump column names (see the module docstring).
     density : float, optional
         Material density (kg/m3) when the dump has no ``mass`` column.
+    velocity_gradient : array (d, d) or (frames, d, d), optional
+        The imposed velocity gradient L of a deforming box (1/s; ``dH/dt = L H``, e.g. the
+        ``erate`` of ``fix deform``), which a dump does not record. It sets the velocity of
+        periodic images (``v + L H n``), so give it for a sheared box: without it the
+        fields within a kernel width of a sheared boundary see images with unshifted
+        velocities. Default 0. The velocities in the dump are taken as full velocities
+        (``fix deform ... remap v``).
 
     Returns
     -------
     xarray.Dataset
         Contract 1 (validated). The box origin of the first frame is the cell origin; should
         a later frame's box move (``fix deform`` changing ``xlo`` ...), its positions are
-        shifted by the difference, so that every frame's cell starts at that origin. A dump
-        carries no cell velocity gradient: the frames have ``L = 0``, so in a deforming
-        cell the velocities of periodic images are not shifted (see
-        :class:`micromacro.trajectory.Frame`).
+        shifted by the difference, so that every frame's cell starts at that origin.
     """
     if dim not in (2, 3):
         raise ValueError(f"dim: must be 2 or 3, got {dim!r}")
     frames = list(_read_blocks(atoms, "NUMBER OF ATOMS"))
     if not frames:
         raise DumpFormatError(f"{atoms}: no frames")
+    grads = np.zeros((len(frames), dim, dim))
+    if velocity_gradient is not None:
+        g = np.asarray(velocity_gradient, float)
+        if g.shape not in ((dim, dim), (len(frames), dim, dim)) or not np.all(np.isfinite(g)):
+            raise ValueError(
+                f"velocity_gradient: expected finite ({dim}, {dim}) or ({len(frames)}, {dim}, "
+                f"{dim}) values, got shape {g.shape}"
+            )
+        grads[:] = g
     cmap = dict(DEFAULT_LOCAL, **(local_columns or {}))
     contacts = {}
     if local is not None:
@@ -263,7 +277,7 @@ def read_lammps_dump(
             ),
         },
     )
-    for fr in frames:
+    for kf, fr in enumerate(frames):
         fid = _col(fr, ["id"], atoms).astype(np.int64)
         o = np.argsort(fid)
         if not np.array_equal(fid[o], ids_sorted):
@@ -347,7 +361,9 @@ def read_lammps_dump(
                 contact_branch=branch,
                 contact_overlap=get("overlap", required=False),
             )
-        b.add_frame(time, pos, vel, omega, cell=cell3[:dim, :dim], **kw)
+        b.add_frame(
+            time, pos, vel, omega, cell=cell3[:dim, :dim], cell_velocity_gradient=grads[kf], **kw
+        )
     return b.to_dataset()
 
 
