@@ -89,7 +89,9 @@ def volume_average(frame: Frame, region=None, *, force_bins: int = 20) -> xr.Dat
     frame : Frame
     region : (lower, upper), optional
         Axis-aligned box (m); particles whose centres lie inside are averaged, over the
-        box volume.
+        box volume. In a periodic cell the centres are first wrapped into the box
+        ``[o, o + diag]`` of the cell's triangular basis (for a sheared cell, not the
+        tilted cell itself), so a region anywhere in that box finds its particles.
     force_bins : int
         Bins of the normal-force distribution.
 
@@ -99,7 +101,10 @@ def volume_average(frame: Frame, region=None, *, force_bins: int = 20) -> xr.Dat
         See the module docstring; tensors on dims ("i", "j"), stresses positive in compression.
     """
     d = frame.dim
-    position, velocity = frame.wrapped()
+    if region is None:
+        position, velocity = frame.wrapped()
+    else:  # an axis-aligned region lies in the box of the cell's triangular basis
+        position, velocity = frame.wrapped_to_box()
     inside, vol = _region_mask(frame, region, position)
     m, v = frame.mass[inside], velocity[inside]
     vp = frame.particle_volume

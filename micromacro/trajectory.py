@@ -200,6 +200,26 @@ class Frame:
         shift = n @ self.cell.T
         return self.position + shift, self.velocity + shift @ self.cell_velocity_gradient.T
 
+    def wrapped_to_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Positions wrapped into the box ``[o, o + diag(T)]`` of the cell's triangular basis
+        T (:func:`triangular_basis`), and the images' velocities (``v + L T n``).
+
+        For a sheared cell that box differs from the tilted cell; it is the fundamental
+        domain on which :meth:`micromacro.cg.Grid.for_cell` lays its grid and in which
+        axis-aligned regions are meant.
+        """
+        tri = triangular_basis(self.cell, self.periodic)
+        x = self.position.copy()
+        v = self.velocity.copy()
+        for a in range(self.dim - 1, -1, -1):  # last axis first: h_a has no later components
+            if not self.periodic[a]:
+                continue
+            n = -np.floor((x[:, a] - self.origin[a]) / tri[a, a])
+            shift = n[:, None] * tri[:, a]
+            x += shift
+            v += shift @ self.cell_velocity_gradient.T
+        return x, v
+
     @property
     def dim(self) -> int:
         """Spatial dimension d (2 or 3)."""

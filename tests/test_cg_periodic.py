@@ -329,3 +329,23 @@ def test_sheared_lammps_dump_through_the_cli(tmp_path):
     lb = xr.open_dataset(bad)["velocity_gradient"].values.reshape(-1, 2, 2)
     assert np.abs(lb - grad).max() > 0.5 * grad[0, 1]
     assert main(args + ["-o", str(ok), "--velocity-gradient", "[[0, 1]]"]) == 2
+
+
+def test_region_average_in_a_sheared_cell_finds_its_particles():
+    """Regions are boxes in [o, o + diag]: in a tilted cell part of that box lies outside the
+    tilted cell, where the particles' images are; they are found (counted by brute force)."""
+    cell, grad = tilted_cell(2), shear_gradient(2)
+    frame = random_frame(2, cell, grad, n=200, reach=0.05)
+    lo, hi = frame.origin, frame.origin + np.diag(cell)
+    whole = volume_average(frame, region=(lo, hi))
+    ref = volume_average(frame)
+    assert whole["density"].item() == pytest.approx(ref["density"].item(), rel=1e-12)
+    # the corner outside the tilted cell (x small, y large)
+    rlo, rhi = lo + [0.0, 3.0], lo + [2.0, 6.0]
+    shifts = np.array([[i, j] for i in range(-2, 3) for j in range(-2, 3)]) @ cell.T
+    img = frame.position[None] + shifts[:, None]
+    count = np.all((img >= rlo) & (img < rhi), axis=2).sum()
+    assert count > 0
+    avg = volume_average(frame, region=(rlo, rhi))
+    inside = np.all((img >= rlo) & (img < rhi), axis=2).any(0)
+    assert avg["density"].item() == pytest.approx(frame.mass[inside].sum() / 6.0, rel=1e-12)
