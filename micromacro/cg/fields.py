@@ -527,7 +527,14 @@ def coarse_grain(
 
 
 def integrate(ds: xr.Dataset, name: str) -> np.ndarray:
-    """Midpoint/trapezoid integral of a field over the grid (sum x cell volume), for checks."""
+    """Midpoint/trapezoid integral of a field over the grid (sum x cell volume), for checks.
+
+    Needs coordinates in m: not for the reduced coordinates of a deforming-cell
+    (:class:`CellGrid`) stack, whose ``x_position`` ... hold the positions. In a deforming
+    cell the momentum field is not periodic (the affine flow jumps across the boundary), so
+    its integral over the box is the particle sum only up to a boundary layer of the kernel's
+    width; density, stress and fabric are periodic and integrate exactly.
+    """
     dims = [a for a in AXES if a in ds.dims]
     h = 1.0
     for a in dims:
