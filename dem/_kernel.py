@@ -370,6 +370,35 @@ def build_wall_list(
     return m
 
 
+@njit(cache=True, inline="always")
+def _scalars(prm):
+    """The contact parameters as a tuple of scalars: held in registers by the pair loops, where
+    loads from ``prm`` could not be hoisted (any store to a float array might alias it)."""
+    return (
+        prm[0],
+        prm[1],
+        prm[2],
+        prm[3],
+        prm[4],
+        prm[5],
+        prm[6],
+        prm[7],
+        prm[8],
+        prm[9],
+        prm[10],
+        prm[11],
+        prm[12],
+        prm[13],
+        prm[14],
+        prm[15],
+        prm[16],
+        prm[17],
+        prm[18],
+        prm[19],
+        prm[20],
+    )
+
+
 @njit(cache=True, fastmath=_FM, inline="always")
 def _contact(
     delta,
@@ -738,6 +767,7 @@ def _rows(
     en,
     sig,
     rec,
+    vir,
     rec_f,
     rec_d,
 ):
@@ -747,6 +777,7 @@ def _rows(
     ``f``/``tq`` of the partners ``j`` may be any particle's: threads give their own buffers.
     Returns the largest overlap / smaller radius.
     """
+    pt = _scalars(prm)
     h00 = H[0, 0]
     h01 = H[0, 1]
     h10 = H[1, 0]
@@ -791,6 +822,9 @@ def _rows(
         vix = v[i, 0]
         viy = v[i, 1]
         viz = v[i, 2] if DIM == 3 else 0.0
+        dvi0 = dv[i, 0]
+        dvi1 = dv[i, 1]
+        dvi2 = dv[i, 2] if DIM == 3 else 0.0
         wix = wiy = wiz = 0.0
         if DIM == 3:
             wix = w[i, 0]
@@ -812,7 +846,7 @@ def _rows(
             rsum = ri + radius[j]
             cut = rsum + reach
             if r2 >= cut * cut:
-                _forget(c, ht, hr, ho, hm, prm, en)
+                _forget(c, ht, hr, ho, hm, pt, en)
                 if rec:
                     rec_d[c] = rsum - np.sqrt(r2)
                     for a in range(DIM):
@@ -868,7 +902,7 @@ def _rows(
                     rj,
                     meff,
                     aeff,
-                    prm,
+                    pt,
                     c,
                     ht,
                     hr,
@@ -876,9 +910,9 @@ def _rows(
                     hm,
                     dt,
                     en,
-                    (dv[i, 0] - dv[j, 0]) * nx
-                    + (dv[i, 1] - dv[j, 1]) * ny
-                    + ((dv[i, 2] - dv[j, 2]) * nz if DIM == 3 else 0.0),
+                    (dvi0 - dv[j, 0]) * nx
+                    + (dvi1 - dv[j, 1]) * ny
+                    + ((dvi2 - dv[j, 2]) * nz if DIM == 3 else 0.0),
                 )
                 tix += qix
                 tiy += qiy
@@ -890,9 +924,9 @@ def _rows(
                 else:
                     tq[j, 0] += qjz
             else:
-                _forget(c, ht, hr, ho, hm, prm, en)
+                _forget(c, ht, hr, ho, hm, pt, en)
             if VDW:
-                fa = _vdw(delta, prm)
+                fa = _vdw(delta, pt)
                 fx -= fa * nx
                 fy -= fa * ny
                 fz -= fa * nz
@@ -903,16 +937,17 @@ def _rows(
             f[j, 1] -= fy
             if DIM == 3:
                 f[j, 2] -= fz
-            s00 -= fx * lx
-            s01 -= fx * ly
-            s10 -= fy * lx
-            s11 -= fy * ly
-            if DIM == 3:
-                s02 -= fx * lz
-                s12 -= fy * lz
-                s20 -= fz * lx
-                s21 -= fz * ly
-                s22 -= fz * lz
+            if vir:
+                s00 -= fx * lx
+                s01 -= fx * ly
+                s10 -= fy * lx
+                s11 -= fy * ly
+                if DIM == 3:
+                    s02 -= fx * lz
+                    s12 -= fy * lz
+                    s20 -= fz * lx
+                    s21 -= fz * ly
+                    s22 -= fz * lz
             if rec:
                 rec_d[c] = delta
                 rec_f[c, 0] = fx
@@ -972,6 +1007,7 @@ def _walls(
     rec_wd,
 ):
     """Wall contact forces (same laws, the wall flat and infinitely massive), added in."""
+    pt = _scalars(prm)
     h00 = H[0, 0]
     h01 = H[0, 1]
     h10 = H[1, 0]
@@ -1062,7 +1098,7 @@ def _walls(
                         0.0,
                         mass[i],
                         ri,
-                        prm,
+                        pt,
                         c,
                         wt,
                         wr,
@@ -1079,9 +1115,9 @@ def _walls(
                     else:
                         tq[i, 0] += qiz
                 else:
-                    _forget(c, wt, wr, wo, wm, prm, en)
+                    _forget(c, wt, wr, wo, wm, pt, en)
                 if VDW:
-                    fa = _vdw(delta, prm)
+                    fa = _vdw(delta, pt)
                     fx -= fa * nx
                     fy -= fa * ny
                     fz -= fa * nz
@@ -1152,6 +1188,7 @@ def forces(
     en,
     sig,
     rec,
+    vir,
     rec_f,
     rec_d,
 ):
@@ -1162,15 +1199,11 @@ def forces(
     ``dt/2 (2 f(t) - f(t - dt)) / m``, used by the dashpots (see :func:`_contact`).
 
     ``sig`` receives the contact virial sum ``-sum_c f_ij (x) l_ij`` (not divided by volume;
-    compression positive). With ``rec`` the force on i and the overlap of every list entry are
-    written to ``rec_f``, ``rec_d``.
+    compression positive; summed only with ``vir``). With ``rec`` the force on i and the overlap
+    of every list entry are written to ``rec_f``, ``rec_d``. ``f`` and ``tq`` are added to: the
+    caller clears them.
     """
     N = s.shape[0]
-    for i in range(N):
-        for a in range(DIM):
-            f[i, a] = 0.0
-        for a in range(ROT):
-            tq[i, a] = 0.0
     for a in range(DIM):
         for b in range(DIM):
             sig[a, b] = 0.0
@@ -1202,6 +1235,7 @@ def forces(
         en,
         sig,
         rec,
+        vir,
         rec_f,
         rec_d,
     )
@@ -1231,6 +1265,7 @@ def forces_threaded(
     en,
     sig,
     rec,
+    vir,
     rec_f,
     rec_d,
     fb,
@@ -1240,8 +1275,9 @@ def forces_threaded(
     ob,
 ):
     """:func:`forces` on ``fb.shape[0]`` threads: each takes a block of list rows with about the
-    same number of entries and adds into its own buffers (``fb``, ``tb``, ``sb``, ``eb``), which
-    are then summed per particle: no two threads write the same memory."""
+    same number of entries and adds into its own buffers (``sb``, ``eb``; forces and torques:
+    thread 0 into ``f``, ``tq`` (cleared by the caller), thread t > 0 into ``fb[t]``, ``tb[t]``,
+    which are then added per particle and cleared): no two threads write the same memory."""
     N = s.shape[0]
     T = fb.shape[0]
     npair = start[N]
@@ -1253,11 +1289,6 @@ def forces_threaded(
             lo = 0
         if t == T - 1:
             hi = N
-        for i in range(N):
-            for a in range(DIM):
-                fb[t, i, a] = 0.0
-            for a in range(ROT):
-                tb[t, i, a] = 0.0
         for a in range(DIM):
             for b in range(DIM):
                 sb[t, a, b] = 0.0
@@ -1269,8 +1300,8 @@ def forces_threaded(
             s,
             v,
             w,
-            fb[t],
-            tb[t],
+            f if t == 0 else fb[t],
+            tq if t == 0 else tb[t],
             radius,
             mass,
             dv,
@@ -1287,19 +1318,23 @@ def forces_threaded(
             eb[t],
             sb[t],
             rec,
+            vir,
             rec_f,
             rec_d,
         )
+    # the other threads' buffers added per particle, each cleared for the next call as it is read
     for i in prange(N):
         for a in range(DIM):
-            acc = 0.0
-            for t in range(T):
+            acc = f[i, a]
+            for t in range(1, T):
                 acc += fb[t, i, a]
+                fb[t, i, a] = 0.0
             f[i, a] = acc
         for a in range(ROT):
-            acc = 0.0
-            for t in range(T):
+            acc = tq[i, a]
+            for t in range(1, T):
                 acc += tb[t, i, a]
+                tb[t, i, a] = 0.0
             tq[i, a] = acc
     maxov = 0.0
     for a in range(DIM):
@@ -1518,20 +1553,11 @@ def _rebuild_from(
     )
 
 
-@njit(cache=True)
-def _moved_too_far(s, v, H, s_ref, H_ref, wall_p, wall_p_ref, wall_v, skin, cut_max, dt):
-    """Verlet criterion, checked before a step: could some pair close in by more than the skin
-    by the end of this step (displacement since the build plus one step at the current speed)?"""
-    N = s.shape[0]
+@njit(cache=True, fastmath=_FM)
+def _disp2(lo, hi, s, s_ref, H):
+    """Largest squared displacement [m^2] of particles ``lo <= i < hi`` since the list build."""
     dmax2 = 0.0
-    vmax2 = 0.0
-    for i in range(N):
-        vv = 0.0
-        for a in range(DIM):
-            vv += v[i, a] * v[i, a]
-        if vv > vmax2:
-            vmax2 = vv
-    for i in range(N):
+    for i in range(lo, hi):
         d0 = _min_image(s[i, 0] - s_ref[i, 0], PX)
         d1 = _min_image(s[i, 1] - s_ref[i, 1], PY)
         d2 = 0.0
@@ -1543,9 +1569,16 @@ def _moved_too_far(s, v, H, s_ref, H_ref, wall_p, wall_p_ref, wall_v, skin, cut_
             if DIM == 3:
                 xa += H[a, 2] * d2
             dd += xa * xa
-        if dd > dmax2:
-            dmax2 = dd
-    dmax = np.sqrt(dmax2) + np.sqrt(vmax2) * dt
+        dmax2 = max(dmax2, dd)
+    return dmax2
+
+
+@njit(cache=True)
+def _list_stale(dmax2, H, H_ref, wall_p, wall_p_ref, skin, cut_max):
+    """Verlet criterion at the current positions: could some pair have closed in by more than
+    the skin since the build (``dmax2``: the largest squared displacement, plus the cell's
+    deformation acting on the longest list distance ``cut_max``)?"""
+    dmax = np.sqrt(dmax2)
     strain = 0.0
     if DEFORM:
         Fm = H @ np.linalg.inv(H_ref)
@@ -1558,18 +1591,90 @@ def _moved_too_far(s, v, H, s_ref, H_ref, wall_p, wall_p_ref, wall_v, skin, cut_
         return True
     if WALLS:
         for wv in range(wall_p.shape[0]):
-            wv2 = 0.0
-            for a in range(DIM):
-                wv2 += wall_v[wv, a] * wall_v[wv, a]
-            if abs(wall_p[wv] - wall_p_ref[wv]) + np.sqrt(wv2) * dt + dmax > 0.5 * skin:
+            if abs(wall_p[wv] - wall_p_ref[wv]) + dmax > 0.5 * skin:
                 return True
     return False
 
 
-@njit(cache=True, fastmath=_FM)
-def _kick(v, w, f, tq, mass, inertia, fixed, hdt, prm):
-    N = v.shape[0]
-    for i in range(N):
+@njit(cache=True, fastmath=_FM, inline="always")
+def _first_half(lo, hi, s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, Hn, s_ref, dt, prm):
+    """Particles ``lo <= i < hi``: first half kick, drift (``ds = H^-1 v dt`` with the cell at
+    the start of the step, ``Hinv``), wrap, the dashpots' predictor ``dv`` (see
+    :func:`_contact`), ``f_prev = f``, forces cleared. Returns the largest squared displacement
+    since the list build (with the cell ``Hn`` at the end of the step), gravity's power and the
+    prescribed particles' power at the half step [W]."""
+    hdt = 0.5 * dt
+    dmax2 = 0.0
+    pg = 0.0
+    pp = 0.0
+    for i in range(lo, hi):
+        free = fixed[i] == 0
+        if free:
+            im = hdt / mass[i]
+            for a in range(DIM):
+                fa = f[i, a]
+                v[i, a] += fa * im
+                # the dashpots' prediction of the coming half kick: net force extrapolated
+                dv[i, a] = im * (2.0 * fa - f_prev[i, a])
+                if GRAVITY:  # the net force: a particle resting under gravity has none
+                    v[i, a] += hdt * prm[P_GX + a]
+                    dv[i, a] += hdt * prm[P_GX + a]
+            ii = hdt / inertia[i]
+            for a in range(ROT):
+                w[i, a] += tq[i, a] * ii
+        else:
+            for a in range(DIM):
+                dv[i, a] = 0.0
+        if ENERGY:
+            # gravity's work over the drift is exact with the half-step velocity
+            if not free:
+                for a in range(DIM):
+                    pp -= f[i, a] * v[i, a]
+            elif GRAVITY:
+                for a in range(DIM):
+                    pg += mass[i] * prm[P_GX + a] * v[i, a]
+        for a in range(DIM):
+            f_prev[i, a] = f[i, a]
+            f[i, a] = 0.0
+        for a in range(ROT):
+            tq[i, a] = 0.0
+        for a in range(DIM):
+            ds = 0.0
+            for b in range(DIM):
+                ds += Hinv[a, b] * v[i, b]
+            s[i, a] += ds * dt
+        if PX:
+            s[i, 0] -= np.floor(s[i, 0])
+        if PY:
+            s[i, 1] -= np.floor(s[i, 1])
+        if DIM == 3 and PZ:
+            s[i, 2] -= np.floor(s[i, 2])
+        d0 = _min_image(s[i, 0] - s_ref[i, 0], PX)
+        d1 = _min_image(s[i, 1] - s_ref[i, 1], PY)
+        d2 = 0.0
+        if DIM == 3:
+            d2 = _min_image(s[i, 2] - s_ref[i, 2], PZ)
+        dd = 0.0
+        for a in range(DIM):
+            xa = Hn[a, 0] * d0 + Hn[a, 1] * d1
+            if DIM == 3:
+                xa += Hn[a, 2] * d2
+            dd += xa * xa
+        dmax2 = max(dmax2, dd)
+    return dmax2, pg, pp
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _second_half(lo, hi, s, v, w, f, tq, mass, inertia, fixed, hdt, prm, kin, want_kin):
+    """Particles ``lo <= i < hi``: second half kick. Returns the prescribed particles' power
+    [W], the kinetic + rotational energy [J] (``ENERGY`` only) and the sum of all positions
+    and velocities (not finite if any of them is not); with ``want_kin`` adds ``sum m v_a^2``
+    into ``kin[a]``."""
+    pp = 0.0
+    ke = 0.0
+    k0 = k1 = k2 = 0.0
+    tot = 0.0
+    for i in range(lo, hi):
         if fixed[i] == 0:
             im = hdt / mass[i]
             for a in range(DIM):
@@ -1579,21 +1684,114 @@ def _kick(v, w, f, tq, mass, inertia, fixed, hdt, prm):
             ii = hdt / inertia[i]
             for a in range(ROT):
                 w[i, a] += tq[i, a] * ii
-
-
-@njit(cache=True)
-def _external_power(v, f, mass, fixed, prm):
-    """Power of gravity on free particles and of prescribed particles on the rest [W]."""
-    pg = 0.0
-    pp = 0.0
-    for i in range(v.shape[0]):
-        if fixed[i] != 0:
+        elif ENERGY:
             for a in range(DIM):
                 pp -= f[i, a] * v[i, a]
-        elif GRAVITY:
+        if ENERGY:
             for a in range(DIM):
-                pg += mass[i] * prm[P_GX + a] * v[i, a]
-    return pg, pp
+                ke += 0.5 * mass[i] * v[i, a] * v[i, a]
+            for a in range(ROT):
+                ke += 0.5 * inertia[i] * w[i, a] * w[i, a]
+        if want_kin:
+            k0 += mass[i] * v[i, 0] * v[i, 0]
+            k1 += mass[i] * v[i, 1] * v[i, 1]
+            if DIM == 3:
+                k2 += mass[i] * v[i, 2] * v[i, 2]
+        # a NaN or an infinity anywhere makes the sum non-finite (tested by the caller, outside
+        # fast-math, where a finiteness test may be folded away)
+        tot += v[i, 0] + v[i, 1] + s[i, 0] + s[i, 1]
+        if DIM == 3:
+            tot += v[i, 2] + s[i, 2]
+    kin[0] += k0
+    kin[1] += k1
+    if DIM == 3:
+        kin[2] += k2
+    return pp, ke, tot
+
+
+@njit(cache=True, fastmath=_FM, parallel=THREADED)
+def _first_pass(s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, Hn, s_ref, dt, prm, part):
+    """:func:`_first_half` over all particles, on ``part.shape[0]`` threads when threaded."""
+    N = s.shape[0]
+    if THREADED:
+        T = part.shape[0]
+        for t in prange(T):
+            a, b, c = _first_half(
+                t * N // T,
+                (t + 1) * N // T,
+                s,
+                v,
+                w,
+                f,
+                tq,
+                f_prev,
+                dv,
+                mass,
+                inertia,
+                fixed,
+                Hinv,
+                Hn,
+                s_ref,
+                dt,
+                prm,
+            )
+            part[t, 0] = a
+            part[t, 1] = b
+            part[t, 2] = c
+        dmax2 = 0.0
+        pg = 0.0
+        pp = 0.0
+        for t in range(T):
+            dmax2 = max(dmax2, part[t, 0])
+            pg += part[t, 1]
+            pp += part[t, 2]
+        return dmax2, pg, pp
+    return _first_half(
+        0, N, s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, Hn, s_ref, dt, prm
+    )
+
+
+@njit(cache=True, fastmath=_FM, parallel=THREADED)
+def _second_pass(s, v, w, f, tq, mass, inertia, fixed, hdt, prm, kin, want_kin, part):
+    """:func:`_second_half` over all particles, on ``part.shape[0]`` threads when threaded."""
+    N = s.shape[0]
+    for a in range(DIM):
+        kin[a] = 0.0
+    if THREADED:
+        T = part.shape[0]
+        for t in prange(T):
+            kt = part[t, 3:6]
+            kt[:] = 0.0
+            pp, ke, tot = _second_half(
+                t * N // T,
+                (t + 1) * N // T,
+                s,
+                v,
+                w,
+                f,
+                tq,
+                mass,
+                inertia,
+                fixed,
+                hdt,
+                prm,
+                kt,
+                want_kin,
+            )
+            part[t, 0] = pp
+            part[t, 1] = ke
+            part[t, 2] = tot
+        pp = 0.0
+        ke = 0.0
+        tot = 0.0
+        for t in range(T):
+            pp += part[t, 0]
+            ke += part[t, 1]
+            tot += part[t, 2]
+            for a in range(DIM):
+                kin[a] += part[t, 3 + a]
+        return pp, ke, tot
+    return _second_half(0, N, s, v, w, f, tq, mass, inertia, fixed, hdt, prm, kin, want_kin)
 
 
 @njit(cache=True)
@@ -1679,11 +1877,56 @@ def run(
     prime = nsteps == 0
     hdt = 0.5 * dt
     pcell_old = _cell_power(sig, L, en) if DEFORM else 0.0
-    for step in range(max(nsteps, 1)):
-        # ---- Verlet list: rebuilt before the step when it may not last through it ----
-        rebuild = need_build != 0 or _moved_too_far(
-            s, v, H, s_ref, H_ref, wall_p, wall_p_ref, wall_v, skin, cut_max, dt
-        )
+    T = fb.shape[0]
+    part = np.zeros((T, 8))
+    kin = np.zeros(DIM)
+    ctrl_any = False
+    if DEFORM:
+        for a in range(DIM):
+            ctrl_any = ctrl_any or ctrl_mask[a] != 0
+    if THREADED:
+        # the per-thread force buffers are cleared as they are summed: start them clear
+        fb[:] = 0.0
+        tb[:] = 0.0
+    nrun = max(nsteps, 1)
+    for step in range(nrun):
+        last = step == nrun - 1
+        record = rec != 0 and last
+        # the virial is summed where it is used: stress control, the cell's power, the end
+        vir = last or ctrl_any or (ENERGY and DEFORM)
+        if prime:
+            dmax2 = _disp2(0, N, s, s_ref, H)
+            for i in range(N):
+                for a in range(DIM):
+                    dv[i, a] = 0.0
+                    f_prev[i, a] = f[i, a]
+                    f[i, a] = 0.0
+                for a in range(ROT):
+                    tq[i, a] = 0.0
+        else:
+            # ---- first half kick and drift, fused in one pass over the particles ----
+            Hinv = np.linalg.inv(H)
+            if DEFORM:
+                # dH/dt = L H over the step, to second order in dt
+                LH = L @ H
+                LLH = L @ LH
+                for a in range(DIM):
+                    for b in range(DIM):
+                        H[a, b] += dt * LH[a, b] + 0.5 * dt * dt * LLH[a, b]
+            if WALLS:
+                for wv in range(nw):
+                    vn = 0.0
+                    for a in range(DIM):
+                        vn += wall_v[wv, a] * wall_n[wv, a]
+                    wall_p[wv] += vn * dt
+            dmax2, pg, pp = _first_pass(
+                s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, H, s_ref, dt, prm, part
+            )
+            if ENERGY:
+                en[E_GRAV] += dt * pg
+                en[E_PRESC] += hdt * pp
+        # ---- Verlet list: rebuilt when some pair may have closed in by more than the skin ----
+        rebuild = need_build != 0 or _list_stale(dmax2, H, H_ref, wall_p, wall_p_ref, skin, cut_max)
         need_build = 0
         if rebuild:
             ok = _rebuild_from(
@@ -1714,55 +1957,11 @@ def run(
                 break
             buf = 1 - buf
         nl, h, wl, wh = (nl_a, h_a, wl_a, wh_a) if buf == 0 else (nl_b, h_b, wl_b, wh_b)
-        if not prime:
-            _kick(v, w, f, tq, mass, inertia, fixed, hdt, prm)
-            if ENERGY:
-                # gravity's work over the drift is exact with the half-step velocity
-                pg, pp = _external_power(v, f, mass, fixed, prm)
-                en[E_GRAV] += dt * pg
-                en[E_PRESC] += hdt * pp
-            Hinv = np.linalg.inv(H)
-            for i in range(N):
-                for a in range(DIM):
-                    ds = 0.0
-                    for b in range(DIM):
-                        ds += Hinv[a, b] * v[i, b]
-                    s[i, a] += ds * dt
-                if PX:
-                    s[i, 0] -= np.floor(s[i, 0])
-                if PY:
-                    s[i, 1] -= np.floor(s[i, 1])
-                if DIM == 3 and PZ:
-                    s[i, 2] -= np.floor(s[i, 2])
-            if DEFORM:
-                # dH/dt = L H over the step, to second order in dt
-                LH = L @ H
-                LLH = L @ LH
-                for a in range(DIM):
-                    for b in range(DIM):
-                        H[a, b] += dt * LH[a, b] + 0.5 * dt * dt * LLH[a, b]
-            if WALLS:
-                for wv in range(nw):
-                    vn = 0.0
-                    for a in range(DIM):
-                        vn += wall_v[wv, a] * wall_n[wv, a]
-                    wall_p[wv] += vn * dt
         pw_old = 0.0
         if ENERGY and WALLS:
             for wv in range(nw):
                 for a in range(DIM):
                     pw_old -= wall_f[wv, a] * wall_v[wv, a]
-        record = rec != 0 and step == max(nsteps, 1) - 1
-        # the dashpots' prediction of the coming half kick: net force extrapolated linearly
-        for i in range(N):
-            for a in range(DIM):
-                if prime or fixed[i] != 0:
-                    dv[i, a] = 0.0
-                else:
-                    dv[i, a] = hdt * (2.0 * f[i, a] - f_prev[i, a]) / mass[i]
-                    if GRAVITY:  # the net force: a particle resting under gravity has none
-                        dv[i, a] += hdt * prm[P_GX + a]
-                f_prev[i, a] = f[i, a]
         fdt = 0.0 if prime else dt
         rec_f, rec_d = rec_a
         rec_wf, rec_wd = rec_b
@@ -1789,6 +1988,7 @@ def run(
                 en,
                 sig,
                 record,
+                vir,
                 rec_f,
                 rec_d,
                 fb,
@@ -1820,6 +2020,7 @@ def run(
                 en,
                 sig,
                 record,
+                vir,
                 rec_f,
                 rec_d,
             )
@@ -1858,9 +2059,11 @@ def run(
             maxov_seen = maxov
         if prime:
             break
-        _kick(v, w, f, tq, mass, inertia, fixed, hdt, prm)
+        # ---- second half kick, with the sums the controllers and the checks need ----
+        pp, ke, tot = _second_pass(
+            s, v, w, f, tq, mass, inertia, fixed, hdt, prm, kin, ctrl_any, part
+        )
         if ENERGY:
-            pg, pp = _external_power(v, f, mass, fixed, prm)
             en[E_PRESC] += hdt * pp
             if WALLS:
                 pw_new = 0.0
@@ -1874,14 +2077,11 @@ def run(
                 pcell_old = pc
         info[0] += 1
         # ---- controllers, from the same virial stress that is written out ----
-        if DEFORM:
+        if DEFORM and ctrl_any:
             vol = _volume(H)
             for a in range(DIM):
                 if ctrl_mask[a] != 0:
-                    sk = 0.0
-                    for i in range(N):
-                        sk += mass[i] * v[i, a] * v[i, a]
-                    saa = (sig[a, a] + sk) / vol
+                    saa = (sig[a, a] + kin[a]) / vol
                     rate = -ctrl_gain[a] * (ctrl_target[a] - saa)
                     rate = min(max(rate, -ctrl_maxrate[a]), ctrl_maxrate[a])
                     L[a, a] = rate
@@ -1898,12 +2098,7 @@ def run(
                         wall_v[wv, a] = vel * wall_n[wv, a]
         # ---- blow-up detection ----
         if ENERGY:
-            held = en[E_ELASTIC] + en[E_DISS]
-            for i in range(N):
-                for a in range(DIM):
-                    held += 0.5 * mass[i] * v[i, a] * v[i, a]
-                for a in range(ROT):
-                    held += 0.5 * inertia[i] * w[i, a] * w[i, a]
+            held = en[E_ELASTIC] + en[E_DISS] + ke
             work = en[E_WALL] + en[E_CELL] + en[E_GRAV] + en[E_PRESC]
             turnover = en[E_START] + abs(work) + en[E_DISS]
             if held - en[E_START] - work > E_TOL * turnover + en[E_FLOOR]:
@@ -1912,12 +2107,7 @@ def run(
         if maxov > prm[P_MAXOVL]:
             info[5] = BLOWUP_OVERLAP
             break
-        bad = False
-        for i in range(N):
-            for a in range(DIM):
-                if not np.isfinite(v[i, a]) or not np.isfinite(s[i, a]):
-                    bad = True
-        if bad:
+        if not np.isfinite(tot):
             info[5] = BLOWUP_NAN
             break
     info[1] = buf
