@@ -552,6 +552,7 @@ def linear_solve(
     symmetric: bool = True,
     near_nullspace: np.ndarray | None = None,
     maxiter: int | None = None,
+    progress: bool = False,
 ):
     """Solve the sparse system ``A x = b``.
 
@@ -576,6 +577,8 @@ def linear_solve(
         :func:`rigid_body_modes`); default the constant vector.
     maxiter : int, optional
         Iteration limit of the iterative methods (default 500 for AMG, 20000 for Jacobi).
+    progress : bool
+        Show a tqdm bar of the CG iterations (iterative methods only).
 
     Returns
     -------
@@ -631,11 +634,22 @@ def linear_solve(
     t1 = time.perf_counter()
     info["setup_s"] = t1 - t0
     count = [0]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=maxiter, desc=f"{method} CG, {n} unknowns", unit="it", leave=False)
 
     def cb(_):
         count[0] += 1
+        if bar is not None:
+            bar.update(1)
 
-    x, code = spla.cg(A, b, rtol=rtol, M=M, maxiter=maxiter, callback=cb)
+    try:
+        x, code = spla.cg(A, b, rtol=rtol, M=M, maxiter=maxiter, callback=cb)
+    finally:
+        if bar is not None:
+            bar.close()
     info["iterations"] = count[0]
     info["solve_s"] = time.perf_counter() - t1
     if code != 0:
@@ -645,7 +659,7 @@ def linear_solve(
     return x, info
 
 
-def solve_linear(disc, D, load: Loading, lam=1.0, method="auto", rtol=1e-10):
+def solve_linear(disc, D, load: Loading, lam=1.0, method="auto", rtol=1e-10, progress=False):
     """One linear-elastic solve (tension positive).
 
     Parameters
@@ -663,6 +677,8 @@ def solve_linear(disc, D, load: Loading, lam=1.0, method="auto", rtol=1e-10):
         near null space) above.
     rtol : float
         Relative residual of the iterative methods.
+    progress : bool
+        Show a tqdm bar of the CG iterations.
 
     Returns
     -------
@@ -691,6 +707,7 @@ def solve_linear(disc, D, load: Loading, lam=1.0, method="auto", rtol=1e-10):
         rtol=rtol,
         symmetric=sym,
         near_nullspace=rigid_body_modes(disc, free) if method in ("auto", "amg") else None,
+        progress=progress,
     )
     u[free] = x
     info = {"assembly_s": t1 - t0, **sinfo}
