@@ -93,6 +93,7 @@ class TrajectoryWriter:
             ("frame", "particle", "spatial"),
             "m s-1",
             "particle velocity (peculiar: relative to the affine cell flow)",
+            reference="peculiar",
         )
         var(
             "angular_velocity",

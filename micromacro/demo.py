@@ -245,8 +245,8 @@ def stage_cg(out: Path, cfg: dict, progress: bool) -> StageRecord:
         "--grid",
         str(c["grid"]),
         "--frames=-1:",
-        # the grid of the frame coarse-grained (micromacro cg's default is frame 0's cell,
-        # which is not this one: the biaxial test deformed the cell)
+        # the grid of the frame coarse-grained, in metres (one frame: the default grid, which
+        # follows each frame's cell, would be the same box), written out for the report
         "--lower",
         *["0"] * len(upper),
         "--upper",
