@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from dem.protocols import ProtocolError, parse, run_protocol
+from dem.protocols import Driver, ProtocolError, parse, run_protocol
 from dem.timeseries import anisotropy, fabric_tensor, hencky_strain, rattlers
 
 
@@ -234,33 +234,104 @@ def test_simple_shear_mu_of_I():
 # ----------------------------------------------------------------------------- walled box
 @pytest.fixture(scope="module")
 def walled():
-    return run_protocol({"type": "walled_biaxial", "strain": 0.08, "N": 200, "outputs": 40})
+    """N = 200 disks, mu = 0.5 (the walls too: the engine has one contact law), I = 1e-3 at
+    the peak rate of the cosine law, 8 % axial strain; with the final state of the box."""
+    drv = Driver(parse({"type": "walled_biaxial", "strain": 0.08, "N": 200, "outputs": 40}))
+    ds = drv.run()
+    return ds, drv.sim
+
+
+def test_walled_box_prepared_like_the_periodic_sample(walled, modes):
+    """The box is prepared as the periodic cell (frictionless compression to p, friction on,
+    relaxed; the cut faces re-compressed at mu = 0): its core, farther than two diameters
+    from the walls (about 100 particles at N = 200), has the periodic sample's volume
+    fraction within the scatter of so small a region (measured -0.011 ... +0.005 over seeds
+    0-2; 0.015 allowed), every wall starts at the confining pressure, and the layer within
+    one diameter of a wall is looser by the volume a flat wall excludes (a row of touching
+    equal disks fills pi/4 = 0.785 of that strip; measured 0.76-0.78)."""
+    ds, _ = walled
+    a = ds.attrs
+    p0 = a["confining_pressure"]
+    assert a["core_volume_fraction"] == pytest.approx(
+        modes["biaxial"].attrs["prepared_volume_fraction"], abs=0.015
+    )
+    assert a["core_volume_fraction"] == pytest.approx(a["periodic_volume_fraction"], abs=0.015)
+    assert a["boundary_layer_volume_fraction"] < a["core_volume_fraction"] - 0.03
+    assert a["boundary_layer_volume_fraction"] < math.pi / 4 + 0.01
+    # the grid estimate (of core and layer) on the whole box against the exact particle area
+    # over the box area
+    assert a["grid_volume_fraction"] == pytest.approx(a["prepared_volume_fraction"], abs=2e-3)
+    assert a["prepared_volume_fraction"] == pytest.approx(float(ds["volume_fraction"][0]))
+    wn = ds["wall_normal_stress"].values[0]
+    assert np.allclose(np.diag(wn) / p0, 1.0, atol=0.01), np.diag(wn) / p0
 
 
 def test_walled_box_virial_equals_wall_stress(walled):
-    """N = 200 disks, mu = 0.5 (walls frictional: the engine uses one law), I = 1e-3 at the
-    peak rate of the cosine law. The engine's virial stress over the box volume equals the
-    boundary stress -(1/V) sum_wall f (x) x_c up to the kinetic/inertial part (mean over the
-    test within 1 % of p, rms within 5 %)."""
-    ds = walled
+    """The engine's virial (the stress the servos and the time series use) equals the
+    boundary stress -(1/V) sum_wall f (x) x_c up to the kinetic/inertial part: exactly,
+    V sigma_contact = V sigma_wall + sum_i F_i (x) x_i with F_i = m_i a_i the net force from
+    the contact list (round-off), and over the test, where sum F (x) x + m v (x) v =
+    d/dt sum m v (x) x averages out, within 1 % of p in the mean (rms within 5 %)."""
+    ds, sim = walled
+    c = sim.contacts()
+    x = sim.positions
+    F = np.zeros_like(x)
+    np.add.at(F, c["i"], c["force"])
+    pp = c["j"] >= 0
+    np.add.at(F, c["j"][pp], -c["force"][pp])
+    w = ~pp
+    assert w.sum() > 20  # the walls carry the sample
+    xc = x[c["i"][w]] + 0.5 * c["branch"][w]
+    rhs = -np.einsum("ca,cb->ab", c["force"][w], xc) + np.einsum("ia,ib->ab", F, x)
+    assert np.allclose(sim.sig, rhs, rtol=0, atol=1e-10 * np.abs(sim.sig).max())
     sv = ds["stress"].values
     sw = ds["wall_stress"].values
     p0 = ds.attrs["confining_pressure"]
     diff = (sv - sw)[:, [0, 1], [0, 1]] / p0
-    # the inertial term sum m a (x) x fluctuates (rms a few %) but averages out over time
     assert np.all(np.abs(diff.mean(axis=0)) < 0.01), diff.mean(axis=0)
     assert np.sqrt(np.mean(diff**2)) < 0.05
     kin = ds["kinetic_energy"].values * 2 / ds["volume"].values / p0  # ~ kinetic stress / p
     assert np.max(kin) < 0.02
 
 
+def test_walled_box_top_wall_follows_the_cosine_law(walled, modes):
+    """z(t) = z_f + (z0 - z_f)/2 (1 + cos w t), z_f = z0 (1 - 0.08), at every sample (to 1e-4
+    of z0: the wall velocity is set per chunk to land on the law), and its peak rate
+    (z0 - z_f) w / (2 z0) is the periodic biaxial test's axial rate (same inertial number)."""
+    ds, _ = walled
+    w = ds.attrs["omega"]
+    t = ds["time"].values - float(ds["time"][0])
+    z = np.exp(-ds["strain"].values[:, 1, 1])  # z / z0 from the Hencky strain
+    law = 1.0 - 0.08 * 0.5 * (1.0 - np.cos(w * t))
+    assert np.max(np.abs(z - law)) < 1e-4, np.max(np.abs(z - law))
+    assert w * t[-1] == pytest.approx(math.pi, rel=0.02)
+    assert 0.08 * w / 2 == pytest.approx(modes["biaxial"].attrs["strain_rate_driving"], rel=1e-9)
+
+
+def test_walled_box_reaches_its_peak(walled):
+    """The peak of the mobilised angle lies inside the test (not at its end: 8 % axial strain
+    reaches it), and the box softens after it; the side walls hold p in the mean."""
+    ds, _ = walled
+    ratio = ds["deviatoric_stress_fraction"].values[1:]
+    k = int(np.argmax(ratio))
+    assert k < 0.7 * ratio.size, (k, ratio.size)
+    assert ds.attrs["friction_angle_residual_deg"] < ds.attrs["friction_angle_peak_deg"]
+    side = ds["wall_normal_stress"].values[ds.sizes["time"] // 5 :, 0, 0]
+    assert abs(side.mean() / ds.attrs["confining_pressure"] - 1) < 0.01
+
+
 @pytest.mark.xfail(
     strict=True,
-    reason="not met: at N = 200 the walled box peaks at 18.6 deg, the periodic cell at 29.8 deg "
-    "(frictional walls, a loose boundary layer, 8 % strain may not reach the walled peak); "
-    "the issue asks for agreement within a stated tolerance, here 8 deg",
+    reason="not met at N = 200: with the box prepared to the periodic sample's state (core "
+    "volume fraction 0.838-0.844 against 0.842) the walled peak is 25.0-25.7 deg against "
+    "29.0-29.8 deg periodic (seeds 0-2; frictionless walls, tried on a patched kernel: "
+    "23.5-26.8 deg). The gap is a finite-size boundary effect that halves from N = 200 to "
+    "800 (~N^-1/2, the boundary-layer fraction): benchmarks/bench_walled_vs_periodic.py",
 )
 def test_walled_and_periodic_peak_friction_angles_agree(walled, modes):
-    pk_w = walled.attrs["friction_angle_peak_deg"]
+    """Agreement within 2 deg: the seed-to-seed standard deviation of either peak is 0.3-0.5
+    deg at N = 200, so 2 deg is about three standard deviations of the difference plus the
+    scatter of picking the maximum of a noisy series."""
+    pk_w = walled[0].attrs["friction_angle_peak_deg"]
     pk_p = modes["biaxial"].attrs["friction_angle_peak_deg"]
-    assert abs(pk_w - pk_p) < 8.0, (pk_w, pk_p)
+    assert abs(pk_w - pk_p) < 2.0, (pk_w, pk_p)

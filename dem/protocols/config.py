@@ -407,11 +407,20 @@ class Tension(_StrainPath):
 
 @dataclass(frozen=True)
 class WalledBiaxial(Protocol):
-    """The notes' walled biaxial box: the sample (prepared periodic) is put between planar
-    frictional walls; the top wall follows ``z(t) = z_f + (z0 - z_f)/2 (1 + cos w t)`` with
-    ``z_f = z0 (1 - strain)``, over half a period (``w t = pi``); the side walls are
-    stress controlled at the scene pressure. The period follows from the target inertial
-    number at the peak strain rate. The walls have the particles' contact law."""
+    """The notes' walled biaxial box: 2d planar walls, the top wall strain controlled by
+    ``z(t) = z_f + (z0 - z_f)/2 (1 + cos w t)`` with ``z_f = z0 (1 - strain)`` over half a
+    period (``w t = pi``), the side walls stress controlled at the scene pressure (force
+    servos); the period follows from the target inertial number at the peak strain rate
+    ``(z0 - z_f) w / (2 z0)``, which is the periodic biaxial test's axial rate.
+
+    The sample is prepared as the periodic one: compressed in a periodic cell (at mu = 0
+    with ``friction_off_while_compressing``), cut by the walls, compressed back to the
+    pressure in the box still at the preparation friction, then relaxed with friction on;
+    its core then has the periodic sample's volume fraction (``core_volume_fraction``,
+    ``boundary_layer_volume_fraction`` in the attrs). The walls have the particles'
+    contact law, friction included (the engine has one law for particle and wall
+    contacts); the time series carries the wall stresses, the core stress and the wall
+    friction mobilisation (see ``docs/element-tests.md``)."""
 
     type: str = "walled_biaxial"
     strain: float = 0.1

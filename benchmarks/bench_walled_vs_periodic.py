@@ -1,0 +1,225 @@
+"""The walled biaxial box against the periodic biaxial cell: peak friction angle against N.
+
+Both tests run on the same preparation (frictionless isotropic compression to the scene
+pressure, friction switched on, relaxed; for the box the periodic images are cut by walls and
+the box compressed back to the pressure before friction is switched on), at the same
+inertial number (the box at the peak rate of its cosine law), mu = 0.5, 2D bidisperse disks,
+8 % axial strain. Printed side by side per N and seed: the periodic cell's peak angle
+asin((s1 - s2)/(s1 + s2)) from its virial stress, the box's from its virial over the box area
+(equal to the wall stress up to the inertial part), from its core stress (farther than two
+diameters from the walls) and from the wall forces F/A alone, the difference walled -
+periodic, the volume fractions (periodic, box core, boundary layer within one diameter of a
+wall) and the wall friction mobilisation (sum |f_t| / sum f_n over the wall contacts).
+
+    python benchmarks/bench_walled_vs_periodic.py                # N = 200, 800 (3 seeds), 3200
+    python benchmarks/bench_walled_vs_periodic.py --quick        # toy size, seconds
+
+Writes benchmarks/results/protocols_walled_vs_periodic.csv and .png (``--out`` elsewhere).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import time
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from tqdm.auto import tqdm  # noqa: E402
+
+from dem.protocols import run_protocol  # noqa: E402
+
+OUT = Path(__file__).resolve().parent / "results"
+NAME = "protocols_walled_vs_periodic"
+FIELDS = [
+    "N",
+    "seed",
+    "strain",
+    "inertial_number",
+    "periodic_peak_deg",
+    "periodic_residual_deg",
+    "periodic_strain_at_peak",
+    "walled_peak_deg",
+    "walled_core_peak_deg",
+    "walled_walls_peak_deg",
+    "walled_residual_deg",
+    "walled_strain_at_peak",
+    "difference_deg",
+    "periodic_volume_fraction",
+    "walled_core_volume_fraction",
+    "walled_layer_volume_fraction",
+    "walled_box_volume_fraction",
+    "wall_tangential_ratio_max",
+    "periodic_inertial_number",
+    "walled_inertial_number",
+    "periodic_wall_time_s",
+    "walled_wall_time_s",
+]
+
+
+def run_pair(N: int, seed: int, strain: float = 0.08, inertial_number: float = 1e-3, outputs=60):
+    """One periodic and one walled biaxial test on the same scene; a CSV row (dict)."""
+    base = {"N": N, "seed": seed, "strain": strain, "inertial_number": inertial_number}
+    t = time.perf_counter()
+    per = run_protocol({**base, "type": "biaxial", "outputs": outputs})
+    t_per = time.perf_counter() - t
+    t = time.perf_counter()
+    wal = run_protocol({**base, "type": "walled_biaxial", "outputs": outputs})
+    t_wal = time.perf_counter() - t
+    p, w = per.attrs, wal.attrs
+    return {
+        "N": N,
+        "seed": seed,
+        "strain": strain,
+        "inertial_number": inertial_number,
+        "periodic_peak_deg": p["friction_angle_peak_deg"],
+        "periodic_residual_deg": p["friction_angle_residual_deg"],
+        "periodic_strain_at_peak": p["strain_at_peak"],
+        "walled_peak_deg": w["friction_angle_peak_deg"],
+        "walled_core_peak_deg": w["friction_angle_peak_core_deg"],
+        "walled_walls_peak_deg": w["friction_angle_peak_walls_deg"],
+        "walled_residual_deg": w["friction_angle_residual_deg"],
+        "walled_strain_at_peak": w["strain_at_peak"],
+        "difference_deg": w["friction_angle_peak_deg"] - p["friction_angle_peak_deg"],
+        "periodic_volume_fraction": p["prepared_volume_fraction"],
+        "walled_core_volume_fraction": w["core_volume_fraction"],
+        "walled_layer_volume_fraction": w["boundary_layer_volume_fraction"],
+        "walled_box_volume_fraction": w["prepared_volume_fraction"],
+        "wall_tangential_ratio_max": w["wall_tangential_ratio_max"],
+        "periodic_inertial_number": p["inertial_number_achieved"],
+        "walled_inertial_number": w["inertial_number_achieved"],
+        "periodic_wall_time_s": t_per,
+        "walled_wall_time_s": t_wal,
+    }
+
+
+def write_csv(rows, path):
+    """All rows so far (rewritten after every pair, so a late failure loses nothing)."""
+    with open(path, "w", newline="") as fh:
+        wr = csv.DictWriter(fh, fieldnames=FIELDS)
+        wr.writeheader()
+        wr.writerows(rows)
+
+
+def summary(rows):
+    """Per N: mean and standard deviation over seeds of both peaks and of the difference."""
+    out = []
+    for N in sorted({r["N"] for r in rows}):
+        sel = [r for r in rows if r["N"] == N]
+        col = {k: np.array([r[k] for r in sel]) for k in ("periodic_peak_deg", "walled_peak_deg")}
+        diff = np.array([r["difference_deg"] for r in sel])
+        sd = lambda a: float(np.std(a, ddof=1)) if a.size > 1 else float("nan")  # noqa: E731
+        out.append(
+            {
+                "N": N,
+                "seeds": len(sel),
+                "periodic": float(col["periodic_peak_deg"].mean()),
+                "periodic_sd": sd(col["periodic_peak_deg"]),
+                "walled": float(col["walled_peak_deg"].mean()),
+                "walled_sd": sd(col["walled_peak_deg"]),
+                "diff": float(diff.mean()),
+                "diff_sd": sd(diff),
+            }
+        )
+    return out
+
+
+def plot(rows, summ, path):
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    Ns = np.array([s["N"] for s in summ], float)
+    for key, lab, m in (("periodic", "periodic cell", "o"), ("walled", "walled box", "s")):
+        a1.errorbar(
+            Ns,
+            [s[key] for s in summ],
+            yerr=[0 if math.isnan(s[key + "_sd"]) else s[key + "_sd"] for s in summ],
+            marker=m,
+            capsize=3,
+            label=lab,
+        )
+    a1.scatter(
+        [r["N"] for r in rows],
+        [r["walled_core_peak_deg"] for r in rows],
+        marker="x",
+        color="gray",
+        label="walled box, core stress",
+    )
+    a1.set_xscale("log")
+    a1.set_xlabel("N (2D bidisperse disks)")
+    a1.set_ylabel("peak friction angle [deg]")
+    a1.set_title("mu = 0.5, I = 1e-3, 8 % axial strain")
+    a1.legend(fontsize=8)
+    gap = np.array([-s["diff"] for s in summ])
+    a2.errorbar(
+        Ns,
+        gap,
+        yerr=[0 if math.isnan(s["diff_sd"]) else s["diff_sd"] for s in summ],
+        marker="o",
+        capsize=3,
+        label="periodic - walled",
+    )
+    if len(Ns) > 1 and np.all(gap > 0):
+        c = float(np.exp(np.mean(np.log(gap) + 0.5 * np.log(Ns))))
+        nn = np.geomspace(Ns.min(), Ns.max(), 20)
+        a2.plot(nn, c / np.sqrt(nn), "k--", label=f"{c:.0f} / sqrt(N)")
+    a2.set_xscale("log")
+    a2.set_yscale("log")
+    a2.set_xlabel("N")
+    a2.set_ylabel("peak angle difference [deg]")
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="toy size (smoke test)")
+    ap.add_argument("--out", type=Path, default=OUT, help="results folder")
+    ap.add_argument("--sizes", type=int, nargs="*", help="N values instead of the default plan")
+    ap.add_argument("--seeds", type=int, nargs="*", help="seeds for --sizes (default 0)")
+    args = ap.parse_args(argv)
+    if args.quick:
+        plan, strain, outputs = [(60, 0)], 0.02, 8
+    else:
+        plan = [(200, s) for s in (0, 1, 2)] + [(800, s) for s in (0, 1, 2)] + [(3200, 0)]
+        strain, outputs = 0.08, 60
+    if args.sizes:
+        plan = [(N, s) for N in args.sizes for s in (args.seeds or [0])]
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for N, seed in tqdm(plan, desc="walled vs periodic", unit="pair"):
+        try:
+            r = run_pair(N, seed, strain=strain, outputs=outputs)
+        except (RuntimeError, ValueError) as e:  # a failed run is reported, not hidden
+            tqdm.write(f"N = {N:5d} seed {seed}: FAILED: {e}")
+            continue
+        rows.append(r)
+        write_csv(rows, args.out / f"{NAME}.csv")
+        tqdm.write(
+            f"N = {N:5d} seed {seed}: periodic {r['periodic_peak_deg']:5.1f} deg, walled "
+            f"{r['walled_peak_deg']:5.1f} (core {r['walled_core_peak_deg']:5.1f}, F/A "
+            f"{r['walled_walls_peak_deg']:5.1f}), walled - periodic {r['difference_deg']:+5.1f}; "
+            f"phi periodic {r['periodic_volume_fraction']:.4f} core "
+            f"{r['walled_core_volume_fraction']:.4f} layer {r['walled_layer_volume_fraction']:.4f}"
+            f"; times {r['periodic_wall_time_s']:.0f} s / {r['walled_wall_time_s']:.0f} s"
+        )
+    if not rows:
+        return 1
+    summ = summary(rows)
+    print(f"\n{'N':>6} {'seeds':>5} {'periodic':>14} {'walled':>14} {'walled-periodic':>16}")
+    for s in summ:
+        print(
+            f"{s['N']:6d} {s['seeds']:5d} {s['periodic']:7.2f} +- {s['periodic_sd']:4.2f} "
+            f"{s['walled']:7.2f} +- {s['walled_sd']:4.2f} {s['diff']:+9.2f} +- {s['diff_sd']:4.2f}"
+        )
+    plot(rows, summ, args.out / f"{NAME}.png")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
