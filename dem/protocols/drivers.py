@@ -599,9 +599,14 @@ class Driver:
         gamma = [0.0]
         t_last = [sim.time]
 
-        def extra(s):
+        def advance_gamma(s):
+            # L_xy is constant over a chunk and changed only between chunks (after the
+            # sample of that step), so this is the exact integral when called every chunk
             gamma[0] += s.L[0, 1] * (s.time - t_last[0])
             t_last[0] = s.time
+
+        def extra(s):
+            advance_gamma(s)
             sig = rec.stress(s)
             return {
                 "shear_strain": gamma[0],
@@ -634,18 +639,19 @@ class Driver:
         # cyclic: gamma(t) = A sin(w t), L_xy per chunk so that gamma follows the law
         rec.observe(sim, **extra(sim))
         t0 = sim.time
-        total = duration / sim.dt
+        total = int(duration / sim.dt)
+        every = max(1, int(total / prot.outputs))
+        end = sim.step_count + total
         chunk = 100
         bar = _Bar(total, prot.type, self.progress)
         bar.start(sim)
 
         def follow(s):
             servo(s)
-            t_next = s.time - t0 + chunk * s.dt
+            advance_gamma(s)
+            n = _next_chunk(s, chunk, every, end)
             Lc = s.L.copy()
-            Lc[0, 1] = (amplitude_law(t_next) - gamma[0] - s.L[0, 1] * (s.time - t_last[0])) / (
-                chunk * s.dt
-            )
+            Lc[0, 1] = (amplitude_law(s.time - t0 + n * s.dt) - gamma[0]) / (n * s.dt)
             s.set_velocity_gradient(Lc)
 
         follow(sim)
@@ -654,7 +660,7 @@ class Driver:
                 sim,
                 total,
                 rec,
-                total / prot.outputs,
+                every,
                 callback=follow,
                 chunk=chunk,
                 bar=bar,
@@ -680,25 +686,26 @@ class Driver:
         rec.observe(sim)
         t0 = sim.time
         chunk = 100
+        total = int(t_end / sim.dt)
+        every = max(1, int(total / prot.outputs))
+        end = sim.step_count + total
 
         def z(t):
             return zf + 0.5 * (z0 - zf) * (1.0 + math.cos(omega * t))
 
         def follow(s):
+            # the rate that puts the height on the law at the end of the next chunk exactly
             servo(s)
-            t_next = s.time - t0 + chunk * s.dt
+            n = _next_chunk(s, chunk, every, end)
             Lc = s.L.copy()
-            Lc[ax, ax] = math.log(z(t_next) / s.H[ax, ax]) / (chunk * s.dt)
+            Lc[ax, ax] = math.log(z(s.time - t0 + n * s.dt) / s.H[ax, ax]) / (n * s.dt)
             s.set_velocity_gradient(Lc)
 
         follow(sim)
-        total = t_end / sim.dt
         bar = _Bar(total, prot.type, self.progress)
         bar.start(sim)
         try:
-            self.run_steps(
-                sim, total, rec, total / prot.outputs, callback=follow, chunk=chunk, bar=bar
-            )
+            self.run_steps(sim, total, rec, every, callback=follow, chunk=chunk, bar=bar)
         finally:
             bar.close()
         self.info["omega"] = omega
@@ -867,8 +874,11 @@ class Driver:
         pv = float(np.sum(_pvol(sim)))
         e = math.log(phi * sim.volume / pv)
         r = self.max_rate() * d
+        # a whole number of steps, the rate lowered to land on the target (the cell's
+        # second-order update of dH/dt = L H is then off by n (r dt / d)^3 / 6 in ln V)
+        n = max(1, math.ceil(abs(e) / (r * sim.dt)))
+        r = abs(e) / (n * sim.dt)
         sim.set_velocity_gradient(-math.copysign(r, e) * np.eye(d) / d)
-        n = int(abs(e) / (r * sim.dt))
         self.run_steps(sim, n, rec, max(1, n // 20))
         sim.set_velocity_gradient(np.zeros((d, d)))
         self.run_steps(sim, 5000, rec, 1000)
@@ -908,6 +918,14 @@ class Driver:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             write_dataset(ds, self.out_dir / "timeseries.nc")
         return ds
+
+
+def _next_chunk(sim, chunk: int, every: int, end: int) -> int:
+    """Steps of the next compiled chunk of ``Simulation.run(..., every=every, chunk=chunk)``
+    ending at step ``end`` (it stops at every sampling step), so that a callback can set a
+    rate that reaches a prescribed state exactly at the chunk's end."""
+    n = min(chunk, every - sim.step_count % every, end - sim.step_count)
+    return n if n > 0 else chunk
 
 
 def _pvol(sim):
