@@ -1553,23 +1553,29 @@ def _rebuild_from(
     )
 
 
+@njit(cache=True, fastmath=_FM, inline="always")
+def _moved2(i, s, s_ref, H):
+    """Squared distance [m^2] particle i moved since the list build, in the cell ``H``."""
+    d0 = _min_image(s[i, 0] - s_ref[i, 0], PX)
+    d1 = _min_image(s[i, 1] - s_ref[i, 1], PY)
+    d2 = 0.0
+    if DIM == 3:
+        d2 = _min_image(s[i, 2] - s_ref[i, 2], PZ)
+    dd = 0.0
+    for a in range(DIM):
+        xa = H[a, 0] * d0 + H[a, 1] * d1
+        if DIM == 3:
+            xa += H[a, 2] * d2
+        dd += xa * xa
+    return dd
+
+
 @njit(cache=True, fastmath=_FM)
 def _disp2(lo, hi, s, s_ref, H):
     """Largest squared displacement [m^2] of particles ``lo <= i < hi`` since the list build."""
     dmax2 = 0.0
     for i in range(lo, hi):
-        d0 = _min_image(s[i, 0] - s_ref[i, 0], PX)
-        d1 = _min_image(s[i, 1] - s_ref[i, 1], PY)
-        d2 = 0.0
-        if DIM == 3:
-            d2 = _min_image(s[i, 2] - s_ref[i, 2], PZ)
-        dd = 0.0
-        for a in range(DIM):
-            xa = H[a, 0] * d0 + H[a, 1] * d1
-            if DIM == 3:
-                xa += H[a, 2] * d2
-            dd += xa * xa
-        dmax2 = max(dmax2, dd)
+        dmax2 = max(dmax2, _moved2(i, s, s_ref, H))
     return dmax2
 
 
@@ -1649,18 +1655,7 @@ def _first_half(lo, hi, s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, 
             s[i, 1] -= np.floor(s[i, 1])
         if DIM == 3 and PZ:
             s[i, 2] -= np.floor(s[i, 2])
-        d0 = _min_image(s[i, 0] - s_ref[i, 0], PX)
-        d1 = _min_image(s[i, 1] - s_ref[i, 1], PY)
-        d2 = 0.0
-        if DIM == 3:
-            d2 = _min_image(s[i, 2] - s_ref[i, 2], PZ)
-        dd = 0.0
-        for a in range(DIM):
-            xa = Hn[a, 0] * d0 + Hn[a, 1] * d1
-            if DIM == 3:
-                xa += Hn[a, 2] * d2
-            dd += xa * xa
-        dmax2 = max(dmax2, dd)
+        dmax2 = max(dmax2, _moved2(i, s, s_ref, Hn))
     return dmax2, pg, pp
 
 
