@@ -15,6 +15,7 @@ the results, and so is the CPU time of each run (``process_time``): equal CPU ti
 loaded machine.
 
 Usage: python benchmarks/bench_cg.py [--quick]   (--quick: toy sizes, for the smoke test)
+       python benchmarks/bench_cg.py --threads-only   (1 vs 2 threads at full size only)
 """
 
 from __future__ import annotations
@@ -323,6 +324,12 @@ def main(argv=None):
     p = argparse.ArgumentParser()
     p.add_argument("--quick", action="store_true", help="toy sizes (smoke test)")
     p.add_argument("--out", default=str(RESULTS))
+    p.add_argument(
+        "--threads-only",
+        action="store_true",
+        help="only 1 vs 2 threads at the full size (no NumPy, no width scan, no accuracy "
+        "chart): minutes, for an idle machine; writes cg_threads_full.csv",
+    )
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -331,6 +338,20 @@ def main(argv=None):
     else:
         sizes, grid_n, acc_n, acc_g = [25_000, 100_000], 64, 30_000, 32
     print(f"load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    if args.threads_only:
+        rows = bench_main(sizes[-1], grid_n, numpy_too=False)
+        for r in rows:
+            print(
+                f"{r['what']:9s} N={r['count']:>7d} grid={grid_n}^3  1 thread {r['numba_1']:.3f} s"
+                f"  2 threads {r['numba_2']:.3f} s  speed-up x{r['speedup_2_threads']:.2f}"
+                f"  (cpu 2/1 {r['cpu_ratio_2_over_1']:.2f}, load {r['load_average']:.2f})"
+            )
+        tag = "quick" if args.quick else "full"
+        with open(out / f"cg_threads_{tag}.csv", "w", newline="") as fh:
+            wr = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            wr.writeheader()
+            wr.writerows(rows)
+        return 0
     frame, L = packing(500, 3)
     err = check_numpy_matches(frame, L, 8)
     print(f"NumPy baseline vs Numba (same formulas): max relative difference {err:.2e}")
