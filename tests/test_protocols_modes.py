@@ -141,12 +141,12 @@ def test_triaxial_3d_achieved_inertial_number(triaxial_3d):
 def test_prepare_to_volume_fraction(dist, target, extra):
     """N = 60 disks from each size distribution, prepared and then brought isotropically to a
     target volume fraction (below and above jamming): the reached phi (particle area over
-    cell area) equals the target to the strain of one time step."""
+    cell area) equals the target: the driver takes a whole number of steps at a rate that lands
+    on it, so only the cell's second-order update (n (r dt)^3 / 6 in ln V) and round-off
+    remain, far below 1e-9 (a step too many or too few would be ~1e-6)."""
     cfg = {"type": "prepare", "volume_fraction": target, "N": 60, "distribution": dist}
     ds = run_protocol({**cfg, **extra, **FAST, "outputs": 10})
     phi = ds["volume_fraction"].values
-    # one time step at the preparation rate changes ln(phi) by at most rate * dt; 1e-9 is
-    # the rounding of the exponential integration of the cell
     assert abs(math.log(phi[-1] / target)) < 1e-9, (phi[-1], target)
     # the radii are those of the distribution: the particle area is N pi <r^2>
     spec = parse({**cfg, **extra}).scene
