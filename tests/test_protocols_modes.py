@@ -143,7 +143,7 @@ def test_prepare_to_volume_fraction(dist, target, extra):
     target volume fraction (below and above jamming): the reached phi (particle area over
     cell area) equals the target: the driver takes a whole number of steps at a rate that lands
     on it, so only the cell's second-order update (n (r dt)^3 / 6 in ln V) and round-off
-    remain, far below 1e-9 (a step too many or too few would be ~1e-6)."""
+    remain, far below 1e-9 (one step more or less would be ~3e-5)."""
     cfg = {"type": "prepare", "volume_fraction": target, "N": 60, "distribution": dist}
     ds = run_protocol({**cfg, **extra, **FAST, "outputs": 10})
     phi = ds["volume_fraction"].values
