@@ -12,7 +12,11 @@ periodic, the volume fractions (periodic, box core, boundary layer within one di
 wall) and the wall friction mobilisation (sum |f_t| / sum f_n over the wall contacts).
 
     python benchmarks/bench_walled_vs_periodic.py                # N = 200, 800 (3 seeds), 3200
-    python benchmarks/bench_walled_vs_periodic.py --quick        # toy size, seconds
+    python benchmarks/bench_walled_vs_periodic.py --quick        # toy size, ~20 s
+    python benchmarks/bench_walled_vs_periodic.py --plot-only    # table and chart from the CSV
+
+A pair that fails is printed as FAILED and left out of the CSV (at N = 3200 the box's
+re-compression currently stops on the engine's energy-growth check).
 
 Writes benchmarks/results/protocols_walled_vs_periodic.csv and .png (``--out`` elsewhere).
 """
@@ -153,23 +157,21 @@ def plot(rows, summ, path):
     a1.set_ylabel("peak friction angle [deg]")
     a1.set_title("mu = 0.5, I = 1e-3, 8 % axial strain")
     a1.legend(fontsize=8)
-    gap = np.array([-s["diff"] for s in summ])
     a2.errorbar(
         Ns,
-        gap,
+        [s["diff"] for s in summ],
         yerr=[0 if math.isnan(s["diff_sd"]) else s["diff_sd"] for s in summ],
         marker="o",
         capsize=3,
-        label="periodic - walled",
+        label="mean +- sd over seeds",
     )
-    if len(Ns) > 1 and np.all(gap > 0):
-        c = float(np.exp(np.mean(np.log(gap) + 0.5 * np.log(Ns))))
-        nn = np.geomspace(Ns.min(), Ns.max(), 20)
-        a2.plot(nn, c / np.sqrt(nn), "k--", label=f"{c:.0f} / sqrt(N)")
+    a2.scatter(
+        [r["N"] for r in rows], [r["difference_deg"] for r in rows], marker="x", label="each seed"
+    )
+    a2.axhline(0.0, color="k", lw=0.8)
     a2.set_xscale("log")
-    a2.set_yscale("log")
     a2.set_xlabel("N")
-    a2.set_ylabel("peak angle difference [deg]")
+    a2.set_ylabel("peak angle, walled - periodic [deg]")
     a2.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -182,12 +184,20 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=OUT, help="results folder")
     ap.add_argument("--sizes", type=int, nargs="*", help="N values instead of the default plan")
     ap.add_argument("--seeds", type=int, nargs="*", help="seeds for --sizes (default 0)")
+    ap.add_argument("--plot-only", action="store_true", help="table and chart from the CSV")
     args = ap.parse_args(argv)
     if args.quick:
         plan, strain, outputs = [(60, 0)], 0.02, 8
     else:
         plan = [(200, s) for s in (0, 1, 2)] + [(800, s) for s in (0, 1, 2)] + [(3200, 0)]
         strain, outputs = 0.08, 60
+    if args.plot_only:  # the table and the chart again from the CSV
+        with open(args.out / f"{NAME}.csv") as fh:
+            rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+        for r in rows:
+            r["N"], r["seed"] = int(r["N"]), int(r["seed"])
+        report(rows, args.out)
+        return 0
     if args.sizes:
         plan = [(N, s) for N in args.sizes for s in (args.seeds or [0])]
     args.out.mkdir(parents=True, exist_ok=True)
@@ -210,6 +220,12 @@ def main(argv=None) -> int:
         )
     if not rows:
         return 1
+    report(rows, args.out)
+    return 0
+
+
+def report(rows, out):
+    """Print the per-N table and write the chart."""
     summ = summary(rows)
     print(f"\n{'N':>6} {'seeds':>5} {'periodic':>14} {'walled':>14} {'walled-periodic':>16}")
     for s in summ:
@@ -217,8 +233,7 @@ def main(argv=None) -> int:
             f"{s['N']:6d} {s['seeds']:5d} {s['periodic']:7.2f} +- {s['periodic_sd']:4.2f} "
             f"{s['walled']:7.2f} +- {s['walled_sd']:4.2f} {s['diff']:+9.2f} +- {s['diff_sd']:4.2f}"
         )
-    plot(rows, summ, args.out / f"{NAME}.png")
-    return 0
+    plot(rows, summ, out / f"{NAME}.png")
 
 
 if __name__ == "__main__":

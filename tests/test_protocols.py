@@ -322,16 +322,17 @@ def test_walled_box_reaches_its_peak(walled):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="not met at N = 200: with the box prepared to the periodic sample's state (core "
-    "volume fraction 0.838-0.844 against 0.842) the walled peak is 25.0-25.7 deg against "
-    "29.0-29.8 deg periodic (seeds 0-2; frictionless walls, tried on a patched kernel: "
-    "23.5-26.8 deg). The gap is a finite-size boundary effect that halves from N = 200 to "
-    "800 (~N^-1/2, the boundary-layer fraction): benchmarks/bench_walled_vs_periodic.py",
+    reason="not met at N = 200: with the box prepared to the periodic state (core volume "
+    "fraction within 0.011) the walled peak is 3.9 +- 1.9 deg below the periodic one (seeds "
+    "0-2: 25.8 +- 1.7 against 29.7 +- 0.9 deg), 3.4 +- 2.9 with frictionless walls (a patched "
+    "kernel); agreement (-1.2 +- 1.9 deg) needs frictionless walls, which the engine lacks, "
+    "and N = 800: benchmarks/bench_walled_vs_periodic.py, docs/element-tests.md",
 )
 def test_walled_and_periodic_peak_friction_angles_agree(walled, modes):
-    """Agreement within 2 deg: the seed-to-seed standard deviation of either peak is 0.3-0.5
-    deg at N = 200, so 2 deg is about three standard deviations of the difference plus the
-    scatter of picking the maximum of a noisy series."""
+    """Agreement within 2 deg, the seed-to-seed standard deviation of the difference at
+    N = 800 with frictionless walls (1.9 deg; the periodic peak alone scatters by 0.7-0.9
+    deg)."""
     pk_w = walled[0].attrs["friction_angle_peak_deg"]
     pk_p = modes["biaxial"].attrs["friction_angle_peak_deg"]
+    print(f"\nwalled box peak {pk_w:.1f} deg, periodic cell peak {pk_p:.1f} deg (N = 200)")
     assert abs(pk_w - pk_p) < 2.0, (pk_w, pk_p)
