@@ -14,6 +14,7 @@ wall) and the wall friction mobilisation (sum |f_t| / sum f_n over the wall cont
     python benchmarks/bench_walled_vs_periodic.py                # N = 200, 800 (3 seeds), 3200
     python benchmarks/bench_walled_vs_periodic.py --quick        # toy size, ~20 s
     python benchmarks/bench_walled_vs_periodic.py --plot-only    # table and chart from the CSV
+    python benchmarks/bench_walled_vs_periodic.py --sizes 3200 --append   # one more row
 
 A pair that fails is printed as FAILED and left out of the CSV (at N = 3200 the box's
 re-compression currently stops on the engine's energy-growth check).
@@ -102,6 +103,15 @@ def run_pair(N: int, seed: int, strain: float = 0.08, inertial_number: float = 1
     }
 
 
+def read_csv(path):
+    """The rows of a CSV written by :func:`write_csv`."""
+    with open(path) as fh:
+        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    for r in rows:
+        r["N"], r["seed"] = int(r["N"]), int(r["seed"])
+    return rows
+
+
 def write_csv(rows, path):
     """All rows so far (rewritten after every pair, so a late failure loses nothing)."""
     with open(path, "w", newline="") as fh:
@@ -185,6 +195,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", type=int, nargs="*", help="N values instead of the default plan")
     ap.add_argument("--seeds", type=int, nargs="*", help="seeds for --sizes (default 0)")
     ap.add_argument("--plot-only", action="store_true", help="table and chart from the CSV")
+    ap.add_argument("--append", action="store_true", help="add to the rows of the CSV")
     args = ap.parse_args(argv)
     if args.quick:
         plan, strain, outputs = [(60, 0)], 0.02, 8
@@ -192,16 +203,12 @@ def main(argv=None) -> int:
         plan = [(200, s) for s in (0, 1, 2)] + [(800, s) for s in (0, 1, 2)] + [(3200, 0)]
         strain, outputs = 0.08, 60
     if args.plot_only:  # the table and the chart again from the CSV
-        with open(args.out / f"{NAME}.csv") as fh:
-            rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
-        for r in rows:
-            r["N"], r["seed"] = int(r["N"]), int(r["seed"])
-        report(rows, args.out)
+        report(read_csv(args.out / f"{NAME}.csv"), args.out)
         return 0
     if args.sizes:
         plan = [(N, s) for N in args.sizes for s in (args.seeds or [0])]
     args.out.mkdir(parents=True, exist_ok=True)
-    rows = []
+    rows = read_csv(args.out / f"{NAME}.csv") if args.append else []
     for N, seed in tqdm(plan, desc="walled vs periodic", unit="pair"):
         try:
             r = run_pair(N, seed, strain=strain, outputs=outputs)

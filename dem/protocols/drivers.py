@@ -130,11 +130,12 @@ class _WallBox:
     Servo: the engine moves a force-controlled wall at ``gain (target - F)``, F the push of
     the particles [N; N/m in 2D]; with ``gain = L_a / (M A_a tau)`` (M <= k2 / d^(d-2) bounds
     the modulus, as for the cell servo) the stress error relaxes in at least ``tau =
-    servo_tau t_c``; while the walls close the gaps of the cut faces (:meth:`relax`) in
-    ``max(servo_tau, n) t_c``, n the number of particles across the box (a wall moves only
-    the particles at it: the lag must exceed the time a stress change needs to cross the
-    box). On top, the integral of the error, ``target = p A_a + b``, ``db/dt = (p A_a - F) /
-    tau_i`` with ``tau_i = 5 tau``, removes the lag of the proportional loop.
+    max(servo_tau, n / pi) t_c``, n the number of particles across the box (a wall moves
+    only the particles at it: the lag must exceed the time a stress change needs to cross
+    the box, ``(n / pi) t_c``); while the walls close the gaps of the cut faces
+    (:meth:`relax`) in ``max(servo_tau, n) t_c``. On top, the integral of the error,
+    ``target = p A_a + b``, ``db/dt = (p A_a - F) / tau_i`` with ``tau_i = 5 tau``, removes the
+    lag of the proportional loop.
     """
 
     def __init__(self, driver, sim):
@@ -143,12 +144,13 @@ class _WallBox:
         self.relax_ratio = spec.relax_ratio
         self.d = sim.dim
         self.M = spec.k2 / spec.mean_diameter ** (self.d - 2)
-        # a wall pushes only the particles at it, so while it closes the gaps of the cut
-        # faces the servo is slower than the time a stress change needs to cross the box
-        # (~ n t_c for n particles across, see dem.protocols.build): tau = max(servo_tau, n)
-        # t_c; in the test, where the side walls follow a slow dilation, servo_tau t_c
+        # a wall pushes only the particles at it, so its servo must be slower than the time a
+        # stress change needs to cross the box: one way L / c = (n / pi) t_c for n particles
+        # across (c = pi d / t_c on a chain of contacts): tau = max(servo_tau, n / pi) t_c in
+        # the test (faster, at N = 3200 the side walls overshot until the energy check
+        # stopped the run); while the walls close the gaps of the cut faces, max(servo_tau, n)
         n_across = float(np.max(self.edges(sim))) / spec.mean_diameter
-        self.tau_test = driver.prot.servo_tau * sim.t_c
+        self.tau_test = max(driver.prot.servo_tau, n_across / math.pi) * sim.t_c
         self.tau_close = max(driver.prot.servo_tau, n_across) * sim.t_c
         self.tau = self.tau_test
         self.tau_i = 5.0 * self.tau
