@@ -16,8 +16,7 @@ wall) and the wall friction mobilisation (sum |f_t| / sum f_n over the wall cont
     python benchmarks/bench_walled_vs_periodic.py --plot-only    # table and chart from the CSV
     python benchmarks/bench_walled_vs_periodic.py --sizes 3200 --append   # one more row
 
-A pair that fails is printed as FAILED and left out of the CSV (at N = 3200 the box's
-re-compression currently stops on the engine's energy-growth check).
+A pair that fails is printed as FAILED and left out of the CSV.
 
 Writes benchmarks/results/protocols_walled_vs_periodic.csv and .png (``--out`` elsewhere).
 """
@@ -183,6 +182,9 @@ def plot(rows, summ, path):
     a2.set_xlabel("N")
     a2.set_ylabel("peak angle, walled - periodic [deg]")
     a2.legend(fontsize=8)
+    for ax in (a1, a2):
+        ax.minorticks_off()
+        ax.set_xticks(Ns, [str(int(n)) for n in Ns])
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

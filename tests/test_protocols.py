@@ -325,8 +325,9 @@ def test_walled_box_reaches_its_peak(walled):
     reason="not met at N = 200: with the box prepared to the periodic state (core volume "
     "fraction within 0.011) the walled peak is 3.9 +- 1.9 deg below the periodic one (seeds "
     "0-2: 25.8 +- 1.7 against 29.7 +- 0.9 deg), 3.4 +- 2.9 with frictionless walls (a patched "
-    "kernel); agreement (-1.2 +- 1.9 deg) needs frictionless walls, which the engine lacks, "
-    "and N = 800: benchmarks/bench_walled_vs_periodic.py, docs/element-tests.md",
+    "kernel); with frictional walls the gap stays (3.4 at N = 800, 3.2 at 3200); agreement "
+    "(-1.2 +- 1.9 deg at N = 800) needs frictionless walls, which the engine lacks: "
+    "benchmarks/bench_walled_vs_periodic.py, docs/element-tests.md",
 )
 def test_walled_and_periodic_peak_friction_angles_agree(walled, modes):
     """Agreement within 2 deg, the seed-to-seed standard deviation of the difference at
