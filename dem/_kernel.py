@@ -371,22 +371,24 @@ def build_wall_list(
 
 
 @njit(cache=True, inline="always")
-def _scalars(prm):
+def _scalars(prm, fr):
     """The contact parameters as a tuple of scalars: held in registers by the pair loops, where
-    loads from ``prm`` could not be hoisted (any store to a float array might alias it)."""
+    loads from ``prm`` could not be hoisted (any store to a float array might alias it). The
+    friction coefficients (sliding, rolling, torsion) are multiplied by ``fr``: 0 gives a
+    frictionless contact (a frictionless wall), 1 the scene's law unchanged."""
     return (
         prm[0],
         prm[1],
         prm[2],
         prm[3],
-        prm[4],
-        prm[5],
+        prm[4] * fr,
+        prm[5] * fr,
         prm[6],
         prm[7],
-        prm[8],
+        prm[8] * fr,
         prm[9],
         prm[10],
-        prm[11],
+        prm[11] * fr,
         prm[12],
         prm[13],
         prm[14],
@@ -777,7 +779,7 @@ def _rows(
     ``f``/``tq`` of the partners ``j`` may be any particle's: threads give their own buffers.
     Returns the largest overlap / smaller radius.
     """
-    pt = _scalars(prm)
+    pt = _scalars(prm, 1.0)
     h00 = H[0, 0]
     h01 = H[0, 1]
     h10 = H[1, 0]
@@ -998,6 +1000,7 @@ def _walls(
     wo,
     wm,
     wall_f,
+    wall_fric,
     prm,
     dt,
     en,
@@ -1006,8 +1009,10 @@ def _walls(
     rec_wf,
     rec_wd,
 ):
-    """Wall contact forces (same laws, the wall flat and infinitely massive), added in."""
-    pt = _scalars(prm)
+    """Wall contact forces (same laws, the wall flat and infinitely massive), added in; a wall
+    with ``wall_fric[w] == 0`` is frictionless (the normal law alone)."""
+    pt1 = _scalars(prm, 1.0)
+    pt0 = _scalars(prm, 0.0)
     h00 = H[0, 0]
     h01 = H[0, 1]
     h10 = H[1, 0]
@@ -1040,6 +1045,8 @@ def _walls(
         for wv in range(nw):
             for a in range(DIM):
                 wall_f[wv, a] = 0.0
+            # a frictionless wall: the normal law alone (zero friction coefficients)
+            pt = pt1 if wall_fric[wv] != 0.0 else pt0
             nwx = wall_n[wv, 0]
             nwy = wall_n[wv, 1]
             nwz = wall_n[wv, 2] if DIM == 3 else 0.0
@@ -1823,6 +1830,7 @@ def run(
     wall_gain,
     wall_maxvel,
     wall_f,
+    wall_fric,
     wl_a,
     wh_a,
     wl_b,
@@ -2041,6 +2049,7 @@ def run(
                 wh[2],
                 wh[3],
                 wall_f,
+                wall_fric,
                 prm,
                 fdt,
                 en,

@@ -280,6 +280,9 @@ class Wall:
     ``control``: ``"fixed"``; ``"velocity"`` (moves at ``velocity``, a vector [m/s]);
     ``"force"`` (servo: moves along its normal at ``gain * (target_force - F)``, F [N] the push
     of the particles on it, clipped to ``max_velocity``; in 2D forces are N/m).
+    ``friction``: whether the scene's friction, rolling and torsion resistance act at this wall
+    (default True); False makes it frictionless, the normal law alone (as the walls of a
+    biaxial box usually are, so that they carry principal stresses).
     """
 
     normal: tuple[float, ...]
@@ -289,8 +292,11 @@ class Wall:
     target_force: float = 0.0
     gain: float = 0.0
     max_velocity: float = math.inf
+    friction: bool = True
 
     def __post_init__(self):
+        if not isinstance(self.friction, (bool, np.bool_)):
+            raise SceneError(f"walls.friction = {self.friction!r}: must be true or false")
         n = np.asarray(self.normal, float)
         if n.ndim != 1 or n.size not in (2, 3) or not np.all(np.isfinite(n)):
             raise SceneError(f"walls.normal = {self.normal!r}: must be a 2- or 3-vector")

@@ -226,6 +226,7 @@ class Simulation:
         self.wall_target = np.array([w.target_force for w in scene.walls], float)
         self.wall_gain = np.array([w.gain for w in scene.walls], float)
         self.wall_maxvel = np.array([w.max_velocity for w in scene.walls], float)
+        self.wall_fric = np.array([1.0 if w.friction else 0.0 for w in scene.walls], float)
         self.wall_f = np.zeros((W, d))
         self.controller = Controller(np.zeros(d, np.int64), np.zeros(d), np.zeros(d), np.zeros(d))
         self.en = np.zeros(self.kernel.NEN)
@@ -431,6 +432,7 @@ class Simulation:
             self.wall_gain,
             self.wall_maxvel,
             self.wall_f,
+            self.wall_fric,
             self.wl[0],
             self.wh[0],
             self.wl[1],

@@ -26,7 +26,7 @@ def props(dim):
     return m, inertia, 1.0 + m * R**2 / inertia  # q = 7/2 (spheres) or 3 (disks)
 
 
-def floor_scene(dim, pos, vel, omega, friction, rolling, gravity, e=1.0):
+def floor_scene(dim, pos, vel, omega, friction, rolling, gravity, e=1.0, wall_friction=True):
     """One particle above a floor wall (normal +y in 2D, +z in 3D), periodic along the floor."""
     up = dim - 1
     lo = (-5 * R,) * dim
@@ -45,7 +45,7 @@ def floor_scene(dim, pos, vel, omega, friction, rolling, gravity, e=1.0):
         ),
         Contact(law, friction, rolling),
         Domain(lo=lo, hi=hi, periodic=per),
-        walls=(Wall(normal=normal, position=0.0),),
+        walls=(Wall(normal=normal, position=0.0, friction=wall_friction),),
         gravity=tuple(gravity),
         track_energy=True,
     )
@@ -122,14 +122,16 @@ def test_oblique_impact_sliding_with_normal_damping():
     assert abs((u0 - sim.v[0, 0]) / (mu * j_plus) - 1) < 2e-3, (u0 - sim.v[0, 0], mu * j_plus)
 
 
-def resting(dim, gravity, friction, rolling, vel=None, omega=None, steps_per_tc=50):
+def resting(
+    dim, gravity, friction, rolling, vel=None, omega=None, steps_per_tc=50, wall_friction=True
+):
     m, _, _ = props(dim)
     g = np.asarray(gravity, float)
     pos = np.zeros(dim)
     pos[-1] = R - m * abs(g[-1]) / K
     vel = np.zeros(dim) if vel is None else vel
     omega = np.zeros(3 if dim == 3 else 1) if omega is None else omega
-    sc = floor_scene(dim, pos, vel, omega, friction, rolling, g, e=0.3)
+    sc = floor_scene(dim, pos, vel, omega, friction, rolling, g, e=0.3, wall_friction=wall_friction)
     dt = math.pi * math.sqrt(m / K) / steps_per_tc
     return Simulation(sc, dt=dt)
 
@@ -195,3 +197,28 @@ def test_rolling_resistance_decelerates_as_predicted(dim):
     assert vs[-1] > 0.5 * v0  # still rolling
     assert abs(a / expect - 1) < 2e-3, (a, expect)
     assert np.max(np.abs(us)) < 5e-3 * v0  # no slip beyond the tangential spring's play
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_frictionless_wall_lets_a_sliding_particle_slide(dim):
+    """A particle sliding without spin on the floor under gravity. On a frictional wall it
+    slides, then rolls without slip at v0 (q - 1) / q (angular momentum about the contact
+    point: 5/7 v0 for a sphere, 2/3 v0 for a disk); on the same wall with ``friction=False``
+    nothing acts tangentially: the velocity stays v0 and the spin stays zero."""
+    m, inertia, q = props(dim)
+    v0 = 0.05
+    vel = np.zeros(dim)
+    vel[0] = v0
+    g = np.zeros(dim)
+    g[-1] = -9.81
+    fr = Friction(mu=0.5, damping_ratio=0.5)
+    t_slide = v0 / (q * 0.5 * 9.81)  # the slide sheds v0 / q at the rate mu g
+    out = {}
+    for wall_friction in (True, False):
+        sim = resting(dim, g, fr, None, vel=vel, wall_friction=wall_friction)
+        sim.run(int(10 * t_slide / sim.dt))
+        out[wall_friction] = (sim.v[0, 0], np.abs(sim.w[0]).max())
+    v_roll, _ = out[True]
+    assert abs(v_roll / (v0 * (q - 1) / q) - 1) < 2e-3, (v_roll, v0 * (q - 1) / q)
+    v_free, w_free = out[False]
+    assert abs(v_free - v0) <= 1e-12 * v0 and w_free == 0.0, (v_free, w_free)
