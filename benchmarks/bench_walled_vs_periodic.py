@@ -43,6 +43,7 @@ NAME = "protocols_walled_vs_periodic"
 FIELDS = [
     "N",
     "seed",
+    "wall_friction",
     "strain",
     "inertial_number",
     "periodic_peak_deg",
@@ -66,19 +67,29 @@ FIELDS = [
 ]
 
 
-def run_pair(N: int, seed: int, strain: float = 0.08, inertial_number: float = 1e-3, outputs=60):
+def run_pair(
+    N: int,
+    seed: int,
+    strain: float = 0.08,
+    inertial_number: float = 1e-3,
+    outputs=60,
+    wall_friction: bool = False,
+):
     """One periodic and one walled biaxial test on the same scene; a CSV row (dict)."""
     base = {"N": N, "seed": seed, "strain": strain, "inertial_number": inertial_number}
     t = time.perf_counter()
     per = run_protocol({**base, "type": "biaxial", "outputs": outputs})
     t_per = time.perf_counter() - t
     t = time.perf_counter()
-    wal = run_protocol({**base, "type": "walled_biaxial", "outputs": outputs})
+    wal = run_protocol(
+        {**base, "type": "walled_biaxial", "outputs": outputs, "wall_friction": wall_friction}
+    )
     t_wal = time.perf_counter() - t
     p, w = per.attrs, wal.attrs
     return {
         "N": N,
         "seed": seed,
+        "wall_friction": int(wall_friction),
         "strain": strain,
         "inertial_number": inertial_number,
         "periodic_peak_deg": p["friction_angle_peak_deg"],
@@ -108,6 +119,8 @@ def read_csv(path):
         rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
     for r in rows:
         r["N"], r["seed"] = int(r["N"]), int(r["seed"])
+        # rows measured before the walls could be frictionless had frictional walls
+        r["wall_friction"] = int(r.get("wall_friction", 1))
     return rows
 
 
@@ -122,14 +135,15 @@ def write_csv(rows, path):
 def summary(rows):
     """Per N: mean and standard deviation over seeds of both peaks and of the difference."""
     out = []
-    for N in sorted({r["N"] for r in rows}):
-        sel = [r for r in rows if r["N"] == N]
+    for wf, N in sorted({(r["wall_friction"], r["N"]) for r in rows}):
+        sel = [r for r in rows if r["N"] == N and r["wall_friction"] == wf]
         col = {k: np.array([r[k] for r in sel]) for k in ("periodic_peak_deg", "walled_peak_deg")}
         diff = np.array([r["difference_deg"] for r in sel])
         sd = lambda a: float(np.std(a, ddof=1)) if a.size > 1 else float("nan")  # noqa: E731
         out.append(
             {
                 "N": N,
+                "wall_friction": wf,
                 "seeds": len(sel),
                 "periodic": float(col["periodic_peak_deg"].mean()),
                 "periodic_sd": sd(col["periodic_peak_deg"]),
@@ -144,47 +158,61 @@ def summary(rows):
 
 def plot(rows, summ, path):
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    Ns = np.array([s["N"] for s in summ], float)
-    for key, lab, m in (("periodic", "periodic cell", "o"), ("walled", "walled box", "s")):
+    sd = lambda x: 0 if math.isnan(x) else x  # noqa: E731
+    styles = {0: ("frictionless walls", "s", "C1"), 1: ("frictional walls", "^", "C2")}
+    per = {}
+    for s in summ:  # the periodic cell does not depend on the walls: one curve
+        per.setdefault(s["N"], s)
+    Np = sorted(per)
+    a1.errorbar(
+        Np,
+        [per[n]["periodic"] for n in Np],
+        yerr=[sd(per[n]["periodic_sd"]) for n in Np],
+        marker="o",
+        capsize=3,
+        color="C0",
+        label="periodic cell",
+    )
+    for wf, (lab, m, col) in styles.items():
+        ss = [s for s in summ if s["wall_friction"] == wf]
+        if not ss:
+            continue
+        Ns = [s["N"] for s in ss]
         a1.errorbar(
             Ns,
-            [s[key] for s in summ],
-            yerr=[0 if math.isnan(s[key + "_sd"]) else s[key + "_sd"] for s in summ],
+            [s["walled"] for s in ss],
+            yerr=[sd(s["walled_sd"]) for s in ss],
             marker=m,
             capsize=3,
-            label=lab,
+            color=col,
+            label=f"walled box, {lab}",
         )
-    a1.scatter(
-        [r["N"] for r in rows],
-        [r["walled_core_peak_deg"] for r in rows],
-        marker="x",
-        color="gray",
-        label="walled box, core stress",
-    )
+        a2.errorbar(
+            Ns,
+            [s["diff"] for s in ss],
+            yerr=[sd(s["diff_sd"]) for s in ss],
+            marker=m,
+            capsize=3,
+            color=col,
+            label=f"{lab}: mean +- sd over seeds",
+        )
+        rr = [r for r in rows if r["wall_friction"] == wf]
+        a2.scatter(
+            [r["N"] for r in rr], [r["difference_deg"] for r in rr], marker="x", color=col, s=15
+        )
     a1.set_xscale("log")
     a1.set_xlabel("N (2D bidisperse disks)")
     a1.set_ylabel("peak friction angle [deg]")
     a1.set_title("mu = 0.5, I = 1e-3, 8 % axial strain")
     a1.legend(fontsize=8)
-    a2.errorbar(
-        Ns,
-        [s["diff"] for s in summ],
-        yerr=[0 if math.isnan(s["diff_sd"]) else s["diff_sd"] for s in summ],
-        marker="o",
-        capsize=3,
-        label="mean +- sd over seeds",
-    )
-    a2.scatter(
-        [r["N"] for r in rows], [r["difference_deg"] for r in rows], marker="x", label="each seed"
-    )
     a2.axhline(0.0, color="k", lw=0.8)
     a2.set_xscale("log")
     a2.set_xlabel("N")
-    a2.set_ylabel("peak angle, walled - periodic [deg]")
+    a2.set_ylabel("peak angle, walled - periodic [deg] (x: each seed)")
     a2.legend(fontsize=8)
     for ax in (a1, a2):
         ax.minorticks_off()
-        ax.set_xticks(Ns, [str(int(n)) for n in Ns])
+        ax.set_xticks(Np, [str(int(n)) for n in Np])
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -198,6 +226,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs="*", help="seeds for --sizes (default 0)")
     ap.add_argument("--plot-only", action="store_true", help="table and chart from the CSV")
     ap.add_argument("--append", action="store_true", help="add to the rows of the CSV")
+    ap.add_argument(
+        "--wall-friction", action="store_true", help="frictional walls (default: frictionless)"
+    )
     args = ap.parse_args(argv)
     if args.quick:
         plan, strain, outputs = [(60, 0)], 0.02, 8
@@ -213,7 +244,7 @@ def main(argv=None) -> int:
     rows = read_csv(args.out / f"{NAME}.csv") if args.append else []
     for N, seed in tqdm(plan, desc="walled vs periodic", unit="pair"):
         try:
-            r = run_pair(N, seed, strain=strain, outputs=outputs)
+            r = run_pair(N, seed, strain=strain, outputs=outputs, wall_friction=args.wall_friction)
         except (RuntimeError, ValueError) as e:  # a failed run is reported, not hidden
             tqdm.write(f"N = {N:5d} seed {seed}: FAILED: {e}")
             continue
@@ -236,10 +267,15 @@ def main(argv=None) -> int:
 def report(rows, out):
     """Print the per-N table and write the chart."""
     summ = summary(rows)
-    print(f"\n{'N':>6} {'seeds':>5} {'periodic':>14} {'walled':>14} {'walled-periodic':>16}")
+    print(
+        f"\n{'walls':>12} {'N':>6} {'seeds':>5} {'periodic':>14} {'walled':>14} "
+        f"{'walled-periodic':>16}"
+    )
     for s in summ:
+        walls = "frictional" if s["wall_friction"] else "frictionless"
         print(
-            f"{s['N']:6d} {s['seeds']:5d} {s['periodic']:7.2f} +- {s['periodic_sd']:4.2f} "
+            f"{walls:>12} {s['N']:6d} {s['seeds']:5d} {s['periodic']:7.2f} +- "
+            f"{s['periodic_sd']:4.2f} "
             f"{s['walled']:7.2f} +- {s['walled_sd']:4.2f} {s['diff']:+9.2f} +- {s['diff_sd']:4.2f}"
         )
     plot(rows, summ, out / f"{NAME}.png")

@@ -234,9 +234,21 @@ def test_simple_shear_mu_of_I():
 # ----------------------------------------------------------------------------- walled box
 @pytest.fixture(scope="module")
 def walled():
-    """N = 200 disks, mu = 0.5 (the walls too: the engine has one contact law), I = 1e-3 at
-    the peak rate of the cosine law, 8 % axial strain; with the final state of the box."""
-    drv = Driver(parse({"type": "walled_biaxial", "strain": 0.08, "N": 200, "outputs": 40}))
+    """N = 200 disks, mu = 0.5, frictional walls (at this size the frictionless-walled box
+    hardens to the end of 8 % strain for some seeds; the comparison with the periodic cell, at
+    N = 800 with frictionless walls, is tests/test_protocols_walled.py), I = 1e-3 at the peak
+    rate of the cosine law, 8 % axial strain; with the final state of the box."""
+    drv = Driver(
+        parse(
+            {
+                "type": "walled_biaxial",
+                "strain": 0.08,
+                "N": 200,
+                "outputs": 40,
+                "wall_friction": True,
+            }
+        )
+    )
     ds = drv.run()
     return ds, drv.sim
 
@@ -318,22 +330,3 @@ def test_walled_box_reaches_its_peak(walled):
     assert ds.attrs["friction_angle_residual_deg"] < ds.attrs["friction_angle_peak_deg"]
     side = ds["wall_normal_stress"].values[ds.sizes["time"] // 5 :, 0, 0]
     assert abs(side.mean() / ds.attrs["confining_pressure"] - 1) < 0.01
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="not met at N = 200: with the box prepared to the periodic state (core volume "
-    "fraction within 0.011) the walled peak is 3.9 +- 1.9 deg below the periodic one (seeds "
-    "0-2: 25.8 +- 1.7 against 29.7 +- 0.9 deg), 3.4 +- 2.9 with frictionless walls (a patched "
-    "kernel); with frictional walls the gap stays (3.4 at N = 800, 3.2 at 3200); agreement "
-    "(-1.2 +- 1.9 deg at N = 800) needs frictionless walls, which the engine lacks: "
-    "benchmarks/bench_walled_vs_periodic.py, docs/element-tests.md",
-)
-def test_walled_and_periodic_peak_friction_angles_agree(walled, modes):
-    """Agreement within 2 deg, the seed-to-seed standard deviation of the difference at
-    N = 800 with frictionless walls (1.9 deg; the periodic peak alone scatters by 0.7-0.9
-    deg)."""
-    pk_w = walled[0].attrs["friction_angle_peak_deg"]
-    pk_p = modes["biaxial"].attrs["friction_angle_peak_deg"]
-    print(f"\nwalled box peak {pk_w:.1f} deg, periodic cell peak {pk_p:.1f} deg (N = 200)")
-    assert abs(pk_w - pk_p) < 2.0, (pk_w, pk_p)

@@ -112,10 +112,10 @@ def rebuild(sim, contact: Contact | None = None, walls=(), domain: Domain | None
     )
 
 
-def walled_box_scene(sim) -> tuple[Scene, np.ndarray, np.ndarray]:
+def walled_box_scene(sim, wall_friction: bool = True) -> tuple[Scene, np.ndarray, np.ndarray]:
     """The sample of ``sim`` (a relaxed periodic packing, rectangular cell) between 2d
-    planar walls, with the same contact law (the engine has one law for particle-particle
-    and wall contacts, so the walls are as frictional as the particles).
+    planar walls with the same contact law; ``wall_friction=False`` makes the walls
+    frictionless (the normal law alone).
 
     The periodic images are cut: the walls are put at the outermost particle surfaces
     (``min(x_a - r)`` and ``max(x_a + r)``), so nothing overlaps a wall; the caller compresses
@@ -135,8 +135,8 @@ def walled_box_scene(sim) -> tuple[Scene, np.ndarray, np.ndarray]:
     for a in range(d):
         n = np.zeros(d)
         n[a] = 1.0
-        walls.append(Wall(normal=tuple(n), position=float(lo_w[a])))
-        walls.append(Wall(normal=tuple(-n), position=-float(hi_w[a])))
+        walls.append(Wall(normal=tuple(n), position=float(lo_w[a]), friction=wall_friction))
+        walls.append(Wall(normal=tuple(-n), position=-float(hi_w[a]), friction=wall_friction))
     span = hi_w - lo_w
     dom = Domain(lo=tuple(lo_w - 0.5 * span), hi=tuple(hi_w + 0.5 * span), periodic=(False,) * d)
     sc = sim.scene

@@ -417,16 +417,22 @@ class WalledBiaxial(Protocol):
     with ``friction_off_while_compressing``), cut by the walls, compressed back to the
     pressure in the box still at the preparation friction, then relaxed with friction on;
     its core then has the periodic sample's volume fraction (``core_volume_fraction``,
-    ``boundary_layer_volume_fraction`` in the attrs). The walls have the particles'
-    contact law, friction included (the engine has one law for particle and wall
-    contacts); the time series carries the wall stresses, the core stress and the wall
-    friction mobilisation (see ``docs/element-tests.md``)."""
+    ``boundary_layer_volume_fraction`` in the attrs). The walls are frictionless by default
+    (``wall_friction = false``: the normal law alone, so the walls carry principal stresses
+    and their force per area is the box's stress); ``wall_friction = true`` gives them the
+    particles' law, friction included. The time series carries the wall stresses, the core
+    stress and the wall friction mobilisation (see ``docs/element-tests.md``)."""
 
     type: str = "walled_biaxial"
     strain: float = 0.1
+    wall_friction: bool = False
 
     def check(self):
         _num("protocol.strain", self.strain, lo=0, hi=0.5, lo_open=True)
+        if not isinstance(self.wall_friction, bool):
+            raise ProtocolError(
+                f"protocol.wall_friction = {self.wall_friction!r}: must be true or false"
+            )
 
 
 TYPES: dict[str, type] = {

@@ -730,7 +730,8 @@ class Driver:
         spec = self.spec
         sim, _ = self.prepare(friction=False)
         self.info["periodic_volume_fraction"] = self.info["prepared_volume_fraction"]
-        scene, _, _ = build.walled_box_scene(sim)
+        wall_friction = bool(getattr(self.cfg.protocol, "wall_friction", True))
+        scene, _, _ = build.walled_box_scene(sim, wall_friction)
         ws = Simulation(scene, dt=sim.dt)
         ws.time = sim.time
         box = _WallBox(self, ws)
@@ -741,6 +742,7 @@ class Driver:
                 Wall(
                     normal=tuple(float(c) for c in ws.wall_n[k]),
                     position=float(ws.wall_p[k] + ws.wall_n[k] @ ws.origin),
+                    friction=wall_friction,
                 )
                 for k in range(ws.n_walls)
             )

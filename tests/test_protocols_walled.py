@@ -1,0 +1,59 @@
+"""The walled biaxial box of the notes against the periodic biaxial cell: peak friction angle.
+
+Both run on the same preparation (frictionless compression of the periodic sample to the
+scene pressure, friction on, relaxed; the box is cut from it by frictionless walls and
+re-compressed at mu = 0 before friction is switched on), at the same inertial number (the box
+at the peak rate of its cosine law), mu = 0.5, 2D bidisperse disks, 8 % axial strain.
+
+Tolerance, from ``benchmarks/bench_walled_vs_periodic.py`` (seeds 0-2): at N = 800 the
+difference walled - periodic scatters by 1.9 deg between seeds (-3.2, +0.5, -0.8 deg), so the
+mean of three seeds has a standard error of 1.1 deg; agreement is asked within 2.5 deg, about
+two standard errors. With frictional walls the box peaks 3.4 +- 2.5 deg lower (its walls carry
+tangential forces of 0.25-0.3 of the normal ones, raising its mean lateral stress to 1.5-1.9 p
+while F/A = p), which fails this; at N = 200 the boundary layer is a quarter of the box and the
+difference is -3.4 +- 2.9 deg even with frictionless walls.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dem.protocols import run_protocol
+
+N, STRAIN, SEEDS = 800, 0.08, (0, 1, 2)
+
+
+@pytest.fixture(scope="module")
+def pairs():
+    out = []
+    for seed in SEEDS:
+        base = {"N": N, "seed": seed, "strain": STRAIN, "inertial_number": 1e-3, "outputs": 40}
+        per = run_protocol({**base, "type": "biaxial"})
+        wal = run_protocol({**base, "type": "walled_biaxial"})
+        out.append((per, wal))
+    return out
+
+
+def test_walled_box_and_periodic_cell_agree_on_the_peak_friction_angle(pairs):
+    d = np.array(
+        [w.attrs["friction_angle_peak_deg"] - p.attrs["friction_angle_peak_deg"] for p, w in pairs]
+    )
+    print(f"\nwalled - periodic peak angle at N = {N}: {np.round(d, 2)} deg, mean {d.mean():.2f}")
+    assert abs(d.mean()) < 2.5, d
+    # both are proper peaks of a frictional material at mu = 0.5 (published 2D range), reached
+    # inside the test (not at its end)
+    for p, w in pairs:
+        for ds in (p, w):
+            assert 20.0 < ds.attrs["friction_angle_peak_deg"] < 35.0
+            assert ds.attrs["strain_at_peak"] < 0.7 * STRAIN
+
+
+def test_frictionless_walls_carry_the_box_stress(pairs):
+    """With frictionless walls the force per area on the walls is the box's stress: the
+    wall-force angle equals the virial one (within 1 deg), and no wall contact carries a
+    tangential force."""
+    for _, w in pairs:
+        a = w.attrs
+        assert abs(a["friction_angle_peak_walls_deg"] - a["friction_angle_peak_deg"]) < 1.0
+        assert a["wall_tangential_ratio_max"] < 1e-12
