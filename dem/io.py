@@ -131,7 +131,8 @@ class TrajectoryWriter:
             "f8",
             ("contact", "spatial"),
             "m",
-            "branch vector centre i -> centre j (minimum image); walls: twice centre -> contact point",
+            "branch vector centre i -> centre j (minimum image); "
+            "walls: twice centre -> contact point",
         )
         var("contact_overlap", "f8", ("contact",), "m", "contact overlap")
         self.history = []

@@ -113,7 +113,8 @@ class LinearNormal:
 
 @dataclass(frozen=True)
 class HertzNormal:
-    """Hertz, ``f_n = (4/3) E* sqrt(R*) delta^(3/2) + alpha sqrt(m_eff k_h) delta^(1/4) d(delta)/dt``.
+    """Hertz normal law with a dashpot that makes e_n independent of the impact speed:
+    ``f_n = (4/3) E* sqrt(R*) delta^(3/2) + alpha sqrt(m_eff k_h) delta^(1/4) d(delta)/dt``.
 
     ``E* = E / (2 (1 - nu^2))`` for two spheres of the same material (a wall counts as the same
     material), ``R* = r_i r_j / (r_i + r_j)``, ``k_h = (4/3) E* sqrt(R*)``. The damping grows like
@@ -215,7 +216,8 @@ class Friction:
             _positive("contact.friction.mu_dynamic", self.mu_dynamic, allow_zero=True)
             if self.mu_dynamic > self.mu:
                 raise SceneError(
-                    f"contact.friction.mu_dynamic = {self.mu_dynamic!r}: must be <= mu = {self.mu!r}"
+                    f"contact.friction.mu_dynamic = {self.mu_dynamic!r}: "
+                    f"must be <= mu = {self.mu!r}"
                 )
         if self.stiffness is not None:
             _positive("contact.friction.stiffness", self.stiffness)

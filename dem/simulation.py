@@ -199,7 +199,8 @@ class Simulation:
         if dt >= self.dt_limit:
             raise TimeStepError(
                 f"dt = {dt:.4g} s is beyond the stability limit 2/omega_max = "
-                f"{self.dt_limit:.4g} s of the stiffest contact (t_c = {self.t_c:.4g} s; the default is t_c/50)"
+                f"{self.dt_limit:.4g} s of the stiffest contact (t_c = {self.t_c:.4g} s; "
+                "the default is t_c/50)"
             )
         if dt > self.t_c / 10:
             warnings.warn(

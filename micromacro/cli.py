@@ -11,7 +11,10 @@ import importlib
 import sys
 
 COMMANDS = {
-    "demo": ("micromacro.demo", "run the main job: campaign, coarse-graining, fits, continuum, report"),
+    "demo": (
+        "micromacro.demo",
+        "run the main job: campaign, coarse-graining, fits, continuum, report",
+    ),
     "run": ("dem.cli", "run a DEM scene or element-test protocol from a TOML file"),
     "cg": ("micromacro.cg_cli", "coarse-grain a trajectory into fields or averages"),
     "campaign": ("micromacro.campaign", "run a sweep of element tests on Dask"),

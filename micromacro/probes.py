@@ -1,4 +1,4 @@
-"""Elastic moduli of a DEM state: strain probes on the engine, and the affine estimate, side by side.
+"""Elastic moduli of a DEM state: strain probes on the engine and the affine estimate.
 
 This is the thin adapter between :mod:`micromacro.moduli` (which knows nothing of any DEM) and
 :mod:`dem`; besides :mod:`micromacro.campaign` and :mod:`micromacro.cli` it is the only module
@@ -8,12 +8,12 @@ Probe protocol (:func:`dem_strain_probe`): every probe starts from the reference
 of the simulation, contact history included), deforms the periodic cell by the small strain ``e``
 at a constant rate over ``ramp_steps`` steps (compression positive: ``L = -e / T``, so
 ``H -> exp(-e) H ~ (I - e) H``; a ramp, not a jump, because the tangential springs grow with the
-relative velocity of the contacts), then relaxes at fixed cell until the kinetic energy is below
-``tol`` times the elastic energy (or ``max_steps``), and returns the virial stress. Central differences of +-e
-then give the tangent stiffness ``C_ijkl = d sigma_ij / d e_kl``, relaxed (non-affine) response
-included. The amplitude must be small against the strain at which contacts open or slide (the
-default 1e-5 is; check by halving it) and large against the residual stress fluctuations of the
-reference state (relax it first).
+relative velocity of the contacts), then relaxes at fixed cell until the kinetic energy is
+below ``tol`` times the elastic energy (or ``max_steps``), and returns the virial stress.
+Central differences of +-e then give the tangent stiffness ``C_ijkl = d sigma_ij / d e_kl``,
+relaxed (non-affine) response included. The amplitude must be small against the strain at
+which contacts open or slide (the default 1e-5 is; check by halving it) and large against the
+residual stress fluctuations of the reference state (relax it first).
 """
 
 from __future__ import annotations

@@ -69,6 +69,7 @@ def render() -> str:
 
 
 if __name__ == "__main__":
-    target = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).parents[1] / "docs" / "api.md"
+    default = Path(__file__).parents[1] / "docs" / "api.md"
+    target = Path(sys.argv[1]) if len(sys.argv) > 1 else default
     target.write_text(render())
     print(f"wrote {target}")
