@@ -164,3 +164,19 @@ def test_benchmark_scripts_run_at_toy_size(tmp_path, monkeypatch):
     assert 0 <= float(row["error"]) < 1e-2
     assert math.isfinite(float(row["wall_s"]))
     assert (out / "dem_accuracy.png").stat().st_size > 0
+
+
+def test_scaling_against_lammps_runs_at_toy_size(tmp_path, monkeypatch):
+    """The side-by-side scaling script at toy size (two tiny packings), where LAMMPS exists."""
+    if S.find_lammps() is None:
+        pytest.skip("LAMMPS (lmp) not installed")
+    monkeypatch.setenv("MICROMACRO_BENCH_CACHE", str(tmp_path / "cache"))
+    import bench_dem_scaling_lammps
+
+    out = tmp_path / "results"
+    assert bench_dem_scaling_lammps.main(["--quick", "--out", str(out)]) == 0
+    rows = _rows(out / "dem_scaling_lammps_quick.csv")
+    assert [int(r["n"]) for r in rows] == [250, 500]
+    for r in rows:
+        assert float(r["lammps_ns_per_particle_step"]) > 0
+        assert float(r["ours_ns_per_particle_step"]) > 0
