@@ -71,8 +71,9 @@ def time_ours(
 
     sim = Simulation(S.dem_scene(pk, p, contact), dt=p.dt(pk["radius"]), threads=threads)
     sim.set_velocity_gradient(_shear(p.dim, p.shear_rate))
+    sim.run(warmup)  # compiles / primes: the list build and first touches of the arrays
     t0 = time.perf_counter()
-    sim.run(warmup)
+    sim.run(warmup)  # the step count is estimated from a second warm-up, without those
     t_w = max(time.perf_counter() - t0, 1e-9)
     steps = max(int(math.ceil(seconds * warmup / t_w)), 2)
     b0 = int(sim.info[2])
