@@ -158,44 +158,29 @@ def summary(rows):
 
 def plot(rows, summ, path):
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    sd = lambda x: 0 if math.isnan(x) else x  # noqa: E731
+
+    def curve(ax, ss, key, **kw):
+        """mean +- sd over seeds of ``key`` against N, one point per summary row"""
+        ax.errorbar(
+            [s["N"] for s in ss],
+            [s[key] for s in ss],
+            yerr=[0 if math.isnan(s[key + "_sd"]) else s[key + "_sd"] for s in ss],
+            capsize=3,
+            **kw,
+        )
+
     styles = {0: ("frictionless walls", "s", "C1"), 1: ("frictional walls", "^", "C2")}
     per = {}
     for s in summ:  # the periodic cell does not depend on the walls: one curve
         per.setdefault(s["N"], s)
     Np = sorted(per)
-    a1.errorbar(
-        Np,
-        [per[n]["periodic"] for n in Np],
-        yerr=[sd(per[n]["periodic_sd"]) for n in Np],
-        marker="o",
-        capsize=3,
-        color="C0",
-        label="periodic cell",
-    )
+    curve(a1, [per[n] for n in Np], "periodic", marker="o", color="C0", label="periodic cell")
     for wf, (lab, m, col) in styles.items():
         ss = [s for s in summ if s["wall_friction"] == wf]
         if not ss:
             continue
-        Ns = [s["N"] for s in ss]
-        a1.errorbar(
-            Ns,
-            [s["walled"] for s in ss],
-            yerr=[sd(s["walled_sd"]) for s in ss],
-            marker=m,
-            capsize=3,
-            color=col,
-            label=f"walled box, {lab}",
-        )
-        a2.errorbar(
-            Ns,
-            [s["diff"] for s in ss],
-            yerr=[sd(s["diff_sd"]) for s in ss],
-            marker=m,
-            capsize=3,
-            color=col,
-            label=f"{lab}: mean +- sd over seeds",
-        )
+        curve(a1, ss, "walled", marker=m, color=col, label=f"walled box, {lab}")
+        curve(a2, ss, "diff", marker=m, color=col, label=f"{lab}: mean +- sd over seeds")
         rr = [r for r in rows if r["wall_friction"] == wf]
         a2.scatter(
             [r["N"] for r in rr], [r["difference_deg"] for r in rr], marker="x", color=col, s=15
