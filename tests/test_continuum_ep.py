@@ -171,12 +171,17 @@ def test_axisymmetric_lame_cylinder_converges_at_element_order(order):
     assert r[1] == pytest.approx(order, abs=0.15)
 
 
-def test_cg_and_direct_solvers_agree():
-    m = fe.MeshTri.init_tensor(np.linspace(0, 1, 9), np.linspace(0, 1, 9))
-    d = Discretisation(m, 2)
-    D = isotropic_stiffness(3.0, 1.0)
+def _clamped_block(x, y, g):
+    """P2 elastic block on the mesh ``x`` x ``y``, clamped at its base, under the body
+    force ``g``: the discretisation and the loading."""
+    d = Discretisation(fe.MeshTri.init_tensor(x, y), 2)
     fixed = np.concatenate([d.dofs_where(lambda x, y: y < 1e-12, c) for c in (0, 1)])
-    load = Loading(fixed, f_ref=d.body_force((0.3, -1.0)))
+    return d, Loading(fixed, f_ref=d.body_force(g))
+
+
+def test_cg_and_direct_solvers_agree():
+    D = isotropic_stiffness(3.0, 1.0)
+    d, load = _clamped_block(np.linspace(0, 1, 9), np.linspace(0, 1, 9), (0.3, -1.0))
     u1, _ = solve_linear(d, D, load, method="direct")
     u2, info = solve_linear(d, D, load, method="cg", rtol=1e-12)
     assert np.abs(u1 - u2).max() < 1e-8 * np.abs(u1).max()
@@ -187,11 +192,8 @@ def test_amg_preconditioned_cg_gives_the_direct_solution():
     # an elastic block under gravity, clamped at the base (SPD); the AMG-CG iterate
     # must equal the SuperLU solution to the accuracy its residual tolerance implies:
     # |u - u*| / |u*| <= cond(K) rtol, and with rtol = 1e-12 it is far below 1e-7
-    m = fe.MeshTri.init_tensor(np.linspace(0, 2, 33), np.linspace(0, 1, 17))
-    d = Discretisation(m, 2)
     D = isotropic_stiffness(1e7, 4e6)
-    fixed = np.concatenate([d.dofs_where(lambda x, y: y < 1e-12, c) for c in (0, 1)])
-    load = Loading(fixed, f_ref=d.body_force((2e3, -1e4)))
+    d, load = _clamped_block(np.linspace(0, 2, 33), np.linspace(0, 1, 17), (2e3, -1e4))
     u1, i1 = solve_linear(d, D, load, method="direct")
     u2, i2 = solve_linear(d, D, load, method="amg", rtol=1e-12)
     assert i1["method"] == "direct" and i2["method"] == "amg"
