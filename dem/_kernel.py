@@ -744,6 +744,40 @@ def _vdw(delta, prm):
     return 0.0
 
 
+@njit(cache=True, inline="always")
+def _entries(M, on):
+    """The entries of a DIM x DIM matrix as 9 scalars, row by row (zeros beyond DIM, and all
+    zeros unless ``on``): the pair loops keep the cell and its velocity gradient in registers."""
+    e00 = e01 = e02 = e10 = e11 = e12 = e20 = e21 = e22 = 0.0
+    if on:
+        e00 = M[0, 0]
+        e01 = M[0, 1]
+        e10 = M[1, 0]
+        e11 = M[1, 1]
+        if DIM == 3:
+            e02 = M[0, 2]
+            e12 = M[1, 2]
+            e20 = M[2, 0]
+            e21 = M[2, 1]
+            e22 = M[2, 2]
+    return e00, e01, e02, e10, e11, e12, e20, e21, e22
+
+
+@njit(cache=True, inline="always")
+def _add_entries(M, e00, e01, e02, e10, e11, e12, e20, e21, e22):
+    """Add 9 scalars (row by row) into the DIM x DIM matrix ``M``."""
+    M[0, 0] += e00
+    M[0, 1] += e01
+    M[1, 0] += e10
+    M[1, 1] += e11
+    if DIM == 3:
+        M[0, 2] += e02
+        M[1, 2] += e12
+        M[2, 0] += e20
+        M[2, 1] += e21
+        M[2, 2] += e22
+
+
 @njit(cache=True, fastmath=_FM)
 def _rows(
     lo,
@@ -780,30 +814,8 @@ def _rows(
     Returns the largest overlap / smaller radius.
     """
     pt = _scalars(prm, 1.0)
-    h00 = H[0, 0]
-    h01 = H[0, 1]
-    h10 = H[1, 0]
-    h11 = H[1, 1]
-    h02 = h12 = h20 = h21 = h22 = 0.0
-    if DIM == 3:
-        h02 = H[0, 2]
-        h12 = H[1, 2]
-        h20 = H[2, 0]
-        h21 = H[2, 1]
-        h22 = H[2, 2]
-    l00 = l01 = l10 = l11 = 0.0
-    l02 = l12 = l20 = l21 = l22 = 0.0
-    if DEFORM:
-        l00 = L[0, 0]
-        l01 = L[0, 1]
-        l10 = L[1, 0]
-        l11 = L[1, 1]
-        if DIM == 3:
-            l02 = L[0, 2]
-            l12 = L[1, 2]
-            l20 = L[2, 0]
-            l21 = L[2, 1]
-            l22 = L[2, 2]
+    h00, h01, h02, h10, h11, h12, h20, h21, h22 = _entries(H, True)
+    l00, l01, l02, l10, l11, l12, l20, l21, l22 = _entries(L, DEFORM)
     reach = 0.0
     if VDW:
         reach = prm[P_RVDW]
@@ -965,16 +977,7 @@ def _rows(
             tq[i, 2] += tiz
         else:
             tq[i, 0] += tiz
-    sig[0, 0] += s00
-    sig[0, 1] += s01
-    sig[1, 0] += s10
-    sig[1, 1] += s11
-    if DIM == 3:
-        sig[0, 2] += s02
-        sig[1, 2] += s12
-        sig[2, 0] += s20
-        sig[2, 1] += s21
-        sig[2, 2] += s22
+    _add_entries(sig, s00, s01, s02, s10, s11, s12, s20, s21, s22)
     return maxov
 
 
@@ -1013,30 +1016,8 @@ def _walls(
     with ``wall_fric[w] == 0`` is frictionless (the normal law alone)."""
     pt1 = _scalars(prm, 1.0)
     pt0 = _scalars(prm, 0.0)
-    h00 = H[0, 0]
-    h01 = H[0, 1]
-    h10 = H[1, 0]
-    h11 = H[1, 1]
-    h02 = h12 = h20 = h21 = h22 = 0.0
-    if DIM == 3:
-        h02 = H[0, 2]
-        h12 = H[1, 2]
-        h20 = H[2, 0]
-        h21 = H[2, 1]
-        h22 = H[2, 2]
-    l00 = l01 = l10 = l11 = 0.0
-    l02 = l12 = l20 = l21 = l22 = 0.0
-    if DEFORM:
-        l00 = L[0, 0]
-        l01 = L[0, 1]
-        l10 = L[1, 0]
-        l11 = L[1, 1]
-        if DIM == 3:
-            l02 = L[0, 2]
-            l12 = L[1, 2]
-            l20 = L[2, 0]
-            l21 = L[2, 1]
-            l22 = L[2, 2]
+    h00, h01, h02, h10, h11, h12, h20, h21, h22 = _entries(H, True)
+    l00, l01, l02, l10, l11, l12, l20, l21, l22 = _entries(L, DEFORM)
     maxov = 0.0
     s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
     # ---- planar walls: same contact laws, wall as infinitely massive and flat ----
@@ -1159,16 +1140,7 @@ def _walls(
                     rec_wf[c, 1] = fy
                     if DIM == 3:
                         rec_wf[c, 2] = fz
-    sig[0, 0] += s00
-    sig[0, 1] += s01
-    sig[1, 0] += s10
-    sig[1, 1] += s11
-    if DIM == 3:
-        sig[0, 2] += s02
-        sig[1, 2] += s12
-        sig[2, 0] += s20
-        sig[2, 1] += s21
-        sig[2, 2] += s22
+    _add_entries(sig, s00, s01, s02, s10, s11, s12, s20, s21, s22)
     return maxov
 
 
