@@ -197,17 +197,33 @@ class SpringNetwork:
     linear solve with one particle pinned); the stress follows from the contact forces.
     Reference forces are zero (springs at rest).
 
+    Degrees of freedom that carry no stiffness are eliminated before the solve: the
+    rotations when ``k_t = 0`` (a central-force network: they enter no spring, so the
+    moduli are those of ``rotations=False``), and the displacements of particles without a
+    contact. If the remaining network still has floppy modes (a central-force network
+    below rigidity, e.g. a square lattice with ``k_t = 0``, or dangling particles), the
+    solve falls back to the least-squares (minimum-norm) solution: the floppy modes cost
+    no energy, so the contact forces and the stress are still unique, and the moduli
+    along those modes are zero.
+
     Use as ``apply_strain`` in :func:`probe_stiffness`.
 
     Parameters
     ----------
     position : (N, d)
+        Particle centres (m).
     radius : (N,)
+        Particle radii (m); they enter only through the rotations.
     pairs : (C, 2) int
-    branch : (C, d)   -- centre i -> centre j, minimum image (m)
+        Contacting particle indices (i, j), each contact once.
+    branch : (C, d)
+        Centre i -> centre j, minimum image (m).
     volume : float
+        Cell volume (3D, m3) or area (2D, m2).
     k_n, k_t : float
+        Normal and tangential spring stiffnesses (N/m), non-negative.
     rotations : bool
+        Include particle rotations (ignored, as they carry no stiffness, when k_t = 0).
     """
 
     def __init__(self, position, radius, pairs, branch, volume, k_n, k_t, rotations=True):
@@ -217,10 +233,17 @@ class SpringNetwork:
         self.l = np.asarray(branch, float)
         self.volume = float(volume)
         self.kn, self.kt = float(k_n), float(k_t)
-        self.rotations = bool(rotations) and float(k_t) > 0.0
+        if not (np.isfinite(self.kn) and self.kn >= 0):
+            raise ValueError(f"k_n: must be finite and non-negative, got {k_n!r}")
+        if not (np.isfinite(self.kt) and self.kt >= 0):
+            raise ValueError(f"k_t: must be finite and non-negative, got {k_t!r}")
+        if not self.volume > 0:
+            raise ValueError(f"volume: must be positive, got {volume!r}")
+        # with k_t = 0 the rotations enter no spring: they are not degrees of freedom at all
+        self.rotations = bool(rotations) and self.kt > 0.0
         n, d = self.x.shape
         self.d = d
-        self.nrot = (1 if d == 2 else 3) if rotations else 0
+        self.nrot = (1 if d == 2 else 3) if self.rotations else 0
         nd = d + self.nrot
         self.ndof = n * nd
         lnorm = np.linalg.norm(self.l, axis=1)
@@ -255,9 +278,37 @@ class SpringNetwork:
         dmat = self.kn * nn + self.kt * (np.eye(d) - nn)
         self.D = sp.block_diag(list(dmat), format="csr")
         k = (self.B.T @ self.D @ self.B).tocsr()
-        self.free = np.setdiff1d(np.arange(self.ndof), np.arange(d))  # pin particle 0
+        # pin the first particle with contacts (the rigid translation) and drop the
+        # degrees of freedom without stiffness (particles without contacts)
+        diag = k.diagonal()
+        stiff = diag > 0.0
+        anchor = int(np.flatnonzero(stiff)[0] // nd) if stiff.any() else 0
+        pinned = np.zeros(self.ndof, bool)
+        pinned[anchor * nd : anchor * nd + d] = True
+        self.free = np.flatnonzero(stiff & ~pinned)
         self.K = k[self.free][:, self.free].tocsc()
-        self._solve = spla.factorized(self.K)
+        self.floppy = False  # set once a floppy mode is detected
+        try:
+            self._lu = spla.factorized(self.K)
+        except RuntimeError:  # "Factor is exactly singular": floppy modes remain
+            self.floppy = True
+
+    def _solve(self, rhs):
+        if not self.floppy:
+            sol = self._lu(rhs)
+            # a floppy mode that SuperLU did not catch as an exact zero pivot shows up as a
+            # residual or as a displacement far beyond the affine scale
+            scale = max(np.abs(rhs).max(), 1e-300)
+            big = np.abs(sol).max() * np.abs(self.K.diagonal()).max() > 1e8 * scale
+            if np.all(np.isfinite(sol)) and not big:
+                res = np.abs(self.K @ sol - rhs).max()
+                if res <= 1e-10 * scale:
+                    return sol
+            self.floppy = True
+        # K = (D^1/2 B)^T (D^1/2 B) and rhs lies in its range: the minimum-norm solution
+        # is exact and gives the unique contact forces
+        sol = spla.lsqr(self.K, rhs, atol=1e-15, btol=1e-15, iter_lim=20 * self.K.shape[0])
+        return sol[0]
 
     def apply_strain(self, strain) -> np.ndarray:
         """Relaxed stress (compression positive) at ``strain`` (compression positive)."""

@@ -95,3 +95,77 @@ def test_anisotropy_C1_C2_of_stretched_lattice():
     an = anisotropy_moduli(c, ref)
     assert an["C1"] == pytest.approx(1.0) and an["C2"] == pytest.approx(3.0)
     assert an["A"] == pytest.approx(2.0) and an["C3"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_central_force_hexagonal_lattice_with_and_without_rotations():
+    """k_t = 0 on a triangular (hexagonal) lattice of springs k, spacing a (2D).
+
+    From first principles: the triangular lattice has 3 bonds per particle, along
+    theta = 0, 60, 120 deg, and an area sqrt3/2 a^2 per particle. A central spring
+    stretched affinely stores (k/2) (a n.e.n)^2, so C_ijkl = (k a^2 / A) sum n_i n_j n_k n_l
+    with sum cos^4 = 1 + 1/16 + 1/16 = 9/8, sum cos^2 sin^2 = 2 * 3/16 = 3/8:
+    C11 = (9/8) k / (sqrt3/2) = 3 sqrt3 k / 4, C12 = C66 = sqrt3 k / 4 (independent of a).
+    The affine field is exact: every particle is a centre of inversion symmetry, so the
+    affine forces on it cancel and the relaxation has nothing to do. With k_t = 0 the
+    rotations carry no stiffness: the relaxed moduli must not depend on ``rotations``
+    (this used to fail: "Factor is exactly singular")."""
+    k, a = 2.5, 0.3
+    pos, cell, pairs, branch = lattice("hexagonal", 4, spacing=a)
+    vol = abs(np.linalg.det(cell))
+    exact = np.array(
+        [
+            [3 * np.sqrt(3) * k / 4, np.sqrt(3) * k / 4, 0],
+            [np.sqrt(3) * k / 4, 3 * np.sqrt(3) * k / 4, 0],
+            [0, 0, np.sqrt(3) * k / 4],
+        ]
+    )
+    probed = {}
+    for rot in (True, False):
+        net = SpringNetwork(pos, np.full(len(pos), a / 2), pairs, branch, vol, k, 0.0, rot)
+        probed[rot] = to_voigt(probe_stiffness(net, 2, amplitude=1e-6))
+        np.testing.assert_allclose(probed[rot], exact, atol=1e-9 * k)
+    np.testing.assert_allclose(probed[True], probed[False], atol=1e-12 * k)
+
+
+def test_central_force_square_lattice_has_zero_shear_modulus():
+    """Square lattice, central springs only: C11 = C22 = k, C12 = 0 and C66 = 0 exactly
+    (shear is a floppy mode: it stretches no spring to first order). The network is
+    singular (floppy modes), so this runs through the least-squares branch."""
+    pos, cell, pairs, branch = lattice("square", 5)
+    vol = abs(np.linalg.det(cell))
+    for rot in (True, False):
+        net = SpringNetwork(pos, np.full(len(pos), 0.5), pairs, branch, vol, 3.0, 0.0, rot)
+        c = to_voigt(probe_stiffness(net, 2, amplitude=1e-6))
+        np.testing.assert_allclose(c, np.diag([3.0, 3.0, 0.0]), atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "kind,n,dilution", [("hexagonal", 6, 0.3), ("hexagonal", 6, 0.5), ("fcc", 2, 0.5)]
+)
+def test_diluted_central_force_network_rotations_do_not_matter(kind, n, dilution):
+    """A diluted central-force network (k_t = 0) relaxes non-affinely and may have floppy
+    modes and particles without contacts. Rotations carry no stiffness: rotations=True and
+    False give the same moduli, both below the Voigt bound, and the same as a dense
+    pseudo-inverse solve of the same equilibrium equations (an independent solver)."""
+    rng = np.random.default_rng(3)
+    pos, cell, pairs, branch = lattice(kind, n)
+    keep = rng.random(len(pairs)) > dilution
+    vol = abs(np.linalg.det(cell))
+    d = len(cell)
+    args = (pos, np.full(len(pos), 0.5), pairs[keep], branch[keep], vol, 1.0, 0.0)
+    c_rot = probe_stiffness(SpringNetwork(*args, rotations=True), d, amplitude=1e-6)
+    net = SpringNetwork(*args, rotations=False)
+    c_tr = probe_stiffness(net, d, amplitude=1e-6)
+    np.testing.assert_allclose(c_rot, c_tr, atol=1e-10)
+    kpinv = np.linalg.pinv(net.K.toarray(), rcond=1e-10, hermitian=True)
+    net._solve = lambda rhs: kpinv @ rhs
+    np.testing.assert_allclose(probe_stiffness(net, d, amplitude=1e-6), c_tr, atol=1e-10)
+    affine = to_voigt(affine_stiffness(branch[keep], 1.0, 0.0, vol))
+    ev = np.linalg.eigvalsh(affine - to_voigt(c_tr))
+    assert ev.min() > -1e-10 and ev.max() > 1e-2
+
+
+def test_spring_network_refuses_negative_stiffness():
+    pos, cell, pairs, branch = lattice("square", 2)
+    with pytest.raises(ValueError, match="k_t"):
+        SpringNetwork(pos, np.full(len(pos), 0.5), pairs, branch, 4.0, 1.0, -1.0)
