@@ -5,14 +5,27 @@ Reading
 :func:`read_lammps_dump` takes an atom dump (``dump custom`` with at least ``id x y z``
 and ``radius`` or ``diameter``, plus ``mass``, ``vx vy vz``, ``omegax omegay omegaz``,
 ``type`` where present) and optionally a local dump of contacts (``dump local``; e.g.
-``compute property/local patom1 patom2`` with ``compute pair/local fx fy fz`` in LAMMPS,
-or ``compute pair/gran/local`` in LIGGGHTS). Local columns are mapped to our names by
-``local_columns``: ``{"i": ..., "j": ..., "fx": ..., "fy": ..., "fz": ...}`` and
-optionally ``"bx", "by", "bz"`` (branch i -> j; else the minimum image of the positions)
-and ``"overlap"``. The force columns must be the force on atom ``i`` from ``j`` (as
-LAMMPS's ``pair/local fx fy fz`` are). IDs are mapped to particle indices (sorted by id).
-Frames of the two files are matched by timestep. Time is ``ITEM: TIME`` when present
-(``dump_modify time yes``), else ``timestep * dt``.
+``compute property/local patom1 patom2`` with ``compute pair/local fx fy fz`` or
+``compute pair/local dist force`` in LAMMPS, or ``compute pair/gran/local`` in LIGGGHTS).
+Local columns are mapped to our names by ``local_columns`` (our name -> dump column):
+
+* ``"i"``, ``"j"``: the atom ids of the pair (``patom1 patom2``);
+* the force on atom ``i`` from ``j`` (N), either as a vector ``"fx", "fy"[, "fz"]`` (as
+  LAMMPS's ``pair/local fx fy fz`` are), or as the scalar pair force ``"force"``
+  (``pair/local force``: positive repulsive), which becomes the vector
+  ``-force * l / |l|`` with ``l`` the branch i -> j;
+* optionally ``"ftx", "fty"[, "ftz"]``: a tangential force on ``i`` from ``j`` added to
+  either of those (for LAMMPS's granular pair styles ``pair/local fx fy fz`` and ``force``
+  are the **normal** force only; their shear force is ``pair/local p1 p2 p3``, so a
+  frictional packing needs ``"ftx": "c_pl[..]"`` ... for its full stress);
+* optionally ``"bx", "by"[, "bz"]`` (branch i -> j, m; else the minimum image of the
+  positions in the atom dump at the same timestep), ``"dist"`` (the centre distance, m,
+  ``pair/local dist``: checked against ``|l|`` to catch a wrong frame or image) and
+  ``"overlap"``.
+
+IDs are mapped to particle indices (sorted by id). Frames of the two files are matched by
+timestep. Time is ``ITEM: TIME`` when present (``dump_modify time yes``), else
+``timestep * dt``.
 
 A malformed file raises :class:`DumpFormatError` naming the file and line.
 
@@ -47,6 +60,11 @@ DEFAULT_LOCAL = {
     "by": "by",
     "bz": "bz",
     "overlap": "overlap",
+    "force": "force",
+    "dist": "dist",
+    "ftx": "ftx",
+    "fty": "fty",
+    "ftz": "ftz",
 }
 
 
@@ -345,7 +363,17 @@ def read_lammps_dump(
                 raise DumpFormatError(
                     f"{local}: timestep {cfr['step']}: unknown atom id in column j"
                 )
-            force = np.stack([get("f" + a) for a in axes], 1)
+            fcols = [get("f" + a, required=False) for a in axes]
+            scalar = get("force", required=False)
+            if any(c is None for c in fcols) and scalar is None:
+                want = ", ".join(repr(cmap["f" + a]) for a in axes)
+                raise DumpFormatError(
+                    f"{local}: timestep {cfr['step']}: no force columns: need the force "
+                    f"vector on atom i from j ({want}: map fx, fy[, fz] to e.g. the columns "
+                    f"of 'compute pair/local fx fy fz') or the scalar pair force "
+                    f"({cmap['force']!r}: map force to the column of 'compute pair/local "
+                    f"force', positive repulsive) with local_columns; have {list(cols)}"
+                )
             bcols = [get("b" + a, required=False) for a in axes]
             branch = None if any(c is None for c in bcols) else np.stack(bcols, 1)
             if branch is None and np.any(~pair):
@@ -354,6 +382,35 @@ def read_lammps_dump(
                 branch = minimum_image(
                     pos[cj] - pos[ci], cell3[:dim, :dim], np.array(fr["periodic"][:dim])
                 )
+            lnorm = np.linalg.norm(branch, axis=1)
+            dist = get("dist", required=False)
+            if dist is not None:
+                off = np.abs(lnorm - dist) > 1e-4 * np.maximum(dist, 1e-300)
+                if np.any(off[pair]):
+                    q = int(np.flatnonzero(off & pair)[0])
+                    raise DumpFormatError(
+                        f"{local}: timestep {cfr['step']}: contact {ii[q]}-{jj[q]}: "
+                        f"column {cmap['dist']!r} = {dist[q]!r} but the branch from the "
+                        f"positions has length {lnorm[q]!r} (atom dump of another timestep, "
+                        f"or a 2D dump read with dim=3?)"
+                    )
+            if all(c is not None for c in fcols):
+                force = np.stack(fcols, 1)
+            else:
+                if np.any(lnorm <= 0):
+                    raise DumpFormatError(
+                        f"{local}: timestep {cfr['step']}: a contact with zero branch has "
+                        f"no direction for the scalar force {cmap['force']!r}"
+                    )
+                force = -scalar[:, None] * branch / lnorm[:, None]
+            tcols = [get("ft" + a, required=False) for a in axes]
+            if any(c is not None for c in tcols):
+                if any(c is None for c in tcols):
+                    raise DumpFormatError(
+                        f"{local}: timestep {cfr['step']}: tangential force needs all of "
+                        f"{[cmap['ft' + a] for a in axes]}; have {list(cols)}"
+                    )
+                force = force + np.stack(tcols, 1)
             kw.update(
                 contact_i=ci,
                 contact_j=cj,
