@@ -141,22 +141,35 @@ class FitResult:
         }
 
     # ------------------------------------------------------------------ plotting
-    def plot(self, path, x: str | None = None, group: str | None = None, title: str | None = None):
-        """Draw data, model and residuals into a PNG at ``path`` (matplotlib, Agg).
+    def plot(
+        self,
+        path=None,
+        x: str | None = None,
+        group: str | None = None,
+        title: str | None = None,
+        *,
+        ax=None,
+    ):
+        """Draw data, model and residuals (matplotlib).
 
         Parameters
         ----------
-        path : path-like
-            Output file.
+        path : path-like, optional
+            Write a PNG there (a figure made here is then closed).
         x : str, optional
             Independent variable on the horizontal axis (default: the first one).
         group : str, optional
             Independent variable whose distinct values are drawn as separate curves (default:
             the second one, if the data have two).
-        """
-        import matplotlib
+        title : str, optional
+        ax : matplotlib.axes.Axes or (Axes, Axes), optional
+            Draw on these: one Axes gets data and model only, a pair (data, residuals)
+            gets both. Default: a new figure with both panels.
 
-        matplotlib.use("Agg")
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
         import matplotlib.pyplot as plt
 
         names = list(self.x)
@@ -168,14 +181,21 @@ class FitResult:
         if group is not None:
             gv = np.broadcast_to(self.x[group], self.y.shape)
             groups = list(np.unique(gv))
-        fig, (ax, axr) = plt.subplots(
-            2,
-            1,
-            figsize=(6.4, 6.0),
-            sharex=True,
-            gridspec_kw={"height_ratios": [3, 1]},
-            layout="constrained",
-        )
+        made = ax is None
+        if made:
+            fig, (ax, axr) = plt.subplots(
+                2,
+                1,
+                figsize=(6.4, 6.0),
+                sharex=True,
+                gridspec_kw={"height_ratios": [3, 1]},
+                layout="constrained",
+            )
+        elif isinstance(ax, (list, tuple)):
+            ax, axr = ax
+            fig = ax.figure
+        else:
+            fig, axr = ax.figure, None
         colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
         resid = self.residual
         for k, g in enumerate(groups):
@@ -209,11 +229,15 @@ class FitResult:
                     ax.plot(xv[sel], self()[sel], "-", color=c)
             else:
                 ax.plot(xv[sel], self()[sel], "-", color=c)
-            axr.plot(xv[sel], resid[sel], ".", color=c)
-        axr.axhline(0.0, color="k", lw=0.8)
+            if axr is not None:
+                axr.plot(xv[sel], resid[sel], ".", color=c)
         ax.set_ylabel(self.labels.get("y", "data"))
-        axr.set_ylabel("residual")
-        axr.set_xlabel(self.labels.get(x, x))
+        if axr is not None:
+            axr.axhline(0.0, color="k", lw=0.8)
+            axr.set_ylabel("residual")
+            axr.set_xlabel(self.labels.get(x, x))
+        else:
+            ax.set_xlabel(self.labels.get(x, x))
         pars = ", ".join(
             f"{k}={v:.3g}" + (f"±{self.stderr[k]:.2g}" if self.stderr.get(k) else "")
             for k, v in self.params.items()
@@ -226,9 +250,11 @@ class FitResult:
         ax.set_title(text, fontsize=7)
         if group is not None:
             ax.legend(fontsize=7)
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        return path
+        if path is not None:
+            fig.savefig(path, dpi=110)
+            if made:
+                plt.close(fig)
+        return fig
 
 
 def fit(

@@ -190,19 +190,42 @@ class IncrementalFit(FitResult):
             substeps,
         )
 
-    def plot(self, path, title=None, extra: list[StrainPathTest] | None = None):
+    def plot(self, path=None, title=None, extra: list[StrainPathTest] | None = None, *, ax=None):
         """Data and model, residuals below, for each fitted test.
 
         ``sigma_V`` and ``sigma_D`` are drawn against the strain distance from the start;
-        ``extra`` tests (held out) are drawn dashed."""
-        import matplotlib
+        ``extra`` tests (held out) are drawn dashed.
 
-        matplotlib.use("Agg")
+        Parameters
+        ----------
+        path : path-like, optional
+            Write a PNG there (a figure made here is then closed).
+        title : str, optional
+        extra : list of StrainPathTest, optional
+        ax : matplotlib.axes.Axes or (Axes, Axes), optional
+            Draw on these: one Axes gets data and model only, a pair (data, residuals)
+            gets both. Default: a new figure with both panels.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
         import matplotlib.pyplot as plt
 
-        fig, (ax, axr) = plt.subplots(
-            2, 1, figsize=(6.4, 6.0), gridspec_kw={"height_ratios": [3, 1]}, layout="constrained"
-        )
+        made = ax is None
+        if made:
+            fig, (ax, axr) = plt.subplots(
+                2,
+                1,
+                figsize=(6.4, 6.0),
+                gridspec_kw={"height_ratios": [3, 1]},
+                layout="constrained",
+            )
+        elif isinstance(ax, (list, tuple)):
+            ax, axr = ax
+            fig = ax.figure
+        else:
+            fig, axr = ax.figure, None
         colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
         items = [(t, False) for t in self.tests] + [(t, True) for t in (extra or [])]
         for k, (t, held) in enumerate(items):
@@ -215,17 +238,24 @@ class IncrementalFit(FitResult):
             ax.plot(x, t.sigma_D, "x", color=c, ms=2, alpha=0.5)
             ax.plot(x, mV, ls, color=c, label=f"{tag}: sigma_V")
             ax.plot(x, mD, ls, color=c, lw=2.5, alpha=0.6, label=f"{tag}: sigma_D")
-            axr.plot(x, t.sigma_V - mV, ".", color=c, ms=2)
-            axr.plot(x, t.sigma_D - mD, "x", color=c, ms=2)
-        axr.axhline(0, color="k", lw=0.8)
+            if axr is not None:
+                axr.plot(x, t.sigma_V - mV, ".", color=c, ms=2)
+                axr.plot(x, t.sigma_D - mD, "x", color=c, ms=2)
+        xlabel = "strain from the start, sqrt(e_V^2 + e_D^2)"
         ax.set_ylabel("stress")
-        axr.set_ylabel("residual")
-        axr.set_xlabel("strain from the start, sqrt(e_V^2 + e_D^2)")
+        if axr is not None:
+            axr.axhline(0, color="k", lw=0.8)
+            axr.set_ylabel("residual")
+            axr.set_xlabel(xlabel)
+        else:
+            ax.set_xlabel(xlabel)
         ax.legend(fontsize=6)
         ax.set_title(title or f"incremental model: {self.formula}", fontsize=8, wrap=True)
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        return path
+        if path is not None:
+            fig.savefig(path, dpi=110)
+            if made:
+                plt.close(fig)
+        return fig
 
 
 def fit_incremental(

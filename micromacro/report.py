@@ -29,12 +29,29 @@ BENCHMARK_PNGS = {
 
 
 def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
+    # no backend is chosen here: scripts and CI set MPLBACKEND=Agg, notebooks keep theirs
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _given_axes(ax, n, what):
+    """The ``n`` Axes a caller passed as ``ax`` (one Axes when n == 1, else a sequence)."""
+    axs = [ax] if n == 1 and not isinstance(ax, (list, tuple, np.ndarray)) else list(ax)
+    if len(axs) != n:
+        raise ValueError(f"ax: {what} draws on {n} Axes, got {len(axs)}")
+    return axs[0].figure, axs
+
+
+def _done(fig, path, made_here):
+    """Write ``path`` if given (closing a figure made here); return the figure."""
+    if made_here:
+        fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        if made_here:
+            _plt().close(fig)
+    return fig
 
 
 def benchmark_dir() -> Path | None:
@@ -50,11 +67,19 @@ def _axial(ds):
     return ds["strain"].sel(i=ax, j=ax)
 
 
-def plot_stress_strain(friction, cohesive, path) -> Path:
+def plot_stress_strain(friction, cohesive, path=None, *, ax=None):
     """Stress ratio s_D and volumetric strain against axial strain, every test of both
-    campaigns (colour: mu; line style: confining pressure; black: the cohesive point)."""
+    campaigns (colour: mu; line style: confining pressure; black: the cohesive point).
+
+    ``path``: write a PNG there; ``ax``: two Axes to draw on (s_D, volumetric strain),
+    default a new figure. Returns the :class:`matplotlib.figure.Figure`.
+    """
     plt = _plt()
-    fig, axs = plt.subplots(1, 2, figsize=(11, 4.2))
+    made = ax is None
+    if made:
+        fig, axs = plt.subplots(1, 2, figsize=(11, 4.2))
+    else:
+        fig, axs = _given_axes(ax, 2, "plot_stress_strain")
     cmap = plt.get_cmap("viridis")
     pressures = friction["confining_pressure"].values
     styles = ["-", "--", ":", "-."]
@@ -83,14 +108,15 @@ def plot_stress_strain(friction, cohesive, path) -> Path:
     )
     axs[0].legend(fontsize=8)
     axs[1].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _done(fig, path, made)
 
 
-def plot_cg_fields(fields, path) -> Path:
-    """Volume fraction, pressure and sigma_yy of a contract-3 dataset (last time)."""
+def plot_cg_fields(fields, path=None, *, ax=None):
+    """Volume fraction, pressure and sigma_yy of a contract-3 dataset (last time).
+
+    ``path``: write a PNG there; ``ax``: three Axes to draw on, default a new figure.
+    Returns the :class:`matplotlib.figure.Figure`.
+    """
     plt = _plt()
     f = fields.isel(time=-1) if "time" in fields.dims else fields
     sig = f["stress"]
@@ -100,22 +126,24 @@ def plot_cg_fields(fields, path) -> Path:
         (p, "pressure tr(sigma)/2", sig.attrs.get("units", "")),
         (sig.sel(i="y", j="y"), "sigma_yy (axial)", sig.attrs.get("units", "")),
     ]
-    fig, axs = plt.subplots(1, 3, figsize=(13, 4))
-    for ax, (da, title, units) in zip(axs, maps, strict=True):
+    made = ax is None
+    if made:
+        fig, axs = plt.subplots(1, 3, figsize=(13, 4))
+    else:
+        fig, axs = _given_axes(ax, 3, "plot_cg_fields")
+    for a, (da, title, units) in zip(axs, maps, strict=True):
         da = da.transpose("y", "x")
         x, y = f["x"].values * 1e3, f["y"].values * 1e3
-        im = ax.pcolormesh(x, y, da.values, shading="auto")
-        ax.set_aspect("equal")
-        ax.set(xlabel="x [mm]", ylabel="y [mm]", title=title)
-        fig.colorbar(im, ax=ax, label=units, shrink=0.8)
-    fig.suptitle(
-        f"coarse-grained fields ({fields.attrs.get('kernel', '')}, "
-        f"w = {float(fields.attrs.get('width', np.nan)):.3g} m)"
-    )
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+        im = a.pcolormesh(x, y, da.values, shading="auto")
+        a.set_aspect("equal")
+        a.set(xlabel="x [mm]", ylabel="y [mm]", title=title)
+        fig.colorbar(im, ax=a, label=units, shrink=0.8)
+    if made:
+        fig.suptitle(
+            f"coarse-grained fields ({fields.attrs.get('kernel', '')}, "
+            f"w = {float(fields.attrs.get('width', np.nan)):.3g} m)"
+        )
+    return _done(fig, path, made)
 
 
 def friction_map(friction_nc):
@@ -149,18 +177,23 @@ def _plot_friction_map(ax, axr, mc, fit, cohesive_phi=None):
     axr.set(xlabel="contact friction mu", ylabel="residual [deg]")
 
 
-def plot_friction(mc, fit, path, cohesive_phi=None) -> Path:
+def plot_friction(mc, fit, path=None, cohesive_phi=None, *, ax=None):
     """Peak friction angle against contact friction (Mohr-Coulomb table ``mc``), the
-    friction-map ``fit`` and its residuals; ``cohesive_phi`` [rad] marks the cohesive point."""
+    friction-map ``fit`` and its residuals; ``cohesive_phi`` [rad] marks the cohesive point.
+
+    ``path``: write a PNG there; ``ax``: two Axes to draw on (map, residuals), default a
+    new figure. Returns the :class:`matplotlib.figure.Figure`.
+    """
     plt = _plt()
-    fig, (ax, axr) = plt.subplots(
-        2, 1, figsize=(5.5, 5), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
-    )
-    _plot_friction_map(ax, axr, mc, fit, cohesive_phi)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    made = ax is None
+    if made:
+        fig, (a, axr) = plt.subplots(
+            2, 1, figsize=(5.5, 5), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
+        )
+    else:
+        fig, (a, axr) = _given_axes(ax, 2, "plot_friction")
+    _plot_friction_map(a, axr, mc, fit, cohesive_phi)
+    return _done(fig, path, made)
 
 
 def _plot_footing(ax, ds, width=1.0):
@@ -174,32 +207,44 @@ def _plot_footing(ax, ds, width=1.0):
     ax.legend(fontsize=8, loc="lower right")
 
 
-def plot_footing(ds, path) -> Path:
-    """Footing pressure over cohesion against settlement over width, with Prandtl's N_c."""
+def plot_footing(ds, path=None, *, ax=None):
+    """Footing pressure over cohesion against settlement over width, with Prandtl's N_c.
+
+    ``path``: write a PNG there; ``ax``: an Axes to draw on, default a new figure. Returns
+    the :class:`matplotlib.figure.Figure`.
+    """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(5.5, 4))
-    _plot_footing(ax, ds)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    made = ax is None
+    if made:
+        fig, a = plt.subplots(figsize=(5.5, 4))
+    else:
+        fig, (a,) = _given_axes(ax, 1, "plot_footing")
+    _plot_footing(a, ds)
+    return _done(fig, path, made)
 
 
-def plot_headline(mc, fit, footing, path, cohesive_phi=None) -> Path:
+def plot_headline(mc, fit, footing, path=None, cohesive_phi=None, *, ax=None):
     """The demo's headline: the friction-angle map with its fit, and the footing's load
-    curve against Prandtl."""
+    curve against Prandtl.
+
+    ``path``: write a PNG there; ``ax``: three Axes to draw on (map, its residuals,
+    footing; the third unused when ``footing`` is None), default a new figure. Returns the
+    :class:`matplotlib.figure.Figure`.
+    """
     plt = _plt()
-    fig = plt.figure(figsize=(11, 4.3))
-    gs = fig.add_gridspec(2, 2, height_ratios=[3, 1])
-    ax, axr = fig.add_subplot(gs[0, 0]), None
-    axr = fig.add_subplot(gs[1, 0], sharex=ax)
-    _plot_friction_map(ax, axr, mc, fit, cohesive_phi)
+    made = ax is None
+    if made:
+        fig = plt.figure(figsize=(11, 4.3))
+        gs = fig.add_gridspec(2, 2, height_ratios=[3, 1])
+        a = fig.add_subplot(gs[0, 0])
+        axr = fig.add_subplot(gs[1, 0], sharex=a)
+        axf = fig.add_subplot(gs[:, 1]) if footing is not None else None
+    else:
+        fig, (a, axr, axf) = _given_axes(ax, 3, "plot_headline")
+    _plot_friction_map(a, axr, mc, fit, cohesive_phi)
     if footing is not None:
-        _plot_footing(fig.add_subplot(gs[:, 1]), footing)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+        _plot_footing(axf, footing)
+    return _done(fig, path, made)
 
 
 # ------------------------------------------------------------------------------ report

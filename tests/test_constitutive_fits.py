@@ -201,6 +201,6 @@ def test_plot_writes_png(tmp_path):
     rng = np.random.default_rng(1)
     I = np.logspace(-3, 0, 10)
     r = fits.fit_mu_of_I(I, laws.mu_of_I(I, 0.38, 0.64, 0.28) + rng.normal(0, 0.005, I.size))
-    path = r.plot(tmp_path / "muI.png")
-    assert path.stat().st_size > 1000
+    r.plot(tmp_path / "muI.png")  # returns the Figure (tests/test_plots.py)
+    assert (tmp_path / "muI.png").stat().st_size > 1000
     assert "mu_s" in r.report() and "corr(" in r.report()
