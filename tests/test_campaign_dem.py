@@ -69,7 +69,17 @@ outputs = 10
     assert (ds.run_status == "ok").all() and list(ds.mu.values) == [0.1, 0.3, 0.6, 1.0]
     assert ds.deviatoric_stress_fraction.attrs["units"] == "1"
     assert ds.stress.attrs["long_name"]
-    # compression positive: the loaded direction carries the larger stress in every run
+    # compression positive: the loaded direction (the last axis, compressed at the set rate
+    # while the lateral servo holds the confining pressure) carries the larger stress in every
+    # run. Margin: the stress ratio s = (s_yy - s_xx)/(s_yy + s_xx) of any granular assembly
+    # sheared quasi-statically is at least that of frictionless disks at the critical state,
+    # s ~ 0.1 (mu_c = tan(phi_c) ~ 0.1), and friction (mu >= 0.1 here) only raises it; half
+    # of it, 0.05, leaves room for the fluctuations of 80 disks. (Measured over seeds 0-5 and
+    # the four mu with this protocol: s_yy/s_xx >= 1.32 at the end, s >= 0.14, against the
+    # asserted s > 0.05, i.e. s_yy/s_xx > 1.105; a tension-positive sign slip gives s < 0.)
     s = ds.stress.isel(record=ds.sizes["record"] - 1, seed=0)
     assert np.all(np.isfinite(s.values))
+    axial, lateral = s.isel(i=-1, j=-1), s.isel(i=0, j=0)
+    ratio = ((axial - lateral) / (axial + lateral)).values
+    assert np.all(ratio > 0.05), dict(zip(ds.mu.values, ratio, strict=True))
     assert ds.attrs["protocol"] == "biaxial"
