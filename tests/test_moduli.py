@@ -169,3 +169,16 @@ def test_spring_network_refuses_negative_stiffness():
     pos, cell, pairs, branch = lattice("square", 2)
     with pytest.raises(ValueError, match="k_t"):
         SpringNetwork(pos, np.full(len(pos), 0.5), pairs, branch, 4.0, 1.0, -1.0)
+
+
+@pytest.mark.parametrize("kind,n", [("square", 3), ("hexagonal", 3), ("fcc", 2)])
+def test_central_force_lattices_relaxed_equal_exact_with_and_without_rotations(kind, n):
+    """k_t = 0 on the three Bravais lattices: the relaxed moduli equal the closed forms of
+    exact_voigt(kind, k_n, 0) (square: C66 = 0, a floppy shear; FCC: C44 = C12 = k_n/sqrt2)
+    whether or not rotations are requested."""
+    pos, cell, pairs, branch = lattice(kind, n)
+    vol = abs(np.linalg.det(cell))
+    for rot in (True, False):
+        net = SpringNetwork(pos, np.full(len(pos), 0.5), pairs, branch, vol, KN, 0.0, rot)
+        probed = to_voigt(probe_stiffness(net, len(cell), amplitude=1e-6))
+        np.testing.assert_allclose(probed, exact_voigt(kind, KN, 0.0), atol=1e-9 * KN)
