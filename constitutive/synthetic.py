@@ -39,6 +39,7 @@ import numpy as np
 import xarray as xr
 
 from constitutive import laws
+from contracts import TIMESERIES
 
 SWEEPABLE = ("mu", "mu_r", "k1_over_k2", "kc_over_k2", "confining_pressure")
 
@@ -228,46 +229,46 @@ def _biaxial_series(mat, point, dim, n_time, strain_end, noise, spread, rng):
     }
 
 
-_VARS = {
-    "stress": ("{s}", "stress tensor (compression positive)"),
-    "strain": ("1", "strain tensor (compression positive)"),
-    "pressure": ("{s}", "pressure tr(sigma)/d"),
-    "volumetric_strain": ("1", "volumetric strain tr(eps)"),
-    "deviatoric_strain": ("1", "deviatoric strain e1 - e3"),
-    "deviatoric_stress": ("{s}", "deviatoric stress s1 - s3"),
-    "deviatoric_stress_fraction": ("1", "deviatoric stress fraction (s1 - s3)/tr(sigma)"),
-    "volume_fraction": ("1", "volume fraction"),
-    "coordination_number": ("1", "coordination number"),
-    "fabric": ("1", "fabric tensor"),
-    "anisotropy": ("1", "structural anisotropy"),
-    "kinetic_energy": ("{e}", "kinetic energy"),
-    "rotational_energy": ("{e}", "rotational kinetic energy"),
-    "elastic_energy": ("{e}", "elastic energy"),
-    "dissipated_energy": ("{e}", "dissipated energy"),
-    "inertial_number": ("1", "inertial number"),
-}
+# the contract-2 variables a synthetic test holds (dims, units, long names: contracts.TIMESERIES)
+_VARS = (
+    "stress",
+    "strain",
+    "pressure",
+    "volumetric_strain",
+    "deviatoric_strain",
+    "deviatoric_stress",
+    "deviatoric_stress_fraction",
+    "volume_fraction",
+    "coordination_number",
+    "fabric",
+    "anisotropy",
+    "kinetic_energy",
+    "rotational_energy",
+    "elastic_energy",
+    "dissipated_energy",
+    "inertial_number",
+)
 
 
 def _assemble(rows, sweep, seeds, dim, attrs):
     """Stack per-test dicts (in itertools.product order) into one dataset."""
     names = list(sweep) + ["seed"]
     shape = [len(v) for v in sweep.values()] + [len(seeds)]
-    s_units, e_units = ("N/m", "J/m") if dim == 2 else ("Pa", "J")
+    s_units = TIMESERIES["stress"].units(dim)
     axes = "xyz"[:dim]
     data = {}
     time = rows[0].pop("_time")
     for r in rows[1:]:
         r.pop("_time")
-    for k, (u, ln) in _VARS.items():
+    for k in _VARS:
         arr = np.stack([r[k] for r in rows]).reshape(*shape, *rows[0][k].shape)
-        dims = [*names, "time"] + (["i", "j"] if arr.ndim == len(shape) + 3 else [])
-        data[k] = (dims, arr, _attrs(u.format(s=s_units, e=e_units), ln))
+        data[k] = ([*names, *TIMESERIES[k].dims], arr, TIMESERIES[k].attrs(dim))
     coords = {
         k: (k, np.asarray(v, dtype=float), _attrs(_coord_units(k, s_units), k))
         for k, v in sweep.items()
     }
     coords["seed"] = ("seed", np.asarray(seeds, dtype=np.int64), _attrs("1", "realisation seed"))
-    coords["time"] = ("time", time, _attrs("s", "time"))
+    coords["time"] = ("time", time, TIMESERIES["time"].attrs(dim))
     coords["i"] = ("i", list(axes), {"long_name": "tensor row"})
     coords["j"] = ("j", list(axes), {"long_name": "tensor column"})
     return xr.Dataset(data, coords=coords, attrs=attrs)

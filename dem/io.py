@@ -3,7 +3,8 @@
 The file is written under a temporary name and renamed when the writer closes, so a reader
 never sees a half-written file; a run that fails still closes (and so keeps) what it wrote.
 Contacts of all frames are one CF contiguous ragged array: ``contact_count(frame)`` carries
-``sample_dimension = "contact"``.
+``sample_dimension = "contact"``. Every variable's dims, ``units`` (for the run's dimension) and
+``long_name`` come from the one table of the contract, :data:`contracts.TRAJECTORY`.
 """
 
 from __future__ import annotations
@@ -16,14 +17,18 @@ from pathlib import Path
 import netCDF4
 import numpy as np
 
+from contracts import TRAJECTORY
 from dem import __version__
 
-_HISTORY_UNITS = {
-    "tangential_spring": ("m", "tangential spring elongation", True),
-    "rolling_spring": ("m", "rolling spring elongation", True),
-    "torsion_spring": ("m", "torsion spring elongation", False),
-    "max_overlap": ("m", "maximum overlap reached (Luding law)", False),
-}
+# contract-1 energy variables and their keys in Simulation.energies()
+_ENERGIES = (
+    ("elastic_energy", "elastic"),
+    ("dissipated_energy", "dissipated"),
+    ("work_walls", "work_walls"),
+    ("work_cell", "work_cell"),
+    ("work_gravity", "work_gravity"),
+    ("work_prescribed", "work_prescribed"),
+)
 
 
 class TrajectoryWriter:
@@ -56,7 +61,10 @@ class TrajectoryWriter:
         nc.dt = sim.dt
         nc.created = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         nc.stress_sign = "compression positive"
-        nc.volume_note = "in 2D volumes are areas (m2) and stresses are N/m"
+        nc.volume_note = (
+            "in 2D volumes are areas (m2), densities kg m-2, masses kg, forces N, "
+            "stresses N m-1, energies J"
+        )
         nc.createDimension("frame", None)
         nc.createDimension("particle", sim.N)
         nc.createDimension("spatial", d)
@@ -66,76 +74,40 @@ class TrajectoryWriter:
         nc.createDimension("i", d)
         nc.createDimension("j", d)
 
-        def var(name, dtype, dims, units, long_name, **attrs):
-            v = nc.createVariable(name, dtype, dims, zlib=False)
-            v.units = units
+        def label(name, long_name):
+            v = nc.createVariable(name, "S1", (name,), zlib=False)
+            v.units = "1"
             v.long_name = long_name
-            for k, val in attrs.items():
-                setattr(v, k, val)
+            v[:] = np.array(list("xyz"[:d]), "S1")
+
+        def var(name, dtype, **attrs):
+            # dims, units and long name from the one table of contract 1
+            spec = TRAJECTORY[name]
+            v = nc.createVariable(name, dtype, spec.dims_for(d), zlib=False)
+            v.setncatts({**spec.attrs(d), **attrs})
             return v
 
-        var("time", "f8", ("frame",), "s", "time", axis="T")
-        var("spatial", "S1", ("spatial",), "1", "spatial axis")
-        nc["spatial"][:] = np.array(list("xyz"[:d]), "S1")
-        for name in ("i", "j"):
-            var(name, "S1", (name,), "1", f"tensor index {name}")
-            nc[name][:] = np.array(list("xyz"[:d]), "S1")
-        var("particle_id", "i8", ("particle",), "1", "index of the particle in the scene")[:] = (
-            sim.ids
-        )
-        var("radius", "f8", ("particle",), "m", "particle radius")[:] = sim.radius
-        var("mass", "f8", ("particle",), "kg", "particle mass")[:] = sim.mass
-        var("inertia", "f8", ("particle",), "kg m2", "moment of inertia")[:] = sim.inertia
-        var("position", "f8", ("frame", "particle", "spatial"), "m", "particle position")
-        var(
-            "velocity",
-            "f8",
-            ("frame", "particle", "spatial"),
-            "m s-1",
-            "particle velocity (peculiar: relative to the affine cell flow)",
-            reference="peculiar",
-        )
-        var(
-            "angular_velocity",
-            "f8",
-            ("frame", "particle", "rotational"),
-            "rad s-1",
-            "particle angular velocity",
-        )
-        var("cell", "f8", ("frame", "i", "j"), "m", "periodic cell matrix (columns = cell vectors)")
-        var("cell_origin", "f8", ("spatial",), "m", "origin of the cell")[:] = sim.origin
-        var(
-            "velocity_gradient",
-            "f8",
-            ("frame", "i", "j"),
-            "s-1",
-            "imposed velocity gradient of the cell",
-        )
-        var("periodic", "i1", ("spatial",), "1", "periodic flags")[:] = np.array(
-            sim.scene.domain.periodic_flags, np.int8
-        )
-        var(
-            "stress",
-            "f8",
-            ("frame", "i", "j"),
-            "Pa" if d == 3 else "N m-1",
-            "virial stress of the cell, kinetic + contact (compression positive)",
-        )
-        cnt = var("contact_count", "i8", ("frame",), "1", "number of contacts in the frame")
-        cnt.sample_dimension = "contact"
-        var("contact_i", "i8", ("contact",), "1", "particle i of the contact")
-        var("contact_j", "i8", ("contact",), "1", "particle j of the contact (j < 0: wall -1-j)")
-        var("contact_force", "f8", ("contact", "spatial"), "N", "contact force on i from j")
-        var(
-            "contact_branch",
-            "f8",
-            ("contact", "spatial"),
-            "m",
-            "branch vector centre i -> centre j (minimum image); "
-            "walls: twice centre -> contact point",
-        )
-        var("contact_overlap", "f8", ("contact",), "m", "contact overlap")
-        self.history = []
+        label("spatial", "spatial axis")
+        label("i", "tensor index i")
+        label("j", "tensor index j")
+        var("time", "f8", axis="T")
+        var("particle_id", "i8")[:] = sim.ids
+        var("radius", "f8")[:] = sim.radius
+        var("mass", "f8")[:] = sim.mass
+        var("inertia", "f8")[:] = sim.inertia
+        var("position", "f8")
+        var("velocity", "f8", reference="peculiar")
+        var("angular_velocity", "f8")
+        var("cell", "f8")
+        var("cell_origin", "f8")[:] = sim.origin
+        var("velocity_gradient", "f8")
+        var("periodic", "i1")[:] = np.array(sim.scene.domain.periodic_flags, np.int8)
+        var("stress", "f8")
+        var("contact_count", "i8", sample_dimension="contact")
+        for name in ("contact_i", "contact_j"):
+            var(name, "i8")
+        for name in ("contact_force", "contact_branch", "contact_overlap"):
+            var(name, "f8")
         feats = sim.features
         flags = {
             "tangential_spring": feats.FRICTION,
@@ -143,39 +115,18 @@ class TrajectoryWriter:
             "torsion_spring": feats.TORSION,
             "max_overlap": feats.NORMAL == 2,
         }
-        for name, on in flags.items():
-            if on:
-                units, ln, vec = _HISTORY_UNITS[name]
-                dims = ("contact", "spatial") if vec else ("contact",)
-                var("contact_" + name, "f8", dims, units, ln)
-                self.history.append(name)
+        self.history = [name for name, on in flags.items() if on]
+        for name in self.history:
+            var("contact_" + name, "f8")
         if sim.n_walls:
-            var(
-                "wall_normal", "f8", ("wall", "spatial"), "1", "wall unit normal (into the domain)"
-            )[:] = sim.wall_n
-            var("wall_position", "f8", ("frame", "wall", "spatial"), "m", "a point on the wall")
-            var(
-                "wall_force",
-                "f8",
-                ("frame", "wall", "spatial"),
-                "N",
-                "force of the particles on the wall",
-            )
-        for name, units, ln in (
-            ("kinetic_energy", "J", "translational kinetic energy (peculiar)"),
-            ("rotational_energy", "J", "rotational kinetic energy"),
-        ):
-            var(name, "f8", ("frame",), units, ln)
+            var("wall_normal", "f8")[:] = sim.wall_n
+            var("wall_position", "f8")
+            var("wall_force", "f8")
+        var("kinetic_energy", "f8")
+        var("rotational_energy", "f8")
         if feats.ENERGY:
-            for name, ln in (
-                ("elastic_energy", "elastic energy stored in contacts"),
-                ("dissipated_energy", "energy dissipated since the start"),
-                ("work_walls", "work done by the walls on the particles"),
-                ("work_cell", "work done by the cell deformation"),
-                ("work_gravity", "work done by gravity"),
-                ("work_prescribed", "work done by particles with prescribed velocity"),
-            ):
-                var(name, "f8", ("frame",), "J", ln)
+            for name, _ in _ENERGIES:
+                var(name, "f8")
 
     def write(self, sim) -> None:
         """Append the current state of ``sim`` as a frame."""
@@ -192,14 +143,7 @@ class TrajectoryWriter:
         nc["rotational_energy"][k] = sim.rotational_energy()
         if sim.features.ENERGY:
             e = sim.energies()
-            for name, key in (
-                ("elastic_energy", "elastic"),
-                ("dissipated_energy", "dissipated"),
-                ("work_walls", "work_walls"),
-                ("work_cell", "work_cell"),
-                ("work_gravity", "work_gravity"),
-                ("work_prescribed", "work_prescribed"),
-            ):
+            for name, key in _ENERGIES:
                 nc[name][k] = e[key]
         c = sim.contacts()
         m = len(c["i"])

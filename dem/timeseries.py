@@ -25,8 +25,12 @@ Definitions (stress and strain positive in compression; principal values sorted
 * ``inertial_number I = gamma_dot d_mean sqrt(rho / p)`` with ``gamma_dot = sqrt(2 dev D : dev
   D)``, D the mean rate of deformation over the interval before the sample (1/s), rho the
   particle density, p the pressure (NaN where p <= 0).
-* energies [J; J/m in 2D]: translational (peculiar) and rotational kinetic energy, elastic
-  energy stored in the contacts, energy dissipated since the start of the run.
+* energies [J, in 2D as in 3D: a 2D system's forces are N and its masses kg]: translational
+  (peculiar) and rotational kinetic energy, elastic energy stored in the contacts, energy
+  dissipated since the start of the run.
+
+Every variable's dims, ``units`` and ``long_name`` come from the one table of the contract,
+:data:`contracts.TIMESERIES`.
 """
 
 from __future__ import annotations
@@ -37,36 +41,11 @@ import math
 import numpy as np
 import xarray as xr
 
+from contracts import TIMESERIES, ContractError, same_units, validate
 from dem import __version__
 
-VARIABLES = {
-    # name: (units in 3D, units in 2D, long name)
-    "stress": ("Pa", "N m-1", "virial stress tensor, kinetic + contact (compression positive)"),
-    "strain": ("1", "1", "Hencky strain tensor of the cell since the start (compression positive)"),
-    "pressure": ("Pa", "N m-1", "pressure tr(sigma)/d"),
-    "volumetric_strain": ("1", "1", "volumetric strain -ln(V/V0) (compression positive)"),
-    "deviatoric_strain": ("1", "1", "deviatoric strain e1 - e_d (principal strains)"),
-    "deviatoric_stress": ("Pa", "N m-1", "deviatoric stress s1 - s_d (principal stresses)"),
-    "deviatoric_stress_fraction": (
-        "1",
-        "1",
-        "deviatoric stress fraction s_D = (s1 - s_d)/tr sigma",
-    ),
-    "volume_fraction": ("1", "1", "volume (2D: area) fraction of the particles"),
-    "coordination_number": ("1", "1", "coordination number 2C/N (force-carrying contacts)"),
-    "coordination_number_nonrattler": ("1", "1", "coordination number without rattlers"),
-    "rattler_fraction": ("1", "1", "fraction of rattlers (< d+1 contacts, iteratively)"),
-    "fabric": ("1", "1", "fabric tensor <n n> over non-rattler contacts (trace 1)"),
-    "anisotropy": ("1", "1", "fabric anisotropy 2 (F1 - F_d)/tr F"),
-    "kinetic_energy": ("J", "J m-1", "translational kinetic energy (peculiar velocities)"),
-    "rotational_energy": ("J", "J m-1", "rotational kinetic energy"),
-    "elastic_energy": ("J", "J m-1", "elastic energy stored in the contacts"),
-    "dissipated_energy": ("J", "J m-1", "energy dissipated since the start of the run"),
-    "inertial_number": ("1", "1", "inertial number gamma_dot d_mean sqrt(rho/p)"),
-    "strain_rate": ("s-1", "s-1", "shear rate sqrt(2 dev D : dev D) over the output interval"),
-    "volume": ("m3", "m2", "volume (2D: area) of the cell or walled box"),
-}
-TENSORS = ("stress", "strain", "fabric")
+# the variables, their dims, units (2D and 3D) and long names: the one table of contract 2
+VARIABLES = TIMESERIES.variables
 
 
 def rattlers(i, j, n_particles: int, dim: int) -> np.ndarray:
@@ -247,20 +226,32 @@ class Recorder:
         return np.array([r[name] for r in self.rows])
 
     def to_dataset(self, attrs: dict | None = None) -> xr.Dataset:
-        """The samples as a contract-2 dataset (units and long names on every variable)."""
+        """The samples as a contract-2 dataset, validated (dims, units and long names from
+        :data:`contracts.TIMESERIES`; an extra variable that the table lists takes the
+        table's attributes, and its declared units must agree with them)."""
         d = self.d
         axes = list("xyz"[:d])
+        present = self.rows[0].keys() if self.rows else ()
         data = {}
-        for name, (u3, u2, ln) in VARIABLES.items():
+        for name, spec in VARIABLES.items():
+            if name == "time" or name in self.extra or name not in present:
+                continue
             arr = np.array([r[name] for r in self.rows], float)
-            dims = ("time", "i", "j") if name in TENSORS else ("time",)
-            data[name] = (dims, arr, {"units": u2 if d == 2 else u3, "long_name": ln})
+            data[name] = (spec.dims_for(d), arr, spec.attrs(d))
         for name, (units, ln) in self.extra.items():
             arr = np.array([r[name] for r in self.rows], float)
             dims = ("time", "i", "j") if arr.ndim == 3 else ("time",)
-            data[name] = (dims, arr, {"units": units, "long_name": ln})
+            attrs = {"units": units, "long_name": ln}
+            if name in VARIABLES:
+                attrs = VARIABLES[name].attrs(d)
+                if not same_units(units, attrs["units"]):
+                    raise ContractError(
+                        f"{name}: the protocol declares units {units!r}, "
+                        f"contract 2 has {attrs['units']!r} in {d}D"
+                    )
+            data[name] = (dims, arr, attrs)
         coords = {
-            "time": ("time", self.series("time"), {"units": "s", "long_name": "time"}),
+            "time": ("time", self.series("time"), VARIABLES["time"].attrs(d)),
             "i": ("i", axes, {"long_name": "tensor row"}),
             "j": ("j", axes, {"long_name": "tensor column"}),
         }
@@ -271,8 +262,13 @@ class Recorder:
             "package_version": __version__,
             "dimension": d,
             "stress_sign": "compression positive",
-            "volume_note": "in 2D volumes are areas (m2), stresses N/m, energies J/m",
+            "volume_note": (
+                "in 2D volumes are areas (m2), densities kg m-2, masses kg, forces N, "
+                "stresses N m-1, energies J"
+            ),
         }
         for k, v in (attrs or {}).items():
             base[k] = json.dumps(v) if isinstance(v, dict | list | tuple) else v
-        return xr.Dataset(data, coords=coords, attrs=base)
+        ds = xr.Dataset(data, coords=coords, attrs=base)
+        validate(ds, TIMESERIES)
+        return ds

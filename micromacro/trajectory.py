@@ -5,6 +5,9 @@ One netCDF file per run, written and read with xarray. Dimensions ``frame``, ``p
 frames, concatenated: a CF *contiguous ragged array* whose per-frame counts are
 ``contact_count`` with ``sample_dimension = "contact"``) and ``wall``.
 
+The variables (dims, units in 2D and 3D, long names, which are required) are the one table
+:data:`contracts.TRAJECTORY`, which the writers and :func:`validate_trajectory` share.
+
 Conventions (see DESIGN.md): SI units; ``contact_force`` is the force on particle ``i``
 from ``j``; ``contact_branch`` points from the centre of ``i`` to the centre of ``j``
 (minimum image), and for a wall contact (``j = -1 - wall_index``) to the contact point,
@@ -35,73 +38,15 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from contracts import HISTORY, TRAJECTORY, ContractError, validate
 from micromacro import __version__
 
-HISTORY_VARIABLES = (
-    "contact_tangential_spring",
-    "contact_max_overlap",
-    "contact_rolling_spring",
-    "contact_torsion_spring",
-)
-
-# name -> (dims, units, long_name); "(spatial)" variables may carry it or not.
-VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
-    "time": (("frame",), "s", "time"),
-    "radius": (("particle",), "m", "particle radius"),
-    "mass": (("particle",), "kg", "particle mass"),
-    "inertia": (("particle",), "kg m2", "particle moment of inertia"),
-    "species": (("particle",), "1", "particle species index"),
-    "position": (("frame", "particle", "spatial"), "m", "particle centre, wrapped into the cell"),
-    "velocity": (("frame", "particle", "spatial"), "m s-1", "particle velocity"),
-    "angular_velocity": (
-        ("frame", "particle", "rotational"),
-        "rad s-1",
-        "particle angular velocity",
-    ),
-    "cell": (("frame", "i", "j"), "m", "periodic cell matrix (columns are cell vectors)"),
-    "cell_origin": (("spatial",), "m", "origin of the cell"),
-    "velocity_gradient": (
-        ("frame", "i", "j"),
-        "s-1",
-        "imposed velocity gradient of the cell (dH/dt = L H)",
-    ),
-    "periodic": (("spatial",), "1", "periodicity flag of each cell vector"),
-    "contact_count": (("frame",), "1", "number of contacts in each frame"),
-    "contact_i": (("contact",), "1", "index of particle i"),
-    "contact_j": (("contact",), "1", "index of particle j (j < 0: wall -1-j)"),
-    "contact_force": (("contact", "spatial"), "N", "contact force on i from j"),
-    "contact_branch": (
-        ("contact", "spatial"),
-        "m",
-        "branch vector centre i -> centre j (walls: -> contact point, doubled)",
-    ),
-    "contact_overlap": (("contact",), "m", "contact overlap"),
-    "contact_tangential_spring": (("contact", "spatial"), "m", "tangential spring elongation"),
-    "contact_max_overlap": (("contact",), "m", "maximum overlap reached (history)"),
-    "contact_rolling_spring": (("contact", "spatial"), "m", "rolling spring elongation"),
-    "contact_torsion_spring": (("contact",), "m", "torsion spring elongation"),
-    "wall_normal": (("wall", "spatial"), "1", "unit normal of planar wall, into the domain"),
-    "wall_position": (("frame", "wall", "spatial"), "m", "a point on the planar wall"),
-    "wall_force": (("frame", "wall", "spatial"), "N", "total force on the wall from particles"),
-}
-
-REQUIRED = (
-    "time",
-    "radius",
-    "mass",
-    "position",
-    "velocity",
-    "cell",
-    "periodic",
-    "contact_count",
-    "contact_i",
-    "contact_j",
-    "contact_force",
-    "contact_branch",
-)
+# the variables of contract 1 (dims, units in 2D and 3D, long names) are the one table
+# contracts.TRAJECTORY; the contact history variables a scene may carry:
+HISTORY_VARIABLES = HISTORY
 
 
-class TrajectoryError(ValueError):
+class TrajectoryError(ContractError):
     """A trajectory does not follow contract 1 (the message names the variable)."""
 
 
@@ -497,7 +442,7 @@ class TrajectoryBuilder:
                 raise TrajectoryError(
                     f"{name}: not a contract-1 history variable {HISTORY_VARIABLES}"
                 )
-            shape = (c, d) if VARIABLES[name][0] == ("contact", "spatial") else (c,)
+            shape = (c, d) if TRAJECTORY[name].dims == ("contact", "spatial") else (c,)
             hist[name] = _as(arr, shape, name)
         if self.frames and set(hist) != set(self.frames[0].history):
             raise TrajectoryError("history: every frame must carry the same history variables")
@@ -561,11 +506,11 @@ class TrajectoryBuilder:
             data["species"] = self.species
         for name in fr[0].history:
             arr = np.concatenate([f.history[name] for f in fr])
-            data[name] = arr.reshape(-1, d) if VARIABLES[name][0][-1] == "spatial" else arr
+            data[name] = arr.reshape(-1, d) if TRAJECTORY[name].dims[-1] == "spatial" else arr
         variables = {}
         for name, arr in data.items():
-            dims, units, long_name = VARIABLES[name]
-            variables[name] = xr.Variable(dims, arr, {"units": units, "long_name": long_name})
+            spec = TRAJECTORY[name]
+            variables[name] = xr.Variable(spec.dims_for(d), arr, spec.attrs(d))
         variables["contact_count"].attrs["sample_dimension"] = "contact"
         ds = xr.Dataset(variables)
         ds = ds.set_coords("time")
@@ -588,51 +533,19 @@ class TrajectoryBuilder:
 def validate_trajectory(ds: xr.Dataset) -> None:
     """Check that ``ds`` follows contract 1; raise :class:`TrajectoryError` naming the problem.
 
-    Checks presence, dims, ``units``/``long_name`` attrs, the ragged-array bookkeeping
-    (``sum(contact_count) == len(contact)`` and ``sample_dimension``), index ranges and
-    shapes. Reads only small variables (counts and indices).
+    :func:`contracts.validate` against :data:`contracts.TRAJECTORY`: presence of the required
+    variables, dims, ``long_name``, the ``units`` value of every variable for the file's
+    dimension (a unit of another dimension, e.g. ``Pa`` on a 2D stress, or a prefixed unit
+    such as ``kPa`` is refused, naming the unit found and the one expected), the ragged-array
+    bookkeeping (``sum(contact_count) == len(contact)`` and ``sample_dimension``), index
+    ranges and shapes. Reads only small variables (counts and indices).
     """
-    for name in REQUIRED:
-        if name not in ds.variables:
-            raise TrajectoryError(f"{name}: required variable missing")
-    if "spatial" not in ds.sizes or ds.sizes["spatial"] not in (2, 3):
-        raise TrajectoryError(
-            f"spatial: dimension must have size 2 or 3, got {ds.sizes.get('spatial')}"
-        )
-    d = ds.sizes["spatial"]
-    for name, var in ds.variables.items():
-        if name not in VARIABLES:
-            continue
-        dims = VARIABLES[name][0]
-        ok = var.dims == dims
-        if name == "wall_position":
-            ok = var.dims in (("frame", "wall", "spatial"), ("frame", "wall"))
-        if not ok:
-            raise TrajectoryError(f"{name}: expected dims {dims}, got {var.dims}")
-        for key in ("units", "long_name"):
-            if key not in var.attrs:
-                raise TrajectoryError(f"{name}: missing attribute {key!r}")
-    if "angular_velocity" in ds and ds.sizes["rotational"] != (1 if d == 2 else 3):
-        raise TrajectoryError(f"rotational: must be {1 if d == 2 else 3} in {d}D")
-    if ds["contact_count"].attrs.get("sample_dimension") != "contact":
-        raise TrajectoryError('contact_count: attribute sample_dimension must be "contact"')
-    counts = np.asarray(ds["contact_count"].values, dtype=np.int64)
-    n_contact = ds.sizes.get("contact", 0)
-    if np.any(counts < 0) or counts.sum() != n_contact:
-        raise TrajectoryError(
-            f"contact_count: sums to {counts.sum()} but the contact dimension has {n_contact}"
-        )
-    n = ds.sizes["particle"]
-    w = ds.sizes.get("wall", 0)
-    if n_contact:
-        ci = np.asarray(ds["contact_i"].values)
-        cj = np.asarray(ds["contact_j"].values)
-        if ci.min() < 0 or ci.max() >= n:
-            raise TrajectoryError(f"contact_i: indices must lie in [0, {n})")
-        if cj.max() >= n or cj.min() < -w:
-            raise TrajectoryError(f"contact_j: indices must lie in [-{w}, {n})")
-    if np.any(np.asarray(ds["radius"].values) <= 0):
-        raise TrajectoryError("radius: must be positive")
+    try:
+        validate(ds, TRAJECTORY)
+    except TrajectoryError:
+        raise
+    except ContractError as e:
+        raise TrajectoryError(str(e)) from None
 
 
 def _offsets(ds: xr.Dataset) -> np.ndarray:

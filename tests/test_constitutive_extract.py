@@ -107,7 +107,7 @@ def test_extracted_angles_moduli_dilatancy_match_synthetic_truth():
             # K is poorly resolved by a biaxial test (tiny elastic contraction): within errors
             K, sK = mod["bulk_modulus"].sel(sel), mod["bulk_modulus_stderr"].sel(sel)
             assert np.all(np.abs(K - mat.bulk_modulus(p)) < 3 * sK + 0.05 * K)
-    assert mod["bulk_modulus"].attrs["units"] == "N/m"
+    assert mod["bulk_modulus"].attrs["units"] == "N m-1"  # the data's 2D stress unit
 
 
 def test_require_names_what_is_missing():

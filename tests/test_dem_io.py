@@ -1,6 +1,7 @@
 """Trajectory files (dem.io.TrajectoryWriter) against contract 1 of DESIGN.md.
 
-Dims, variables and their dims, ``units`` and ``long_name`` on every variable,
+Dims, variables and their dims and ``units`` as in the one table of the contract
+(:data:`contracts.TRAJECTORY`, for the run's dimension), ``long_name`` on every variable,
 ``Conventions = CF-1.10``, provenance attrs, the ragged contact array (``contact_count`` with
 ``sample_dimension = "contact"``) whose per-frame slices are ``sim.contacts()`` at that
 frame; readable by xarray and by :mod:`micromacro.trajectory`; a failing run still closes
@@ -18,37 +19,12 @@ import xarray as xr
 from dem_helpers import frictional_bed, luding_cluster
 from test_dem_stability import head_on
 
+from contracts import TRAJECTORY, validate
 from dem import __version__
 from dem.simulation import BlowUpError, Simulation
 from micromacro.trajectory import get_frame, read_trajectory, validate_trajectory
 
-# contract 1: name -> (dims, accepted units)
-CONTRACT = {
-    "time": (("frame",), {"s"}),
-    "radius": (("particle",), {"m"}),
-    "mass": (("particle",), {"kg"}),
-    "inertia": (("particle",), {"kg m2"}),
-    "position": (("frame", "particle", "spatial"), {"m"}),
-    "velocity": (("frame", "particle", "spatial"), {"m s-1", "m/s"}),
-    "angular_velocity": (("frame", "particle", "rotational"), {"rad s-1", "rad/s"}),
-    "cell": (("frame", "i", "j"), {"m"}),
-    "periodic": (("spatial",), {"1"}),
-    "contact_count": (("frame",), {"1"}),
-    "contact_i": (("contact",), {"1"}),
-    "contact_j": (("contact",), {"1"}),
-    "contact_force": (("contact", "spatial"), {"N"}),
-    "contact_branch": (("contact", "spatial"), {"m"}),
-    "contact_overlap": (("contact",), {"m"}),
-    "wall_normal": (("wall", "spatial"), {"1"}),
-    "wall_position": (("frame", "wall", "spatial"), {"m"}),
-    "wall_force": (("frame", "wall", "spatial"), {"N"}),
-}
-HISTORY = {
-    "tangential_spring": (("contact", "spatial"), {"m"}),
-    "rolling_spring": (("contact", "spatial"), {"m"}),
-    "torsion_spring": (("contact",), {"m"}),
-    "max_overlap": (("contact",), {"m"}),
-}
+HISTORY = ("tangential_spring", "rolling_spring", "torsion_spring", "max_overlap")
 
 
 def record_run(sim, path, steps, every):
@@ -69,12 +45,17 @@ def check_contract(ds, sim, history):
     assert ds.attrs["Conventions"] == "CF-1.10"
     assert ds.sizes["spatial"] == d and ds.sizes["rotational"] == (3 if d == 3 else 1)
     assert ds.sizes["particle"] == sim.N and ds.sizes["wall"] == sim.n_walls
-    expected = dict(CONTRACT)
-    expected.update({"contact_" + k: HISTORY[k] for k in history})
-    for name, (dims, units) in expected.items():
+    # the one table of contract 1: required variables, dims, units of this dimension
+    assert validate(ds, TRAJECTORY) == d
+    for name in [*TRAJECTORY.required, *(n for n in TRAJECTORY if n.startswith("wall_"))]:
         assert name in ds.variables, name
-        assert ds[name].dims == dims, (name, ds[name].dims)
-        assert ds[name].attrs["units"] in units, (name, ds[name].attrs["units"])
+    for name in TRAJECTORY:
+        if name in ds.variables:
+            assert ds[name].dims == TRAJECTORY[name].dims, (name, ds[name].dims)
+            assert ds[name].attrs["units"] == TRAJECTORY[name].units(d), name
+    assert ds["stress"].attrs["units"] == ("Pa" if d == 3 else "N m-1")
+    for k in history:
+        assert "contact_" + k in ds.variables, k
     for k in set(HISTORY) - set(history):  # only the history the scene uses
         assert "contact_" + k not in ds.variables, k
     for name, var in ds.variables.items():

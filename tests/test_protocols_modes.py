@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from contracts import TIMESERIES, validate
 from dem.protocols import load, parse, run_protocol
 from dem.protocols.build import radii as sample_radii
-from dem.timeseries import VARIABLES
 
 FAST = {"relax_ratio": 1e-2}  # preparations that only need a packing, not a quiet one
 
@@ -466,9 +466,7 @@ def test_cli_end_to_end_equals_python(tmp_path, capsys):
     assert main(["run", str(f), "--out", str(out), "--quiet"]) == 0
     assert "timeseries.nc" in capsys.readouterr().out
     ds = xr.open_dataset(out / "timeseries.nc")
-    for name in VARIABLES:
-        assert name in ds, name
-        assert ds[name].attrs["units"] and ds[name].attrs["long_name"], name
+    assert validate(ds, TIMESERIES) == 2  # required variables, dims, units of 2D
     for name in ("stress", "strain", "fabric"):
         assert ds[name].dims == ("time", "i", "j")
     assert ds.attrs["Conventions"] == "CF-1.10"
@@ -480,7 +478,7 @@ def test_cli_end_to_end_equals_python(tmp_path, capsys):
     for png in ("stress_strain.png", "volumetric_strain.png", "sD.png", "fabric.png"):
         assert (out / png).stat().st_size > 1000
     py = run_protocol(load(f))
-    for name in VARIABLES:
+    for name in ds.data_vars:
         np.testing.assert_array_equal(py[name].values, ds[name].values, err_msg=name)
     np.testing.assert_array_equal(py["time"].values, ds["time"].values)
     # 2D mode 2: D = r diag(1, -1) with r = gd/2, so sqrt(2 D:D) = gd exactly

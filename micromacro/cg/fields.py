@@ -45,6 +45,7 @@ import numba as nb
 import numpy as np
 import xarray as xr
 
+from contracts import FIELDS
 from micromacro import __version__
 from micromacro.cg.engine import periodic_images, scatter
 from micromacro.cg.kernels import Kernel
@@ -431,48 +432,31 @@ class CoarseGrainer:
         eigen = spin / nu_safe[:, None] - vort
         axes = AXES[:d]
         gdims = list(axes)
-        vdim = "i"
-        ten = ["i", "j"]
-        rot_dims = [] if d == 2 else ["i"]
-        vol_u = "m-2" if d == 2 else "m-3"
-        stress_u = "N m-1" if d == 2 else "Pa"
-        rho_u = "kg m-2" if d == 2 else "kg m-3"
 
-        def field(arr, tail, units, long_name):
+        def field(name, arr):
+            # dims after the grid's, units and long name: the one table of contract 3
+            spec = FIELDS[name]
+            tail = list(spec.dims_for(d))
             arr = np.asarray(arr).reshape(*shp, *[d] * len(tail))
-            return (gdims + tail, arr, {"units": units, "long_name": long_name})
+            return (gdims + tail, arr, spec.attrs(d))
 
-        def rot(arr, units, long_name):
-            arr = np.asarray(arr).reshape(*shp, *([] if d == 2 else [3]))
-            return (gdims + rot_dims, arr, {"units": units, "long_name": long_name})
-
-        data = {
-            "density": field(rho, [], rho_u, "mass density"),
-            "volume_fraction": field(nu, [], "1", "volume fraction"),
-            "momentum": field(p, [vdim], f"{rho_u} m s-1", "momentum density"),
-            "velocity": field(u, [vdim], "m s-1", "velocity (momentum / density)"),
-            "velocity_gradient": field(grad_u, ten, "s-1", "velocity gradient L_ij = du_i/dx_j"),
-            "strain_rate": field(
-                strain_rate, ten, "s-1", "strain rate -(L + L^T)/2, positive in compression"
-            ),
-            "kinetic_stress": field(kin, ten, stress_u, "kinetic stress, positive in compression"),
-            "contact_stress": field(sc, ten, stress_u, "contact stress, positive in compression"),
-            "stress": field(kin + sc, ten, stress_u, "stress, positive in compression"),
-            "fabric": field(
-                s["fabric"].reshape(gsz, d, d), ten, "1", "fabric tensor sum V_p phi sum_c n n"
-            ),
-            "coordination_number": field(
-                s["zv"][:, 0] / nu_safe, [], "1", "coordination number (pair contacts)"
-            ),
-            "spin_density": rot(spin, "rad s-1", "spin density sum V_p omega_p phi"),
-            "eigen_rotation": rot(eigen, "rad s-1", "eigen-rotation mean spin - curl(u)/2"),
-            "interaction_force_density": field(
-                s["interaction_force_density"],
-                [vdim],
-                f"N {vol_u}",
-                "wall interaction force density on the particles",
-            ),
+        values = {
+            "density": rho,
+            "volume_fraction": nu,
+            "momentum": p,
+            "velocity": u,
+            "velocity_gradient": grad_u,
+            "strain_rate": strain_rate,
+            "kinetic_stress": kin,
+            "contact_stress": sc,
+            "stress": kin + sc,
+            "fabric": s["fabric"].reshape(gsz, d, d),
+            "coordination_number": s["zv"][:, 0] / nu_safe,
+            "spin_density": spin,
+            "eigen_rotation": eigen,
+            "interaction_force_density": s["interaction_force_density"],
         }
+        data = {name: field(name, arr) for name, arr in values.items()}
         coords = {
             a: (a, ax, {"units": "m", "long_name": f"{a} coordinate"})
             for a, ax in zip(axes, grid.axes, strict=True)
