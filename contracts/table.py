@@ -152,9 +152,9 @@ def _table(*rows: Variable) -> dict[str, Variable]:
     return out
 
 
-V = Variable
-F, P, S, C, W = ("frame",), ("particle",), ("spatial",), ("contact",), ("wall",)
-FT = ("frame", "i", "j")
+_V = Variable
+_F, _P, _S, _C, _W = ("frame",), ("particle",), ("spatial",), ("contact",), ("wall",)
+_FT = ("frame", "i", "j")
 HISTORY = (
     "contact_tangential_spring",
     "contact_max_overlap",
@@ -167,210 +167,219 @@ TRAJECTORY = Contract(
     1,
     "trajectory (dem -> micromacro)",
     _table(
-        V("time", F, "time", "time", True),
-        V("particle_id", P, "index", "index of the particle in the scene"),
-        V("radius", P, "length", "particle radius", True),
-        V("mass", P, "mass", "particle mass (2D: disk of density [kg m-2] times area)", True),
-        V("inertia", P, "inertia", "moment of inertia (2/5 m r^2 spheres, 1/2 m r^2 disks)"),
-        V("species", P, "index", "particle species index"),
-        V("position", F + P + S, "length", "particle centre, wrapped into the cell", True),
-        V(
+        _V("time", _F, "time", "time", True),
+        _V("particle_id", _P, "index", "index of the particle in the scene"),
+        _V("radius", _P, "length", "particle radius", True),
+        _V("mass", _P, "mass", "particle mass (2D: disk of density [kg m-2] times area)", True),
+        _V("inertia", _P, "inertia", "moment of inertia (2/5 m r^2 spheres, 1/2 m r^2 disks)"),
+        _V("species", _P, "index", "particle species index"),
+        _V("position", _F + _P + _S, "length", "particle centre, wrapped into the cell", True),
+        _V(
             "velocity",
-            F + P + S,
+            _F + _P + _S,
             "velocity",
             "particle velocity (lab frame unless the attribute reference says otherwise)",
             True,
         ),
-        V("angular_velocity", F + P + ("rotational",), "angular_velocity", "angular velocity"),
-        V("cell", FT, "length", "periodic cell matrix (columns are cell vectors)", True),
-        V("cell_origin", S, "length", "origin of the cell"),
-        V("velocity_gradient", FT, "rate", "imposed velocity gradient of the cell (dH/dt = L H)"),
-        V("periodic", S, "index", "periodicity flag of each cell vector", True),
-        V(
+        _V("angular_velocity", _F + _P + ("rotational",), "angular_velocity", "angular velocity"),
+        _V("cell", _FT, "length", "periodic cell matrix (columns are cell vectors)", True),
+        _V("cell_origin", _S, "length", "origin of the cell"),
+        _V("velocity_gradient", _FT, "rate", "imposed velocity gradient of the cell (dH/dt = L H)"),
+        _V("periodic", _S, "index", "periodicity flag of each cell vector", True),
+        _V(
             "stress",
-            FT,
+            _FT,
             "stress",
             "virial stress of the cell, kinetic + contact (compression positive)",
         ),
-        V("contact_count", F, "index", "number of contacts in each frame", True),
-        V("contact_i", C, "index", "index of particle i", True),
-        V("contact_j", C, "index", "index of particle j (j < 0: wall -1-j)", True),
-        V("contact_force", C + S, "force", "contact force on i from j", True),
-        V(
+        _V("contact_count", _F, "index", "number of contacts in each frame", True),
+        _V("contact_i", _C, "index", "index of particle i", True),
+        _V("contact_j", _C, "index", "index of particle j (j < 0: wall -1-j)", True),
+        _V("contact_force", _C + _S, "force", "contact force on i from j", True),
+        _V(
             "contact_branch",
-            C + S,
+            _C + _S,
             "length",
             "branch vector centre i -> centre j (minimum image; walls: -> contact point, doubled)",
             True,
         ),
-        V("contact_overlap", C, "length", "contact overlap"),
-        V("contact_tangential_spring", C + S, "length", "tangential spring elongation"),
-        V("contact_max_overlap", C, "length", "maximum overlap reached (Luding law history)"),
-        V("contact_rolling_spring", C + S, "length", "rolling spring elongation"),
-        V("contact_torsion_spring", C, "length", "torsion spring elongation"),
-        V("wall_normal", W + S, "dimensionless", "unit normal of the planar wall, into the domain"),
-        V(
+        _V("contact_overlap", _C, "length", "contact overlap"),
+        _V("contact_tangential_spring", _C + _S, "length", "tangential spring elongation"),
+        _V("contact_max_overlap", _C, "length", "maximum overlap reached (Luding law history)"),
+        _V("contact_rolling_spring", _C + _S, "length", "rolling spring elongation"),
+        _V("contact_torsion_spring", _C, "length", "torsion spring elongation"),
+        _V(
+            "wall_normal",
+            _W + _S,
+            "dimensionless",
+            "unit normal of the planar wall, into the domain",
+        ),
+        _V(
             "wall_position",
-            F + W + S,
+            _F + _W + _S,
             "length",
             "a point on the planar wall (dims frame, wall: its offset along the normal)",
-            alt_dims=(F + W,),
+            alt_dims=(_F + _W,),
         ),
-        V("wall_force", F + W + S, "force", "force of the particles on the wall"),
-        V("kinetic_energy", F, "energy", "translational kinetic energy (peculiar velocities)"),
-        V("rotational_energy", F, "energy", "rotational kinetic energy"),
-        V("elastic_energy", F, "energy", "elastic energy stored in the contacts"),
-        V("dissipated_energy", F, "energy", "energy dissipated since the start of the run"),
-        V("work_walls", F, "energy", "work done by the walls on the particles"),
-        V("work_cell", F, "energy", "work done by the cell deformation"),
-        V("work_gravity", F, "energy", "work done by gravity"),
-        V("work_prescribed", F, "energy", "work done by particles with prescribed velocity"),
+        _V("wall_force", _F + _W + _S, "force", "force of the particles on the wall"),
+        _V("kinetic_energy", _F, "energy", "translational kinetic energy (peculiar velocities)"),
+        _V("rotational_energy", _F, "energy", "rotational kinetic energy"),
+        _V("elastic_energy", _F, "energy", "elastic energy stored in the contacts"),
+        _V("dissipated_energy", _F, "energy", "energy dissipated since the start of the run"),
+        _V("work_walls", _F, "energy", "work done by the walls on the particles"),
+        _V("work_cell", _F, "energy", "work done by the cell deformation"),
+        _V("work_gravity", _F, "energy", "work done by gravity"),
+        _V("work_prescribed", _F, "energy", "work done by particles with prescribed velocity"),
     ),
 )
 
-T, TT = ("time",), ("time", "i", "j")
+_T, _TT = ("time",), ("time", "i", "j")
 TIMESERIES = Contract(
     "timeseries",
     2,
     "element-test time series (dem -> constitutive)",
     _table(
-        V("time", T, "time", "time", True),
-        V(
+        _V("time", _T, "time", "time", True),
+        _V(
             "stress",
-            TT,
+            _TT,
             "stress",
             "virial stress tensor, kinetic + contact (compression positive)",
             True,
         ),
-        V(
+        _V(
             "strain",
-            TT,
+            _TT,
             "dimensionless",
             "Hencky strain tensor of the cell since the start (compression positive)",
             True,
         ),
-        V("pressure", T, "stress", "pressure tr(sigma)/d", True),
-        V(
+        _V("pressure", _T, "stress", "pressure tr(sigma)/d", True),
+        _V(
             "volumetric_strain",
-            T,
+            _T,
             "dimensionless",
             "volumetric strain -ln(V/V0) (compression positive)",
             True,
         ),
-        V(
+        _V(
             "deviatoric_strain",
-            T,
+            _T,
             "dimensionless",
             "deviatoric strain e1 - e_d (principal strains)",
             True,
         ),
-        V(
+        _V(
             "deviatoric_stress",
-            T,
+            _T,
             "stress",
             "deviatoric stress s1 - s_d (principal stresses)",
             True,
         ),
-        V(
+        _V(
             "deviatoric_stress_fraction",
-            T,
+            _T,
             "dimensionless",
             "deviatoric stress fraction s_D = (s1 - s_d)/tr sigma",
             True,
         ),
-        V(
+        _V(
             "volume_fraction",
-            T,
+            _T,
             "dimensionless",
             "volume (2D: area) fraction of the particles",
             True,
         ),
-        V(
+        _V(
             "coordination_number",
-            T,
+            _T,
             "dimensionless",
             "coordination number 2C/N (force-carrying contacts)",
             True,
         ),
-        V(
+        _V(
             "coordination_number_nonrattler",
-            T,
+            _T,
             "dimensionless",
             "coordination number without rattlers",
             True,
         ),
-        V("rattler_fraction", T, "dimensionless", "fraction of particles that are rattlers", True),
-        V(
+        _V(
+            "rattler_fraction", _T, "dimensionless", "fraction of particles that are rattlers", True
+        ),
+        _V(
             "fabric",
-            TT,
+            _TT,
             "dimensionless",
             "fabric tensor <n n> over all force-carrying contacts (trace 1)",
             True,
         ),
-        V("anisotropy", T, "dimensionless", "fabric anisotropy 2 (F1 - F_d)/tr F of fabric", True),
-        V(
+        _V(
+            "anisotropy", _T, "dimensionless", "fabric anisotropy 2 (F1 - F_d)/tr F of fabric", True
+        ),
+        _V(
             "fabric_nonrattler",
-            TT,
+            _TT,
             "dimensionless",
             "fabric tensor <n n> over the contacts of the non-rattler network (trace 1)",
         ),
-        V(
+        _V(
             "anisotropy_nonrattler",
-            T,
+            _T,
             "dimensionless",
             "fabric anisotropy 2 (F1 - F_d)/tr F of fabric_nonrattler",
         ),
-        V(
+        _V(
             "kinetic_energy",
-            T,
+            _T,
             "energy",
             "translational kinetic energy (peculiar velocities)",
             True,
         ),
-        V("rotational_energy", T, "energy", "rotational kinetic energy", True),
-        V("elastic_energy", T, "energy", "elastic energy stored in the contacts", True),
-        V("dissipated_energy", T, "energy", "energy dissipated since the start of the run", True),
-        V(
+        _V("rotational_energy", _T, "energy", "rotational kinetic energy", True),
+        _V("elastic_energy", _T, "energy", "elastic energy stored in the contacts", True),
+        _V("dissipated_energy", _T, "energy", "energy dissipated since the start of the run", True),
+        _V(
             "inertial_number",
-            T,
+            _T,
             "dimensionless",
             "inertial number gamma_dot d_mean sqrt(rho/p)",
             True,
         ),
-        V(
+        _V(
             "strain_rate",
-            T,
+            _T,
             "rate",
             "shear rate sqrt(2 dev D : dev D) over the output interval",
             True,
         ),
-        V("volume", T, "volume", "volume (2D: area) of the cell or walled box", True),
+        _V("volume", _T, "volume", "volume (2D: area) of the cell or walled box", True),
         # written by some protocols only
-        V("servo_target", T, "stress", "lateral servo target"),
-        V("shear_strain", T, "dimensionless", "shear strain gamma = integral of L_xy dt"),
-        V("stress_ratio", T, "dimensionless", "effective friction -sigma_xy / sigma_yy"),
-        V("shear_stress", T, "stress", "shear stress -sigma_xy (compression positive sigma)"),
-        V(
+        _V("servo_target", _T, "stress", "lateral servo target"),
+        _V("shear_strain", _T, "dimensionless", "shear strain gamma = integral of L_xy dt"),
+        _V("stress_ratio", _T, "dimensionless", "effective friction -sigma_xy / sigma_yy"),
+        _V("shear_stress", _T, "stress", "shear stress -sigma_xy (compression positive sigma)"),
+        _V(
             "wall_stress",
-            TT,
+            _TT,
             "stress",
             "boundary stress -(1/V) sum over wall contacts of f (x) x_c (compression positive)",
         ),
-        V(
+        _V(
             "wall_normal_stress",
-            TT,
+            _TT,
             "stress",
             "normal wall force over wall area F_a / A_a (diagonal)",
         ),
-        V(
+        _V(
             "wall_tangential_ratio",
-            T,
+            _T,
             "dimensionless",
             "sum of |tangential| over sum of normal wall contact forces",
         ),
-        V(
+        _V(
             "core_stress",
-            TT,
+            _TT,
             "stress",
             "virial stress of the core (farther than 2 mean diameters from every wall)",
         ),
@@ -379,42 +388,42 @@ TIMESERIES = Contract(
     dim_aliases={"time": ("time", "record")},
 )
 
-I, IJ = ("i",), ("i", "j")
+_I, _IJ = ("i",), ("i", "j")
 FIELDS = Contract(
     "fields",
     3,
     "coarse-grained fields (micromacro -> anyone)",
     _table(
-        V("density", (), "density", "mass density", True),
-        V("volume_fraction", (), "dimensionless", "volume fraction", True),
-        V("momentum", I, "momentum_density", "momentum density", True),
-        V("velocity", I, "velocity", "velocity (momentum / density)", True),
-        V("velocity_gradient", IJ, "rate", "velocity gradient L_ij = du_i/dx_j", True),
-        V("strain_rate", IJ, "rate", "strain rate -(L + L^T)/2, positive in compression"),
-        V("kinetic_stress", IJ, "stress", "kinetic stress, positive in compression", True),
-        V("contact_stress", IJ, "stress", "contact stress, positive in compression", True),
-        V("stress", IJ, "stress", "stress, positive in compression", True),
-        V("fabric", IJ, "dimensionless", "fabric tensor sum V_p phi sum_c n n", True),
-        V("coordination_number", (), "dimensionless", "coordination number (pair contacts)", True),
-        V(
+        _V("density", (), "density", "mass density", True),
+        _V("volume_fraction", (), "dimensionless", "volume fraction", True),
+        _V("momentum", _I, "momentum_density", "momentum density", True),
+        _V("velocity", _I, "velocity", "velocity (momentum / density)", True),
+        _V("velocity_gradient", _IJ, "rate", "velocity gradient L_ij = du_i/dx_j", True),
+        _V("strain_rate", _IJ, "rate", "strain rate -(L + L^T)/2, positive in compression"),
+        _V("kinetic_stress", _IJ, "stress", "kinetic stress, positive in compression", True),
+        _V("contact_stress", _IJ, "stress", "contact stress, positive in compression", True),
+        _V("stress", _IJ, "stress", "stress, positive in compression", True),
+        _V("fabric", _IJ, "dimensionless", "fabric tensor sum V_p phi sum_c n n", True),
+        _V("coordination_number", (), "dimensionless", "coordination number (pair contacts)", True),
+        _V(
             "spin_density",
-            I,
+            _I,
             "angular_velocity",
             "spin density sum V_p omega_p phi",
             True,
             dims_2d=(),
         ),
-        V(
+        _V(
             "eigen_rotation",
-            I,
+            _I,
             "angular_velocity",
             "eigen-rotation mean spin - curl(u)/2",
             True,
             dims_2d=(),
         ),
-        V(
+        _V(
             "interaction_force_density",
-            I,
+            _I,
             "force_density",
             "wall interaction force density on the particles",
         ),

@@ -241,15 +241,15 @@ class Recorder:
         for name, (units, ln) in self.extra.items():
             arr = np.array([r[name] for r in self.rows], float)
             dims = ("time", "i", "j") if arr.ndim == 3 else ("time",)
-            attrs = {"units": units, "long_name": ln}
+            var_attrs = {"units": units, "long_name": ln}
             if name in VARIABLES:
-                attrs = VARIABLES[name].attrs(d)
-                if not same_units(units, attrs["units"]):
+                var_attrs = VARIABLES[name].attrs(d)
+                if not same_units(units, var_attrs["units"]):
                     raise ContractError(
                         f"{name}: the protocol declares units {units!r}, "
-                        f"contract 2 has {attrs['units']!r} in {d}D"
+                        f"contract 2 has {var_attrs['units']!r} in {d}D"
                     )
-            data[name] = (dims, arr, attrs)
+            data[name] = (dims, arr, var_attrs)
         coords = {
             "time": ("time", self.series("time"), VARIABLES["time"].attrs(d)),
             "i": ("i", axes, {"long_name": "tensor row"}),

@@ -9,11 +9,13 @@
 * A file with a wrong unit value (another dimension's unit, a prefixed or non-SI unit) or
   wrong dims is refused, naming the variable, the unit found and the unit expected.
 * Old 2D time series that labelled energies "J m-1" are read with a ContractWarning.
-* docs/contracts.md holds the package's tables; the package imports nothing of ours.
+* docs/contracts.md holds the package's tables; the package imports nothing of ours, and
+  the writers import it without breaking the import rules.
 """
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import warnings
@@ -156,6 +158,7 @@ def test_dem_trajectory_writer_follows_the_table(run):
 def test_recorder_follows_the_table(run):
     d, _, ts, tmp = run
     assert validate(ts, TIMESERIES) == d
+    assert ts.attrs["protocol"] == "test" and ts.attrs["dimension"] == d
     assert_table_units(ts, TIMESERIES, d)
     assert ts["kinetic_energy"].attrs["units"] == "J"  # was "J m-1" in 2D
     assert ts["pressure"].attrs["units"] == ("N m-1" if d == 2 else "Pa")
@@ -164,10 +167,20 @@ def test_recorder_follows_the_table(run):
         assert validate(back, TIMESERIES) == d
 
 
-def test_recorder_refuses_an_extra_of_the_wrong_unit(run):
+def test_recorder_extras_take_the_table_attrs(run):
+    """A protocol's extra variable that the table lists gets the table's attributes (and the
+    dataset keeps the protocol's attrs); declared in another dimension's unit, it is refused."""
     d = run[0]
     sim = Simulation(frictional_bed(d, np.random.default_rng(1)))
-    rec = Recorder(sim, extra={"shear_stress": ("Pa" if d == 2 else "N m-1", "shear stress")})
+    stress = TIMESERIES["shear_stress"].units(d)
+    rec = Recorder(sim, extra={"shear_stress": (stress, "tau"), "own": ("m", "own variable")})
+    rec.observe(sim, shear_stress=0.0, own=1.0)
+    ds = rec.to_dataset({"protocol": "test", "seed": 3})
+    assert ds.attrs["protocol"] == "test" and ds.attrs["seed"] == 3
+    assert ds["shear_stress"].attrs == TIMESERIES["shear_stress"].attrs(d)
+    assert ds["own"].attrs == {"units": "m", "long_name": "own variable"}
+    other = "Pa" if d == 2 else "N m-1"
+    rec = Recorder(sim, extra={"shear_stress": (other, "shear stress")})
     rec.observe(sim, shear_stress=0.0)
     with pytest.raises(ContractError, match="shear_stress: the protocol declares units"):
         rec.to_dataset()
@@ -317,11 +330,27 @@ def test_docs_hold_the_package_tables():
         )
 
 
-def test_contracts_import_nothing_of_ours():
+OURS = {"contracts", "dem", "micromacro", "constitutive", "continuum"}
+
+
+@pytest.mark.parametrize(
+    ("module", "allowed"),
+    [
+        ("contracts.markdown", {"contracts"}),  # the table imports nothing of ours
+        ("dem.io", {"dem", "contracts"}),
+        ("dem.timeseries", {"dem", "contracts"}),
+        ("micromacro.trajectory", {"micromacro", "contracts"}),
+        ("micromacro.cg", {"micromacro", "contracts"}),
+        ("constitutive.synthetic", {"constitutive", "contracts"}),
+    ],
+)
+def test_import_rules_hold_with_the_table(module, allowed):
+    """The writers and readers import the table, and still nothing else of ours that the
+    import rules forbid (a fresh interpreter, so other tests' imports do not count)."""
     code = (
-        "import sys, contracts, contracts.markdown; "
-        "print(sorted({m.split('.')[0] for m in sys.modules} "
-        "& {'dem', 'micromacro', 'constitutive', 'continuum'}))"
+        f"import json, sys, {module}; "
+        "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]"
+    found = set(json.loads(out.stdout)) & OURS
+    assert found == allowed, (module, found)
