@@ -1,11 +1,22 @@
 """The anisotropy laws of the lecture, per test and across a sweep.
 
-Stress anisotropy: ``d s_D / d e_D = beta_s (s_max - s_D)``, structural (fabric) anisotropy:
+Stress anisotropy: ``d s_D / d e_D = beta_s (s_max - s_D)``, structural anisotropy:
 ``d A / d e_D = beta_F (A_max - A)``, both exponential approaches in the deviatoric strain
 ``e_D`` (integrated: :func:`constitutive.laws.exponential_approach`). Each test gives its
 ``beta`` and maximum; across a sweep they are fitted as functions of the initial volume
 fraction ``nu`` and the confining pressure ``p`` by
 ``q = q0 (p/p0)^n_p exp(k_nu (nu - nu0))`` (:func:`constitutive.fits.fit_state_dependence`).
+
+Which anisotropy: the lecture writes the structural law for the *stiffness* anisotropy
+``A = C2 - C1`` (moduli against and perpendicular to shear, from
+:func:`micromacro.moduli.anisotropy_moduli`). The element-test time series carries the
+*fabric* (contact-direction) anisotropy ``anisotropy = 2 (F1 - F_d)/tr F`` over all
+force-carrying contacts, and that is the variable fitted here: ``beta_F`` and ``A_max`` of a
+card describe the fabric anisotropy (dimensionless), not ``C2 - C1`` (a stiffness).
+
+Fitted range (:data:`UNTIL`): the stress law up to the peak of ``s_D`` (softening after a
+dense sample's peak is another mechanism); the fabric law over the whole test (the fabric
+anisotropy saturates at its critical-state value, an exponential approach to the end).
 """
 
 from __future__ import annotations
@@ -22,10 +33,12 @@ LAWS = {
     "deviatoric_stress_fraction": ("beta_s", "s_max"),
     "anisotropy": ("beta_F", "A_max"),
 }
+# the samples each law is fitted to by default (``until`` of :func:`fit_test`)
+UNTIL = {"deviatoric_stress_fraction": "peak", "anisotropy": "all"}
 
 
 def fit_test(
-    test: xr.Dataset, variable: str = "deviatoric_stress_fraction", until="peak", window: int = 5
+    test: xr.Dataset, variable: str = "deviatoric_stress_fraction", until=None, window: int = 5
 ) -> FitResult:
     """Fit one test's anisotropy law.
 
@@ -36,13 +49,17 @@ def fit_test(
     variable : str
         ``"deviatoric_stress_fraction"`` (gives ``beta_s``, ``s_max``) or ``"anisotropy"``
         (``beta_F``, ``A_max``).
-    until : "peak", "all" or float
+    until : None, "peak", "all" or float
         Fit the samples up to the peak of the running mean (``window`` samples) of the
         variable (the law is an approach to the peak; softening after it is another
-        mechanism), all samples, or those with ``e_D`` below a value.
+        mechanism), all samples, or those with ``e_D`` below a value. None (default): the
+        law's range in :data:`UNTIL` (``s_D`` to its peak, the fabric anisotropy all).
     """
     if variable not in LAWS:
         raise ValueError(f"variable must be one of {sorted(LAWS)}, got {variable!r}")
+    until = UNTIL[variable] if until is None else until
+    if isinstance(until, str) and until not in ("peak", "all"):
+        raise ValueError(f"until = {until!r}: must be None, 'peak', 'all' or a strain")
     ex.require(test, [variable, "deviatoric_strain"], purpose=f"the {variable} law")
     extra = [d for d in ex.sweep_dims(test[variable]) if test.sizes[d] > 1]
     if extra:
@@ -63,9 +80,10 @@ def fit_test(
 
 
 def fit_campaign(
-    ds: xr.Dataset, variable: str = "deviatoric_stress_fraction", until="peak", window: int = 5
+    ds: xr.Dataset, variable: str = "deviatoric_stress_fraction", until=None, window: int = 5
 ) -> xr.Dataset:
-    """Per-test anisotropy-law parameters over a whole campaign.
+    """Per-test anisotropy-law parameters over a whole campaign (``until`` as in
+    :func:`fit_test`: by default the law's own range, :data:`UNTIL`).
 
     Returns a dataset over the sweep dims with the rate and the maximum (e.g. ``beta_s``,
     ``s_max``), their ``*_stderr``, the initial ``volume_fraction`` and the initial

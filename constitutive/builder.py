@@ -35,8 +35,19 @@ PARAMETERS: dict[str, tuple[str, str, str]] = {
     "I_0": ("1", "1", "mu(I): inertial number scale"),
     "beta_s": ("1", "1", "rate of the stress-anisotropy law d s_D/d e_D = beta_s (s_max - s_D)"),
     "s_max": ("1", "1", "maximal deviatoric stress fraction of the stress-anisotropy law"),
-    "beta_F": ("1", "1", "rate of the fabric-anisotropy law dA/d e_D = beta_F (A_max - A)"),
-    "A_max": ("1", "1", "maximal structural anisotropy of the fabric-anisotropy law"),
+    "beta_F": (
+        "1",
+        "1",
+        "rate of the structural-anisotropy law dA/d e_D = beta_F (A_max - A), fitted to the "
+        "FABRIC anisotropy A = 2 (F1 - F_d)/tr F of all force-carrying contacts (time-series "
+        "variable 'anisotropy'), not the lecture's stiffness anisotropy C2 - C1",
+    ),
+    "A_max": (
+        "1",
+        "1",
+        "saturation value of the FABRIC anisotropy 2 (F1 - F_d)/tr F in the structural-"
+        "anisotropy law (dimensionless; not the stiffness anisotropy C2 - C1 of the moduli)",
+    ),
     "c0": (
         "N/m",
         "Pa",

@@ -381,7 +381,7 @@ def _anisotropy(A, ds, ref, validity, window):
         if var not in ds:
             A.notes.append(f"no {var} law: variable {var!r} missing")
             continue
-        table = anisotropy.fit_campaign(ds, var, until="peak", window=window)
+        table = anisotropy.fit_campaign(ds, var, window=window)  # law's range: UNTIL
         A.tables[var] = table
         rate, top = anisotropy.LAWS[var]
         for q in (rate, top):
@@ -399,7 +399,7 @@ def _anisotropy(A, ds, ref, validity, window):
             one = _sel(ds, ref)
             if SEED in one.dims:
                 one = one.isel({SEED: 0})
-            A.fits[f"{var}_law"] = anisotropy.fit_test(one, var, "peak", window)
+            A.fits[f"{var}_law"] = anisotropy.fit_test(one, var, window=window)
         except FitError as e:
             A.notes.append(f"{var} law at the reference point: {e}")
 

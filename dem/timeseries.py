@@ -14,14 +14,21 @@ Definitions (stress and strain positive in compression; principal values sorted
   sigma_xx``); ``deviatoric_stress_fraction s_D = (s1 - s_d) / tr sigma``: in 2D exactly the
   notes' ``(sigma_1 - sigma_2)/(sigma_1 + sigma_2)`` (= sin of the mobilised friction angle);
   in 3D the biaxial-box form ``(sigma_zz - sigma_xx)/tr sigma`` in the eigen-system.
-* rattlers: particles with fewer than ``d + 1`` force-carrying contacts, removed iteratively
-  (a removed particle's contacts no longer count for its partners); wall contacts count.
+* rattlers (:func:`rattlers`): particles with fewer than ``k_min`` force-carrying contacts,
+  removed iteratively (a removed particle's contacts no longer count for its partners); wall
+  contacts count. ``k_min`` follows the contact law of the scene at the sample
+  (:func:`rattler_min_contacts`): ``d + 1`` without friction, ``2`` with Coulomb friction (mu > 0).
 * ``coordination_number = 2 C / N`` over force-carrying particle-particle contacts; the
   ``_nonrattler`` variant counts only contacts and particles that are not rattlers.
-* ``fabric F = <n (x) n>`` over force-carrying particle-particle contacts between non-rattlers
-  (n the unit branch vector; tr F = 1); ``anisotropy a = 2 (F1 - F_d) / tr F``: in 2D the
-  Rothenburg-Bathurst ``a`` of ``P(theta) = (1 + a cos 2(theta - theta_a)) / 2 pi``; in 3D
-  ``2/5`` of the amplitude ``a`` of ``P(n) = (1 + a (3 cos^2 theta - 1)/2) / 4 pi``.
+* ``fabric F = <n (x) n>`` over ALL force-carrying particle-particle contacts (n the unit
+  branch vector; tr F = 1), ``fabric_nonrattler`` the same over the contacts between
+  non-rattlers (zeros, and anisotropy NaN, when there is no such contact);
+  ``anisotropy a = 2 (F1 - F_d) / tr F`` (and ``anisotropy_nonrattler`` of
+  ``fabric_nonrattler``): in 2D the Rothenburg-Bathurst
+  ``a`` of ``P(theta) = (1 + a cos 2(theta - theta_a)) / 2 pi``; in 3D ``2/5`` of the
+  amplitude ``a`` of ``P(n) = (1 + a (3 cos^2 theta - 1)/2) / 4 pi``. This is the *fabric*
+  (contact-direction) anisotropy; the lecture's stiffness anisotropy ``A = C2 - C1`` comes
+  from the moduli (:func:`micromacro.moduli.anisotropy_moduli`) and is not in the series.
 * ``inertial_number I = gamma_dot d_mean sqrt(rho / p)`` with ``gamma_dot = sqrt(2 dev D : dev
   D)``, D the mean rate of deformation over the interval before the sample (1/s), rho the
   particle density, p the pressure (NaN where p <= 0).
@@ -55,9 +62,15 @@ VARIABLES = {
     "volume_fraction": ("1", "1", "volume (2D: area) fraction of the particles"),
     "coordination_number": ("1", "1", "coordination number 2C/N (force-carrying contacts)"),
     "coordination_number_nonrattler": ("1", "1", "coordination number without rattlers"),
-    "rattler_fraction": ("1", "1", "fraction of rattlers (< d+1 contacts, iteratively)"),
-    "fabric": ("1", "1", "fabric tensor <n n> over non-rattler contacts (trace 1)"),
-    "anisotropy": ("1", "1", "fabric anisotropy 2 (F1 - F_d)/tr F"),
+    "rattler_fraction": (
+        "1",
+        "1",
+        "fraction of rattlers (< d+1 contacts frictionless, < 2 frictional; iteratively)",
+    ),
+    "fabric": ("1", "1", "fabric tensor <n n> over all force-carrying contacts (trace 1)"),
+    "anisotropy": ("1", "1", "fabric anisotropy 2 (F1 - F_d)/tr F of all contacts"),
+    "fabric_nonrattler": ("1", "1", "fabric tensor <n n> over non-rattler contacts (trace 1)"),
+    "anisotropy_nonrattler": ("1", "1", "fabric anisotropy 2 (F1 - F_d)/tr F without rattlers"),
     "kinetic_energy": ("J", "J m-1", "translational kinetic energy (peculiar velocities)"),
     "rotational_energy": ("J", "J m-1", "rotational kinetic energy"),
     "elastic_energy": ("J", "J m-1", "elastic energy stored in the contacts"),
@@ -66,22 +79,60 @@ VARIABLES = {
     "strain_rate": ("s-1", "s-1", "shear rate sqrt(2 dev D : dev D) over the output interval"),
     "volume": ("m3", "m2", "volume (2D: area) of the cell or walled box"),
 }
-TENSORS = ("stress", "strain", "fabric")
+TENSORS = ("stress", "strain", "fabric", "fabric_nonrattler")
 
 
-def rattlers(i, j, n_particles: int, dim: int) -> np.ndarray:
-    """Rattler mask: particles with fewer than ``dim + 1`` contacts, removed iteratively.
+def is_frictional(contact) -> bool:
+    """Whether a contact law (:class:`dem.scene.Contact`) resists sliding: Coulomb friction
+    with a static coefficient mu > 0 (rolling and torsion resistance need friction)."""
+    fr = getattr(contact, "friction", None)
+    return fr is not None and float(fr.mu) > 0.0
+
+
+def rattler_min_contacts(dim: int, frictional: bool) -> int:
+    """Fewest force-carrying contacts of a particle in mechanical equilibrium.
+
+    * frictionless (normal forces only, every force through the centre): ``dim + 1``, the
+      fewest repulsive normal forces in general position that balance with none of them
+      zero (they must not lie in a half-space) -- the rattler rule of frictionless jamming
+      (O'Hern, Silbert, Liu, Nagel, Phys. Rev. E 68, 011306 (2003));
+    * frictional (mu > 0): ``2``. One contact force cannot balance (force balance makes it
+      zero); two can, equal and opposite along the line through both contact points, when
+      that line lies inside both Coulomb cones. Rolling or torsion resistance does not lower
+      this. This is the rule of Thornton's mechanical coordination number
+      ``Z_m = (2C - N_1)/(N - N_0 - N_1)``, which leaves out the particles with zero or one
+      contact (C. Thornton, Geotechnique 50(1), 43-53 (2000)). The frictionless rule applied
+      to a frictional packing cascades: sheared at mu = 0.5 the 2D network (Z ~ 3.1) is
+      removed entirely.
+    """
+    return 2 if frictional else int(dim) + 1
+
+
+def rattlers(
+    i, j, n_particles: int, dim: int, frictional: bool = False, k_min: int | None = None
+) -> np.ndarray:
+    """Rattler mask: particles with fewer than ``k_min`` contacts, removed iteratively.
 
     Parameters
     ----------
     i, j : (C,) int arrays
         Force-carrying contacts (``j < 0``: a wall; it counts for ``i`` only).
     n_particles, dim : int
+    frictional : bool
+        The contact law has Coulomb friction (:func:`is_frictional`); sets the default
+        ``k_min`` = :func:`rattler_min_contacts` (``2`` frictional, ``dim + 1`` frictionless).
+    k_min : int, optional
+        Override the threshold (>= 1).
 
     Returns
     -------
-    (N,) bool, True for rattlers.
+    (N,) bool, True for rattlers. A removed particle's contacts no longer count for its
+    partners (in equilibrium a rattler's contacts carry no force), so the rule is iterated
+    until no particle falls below ``k_min``.
     """
+    kmin = rattler_min_contacts(dim, frictional) if k_min is None else int(k_min)
+    if kmin < 1:
+        raise ValueError(f"k_min = {k_min!r}: must be >= 1")
     i = np.asarray(i, np.int64)
     j = np.asarray(j, np.int64)
     alive = np.ones(i.size, bool)
@@ -90,7 +141,7 @@ def rattlers(i, j, n_particles: int, dim: int) -> np.ndarray:
     while True:
         z = np.bincount(i[alive], minlength=n_particles)
         z += np.bincount(j[alive & pp], minlength=n_particles)
-        new = (z < dim + 1) & ~rat
+        new = (z < kmin) & ~rat
         if not new.any():
             return rat
         rat |= new
@@ -107,10 +158,11 @@ def fabric_tensor(branch: np.ndarray, dim: int) -> np.ndarray:
 
 
 def anisotropy(F: np.ndarray) -> float:
-    """``2 (F1 - F_d) / tr F`` from the principal values of the fabric (see module doc)."""
+    """``2 (F1 - F_d) / tr F`` from the principal values of the fabric (see module doc);
+    NaN for a fabric without contacts (zero trace), where no direction is defined."""
     tr = np.trace(F)
-    if tr <= 0:
-        return 0.0
+    if not tr > 0:
+        return float("nan")
     ev = np.linalg.eigvalsh(0.5 * (F + F.T))
     return float(2.0 * (ev[-1] - ev[0]) / tr)
 
@@ -192,12 +244,14 @@ class Recorder:
         fn = np.linalg.norm(c["force"], axis=1) if len(c["i"]) else np.zeros(0)
         carry = fn > 0
         ci, cj, br = c["i"][carry], c["j"][carry], c["branch"][carry]
-        rat = rattlers(ci, cj, self.N, d)
+        kmin = rattler_min_contacts(d, is_frictional(sim.scene.contact))
+        rat = rattlers(ci, cj, self.N, d, k_min=kmin)
         pp = cj >= 0
         n_pp = int(pp.sum())
         nr = pp & ~rat[ci] & ~rat[np.where(pp, cj, 0)]
         n_nr = int((~rat).sum())
-        F = fabric_tensor(br[nr], d)
+        F = fabric_tensor(br[pp], d)
+        F_nr = fabric_tensor(br[nr], d)
         dt = sim.time - self.t_prev
         if dt > 0:
             Hm = 0.5 * (H + self.H_prev)
@@ -224,6 +278,8 @@ class Recorder:
             "rattler_fraction": float(rat.mean()),
             "fabric": F,
             "anisotropy": anisotropy(F),
+            "fabric_nonrattler": F_nr,
+            "anisotropy_nonrattler": anisotropy(F_nr),
             "kinetic_energy": sim.kinetic_energy(),
             "rotational_energy": sim.rotational_energy(),
             "elastic_energy": en.get("elastic", float("nan")),
@@ -231,6 +287,7 @@ class Recorder:
             "inertial_number": inert,
             "strain_rate": rate,
             "volume": V,
+            "rattler_min_contacts": kmin,  # an attribute of the dataset, not a variable
         }
         for k in self.extra:
             row[k] = extra.get(k, float("nan"))
@@ -273,6 +330,13 @@ class Recorder:
             "stress_sign": "compression positive",
             "volume_note": "in 2D volumes are areas (m2), stresses N/m, energies J/m",
         }
+        kk = sorted({r["rattler_min_contacts"] for r in self.rows if "rattler_min_contacts" in r})
+        if kk:
+            base["rattler_min_contacts"] = kk[0] if len(kk) == 1 else json.dumps(kk)
+            base["rattler_rule"] = (
+                "fewer than rattler_min_contacts force-carrying contacts, iteratively: "
+                "d + 1 frictionless, 2 with Coulomb friction (mu > 0)"
+            )
         for k, v in (attrs or {}).items():
             base[k] = json.dumps(v) if isinstance(v, dict | list | tuple) else v
         return xr.Dataset(data, coords=coords, attrs=base)

@@ -12,12 +12,17 @@ the region. Per frame (:class:`micromacro.trajectory.Frame`):
   :math:`-\frac1V \sum_p \sum_{c\ni p} f_{pc} \otimes (x_c - x_p)` (each contact gives
   :math:`-f\otimes l/2` to each of its particles; a wall contact to its one particle), both
   **positive in compression**; ``stress`` their sum, ``pressure`` = tr/d;
-* ``fabric`` :math:`F = \frac1V \sum_p V_p \sum_{c\ni p} n_c \otimes n_c` (pair contacts),
-  its deviator, and the anisotropy ``fabric_anisotropy`` (2D: difference of eigenvalues over
-  the trace; 3D: sqrt(3/2)|dev F| / tr F);
+* ``fabric`` :math:`F = \frac1V \sum_p V_p \sum_{c\ni p} n_c \otimes n_c` over all pair
+  contacts of the frame (tr F = nu Z), its deviator ``fabric_deviator``, and the fabric
+  anisotropy ``anisotropy`` :math:`2 (F_1 - F_d) / \mathrm{tr} F` (principal values
+  :math:`F_1 \ge \dots \ge F_d`; the definition of the element-test time series, in 2D the
+  Rothenburg-Bathurst ``a``); ``fabric_nonrattler`` and ``anisotropy_nonrattler`` the same
+  over the contacts between non-rattlers (zeros, anisotropy NaN, when all are rattlers).
+  This is the *contact-direction* anisotropy, not the stiffness anisotropy
+  :math:`A = C_2 - C_1` of :func:`micromacro.moduli.anisotropy_moduli`;
 * ``coordination_number`` :math:`Z = \sum_p C_p / N` and ``coordination_number_nonrattler``
-  with rattlers (fewer than d + 1 pair contacts, removed iteratively) excluded, and the
-  ``rattler_fraction``;
+  with rattlers (:func:`find_rattlers`: fewer than d + 1 pair contacts without friction,
+  fewer than 2 with friction, removed iteratively) excluded, and the ``rattler_fraction``;
 * ``velocity_gradient``: the mass-weighted least-squares fit of :math:`v = v_0 + L x` to the
   particles (centres wrapped into the cell, velocities of the wrapped images: in a cell
   deforming with :math:`L_c` the velocity jumps by :math:`L_c h_a` across the boundary of cell
@@ -49,12 +54,46 @@ from micromacro.trajectory import Frame
 AXES = ("x", "y", "z")
 
 
-def find_rattlers(frame: Frame, min_contacts: int | None = None) -> np.ndarray:
-    """Boolean mask of rattlers: particles with fewer than ``min_contacts`` (default d + 1)
-    pair contacts, removed iteratively (removing a rattler lowers its neighbours' counts).
-    Wall contacts count as contacts here, since a wall can hold a particle."""
+def rattler_min_contacts(dim: int, frictional: bool) -> int:
+    """Fewest contacts of a particle in mechanical equilibrium: ``dim + 1`` without friction,
+    ``2`` with Coulomb friction.
+
+    Frictionless forces are normal and pass through the centre: ``dim + 1`` repulsive forces
+    in general position are the fewest that balance with none of them zero (O'Hern, Silbert,
+    Liu, Nagel, Phys. Rev. E 68, 011306 (2003)). With friction one force still cannot balance
+    (force balance makes it zero), but two can: equal and opposite along the line through
+    both contact points, inside both Coulomb cones. Thornton's mechanical coordination number
+    ``Z_m = (2C - N_1)/(N - N_0 - N_1)`` leaves out exactly the particles with zero or one
+    contact (C. Thornton, Geotechnique 50(1), 43-53 (2000)). The frictionless rule applied to
+    a frictional packing cascades through it (a sheared 2D packing at mu = 0.5, Z ~ 3.1,
+    loses its whole network).
+    """
+    return 2 if frictional else int(dim) + 1
+
+
+def find_rattlers(
+    frame: Frame, min_contacts: int | None = None, *, frictional: bool = False
+) -> np.ndarray:
+    """Boolean mask of rattlers: particles with fewer than ``min_contacts`` contacts,
+    removed iteratively (removing a rattler lowers its neighbours' counts).
+
+    Parameters
+    ----------
+    frame : Frame
+        Its contacts are taken as force-carrying.
+    min_contacts : int, optional
+        The threshold (>= 1); default from the contact law, :func:`rattler_min_contacts`.
+    frictional : bool
+        Whether the contact law of the trajectory has Coulomb friction (mu > 0): the
+        threshold is then 2, else ``d + 1`` (the default, for frictionless packings). The
+        trajectory contract does not say which law made it, so the caller does.
+
+    Wall contacts count as contacts here, since a wall can hold a particle.
+    """
     d = frame.dim
-    kmin = d + 1 if min_contacts is None else int(min_contacts)
+    kmin = rattler_min_contacts(d, frictional) if min_contacts is None else int(min_contacts)
+    if kmin < 1:
+        raise ValueError(f"min_contacts = {min_contacts!r}: must be >= 1")
     n = frame.n_particles
     ci, cj = frame.contact_i, frame.contact_j
     rattler = np.zeros(n, bool)
@@ -81,7 +120,9 @@ def _region_mask(frame: Frame, region, position) -> tuple[np.ndarray, float]:
     return inside, float(np.prod(hi - lo))
 
 
-def volume_average(frame: Frame, region=None, *, force_bins: int = 20) -> xr.Dataset:
+def volume_average(
+    frame: Frame, region=None, *, force_bins: int = 20, frictional: bool = False
+) -> xr.Dataset:
     """Averages of one frame over the periodic cell (``region=None``) or a box region.
 
     Parameters
@@ -94,6 +135,11 @@ def volume_average(frame: Frame, region=None, *, force_bins: int = 20) -> xr.Dat
         tilted cell itself), so a region anywhere in that box finds its particles.
     force_bins : int
         Bins of the normal-force distribution.
+    frictional : bool
+        The contact law has Coulomb friction (mu > 0): rattlers are the particles with fewer
+        than 2 contacts (iteratively), else fewer than d + 1 (the default, frictionless; see
+        :func:`rattler_min_contacts`). Only the ``*_nonrattler`` variables and
+        ``rattler_fraction`` depend on it.
 
     Returns
     -------
@@ -127,27 +173,25 @@ def volume_average(frame: Frame, region=None, *, force_bins: int = 20) -> xr.Dat
     nvec = lvec / np.where(lnorm > 0, lnorm, 1.0)[:, None]
     nn = nvec[:, :, None] * nvec[:, None, :]
     wfab = (vp[ci] * w_i + np.where(pair, vp[np.maximum(cj, 0)], 0.0) * w_j) * pair
-    fabric = (wfab[:, None, None] * nn).sum(0) / vol
-    fdev = fabric - np.trace(fabric) / d * np.eye(d)
-    ev = np.linalg.eigvalsh(fabric)
-    tr = np.trace(fabric)
-    if d == 2:
-        aniso = (ev[-1] - ev[0]) / tr if tr > 0 else 0.0
-    else:
-        aniso = np.sqrt(1.5) * np.linalg.norm(fdev) / tr if tr > 0 else 0.0
 
     n_in = int(inside.sum())
     count = np.bincount(ci[pair], minlength=frame.n_particles) + np.bincount(
         cj[pair], minlength=frame.n_particles
     )
     z = count[inside].sum() / n_in if n_in else np.nan
-    rattler = find_rattlers(frame)
+    rattler = find_rattlers(frame, frictional=frictional)
     keep = inside & ~rattler
     both = pair & ~rattler[ci] & ~rattler[np.maximum(cj, 0)]
     count_nr = np.bincount(ci[both], minlength=frame.n_particles) + np.bincount(
         cj[both], minlength=frame.n_particles
     )
     z_nr = count_nr[keep].sum() / keep.sum() if keep.any() else np.nan
+
+    fabric = (wfab[:, None, None] * nn).sum(0) / vol
+    fdev = fabric - np.trace(fabric) / d * np.eye(d)
+    aniso = _anisotropy(fabric)
+    fabric_nr = ((wfab * both)[:, None, None] * nn).sum(0) / vol
+    aniso_nr = _anisotropy(fabric_nr)
 
     omega = frame.angular_velocity[inside]
     spin = (vp[inside][:, None] * omega).sum(0) / vol
@@ -210,13 +254,21 @@ def volume_average(frame: Frame, region=None, *, force_bins: int = 20) -> xr.Dat
         "contact_stress": ten(con, su, "contact stress, positive in compression"),
         "stress": ten(stress, su, "stress, positive in compression"),
         "pressure": sca(np.trace(stress) / d, su, "pressure tr(stress)/d, positive in compression"),
-        "fabric": ten(fabric, "1", "fabric tensor (1/V) sum_p V_p sum_c n n"),
+        "fabric": ten(fabric, "1", "fabric tensor (1/V) sum_p V_p sum_c n n, all contacts"),
         "fabric_deviator": ten(fdev, "1", "deviator of the fabric tensor"),
-        "fabric_anisotropy": sca(aniso, "1", "fabric anisotropy"),
+        "anisotropy": sca(aniso, "1", "fabric anisotropy 2 (F1 - F_d)/tr F of all contacts"),
+        "fabric_nonrattler": ten(
+            fabric_nr, "1", "fabric tensor (1/V) sum_p V_p sum_c n n without rattlers"
+        ),
+        "anisotropy_nonrattler": sca(
+            aniso_nr, "1", "fabric anisotropy 2 (F1 - F_d)/tr F without rattlers"
+        ),
         "coordination_number": sca(z, "1", "mean pair contacts per particle"),
         "coordination_number_nonrattler": sca(z_nr, "1", "coordination number without rattlers"),
         "rattler_fraction": sca(
-            rattler[inside].mean() if n_in else np.nan, "1", "fraction of rattlers"
+            rattler[inside].mean() if n_in else np.nan,
+            "1",
+            f"fraction of rattlers (< {rattler_min_contacts(d, frictional)} contacts, iteratively)",
         ),
         "spin_density": rot(spin, "rad s-1", "spin density (1/V) sum V_p omega_p"),
         "mean_rotation": rot(mean_rot, "rad s-1", "volume-weighted mean particle angular velocity"),
@@ -277,11 +329,24 @@ def volume_average(frame: Frame, region=None, *, force_bins: int = 20) -> xr.Dat
             "stress_sign": "positive in compression",
             "package_version": __version__,
             "input": json.dumps(
-                {"region": None if region is None else [list(map(float, r)) for r in region]}
+                {
+                    "region": None if region is None else [list(map(float, r)) for r in region],
+                    "frictional": bool(frictional),
+                }
             ),
+            "rattler_min_contacts": rattler_min_contacts(d, frictional),
         }
     )
     return ds
+
+
+def _anisotropy(fabric: np.ndarray) -> float:
+    """``2 (F_1 - F_d) / tr F`` of a fabric tensor (NaN for a fabric without contacts)."""
+    tr = float(np.trace(fabric))
+    if not tr > 0:
+        return float("nan")
+    ev = np.linalg.eigvalsh(0.5 * (fabric + fabric.T))
+    return float(2.0 * (ev[-1] - ev[0]) / tr)
 
 
 def _fit_velocity_gradient(x: np.ndarray, v: np.ndarray, m: np.ndarray) -> np.ndarray:
