@@ -17,7 +17,8 @@ Definitions (stress and strain positive in compression; principal values sorted
 * rattlers (:func:`rattlers`): particles with fewer than ``k_min`` force-carrying contacts,
   removed iteratively (a removed particle's contacts no longer count for its partners); wall
   contacts count. ``k_min`` follows the contact law of the scene at the sample
-  (:func:`rattler_min_contacts`): ``d + 1`` without friction, ``2`` with Coulomb friction (mu > 0).
+  (:func:`rattler_min_contacts`): ``d + 1`` without friction, ``2`` with Coulomb friction
+  (mu > 0); the dataset's attr ``rattler_min_contacts`` records it.
 * ``coordination_number = 2 C / N`` over force-carrying particle-particle contacts; the
   ``_nonrattler`` variant counts only contacts and particles that are not rattlers.
 * ``fabric F = <n (x) n>`` over ALL force-carrying particle-particle contacts (n the unit

@@ -76,11 +76,12 @@ def test_rule_is_a_function_of_the_contact_law():
 
 # ----------------------------------------------------------------------------- frictional
 def test_rattlers_stay_few_in_a_sheared_frictional_packing(sheared):
-    """With the frictional rule the rattler fraction stays well below 1 at every sample
-    (0.01-0.17 measured at this N, seeds 0-2; the particles with fewer than two contacts are of order
-    10 % in sheared 2D frictional packings, Thornton 2000): < 0.3. Exact: removing a particle
-    with fewer than two contacts cannot lower the mean coordination while Z >= 2, so the
-    non-rattler Z is >= Z; and every non-rattler keeps at least 2 contacts."""
+    """With the frictional rule the rattler fraction stays well below 1 at every sample: the
+    sample carries its confining pressure and s_D = 0.2-0.5 through a connected network, which
+    a fraction near 1 would contradict. The bound 0.3 is a loose margin over the 0.01-0.17
+    measured at this N (seeds 0-2; 0.02-0.14 at N = 300): a regression guard. Exact: removing
+    a particle with fewer than two contacts cannot lower the mean coordination while Z >= 2,
+    so the non-rattler Z is >= Z; and every non-rattler keeps at least 2 contacts."""
     ds = sheared
     assert ds.attrs["rattler_min_contacts"] == 2
     rat = ds["rattler_fraction"].values
