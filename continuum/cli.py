@@ -14,7 +14,10 @@ An optional ``[output]`` table chooses the files: ``formats`` (a list of ``"netc
 the TOML file's stem). Outputs go to ``--out`` (default: beside the TOML): ``NAME.nc``
 (xarray/netCDF, stresses positive in compression), ``NAME.vtu`` (VTK) and ``NAME.xdmf``
 (XDMF), the last two with the mesh and its fields (:func:`continuum.io.to_meshio`). A run
-whose Newton iterations failed still writes its last converged state and exits with 3.
+whose Newton iterations failed still writes its last converged state and exits with 3 (a flow
+problem whose Newton fails writes nothing and exits with 3). A bad input, and a local mu(I)
+flow refused as ill-posed (:class:`continuum.flow.IllPosedError`), print one line and exit
+with 2.
 """
 
 from __future__ import annotations
@@ -175,6 +178,16 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, CardError, ValueError) as e:
         print(f"micromacro solve: {e}", file=sys.stderr)
         return 2
+    except RuntimeError as e:
+        # the flow solver's refusal (IllPosedError, exit 2) and its Newton failure (exit 3)
+        # are one line for the user, not a traceback
+        from continuum.flow.rheology import IllPosedError
+        from continuum.flow.solvers import NewtonError
+
+        if not isinstance(e, IllPosedError | NewtonError):
+            raise
+        print(f"micromacro solve: {type(e).__name__}: {e}", file=sys.stderr)
+        return 2 if isinstance(e, IllPosedError) else 3
     for f in files:
         print(f"wrote {f}")
     if not ok:

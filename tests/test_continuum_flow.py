@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -165,6 +166,65 @@ def test_ill_posed_mu_of_I_is_reported():
     assert e.value.observed[1] < I1 and e.value.fraction > 0.9
     ds = solve(plane(angle, solver__ill_posed="flag"), CARD)
     assert ds.well_posed.mean() < 0.1 and ds.attrs["ill_posed_fraction"] > 0.9
+
+
+# flowing range of the glass beads, swept off the round angles (every 0.5 deg, offset 0.25)
+# and the two angles whose I_theta is 2 % inside the window's edges
+_I1, _I2 = RH.well_posed_window()
+SWEEP = np.sort(
+    np.r_[
+        np.arange(
+            math.degrees(math.atan(MU_S)) + 0.25, math.degrees(math.atan(MU_S + B * I0)), 0.5
+        ),
+        np.degrees(np.arctan(RH.mu([1.02 * _I1, 0.98 * _I2]))),
+    ]
+)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_uniform_layer_accepted_iff_inside_barker_window(order):
+    # the steady layer has the uniform I_theta (mu(I_theta) = tan theta, an analytic result):
+    # every angle whose I_theta is inside Barker's window must be solved, every other refused.
+    # The cell inertial number of the solution (the mean stress ratio of each element, inverted)
+    # equals I_theta in every element, including the top one where P -> 0: the discrete shear
+    # stress is the L2 projection of the exact one, whose ratio to P is tan theta exactly.
+    I1, I2 = RH.well_posed_window()
+    n_in = n_out = 0
+    for angle in map(float, SWEEP):
+        It = RH.bagnold_inertial_number(math.radians(angle))
+        cfg = plane(angle, mesh__order=order, mesh__elements=16)
+        if I1 < It < I2:
+            ds = solve(cfg, CARD)
+            lo, hi = ds.attrs["cell_inertial_number_range"]
+            assert abs(lo - It) < 1e-6 * It and abs(hi - It) < 1e-6 * It, (angle, It, lo, hi)
+            assert ds.attrs["ill_posed_fraction"] == 0 and bool(ds.well_posed.all())
+            n_in += 1
+        else:
+            with pytest.raises(IllPosedError, match=re.escape(f"angle = {angle!r} deg")) as e:
+                solve(cfg, CARD)
+            assert e.value.observed == pytest.approx((It, It)) and e.value.fraction == 1.0
+            n_out += 1
+    assert (
+        n_in == 18 and n_out == 8
+    )  # edges, 22.2-29.7 deg inside; 21.2, 21.7 and 30.2-32.7 outside
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_cell_check_refuses_flow_below_the_window_after_the_solve(order):
+    # "flag" skips the analytic refusal: the check of the solved flow must find the same I
+    angle = math.degrees(math.atan(float(RH.mu(0.5 * RH.well_posed_window()[0]))))
+    It = RH.bagnold_inertial_number(math.radians(angle))
+    ds = solve(plane(angle, mesh__order=order, solver__ill_posed="flag"), CARD)
+    assert ds.attrs["ill_posed_fraction"] == 1.0
+    np.testing.assert_allclose(ds.attrs["cell_inertial_number_range"], It, rtol=1e-6)
+
+
+def test_card_without_a_window_is_refused_by_name():
+    # mu(I) with a weak rate dependence (small mu_2 - mu_s) is ill-posed for every I
+    card = make_card().with_parameters(mu_2=Parameter(MU_S + 0.02, model="mu(I)"))
+    assert not np.isfinite(MuI.from_card(card).well_posed_window()[0])
+    with pytest.raises(IllPosedError, match="ill-posed for every I"):
+        solve(plane(math.degrees(math.atan(MU_S + 0.01))), card)
 
 
 # --- split-bottom cell ----------------------------------------------------------------
@@ -336,5 +396,17 @@ def test_cli_solves_flow_problems_with_output_formats(tmp_path):
         '[problem]\ntype = "inclined_plane"\n[output]\nformats = ["vtk"]\n'
     )
     assert main([str(tmp_path / "bad.toml"), "--card", str(tmp_path / "card.json")]) == 2
+    # an ill-posed flow is refused in one line, with the window, by both entry points
+    (tmp_path / "ill.toml").write_text(
+        '[problem]\ntype = "inclined_plane"\ncard = "card.json"\nangle = 21.2\n'
+    )
+    import subprocess
+    import sys
+
+    for cmd in (["micromacro", "solve"], [sys.executable, "-m", "continuum.cli"]):
+        r = subprocess.run([*cmd, str(tmp_path / "ill.toml")], capture_output=True, text=True)
+        assert r.returncode == 2, (cmd, r.stderr)
+        assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert "IllPosedError" in r.stderr and "ill-posed for I < 0.01936" in r.stderr
     (tmp_path / "bad2.toml").write_text('[problem]\ntype = "biaxial"\n[mesh]\nnr = 3\n')
     assert main([str(tmp_path / "bad2.toml"), "--card", str(tmp_path / "card.json")]) == 2

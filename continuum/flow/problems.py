@@ -44,6 +44,7 @@ __all__ = [
     "fenistein_centre",
     "fit_shear_band",
     "check_well_posed",
+    "cell_inertial_number",
 ]
 
 DEFAULT_NONLOCAL_AMPLITUDE = 0.5
@@ -192,6 +193,69 @@ def fit_shear_band(r, omega_over_Omega, guess_centre, guess_width):
     return float(Rc), float(abs(W))
 
 
+def cell_inertial_number(rheology: MuI, shear_rate, pressure, volume, delta):
+    """Inertial number of each cell from its mean stress ratio, ``I_e = I(mu_e)``.
+
+    ``mu_e = int_e tau dV / int_e P dV``, with ``tau = mu(I(s)) P gamma_dot / s`` the shear stress
+    of the regularised law at the quadrature points (``s = sqrt(gamma_dot^2 + delta^2)``), and
+    ``I(mu)`` the inverse of the card's mu(I) (0 at or below mu_s, ``inf`` at or above mu_2).
+
+    Why not ``gamma_dot d / sqrt(P / rho_s)`` at the quadrature points: at a free surface P -> 0
+    and gamma_dot -> 0 together (Bagnold: gamma_dot ~ (h - z)^{1/2}), so I is 0/0 there, and the
+    discrete shear rate, which cannot follow the square root inside the top element, gives a
+    spurious I of several times the true one at its upper quadrature points. The cell's stress
+    ratio is well defined wherever the cell carries pressure; on a plane it equals tan(theta) in
+    every cell to the Newton tolerance (the discrete shear stress is the L2 projection of the
+    exact one onto the derivatives of the basis), so a uniform flow has ``I_e = I_theta``.
+
+    Parameters
+    ----------
+    rheology : MuI
+    shear_rate, pressure, volume : ndarray (n_cells, n_points)
+        Shear rate (1/s), pressure (Pa, positive in compression) and quadrature volume (m^dim,
+        with the axisymmetric weight r included) at the quadrature points.
+    delta : float
+        Shear-rate regularisation of the solve, 1/s.
+
+    Returns
+    -------
+    I_e, mu_e, shear_rate_e, volume_e : ndarray (n_cells,)
+        Inertial number, stress ratio, volume-mean shear rate (1/s) and volume of each cell.
+    """
+    gam = np.asarray(shear_rate, float)
+    P = np.maximum(np.asarray(pressure, float), 0.0)
+    dv = np.asarray(volume, float) * np.ones_like(gam)
+    s = np.sqrt(gam**2 + delta**2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Iq = rheology.particle_diameter * s / np.sqrt(np.maximum(P, 1e-300) / rheology.density)
+    tau = rheology.mu(Iq) * P * gam / s
+    vol = dv.sum(axis=1)
+    mu_e = (dv * tau).sum(axis=1) / np.maximum((dv * P).sum(axis=1), 1e-300)
+    return rheology.inertial_number(mu_e), mu_e, (dv * gam).sum(axis=1) / vol, vol
+
+
+def _flowing_range(I, flowing):
+    """``[min, max]`` of I over the flowing cells (nan if none), for the dataset attrs."""
+    I = np.asarray(I, float)[flowing]
+    return [float(I.min()), float(I.max())] if I.size else [np.nan, np.nan]
+
+
+def _ill_posed_message(rheology: MuI, observed, fraction, where):
+    I1, I2 = rheology.well_posed_window()
+    win = (
+        "mu(I) is ill-posed for every I"
+        if not np.isfinite(I1)
+        else f"mu(I) is ill-posed for I < {I1:.4g} and I > {I2:.4g}"
+    )
+    lo, hi = observed
+    rng = f"I = {lo:.4g}" if lo == hi else f"I in [{lo:.4g}, {hi:.4g}]"
+    return (
+        f"{win} (Barker et al. 2015); {where} {rng} on "
+        f"{100 * fraction:.3g}% of the flowing domain, so it would be mesh-dependent. Use the "
+        f'nonlocal model, or solver.ill_posed = "flag" to keep the result with a mask.'
+    )
+
+
 def check_well_posed(rheology: MuI, I, flowing, volume, mode="raise"):
     """Report where the local mu(I) solution lies outside Barker et al.'s well-posed window.
 
@@ -199,12 +263,12 @@ def check_well_posed(rheology: MuI, I, flowing, volume, mode="raise"):
     ----------
     rheology : MuI
     I : ndarray
-        Inertial numbers at quadrature points.
+        Inertial numbers of the cells (:func:`cell_inertial_number`), dimensionless.
     flowing : ndarray of bool
-        Points that flow (shear rate above ten times the regularisation); the others are
+        Cells that flow (mean shear rate above ten times the regularisation); the others are
         (regularised) rigid and carry no information on the rheology.
     volume : ndarray
-        Quadrature weights (volume of each point), for the ill-posed fraction.
+        Cell volumes, for the ill-posed fraction.
     mode : {"raise", "flag"}
 
     Returns
@@ -213,9 +277,15 @@ def check_well_posed(rheology: MuI, I, flowing, volume, mode="raise"):
         True where well-posed (or not flowing).
     info : dict
         ``window`` (I_1, I_2), ``fraction`` (ill-posed volume / flowing volume),
-        ``observed`` (I range of the ill-posed points).
+        ``observed`` (I range of the ill-posed cells).
+
+    Raises
+    ------
+    IllPosedError
+        ``mode = "raise"`` and a flowing cell lies outside the window.
     """
     I1, I2 = rheology.well_posed_window()
+    I = np.asarray(I, float)
     good = rheology.is_well_posed(I) | ~flowing
     bad = ~good
     vol_flow = float(np.sum(volume[flowing])) or 1.0
@@ -223,15 +293,8 @@ def check_well_posed(rheology: MuI, I, flowing, volume, mode="raise"):
     obs = (float(I[bad].min()), float(I[bad].max())) if bad.any() else (np.nan, np.nan)
     info = {"window": (I1, I2), "fraction": frac, "observed": obs}
     if bad.any() and mode == "raise":
-        win = (
-            "mu(I) is ill-posed for every I"
-            if not np.isfinite(I1)
-            else f"mu(I) is ill-posed for I < {I1:.4g} and I > {I2:.4g}"
-        )
         raise IllPosedError(
-            f"{win} (Barker et al. 2015); the solution has I in [{obs[0]:.3g}, {obs[1]:.3g}] on "
-            f"{100 * frac:.3g}% of the flowing domain, so it would be mesh-dependent. Use the "
-            f'nonlocal model, or solver.ill_posed = "flag" to keep the result with a mask.',
+            _ill_posed_message(rheology, obs, frac, "the solution has"),
             window=(I1, I2),
             observed=obs,
             fraction=frac,
@@ -278,20 +341,39 @@ def _element(dim, order):
 
 
 def _radial_nodes(Rs, Ro, nr, band_fraction):
-    """Radial nodes: ``band_fraction`` of the elements uniformly in the band zone
-    ``[0.5 R_s, min(1.08 R_s, R_o)]``, the rest shared by the inner disk and the outer ring in
-    proportion to their widths (piecewise uniform; uniform for band_fraction = 0)."""
+    """Radial nodes of the split-bottom mesh, m (``nr + 1`` of them, from 0 to ``Ro``).
+
+    ``band_fraction`` of the ``nr`` elements lie uniformly in the band zone
+    ``[0.5 R_s, min(1.08 R_s, R_o)]``, where the shear band runs from the split (at the bottom)
+    to ``R_c`` at the surface (``R_c > 0.8 R_s`` for ``H < 0.5 R_s``); the rest are shared by the
+    inner disk and the outer ring in proportion to their widths, at least one each. The split
+    ``r = R_s`` is a node whenever it lies in the band zone, so the jump of the bottom velocity
+    falls on a node (which carries ``Omega / 2``). ``band_fraction = 0`` gives a uniform mesh.
+    """
     if band_fraction == 0:
         return np.linspace(0.0, Ro, nr + 1)
     a, b = 0.5 * Rs, min(1.08 * Rs, Ro)
-    n_band = max(1, round(band_fraction * nr))
-    rest = nr - n_band
-    n_in = max(1, round(rest * a / (a + (Ro - b)))) if rest else 0
-    n_out = max(1, rest - n_in) if Ro > b else 0
-    parts = [np.linspace(0.0, a, n_in + 1)[:-1], np.linspace(a, b, n_band + 1)]
+    n_out = 1 if Ro > b else 0
+    n_in = 1
+    rest = nr - round(band_fraction * nr)
+    if rest > n_in + n_out:
+        n_in = max(1, round(rest * a / (a + (Ro - b))))
+        n_out = max(1, rest - n_in) if Ro > b else 0
+    n_band = nr - n_in - n_out
+    if n_band < 2:
+        raise ConfigError(f"bad value mesh.nr = {nr!r}: too few elements for the graded mesh")
+    # the band zone in two uniform parts that meet at R_s, in proportion to their widths
+    n_left = min(max(1, round(n_band * (Rs - a) / (b - a))), n_band - 1) if b > Rs else n_band
+    parts = [np.linspace(0.0, a, n_in + 1)[:-1]]
+    if b > Rs:
+        parts += [np.linspace(a, Rs, n_left + 1)[:-1], np.linspace(Rs, b, n_band - n_left + 1)]
+    else:
+        parts.append(np.linspace(a, b, n_band + 1))
     if n_out:
         parts.append(np.linspace(b, Ro, n_out + 1)[1:])
-    return np.concatenate(parts)
+    r = np.concatenate(parts)
+    assert r.size == nr + 1 and np.all(np.diff(r) > 0)
+    return r
 
 
 def _project(basis, qp):
@@ -318,6 +400,22 @@ def inclined_plane(cfg: dict, rheology: MuI, amplitude: float, progress=None) ->
             f"mu_2 = {rheology.mu_2:.4g}; the layer accelerates"
         )
     static = t <= rheology.mu_s
+    if not static and m["name"] == "local" and so["ill_posed"] == "raise":
+        # the steady layer has the uniform I_theta, mu(I_theta) = tan(theta): refuse before work
+        It = rheology.bagnold_inertial_number(th)
+        if not rheology.is_well_posed(It):
+            I1, I2 = rheology.well_posed_window()
+            raise IllPosedError(
+                _ill_posed_message(
+                    rheology,
+                    (It, It),
+                    1.0,
+                    f"the steady layer at problem.angle = {p['angle']!r} deg has the uniform",
+                ),
+                window=(I1, I2),
+                observed=(It, It),
+                fraction=1.0,
+            )
     rho = rheology.density
     rate = math.sqrt(G / rheology.particle_diameter)  # reference shear rate sqrt(g/d)
     delta = m["regularisation"] * rate
@@ -374,12 +472,11 @@ def inclined_plane(cfg: dict, rheology: MuI, amplitude: float, progress=None) ->
     uh = basis.interpolate(st.u)
     gam = np.abs(uh.grad[0])
     Pq = pressure(x)
-    with np.errstate(divide="ignore"):
-        Iq = gam * rheology.particle_diameter / np.sqrt(np.maximum(Pq, 0) / rho)
-    Iq = np.where(Pq > 0, Iq, np.inf)
-    flowing = (gam > 10 * delta) & (Pq > 0) & (not static)
     if m["name"] == "local" and not static:
-        ok_q, wp = check_well_posed(rheology, Iq, flowing, basis.dx, so["ill_posed"])
+        I_e, _, gam_e, vol_e = cell_inertial_number(rheology, gam, Pq, basis.dx, delta)
+        ok_e, wp = check_well_posed(rheology, I_e, gam_e > 10 * delta, vol_e, so["ill_posed"])
+        ok_q = np.repeat(ok_e[:, None], gam.shape[1], axis=1)
+        wp["cell_I"] = _flowing_range(I_e, gam_e > 10 * delta)
     else:
         ok_q, wp = (
             np.ones_like(gam, bool),
@@ -432,6 +529,7 @@ def inclined_plane(cfg: dict, rheology: MuI, amplitude: float, progress=None) ->
         "regularisation_shear_rate_s-1": delta,
         "well_posed_window_I": list(map(float, wp["window"])),
         "ill_posed_fraction": wp["fraction"],
+        "cell_inertial_number_range": wp.get("cell_I", [np.nan, np.nan]),
     }
     if static:
         extra["flow_regime"] = (
@@ -471,7 +569,7 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
     rate = Om * Rs / H  # reference shear rate
     delta = m["regularisation"] * rate
     mesh = fem.MeshTri.init_tensor(
-        np.linspace(0, Ro, me["nr"] + 1), np.linspace(0, H, me["nz"] + 1)
+        _radial_nodes(Rs, Ro, me["nr"], me["band_fraction"]), np.linspace(0, H, me["nz"] + 1)
     )
     basis = fem.Basis(mesh, _element(2, me["order"]), intorder=2 * me["order"] + 2)
     X = basis.doflocs
@@ -523,11 +621,11 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
     uh = basis.interpolate(st.u)
     gam = x[0] * np.sqrt(np.sum(uh.grad**2, axis=0))
     Pq = pressure(x)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        Iq = np.where(Pq > 0, gam * rheology.particle_diameter / np.sqrt(Pq / rho), np.inf)
-    flowing = (gam > 10 * delta) & (Pq > 0)
     if m["name"] == "local":
-        ok_q, wp = check_well_posed(rheology, Iq, flowing, basis.dx * x[0], so["ill_posed"])
+        I_e, _, gam_e, vol_e = cell_inertial_number(rheology, gam, Pq, basis.dx * x[0], delta)
+        ok_e, wp = check_well_posed(rheology, I_e, gam_e > 10 * delta, vol_e, so["ill_posed"])
+        ok_q = np.repeat(ok_e[:, None], gam.shape[1], axis=1)
+        wp["cell_I"] = _flowing_range(I_e, gam_e > 10 * delta)
     else:
         ok_q, wp = (
             np.ones_like(gam, bool),
@@ -604,6 +702,7 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
         "regularisation_shear_rate_s-1": delta,
         "well_posed_window_I": list(map(float, wp["window"])),
         "ill_posed_fraction": wp["fraction"],
+        "cell_inertial_number_range": wp.get("cell_I", [np.nan, np.nan]),
     }
     if g is not None:
         attrs["nonlocal_amplitude"] = amplitude
