@@ -9,7 +9,7 @@ the Bagnold profile per DOF and per second.
 Writes benchmarks/results/continuum_flow_split_bottom.{csv,png} and
 benchmarks/results/continuum_flow_bagnold.csv.
 
-Usage: python benchmarks/bench_continuum_flow.py [--quick]
+Usage: python benchmarks/bench_continuum_flow.py [--quick | --short]
 """
 
 from __future__ import annotations
@@ -78,6 +78,11 @@ def split_run(nr, order, c):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="toy sizes (smoke test)")
+    ap.add_argument(
+        "--short",
+        action="store_true",
+        help="P1 nr 32/64/96, P2 nr 24/32, reference P2 nr 48 (a few minutes)",
+    )
     ap.add_argument("--out", default=str(RESULTS), help="results directory")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -86,6 +91,9 @@ def main(argv=None) -> int:
     if args.quick:
         plan, ref_plan = [(1, 24), (1, 32)], (1, 48)
         bag = [(1, 8), (2, 8)]
+    elif args.short:
+        plan, ref_plan = [(1, 32), (1, 64), (1, 96), (2, 24), (2, 32)], (2, 48)
+        bag = [(o, n) for o in (1, 2) for n in (8, 16, 32, 64, 128)]
     else:
         plan = [(1, 32), (1, 48), (1, 64), (1, 96), (1, 128), (2, 24), (2, 32), (2, 48), (2, 64)]
         ref_plan = (2, 96)

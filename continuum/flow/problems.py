@@ -736,7 +736,9 @@ def solve(config: dict, card, out_dir=None) -> xr.Dataset:
         Before any work.
     IllPosedError
         The local mu(I) solution lies outside the well-posed window (``solver.ill_posed =
-        "raise"``, the default).
+        "raise"``, the default): on a plane before any work, from the layer's uniform
+        I_theta; after the solve, from the cells' inertial numbers
+        (:func:`cell_inertial_number`).
     """
     cfg = _validate(config)
     rheology = MuI.from_card(card)

@@ -335,7 +335,9 @@ def solve_nonlocal(
     Henann & Kamrin. The coupled system is solved by Newton's method with a backtracking line
     search on the scaled residual norm, a fraction-to-boundary rule that keeps g > 0, and a
     continuation in the amplitude A from ``amplitude_start`` (wide, smooth bands) down to
-    ``amplitude``.
+    ``amplitude``: the step in log A is halved whenever Newton fails, and if the first stage
+    fails from the uniform guess the continuation restarts at twice its amplitude (at most
+    twice).
 
     Parameters
     ----------
@@ -433,13 +435,19 @@ def solve_nonlocal(
     todo = [amplitude]
     if amplitude_start is not None and amplitude_start > amplitude:
         todo = list(np.geomspace(amplitude_start, amplitude, 4))
-    halvings = 0
+    halvings = widenings = 0
     while todo:
         A = todo[0]
         zn, ok, msg = newton(z, A)
         if ok:
             z, A_prev = zn, A
             todo.pop(0)
+            continue
+        if A_prev is None and widenings < 2:
+            # the first stage failed from the uniform guess: start from a wider band (2A),
+            # the same continuation's easier end, at most twice
+            todo.insert(0, 2 * A)
+            widenings += 1
             continue
         if A_prev is None or halvings >= 6:
             state.u, state.g, state.converged = zn[:N], g_scale * np.exp(zn[N:]), False
