@@ -16,7 +16,9 @@ import numpy as np
 
 from constitutive.card import CardError, MaterialCard, Parameter
 
-# name: (units in 2D, units in 3D, description)
+# name: (units in 2D, units in 3D, description). Angles are stored in rad (a card loaded with
+# "deg" is converted, see constitutive.units); 2D stresses are forces per unit length (N/m)
+# and 2D densities masses per unit area (kg/m^2) of disks of unit thickness.
 PARAMETERS: dict[str, tuple[str, str, str]] = {
     "youngs_modulus": ("N/m", "Pa", "Young's modulus (from K and G; areal in 2D)"),
     "poisson_ratio": ("1", "1", "Poisson's ratio (from K and G; 2D: (K-G)/(K+G))"),
@@ -42,14 +44,34 @@ PARAMETERS: dict[str, tuple[str, str, str]] = {
         "Pa",
         "cohesion of the limit k1/k2 -> 0, kc -> inf in c = c0 (1-k1/k2)/(1+k2/kc)",
     ),
-    "density": ("kg/m^2", "kg/m^3", "bulk density = volume fraction x particle density"),
+    "particle_density": (
+        "kg/m^2",
+        "kg/m^3",
+        "density of the grains' material (2D: mass per unit area of a disk)",
+    ),
     "particle_diameter": ("m", "m", "mean particle diameter"),
-    "volume_fraction": ("1", "1", "volume (2D: area) fraction of the initial state"),
+    "solid_fraction": (
+        "1",
+        "1",
+        "solid volume (2D: area) fraction of the initial state; bulk density = "
+        "solid_fraction x particle_density",
+    ),
     # auxiliary parameters of pressure- and state-dependent laws
     "reference_pressure": ("N/m", "Pa", "reference pressure p0 of the moduli power laws"),
     "bulk_modulus_exponent": ("1", "1", "n in K = K(p0) (p/p0)^n"),
     "shear_modulus_exponent": ("1", "1", "n in G = G(p0) (p/p0)^n"),
 }
+
+
+def quality(flags: dict[str, str] | None = None, **numbers) -> dict[str, Any]:
+    """An entry's quality record: ``{"valid": bool, "flags": {code: why}, **numbers}``.
+
+    ``valid`` is False when a flag of :data:`constitutive.card.BLOCKING` is set.
+    """
+    from constitutive.card import BLOCKING
+
+    flags = dict(flags or {})
+    return {"valid": not any(k in BLOCKING for k in flags), "flags": flags, **numbers}
 
 
 def _float(v) -> float | None:
@@ -121,11 +143,13 @@ class CardBuilder:
         validity: dict | None = None,
         description: str | None = None,
         replace: bool = True,
+        quality: dict | None = None,
     ) -> CardBuilder:
         """Add one parameter; units and description default to :data:`PARAMETERS`.
 
         A name not in :data:`PARAMETERS` needs explicit ``units`` and ``description``.
-        ``replace=False`` keeps an existing entry.
+        ``replace=False`` keeps an existing entry. ``quality`` is the entry's
+        ``{"valid": ..., "flags": {...}}`` (see :func:`quality`).
         """
         if name in self.parameters and not replace:
             return self
@@ -144,13 +168,19 @@ class CardBuilder:
             source=self.source if source is None else source,
             validity=_validity(validity),
             description=description if description is not None else PARAMETERS[name][2],
+            quality=jsonable(quality or {}),
         )
         return self
 
     def add_fit(self, name: str, fit, param: str | None = None, **kw) -> CardBuilder:
-        """Add parameter ``param`` (default ``name``) of a :class:`FitResult` as ``name``."""
+        """Add parameter ``param`` (default ``name``) of a :class:`FitResult` as ``name``.
+
+        The entry's quality is the fit's judgement of that parameter
+        (:meth:`~constitutive.fitting.FitResult.assess`).
+        """
         p = param or name
         kw.setdefault("model", f"{fit.name}: {fit.formula}")
+        kw.setdefault("quality", fit.assess(p))
         return self.add(name, fit.params[p], fit.stderr.get(p), **kw)
 
     def build(self) -> MaterialCard:

@@ -4,11 +4,14 @@ Usage::
 
     micromacro fit CAMPAIGN.nc [MORE.nc ...] --out DIR [--name NAME] [--at DIM=VALUE ...]
                    [--particle-density RHO] [--particle-diameter D]
-                   [--peak-window N] [--steady-fraction F]
+                   [--peak-window N] [--steady-fraction F] [--allow-invalid]
 
 Writes ``DIR/card.json`` (the material card, contract 4), one PNG per fit (data, model,
 residuals) and ``DIR/report.md`` (every fit with standard errors and correlations, what
-could not be fitted and why, the card as a table). See ``docs/constitutive.md``.
+could not be fitted and why, the card as a table with each entry's quality flags). A card
+with an invalid entry (a blocking flag, :data:`constitutive.card.BLOCKING`) is not written
+(exit code 2, one line per entry naming it and why) unless ``--allow-invalid`` is given;
+the report is written either way. See ``docs/constitutive.md``.
 """
 
 from __future__ import annotations
@@ -64,6 +67,11 @@ def _parser() -> argparse.ArgumentParser:
         help="last fraction of each test averaged for the critical state (default 0.3)",
     )
     p.add_argument("--no-incremental", action="store_true", help="skip the incremental model")
+    p.add_argument(
+        "--allow-invalid",
+        action="store_true",
+        help="write the card even when entries are flagged invalid (poor or degenerate fits)",
+    )
     return p
 
 
@@ -128,6 +136,15 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  note: {n}")
         if not any(a.fits for a in analyses):
             raise DataError("nothing could be fitted; see the notes above")
+        drop = pipeline.dropped_rows(analyses)
+        print(
+            f"rows with non-finite values dropped before fitting: {drop['total']}"
+            + (
+                f" ({', '.join(f'{k}: {v}' for k, v in drop['by_fit'].items())})"
+                if drop["total"]
+                else ""
+            )
+        )
         name = args.name or Path(args.datasets[0]).stem
         path = pipeline.write(
             analyses,
@@ -139,10 +156,18 @@ def main(argv: list[str] | None = None) -> int:
                 "command": "micromacro fit " + " ".join(argv if argv is not None else sys.argv[1:]),
                 "options": json.loads(json.dumps(vars(args))),
             },
+            allow_invalid=args.allow_invalid,
         )
     except (DataError, FitError, CardError, OSError) as e:
         print(f"micromacro fit: {e}", file=sys.stderr)
         return 2
+    from constitutive.card import MaterialCard
+
+    bad = MaterialCard.load(path).invalid()
+    if bad:
+        print(f"warning: the card has {len(bad)} invalid entries (written: --allow-invalid):")
+        for k, f in bad.items():
+            print(f"  {k}: " + "; ".join(f.values()))
     print(f"wrote {path} and the fit report {Path(args.out) / 'report.md'}")
     return 0
 

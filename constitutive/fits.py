@@ -2,8 +2,24 @@
 
 Inputs are plain arrays (one value per test or sweep point, with optional one-sigma
 uncertainties ``sigma``); :mod:`constitutive.extract` gets them from contract-2 datasets.
-Rows with a non-finite value (a failed or NaN-padded test) are dropped before fitting; a
-``sigma`` with a missing entry makes the fit unweighted.
+Rows with a non-finite value (a failed or NaN-padded test) are dropped before fitting and
+counted (``FitResult.dropped``); a ``sigma`` with a missing entry makes the fit unweighted.
+Every parameter is bounded by its law's validity (:data:`MAXIMA` for the anisotropy laws):
+
+=====================  ====================================================================
+law                    bounds
+=====================  ====================================================================
+anisotropy laws        rate > 0; ``0 <= s_max < 1``; ``0 <= A_max <= 4/3`` (the fabric
+                       anisotropy ``2 (F1 - F_d)/tr F`` is at most 1 in 2D, 4/3 in 3D)
+Mohr-Coulomb           ``0 <= phi < pi/2``; ``c`` free (its sign is the result: a cohesion
+                       that is not significantly positive is reported so by the pipeline)
+cohesion law           ``c0 >= 0``
+friction-angle map     ``0 <= phi_0, phi_inf <= pi/2``, ``mu_c, mu_rc > 0``, ``dphi_r >= 0``
+mu(I)                  ``mu_s > 0``, ``mu_2 = mu_s + dmu`` with ``dmu > 0``, ``I_0 > 0``
+moduli power laws      ``q0 > 0``
+state dependence       ``q0 > 0``
+=====================  ====================================================================
+
 Stresses positive in compression, SI units (N/m in 2D), angles in radians.
 """
 
@@ -28,6 +44,16 @@ def _finite(*arrays):
         if a is not None and np.ndim(a):
             ok &= np.isfinite(a)
     return ok
+
+
+#: validity range of the maximum of the anisotropy laws (by the result's symbol)
+MAXIMA = {"s_max": (0.0, 1.0), "A_max": (0.0, 4.0 / 3.0)}
+#: smallest accepted value of a parameter that must be > 0 (lmfit bounds are closed)
+TINY = 1e-12
+
+
+def _dropped(ok) -> int:
+    return int(np.size(ok) - np.count_nonzero(ok))
 
 
 def _clean(sigma, ok):
@@ -66,6 +92,7 @@ def fit_exponential_approach(
         raise FitError(f"{name}: strain and q differ in length ({e.size} vs {y.size})")
     ok = _finite(e, y)
     e, y, sg = e[ok], y[ok], _clean(sigma, ok)
+    nd = _dropped(ok)
     if e.size < 4:
         raise FitError(f"{name}: {e.size} finite samples, need at least 4")
     e = e - e[0]
@@ -84,6 +111,7 @@ def fit_exponential_approach(
         return laws.exponential_approach(strain, p[rate], p[top], p["q_0"])
 
     model.__signature__ = _signature(["strain", rate, top, "q_0"])
+    lo, hi = MAXIMA.get(top, (-np.inf, np.inf))
     return fit(
         name,
         f"q = {top} - ({top} - q_0) exp(-{rate} e_D)",
@@ -91,12 +119,13 @@ def fit_exponential_approach(
         {"strain": e},
         y,
         {
-            rate: ParamSpec(beta0, min=0.0),
-            top: ParamSpec(y_end),
+            rate: ParamSpec(beta0, min=TINY),
+            top: ParamSpec(float(np.clip(y_end, lo, hi)) if lo < hi else y_end, min=lo, max=hi),
             "q_0": ParamSpec(y_start, vary=q0 is None),
         },
         sigma=sg,
         labels={"strain": "deviatoric strain e_D", "y": name},
+        dropped=nd,
     )
 
 
@@ -124,6 +153,7 @@ def fit_mohr_coulomb(minor, major, sigma=None) -> FitResult:
     s3, s1 = _arr("minor", minor), _arr("major", major)
     ok = _finite(s3, s1)
     s3, s1, sg = s3[ok], s1[ok], _clean(sigma, ok)
+    nd = _dropped(ok)
     if s3.size < 3 or np.unique(s3).size < 2:
         raise FitError(f"mohr-coulomb: need >= 3 peak states at >= 2 confinements, got {s3.size}")
     slope, icpt = np.polyfit(s3, s1, 1)
@@ -143,6 +173,7 @@ def fit_mohr_coulomb(minor, major, sigma=None) -> FitResult:
         },
         sigma=sg,
         labels={"minor": "minor principal stress s3", "y": "major principal stress s1 at peak"},
+        dropped=nd,
     )
 
 
@@ -160,6 +191,7 @@ def fit_cohesion(k1_over_k2, kc_over_k2, cohesion, sigma=None) -> FitResult:
     k1, kc, c = np.broadcast_arrays(k1, kc, c)
     ok = _finite(k1, kc, c)
     k1, kc, c, sg = k1[ok], kc[ok], c[ok], _clean(sigma, ok)
+    nd = _dropped(ok)
     if np.any(kc < 0) or np.any((k1 < 0) | (k1 > 1)):
         raise FitError("cohesion: need kc_over_k2 >= 0 and 0 <= k1_over_k2 <= 1")
     shape = laws.cohesion_law(k1, kc, 1.0)
@@ -172,10 +204,11 @@ def fit_cohesion(k1_over_k2, kc_over_k2, cohesion, sigma=None) -> FitResult:
         laws.cohesion_law,
         {"kc_over_k2": kc, "k1_over_k2": k1},
         c,
-        {"c0": ParamSpec(c_start)},
+        {"c0": ParamSpec(c_start if c_start > 0 else 0.1 * float(np.max(np.abs(c))), min=0.0)},
         sigma=sg,
         min_points=2,
         labels={"kc_over_k2": "kc/k2", "k1_over_k2": "k1/k2", "y": "cohesion c"},
+        dropped=nd,
     )
 
 
@@ -187,6 +220,7 @@ def fit_friction_saturation(mu, phi, sigma=None, name: str = "friction angle") -
     m, y = _arr("mu", mu), _arr("phi", phi)
     ok = _finite(m, y)
     m, y, sg = m[ok], y[ok], _clean(sigma, ok)
+    nd = _dropped(ok)
     if np.unique(m).size < 3:
         raise FitError(f"{name}: need >= 3 distinct mu values, got {np.unique(m).size}")
     order = np.argsort(m)
@@ -204,6 +238,7 @@ def fit_friction_saturation(mu, phi, sigma=None, name: str = "friction angle") -
         },
         sigma=sg,
         labels={"mu": "contact friction mu", "y": f"{name} (rad)"},
+        dropped=nd,
     )
 
 
@@ -212,6 +247,7 @@ def fit_friction_map(mu, mu_r, phi, sigma=None, name: str = "friction-angle map"
     m, r, y = np.broadcast_arrays(_arr("mu", mu), _arr("mu_r", mu_r), _arr("phi", phi))
     ok = _finite(m, r, y)
     m, r, y, sg = m[ok], r[ok], y[ok], _clean(sigma, ok)
+    nd = _dropped(ok)
     if np.unique(m).size < 3 or np.unique(r).size < 2:
         raise FitError(f"{name}: need >= 3 distinct mu and >= 2 distinct mu_r values")
     base = fit_friction_saturation(
@@ -228,18 +264,22 @@ def fit_friction_map(mu, mu_r, phi, sigma=None, name: str = "friction-angle map"
             "phi_0": ParamSpec(base.params["phi_0"], min=0.0, max=np.pi / 2),
             "phi_inf": ParamSpec(base.params["phi_inf"], min=0.0, max=np.pi / 2),
             "mu_c": ParamSpec(base.params["mu_c"], min=1e-6),
-            "dphi_r": ParamSpec(max(top_r - base.params["phi_inf"], 1e-3)),
+            "dphi_r": ParamSpec(max(top_r - base.params["phi_inf"], 1e-3), min=0.0),
             "mu_rc": ParamSpec(
                 max(float(np.median(r[r > 0])) / 2 if np.any(r > 0) else 0.1, 1e-4), min=1e-6
             ),
         },
         sigma=sg,
         labels={"mu": "contact friction mu", "mu_r": "rolling resistance mu_r", "y": "phi (rad)"},
+        dropped=nd,
     )
 
 
 def fit_mu_of_I(inertial_number, mu, sigma=None) -> FitResult:
     """Fit the mu(I) rheology ``mu = mu_s + (mu_2 - mu_s)/(1 + I_0/I)``.
+
+    Bounded by the law's validity: ``mu_s > 0``, ``I_0 > 0`` and ``mu_2 = mu_s + dmu`` with
+    ``dmu > 0`` (so ``mu_2 > mu_s`` always; ``dmu`` is reported with the others).
 
     Parameters
     ----------
@@ -251,24 +291,31 @@ def fit_mu_of_I(inertial_number, mu, sigma=None) -> FitResult:
     I, m = _arr("inertial_number", inertial_number), _arr("mu", mu)
     ok = _finite(I, m)
     I, m, sg = I[ok], m[ok], _clean(sigma, ok)
+    nd = _dropped(ok)
     if np.any(I <= 0):
         raise FitError("mu(I): inertial numbers must be > 0")
     if np.unique(I).size < 4:
         raise FitError(f"mu(I): need >= 4 distinct inertial numbers, got {np.unique(I).size}")
     order = np.argsort(I)
+    lo, hi = float(m[order[0]]), float(m[order[-1]])
+    mu_s0 = max(lo, 1e-3)
     return fit(
         "mu(I)",
-        "mu = mu_s + (mu_2 - mu_s)/(1 + I_0/I)",
-        lambda inertial_number, mu_s, mu_2, I_0: laws.mu_of_I(inertial_number, mu_s, mu_2, I_0),
+        "mu = mu_s + (mu_2 - mu_s)/(1 + I_0/I), mu_2 = mu_s + dmu",
+        lambda inertial_number, mu_s, dmu, I_0, mu_2: laws.mu_of_I(
+            inertial_number, mu_s, mu_s + dmu, I_0
+        ),
         {"inertial_number": I},
         m,
         {
-            "mu_s": ParamSpec(float(m[order[0]]), min=0.0),
-            "mu_2": ParamSpec(float(m[order[-1]]) * 1.2 + 1e-3, min=0.0),
-            "I_0": ParamSpec(float(np.exp(np.mean(np.log(I)))), min=1e-12),
+            "mu_s": ParamSpec(mu_s0, min=TINY),
+            "dmu": ParamSpec(max(1.2 * hi + 1e-3 - mu_s0, 1e-3), min=TINY),
+            "I_0": ParamSpec(float(np.exp(np.mean(np.log(I)))), min=TINY),
+            "mu_2": ParamSpec(0.0, expr="mu_s + dmu"),
         },
         sigma=sg,
         labels={"inertial_number": "inertial number I", "y": "mu"},
+        dropped=nd,
     )
 
 
@@ -285,6 +332,8 @@ def fit_power_law(
     p, q = _arr("pressure", pressure), _arr("modulus", modulus)
     ok = _finite(p, q)
     p, q, sg = p[ok], q[ok], _clean(sigma, ok)
+    nd = _dropped(ok)
+    known = sg is not None
     if np.any(p <= 0) or np.any(q <= 0):
         raise FitError(f"{name}: pressures and moduli must be > 0")
     if np.unique(p).size < 2:
@@ -300,12 +349,14 @@ def fit_power_law(
         {"pressure": p},
         q,
         {
-            "q0": ParamSpec(float(np.exp(lq)), min=0.0),
+            "q0": ParamSpec(float(np.exp(lq)), min=TINY),
             "n": ParamSpec(float(n0)),
             "p0": ParamSpec(ref, vary=False),
         },
         sigma=sg,
         labels={"pressure": "pressure p", "y": name},
+        noise_known=known,
+        dropped=nd,
     )
 
 
@@ -325,6 +376,8 @@ def fit_state_dependence(volume_fraction, pressure, q, sigma=None, name: str = "
     )
     ok = _finite(nu, p, y)
     nu, p, y, sg = nu[ok], p[ok], y[ok], _clean(sigma, ok)
+    nd = _dropped(ok)
+    known = sg is not None
     if np.any(p <= 0) or np.any(y <= 0):
         raise FitError(f"{name}: pressures and values must be > 0")
     if sg is None:  # relative errors
@@ -347,7 +400,7 @@ def fit_state_dependence(volume_fraction, pressure, q, sigma=None, name: str = "
         {"volume_fraction": nu, "pressure": p},
         y,
         {
-            "q0": ParamSpec(float(np.exp(coef[0])), min=0.0),
+            "q0": ParamSpec(float(np.exp(coef[0])), min=TINY),
             "n_p": ParamSpec(n_p, vary=bool(vary_p)),
             "k_nu": ParamSpec(k_nu, vary=bool(vary_nu)),
             "p0": ParamSpec(p0, vary=False),
@@ -355,6 +408,8 @@ def fit_state_dependence(volume_fraction, pressure, q, sigma=None, name: str = "
         },
         sigma=sg,
         labels={"volume_fraction": "volume fraction nu", "pressure": "pressure p", "y": name},
+        noise_known=known,
+        dropped=nd,
     )
 
 

@@ -4,6 +4,13 @@ All fits in :mod:`constitutive` are weighted non-linear least squares done by ``
 standard errors are lmfit's (the covariance from the Jacobian at the optimum, scaled by the
 reduced chi-square, so they stay meaningful when the data's uncertainties are only known up
 to a factor, or not at all).
+
+Every parameter is bounded by its law's validity (:class:`ParamSpec` ``min``/``max``, or an
+expression such as ``mu_2 = mu_s + dmu`` with ``dmu >= 0``), and :meth:`FitResult.assess`
+judges each fitted parameter: no standard error, a relative standard error above 1, a free
+parameter at (within one standard error of) a bound, a reduced chi-square too large for the
+data's stated noise (:data:`CHI2_P`), a fit that did not converge. The flags go into the
+material card's entries.
 """
 
 from __future__ import annotations
@@ -15,6 +22,12 @@ from typing import Any
 
 import lmfit
 import numpy as np
+from scipy import stats
+
+#: a fit whose data have a stated noise (``sigma``, absolute) is flagged when its chi-square
+#: exceeds the (1 - CHI2_P) quantile of the chi-square distribution of its degrees of freedom:
+#: residuals that large arise by chance with probability below 0.1 % if the noise is as stated
+CHI2_P = 1e-3
 
 
 class FitError(ValueError):
@@ -23,12 +36,17 @@ class FitError(ValueError):
 
 @dataclass
 class ParamSpec:
-    """Start value and bounds of one fit parameter (``vary=False`` fixes it)."""
+    """Start value and bounds of one fit parameter (``vary=False`` fixes it).
+
+    ``expr`` makes it a function of the others (lmfit expression, e.g. ``"mu_s + dmu"``): not
+    free, its standard error propagated from theirs.
+    """
 
     value: float
     min: float = -np.inf
     max: float = np.inf
     vary: bool = True
+    expr: str | None = None
 
 
 @dataclass
@@ -70,6 +88,10 @@ class FitResult:
     labels: dict[str, str] = field(default_factory=dict)
     fixed: dict[str, float] = field(default_factory=dict)
     lmfit_result: Any = field(default=None, repr=False)
+    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    noise_known: bool = False
+    dropped: int = 0
+    starts: dict[str, float] = field(default_factory=dict)
 
     # ------------------------------------------------------------------ evaluation
     def __call__(self, **x) -> np.ndarray:
@@ -104,13 +126,103 @@ class FitResult:
         s = self.stderr.get(name)
         return None if s is None or not math.isfinite(s) else float(s)
 
+    @property
+    def nfree(self) -> int:
+        """Number of free parameters."""
+        return len(self.bounds)
+
+    def chi2_threshold(self) -> float | None:
+        """Largest acceptable reduced chi-square (None: noise unknown or no degree of freedom)."""
+        dof = self.ndata - self.nfree
+        if not self.noise_known or dof < 1:
+            return None
+        return float(stats.chi2.isf(CHI2_P, dof) / dof)
+
+    def fit_flags(self) -> dict[str, str]:
+        """Flags of the whole fit: convergence, reduced chi-square, free parameters at bounds."""
+        flags = {}
+        if not self.success:
+            flags["did_not_converge"] = f"{self.name}: {self.message}"
+        thr = self.chi2_threshold()
+        if thr is not None and self.redchi > thr:
+            flags["reduced_chi_square"] = (
+                f"{self.name}: reduced chi-square {self.redchi:.4g} > {thr:.3g} (its "
+                f"{1 - CHI2_P:.1%} quantile for {self.ndata - self.nfree} degrees of freedom "
+                "and the stated noise)"
+            )
+        at = []
+        for q, (lo, hi) in self.bounds.items():
+            v, s = self.params[q], self.error(q) or 0.0
+            scale = max(abs(v), abs(self.starts.get(q, 0.0)), 1e-300)
+            for b in (lo, hi):
+                if np.isfinite(b) and abs(v - b) <= max(s, 1e-6 * max(scale, abs(b))):
+                    bb = 0.0 if abs(b) < 1e-9 else b  # TINY: a bound "> 0"
+                    at.append(
+                        f"{q} = {v:.4g} +- {s:.2g} within one standard error of its bound {bb:.4g}"
+                    )
+        if at:
+            flags["at_bound"] = f"{self.name}: " + "; ".join(at)
+        return flags
+
+    def assess(self, name: str) -> dict[str, Any]:
+        """Quality of parameter ``name`` for a material card entry.
+
+        Returns
+        -------
+        dict
+            ``{"valid": bool, "flags": {code: why}, "relative_stderr", "reduced_chi_square",
+            "chi_square_threshold", "noise", "dropped_rows"}``. The flags (see
+            :data:`constitutive.card.BLOCKING`) are the fit's (:meth:`fit_flags`) and the
+            parameter's own: ``no_stderr`` and ``relative_stderr`` (standard error > |value|;
+            not for a parameter that the law lets take either sign, such as an exponent,
+            for which zero is a legitimate value).
+        """
+        from constitutive.builder import quality
+
+        flags = self.fit_flags()
+        v, s = self.params[name], self.error(name)
+        rel = None
+        lo, hi = self.bounds.get(name, (0.0, np.inf))  # an expression: a positive scale
+        signed = not (np.isfinite(lo) or np.isfinite(hi))
+        if name not in self.fixed:
+            if s is None:
+                flags["no_stderr"] = f"{self.name}: no standard error for {name}"
+            else:
+                rel = s / abs(v) if v != 0 else float("inf")
+                if rel > 1 and not signed:
+                    flags["relative_stderr"] = (
+                        f"{self.name}: {name} = {v:.4g} +- {s:.2g}, relative standard error "
+                        f"{rel:.2g} > 1"
+                    )
+        thr = self.chi2_threshold()
+        return quality(
+            flags,
+            relative_stderr=rel,
+            reduced_chi_square=float(self.redchi),
+            chi_square_threshold=thr,
+            noise="stated (sigma)" if self.noise_known else "unknown: chi-square not tested",
+            dropped_rows=int(self.dropped),
+        )
+
     # ------------------------------------------------------------------ reporting
     def report(self) -> str:
-        """A plain-text summary: formula, values +- stderr, correlations, chi-square."""
+        """A plain-text summary: formula, values +- stderr, correlations, chi-square, flags."""
         lines = [f"## {self.name}", f"model: {self.formula}"]
-        lines.append(f"data points: {self.ndata}, reduced chi-square: {self.redchi:.4g}")
+        thr = self.chi2_threshold()
+        lines.append(
+            f"data points: {self.ndata}, reduced chi-square: {self.redchi:.4g}"
+            + (f" (threshold {thr:.3g})" if thr is not None else " (noise unknown: not tested)")
+        )
+        if self.dropped:
+            lines.append(f"rows with non-finite values dropped: {self.dropped}")
         if not self.success:
             lines.append(f"WARNING: fit did not converge: {self.message}")
+        flags = {**self.fit_flags()}
+        for k in self.params:
+            if k not in self.fixed:
+                flags.update({c: w for c, w in self.assess(k)["flags"].items() if c not in flags})
+        for c, w in flags.items():
+            lines.append(f"FLAG {c}: {w}")
         for k, v in self.params.items():
             s = self.stderr.get(k)
             tag = " (fixed)" if k in self.fixed else ""
@@ -138,6 +250,8 @@ class FitResult:
             "chisqr": float(self.chisqr),
             "redchi": float(self.redchi),
             "success": bool(self.success),
+            "dropped_rows": int(self.dropped),
+            "flags": self.fit_flags(),
         }
 
     # ------------------------------------------------------------------ plotting
@@ -242,6 +356,8 @@ def fit(
     labels: Mapping[str, str] | None = None,
     min_points: int | None = None,
     max_nfev: int | None = None,
+    noise_known: bool | None = None,
+    dropped: int = 0,
 ) -> FitResult:
     """Weighted least-squares fit of ``y = func(**x, **params)`` with lmfit.
 
@@ -264,6 +380,11 @@ def fit(
         Minimum number of data points (default: number of free parameters + 1).
     max_nfev : int, optional
         Cap on model evaluations (a fit that hits it reports ``success = False``).
+    noise_known : bool, optional
+        ``sigma`` is the data's absolute noise (so the reduced chi-square is tested, see
+        :data:`CHI2_P`), not only relative weights; default: ``sigma is not None``.
+    dropped : int
+        Rows with non-finite values the caller dropped before the fit (recorded).
 
     Raises
     ------
@@ -278,7 +399,7 @@ def fit(
         for k, v in x.items()
     }
     specs = {k: (v if isinstance(v, ParamSpec) else ParamSpec(float(v))) for k, v in params.items()}
-    nfree = sum(s.vary for s in specs.values())
+    nfree = sum(s.vary and s.expr is None for s in specs.values())
     need = nfree + 1 if min_points is None else min_points
     if y.size < need:
         raise FitError(f"{name}: {y.size} data points, need at least {need} for {nfree} parameters")
@@ -297,7 +418,11 @@ def fit(
     model = lmfit.Model(func, independent_vars=list(xs))
     p = lmfit.Parameters()
     for k, s in specs.items():
-        p.add(k, value=s.value, min=s.min, max=s.max, vary=s.vary)
+        if s.expr is None:
+            p.add(k, value=s.value, min=s.min, max=s.max, vary=s.vary)
+    for k, s in specs.items():
+        if s.expr is not None:
+            p.add(k, expr=s.expr)
     try:
         res = model.fit(
             y, p, weights=weights, nan_policy="raise", scale_covar=True, max_nfev=max_nfev, **xs
@@ -306,7 +431,11 @@ def fit(
         raise FitError(f"{name}: the fit failed: {e}") from e
     values = {k: float(v.value) for k, v in res.params.items()}
     stderr = {
-        k: (float(v.stderr) if v.vary and v.stderr is not None and np.isfinite(v.stderr) else None)
+        k: (
+            float(v.stderr)
+            if (v.vary or v.expr) and v.stderr is not None and np.isfinite(v.stderr)
+            else None
+        )
         for k, v in res.params.items()
     }
     correl = {
@@ -329,6 +458,10 @@ def fit(
         success=bool(res.success),
         message=str(res.message),
         labels=dict(labels or {}),
-        fixed={k: s.value for k, s in specs.items() if not s.vary},
+        fixed={k: s.value for k, s in specs.items() if not s.vary and s.expr is None},
         lmfit_result=res,
+        bounds={k: (s.min, s.max) for k, s in specs.items() if s.vary and s.expr is None},
+        noise_known=(sigma is not None) if noise_known is None else bool(noise_known),
+        starts={k: float(s.value) for k, s in specs.items()},
+        dropped=int(dropped),
     )

@@ -21,6 +21,16 @@ and ``imposed_inertial_number``, see :func:`constitutive.extract.prepare`.) Valu
 into the card are taken at a *reference point* of the sweep: by default the middle
 coordinate of every sweep dim, or the values given in ``at`` (nearest coordinate).
 Realisations (a ``seed`` dim) are averaged; their standard error weights the fits.
+
+Every card entry carries its standard error and its quality (``quality`` of
+:class:`~constitutive.card.Parameter`): a fitted entry the fit's flags
+(:meth:`~constitutive.fitting.FitResult.assess`); a mean over realisations ``no_stderr``
+when there is one realisation only; a mean of per-test anisotropy fits leaves out the
+degenerate tests (no standard error, relative standard error > 1, a parameter within one
+standard error of its bound) and is flagged ``degenerate`` when all of them are. A
+Mohr-Coulomb cohesion that is not significantly positive (``c <= 2 stderr``) is stored as
+``max(c, 0)`` with its standard error and the flag ``consistent_with_zero`` (or
+``negative_clipped`` when it is significantly negative, a sign of a curved envelope).
 """
 
 from __future__ import annotations
@@ -35,7 +45,8 @@ import xarray as xr
 
 from constitutive import anisotropy, fits, laws
 from constitutive import extract as ex
-from constitutive.builder import CardBuilder
+from constitutive.builder import CardBuilder, quality
+from constitutive.card import CardError
 from constitutive.fitting import FitError, FitResult
 from constitutive.incremental import StrainPathTest, fit_incremental, relative_error
 
@@ -159,13 +170,52 @@ def analyse(
     if "volume_fraction" in ds:
         nu = ex.initial_value(ds["volume_fraction"])
         m, s = ex.over_seeds(_sel(nu, ref))
-        card.add("volume_fraction", m, s, model="initial state", validity=validity)
+        card.add(
+            "solid_fraction",
+            m,
+            s,
+            model="initial state of the tests" + seeds,
+            validity=validity,
+            quality=_mean_quality(s, "solid fraction"),
+        )
     return A
 
 
 def _point_mean(da, ref, keep=()):
     m, s = ex.over_seeds(_sel(da, ref, keep))
     return m, s
+
+
+def _mean_quality(s, what: str) -> dict:
+    """Quality of a mean over realisations: flagged when it has no standard error."""
+    s = float(s)
+    if np.isfinite(s):
+        return quality()
+    return quality({"no_stderr": f"{what}: one realisation only, no standard error of the mean"})
+
+
+def _significance_of_cohesion(f: FitResult) -> tuple[float, dict]:
+    """The card value of a Mohr-Coulomb cohesion and its quality (never negative)."""
+    c, sc = f.params["cohesion"], f.error("cohesion")
+    q = f.assess("cohesion")
+    flags = q["flags"]
+    if sc is not None and c <= 2 * sc:
+        if c >= -2 * sc:
+            flags["consistent_with_zero"] = (
+                f"fitted c = {c:.4g} +- {sc:.2g} is consistent with zero (c <= 2 stderr): "
+                f"stored as {max(c, 0.0):.4g} +- {sc:.2g}"
+            )
+        else:
+            flags["negative_clipped"] = (
+                f"fitted c = {c:.4g} +- {sc:.2g} is significantly negative (the peak envelope "
+                "is curved over these pressures): stored as 0 with the fit's standard error"
+            )
+        c = max(c, 0.0)
+    elif sc is None and c < 0:
+        flags["negative_clipped"] = f"fitted c = {c:.4g} without standard error: stored as 0"
+        c = 0.0
+    q["fitted_value"] = float(f.params["cohesion"])
+    return c, quality(flags, **{k: v for k, v in q.items() if k not in ("valid", "flags")})
 
 
 def _strength(A, ds, pk, cs, ref, dims, validity, seeds):
@@ -200,12 +250,15 @@ def _strength(A, ds, pk, cs, ref, dims, validity, seeds):
         A.tables["mohr_coulomb"] = mc_table
         if ref_fit is not None:
             A.fits["mohr_coulomb"] = ref_fit
-            c, sc = ref_fit.params["cohesion"], ref_fit.stderr["cohesion"]
-            desc = None
-            if c < 0:
-                desc = f"Mohr-Coulomb cohesion (fitted {c:.4g} +- {sc or 0:.2g} clipped at 0)"
-                c = 0.0
-            card.add("cohesion", c, sc, model="mohr-coulomb", validity=validity, description=desc)
+            c, q = _significance_of_cohesion(ref_fit)
+            card.add(
+                "cohesion",
+                c,
+                ref_fit.error("cohesion"),
+                model=f"{ref_fit.name}: {ref_fit.formula}",
+                validity=validity,
+                quality=q,
+            )
             card.add_fit("friction_angle", ref_fit, validity=validity)
         # cohesion law across the adhesive-law sweep
         kdims = [d for d in ("k1_over_k2", "kc_over_k2") if d in mc_table.dims]
@@ -274,14 +327,21 @@ def _strength(A, ds, pk, cs, ref, dims, validity, seeds):
             s,
             model="peak of the stress ratio (cohesionless reading)" + seeds,
             validity=validity,
+            quality=_mean_quality(s, "peak friction angle"),
         )
     m, s = _point_mean(cs["friction_angle"], ref)
+    how = f"steady state, last part of the tests{seeds}"
+    if not np.isfinite(float(s)) and "friction_angle_sem" in cs:  # one test: its block error
+        s = _sel(cs["friction_angle_sem"], ref)
+        s = s.mean(SEED) if SEED in s.dims else s
+        how += ", block-averaged standard error"
     card.add(
         "friction_angle_critical",
         m,
         s,
-        model=f"steady state, last part of the tests{seeds}",
+        model=how,
         validity=validity,
+        quality=_mean_quality(s, "critical friction angle"),
     )
     if "volumetric_strain" in ds and "deviatoric_strain" in ds:
         psi = ex.dilatancy_angle(ds)
@@ -293,6 +353,7 @@ def _strength(A, ds, pk, cs, ref, dims, validity, seeds):
             s,
             model=f"sin(psi) = -de_V/de_D at the peak{seeds}",
             validity=validity,
+            quality=_mean_quality(s, "dilatancy angle"),
         )
 
 
@@ -339,6 +400,7 @@ def _moduli(A, ds, ref, dims, validity):
                 f.stderr["q0"],
                 model=f"{f.name}: {f.formula} at p = p0",
                 validity=validity,
+                quality=f.assess("q0"),
             )
             card.add(
                 f"{name}_exponent",
@@ -346,15 +408,28 @@ def _moduli(A, ds, ref, dims, validity):
                 f.stderr["n"],
                 model=f"{f.name}: {f.formula}",
                 validity=validity,
+                quality=f.assess("n"),
             )
         if p_ref is not None:
-            card.add("reference_pressure", p_ref, None, model="moduli power laws")
+            card.add(
+                "reference_pressure",
+                p_ref,
+                0.0,
+                model="moduli power laws: a fixed reference (geometric mean pressure), exact",
+            )
     else:
         for name in ("bulk_modulus", "shear_modulus"):
             m, s = _point_mean(mod[name], ref)
             if np.isfinite(float(m)):
                 values[name] = (float(m), float(s))
-                card.add(name, m, s, model="initial slope of the tests", validity=validity)
+                card.add(
+                    name,
+                    m,
+                    s,
+                    model="initial slope of the tests",
+                    validity=validity,
+                    quality=_mean_quality(s, name),
+                )
     if "bulk_modulus" in values and "shear_modulus" in values:
         (K, sK), (G, sG) = values["bulk_modulus"], values["shear_modulus"]
         E, nu = laws.elastic_constants(K, G, A.dim)
@@ -371,12 +446,18 @@ def _moduli(A, ds, ref, dims, validity):
             np.hypot(dE[k] * (sK or 0), dG[k] * (sG or 0)) if sK and sG else None for k in (0, 1)
         ]
         how = "isotropic elasticity from bulk_modulus and shear_modulus"
-        card.add("youngs_modulus", E, err[0], model=how, validity=validity)
-        card.add("poisson_ratio", nu, err[1], model=how, validity=validity)
+        flags = {
+            c: f"from {n}: {w}"
+            for n in ("bulk_modulus", "shear_modulus")
+            for c, w in card.parameters[n].flags.items()
+        }
+        if err[0] is None:
+            flags.setdefault("no_stderr", "bulk_modulus or shear_modulus has no standard error")
+        for key, v, e in (("youngs_modulus", E, err[0]), ("poisson_ratio", nu, err[1])):
+            card.add(key, v, e, model=how, validity=validity, quality=quality(flags))
 
 
 def _anisotropy(A, ds, ref, validity, window):
-    card = A.card
     for var in ("deviatoric_stress_fraction", "anisotropy"):
         if var not in ds:
             A.notes.append(f"no {var} law: variable {var!r} missing")
@@ -384,11 +465,8 @@ def _anisotropy(A, ds, ref, validity, window):
         table = anisotropy.fit_campaign(ds, var, until="peak", window=window)
         A.tables[var] = table
         rate, top = anisotropy.LAWS[var]
+        _anisotropy_entries(A, table, ref, var, rate, top, validity)
         for q in (rate, top):
-            m, s = _point_mean(table[q], ref)
-            card.add(
-                q, m, s, model=f"{var} law per test, mean at the reference point", validity=validity
-            )
             try:
                 f = anisotropy.fit_state(table, q)
                 A.fits[f"{q}_state"] = f
@@ -402,6 +480,67 @@ def _anisotropy(A, ds, ref, validity, window):
             A.fits[f"{var}_law"] = anisotropy.fit_test(one, var, "peak", window)
         except FitError as e:
             A.notes.append(f"{var} law at the reference point: {e}")
+
+
+def _degenerate(v, s, bounds) -> str:
+    """Why one test's fitted value ``v +- s`` is degenerate ('' when it is not)."""
+    if not np.isfinite(v):
+        return "no fit"
+    if not (np.isfinite(s) and s > 0):
+        return f"{v:.3g} without standard error"
+    if s > abs(v):
+        return f"{v:.3g} +- {s:.2g} (relative standard error > 1)"
+    for b in bounds:
+        if np.isfinite(b) and abs(v - b) <= s:
+            return f"{v:.3g} +- {s:.2g} within one standard error of its bound {b:.4g}"
+    return ""
+
+
+def _anisotropy_entries(A, table, ref, var, rate, top, validity):
+    """Card entries ``rate`` and ``top``: the mean over the non-degenerate tests at the
+    reference point, with its standard error; flagged ``degenerate`` when every test is."""
+    t = _sel(table, ref)
+    if SEED not in t.dims:
+        t = t.expand_dims(SEED)
+    bounds = {rate: (0.0, np.inf), top: fits.MAXIMA.get(top, (-np.inf, np.inf))}
+    vals = {q: np.asarray(t[q].values, dtype=float).ravel() for q in (rate, top)}
+    errs = {q: np.asarray(t[f"{q}_stderr"].values, dtype=float).ravel() for q in (rate, top)}
+    n = vals[rate].size
+    why = []
+    for k in range(n):
+        w = [
+            f"{q} {r}" for q in (rate, top) if (r := _degenerate(vals[q][k], errs[q][k], bounds[q]))
+        ]
+        why.append("; ".join(w))
+    good = np.array([not w for w in why])
+    bad = [f"test {k}: {w}" for k, w in enumerate(why) if w]
+    model = f"{var} law per test, mean over the tests at the reference point"
+    for q in (rate, top):
+        v, e = vals[q], errs[q]
+        flags = {}
+        if good.any():
+            g = v[good]
+            prop = float(np.sqrt(np.sum(e[good] ** 2)) / g.size)
+            sem = float(np.std(g, ddof=1) / np.sqrt(g.size)) if g.size >= 2 else np.nan
+            m, s = float(g.mean()), float(np.nanmax([sem, prop]))
+            if bad:
+                flags["dropped_tests"] = (
+                    f"{len(bad)} of {n} tests left out as degenerate: " + "; ".join(bad)
+                )
+            nums = {"tests": int(g.size), "standard_error_of_mean": sem, "propagated": prop}
+        else:
+            fin = v[np.isfinite(v)]
+            if fin.size == 0:
+                A.notes.append(f"{q}: no test at the reference point could be fitted")
+                continue
+            m = float(np.median(fin))
+            s = float(np.std(fin, ddof=1) / np.sqrt(fin.size)) if fin.size >= 2 else None
+            flags["degenerate"] = (
+                f"all {n} per-test fits are degenerate ({'; '.join(bad)}): the median is "
+                "stored, not a mean"
+            )
+            nums = {"tests": 0}
+        A.card.add(q, m, s, model=model, validity=validity, quality=quality(flags, **nums))
 
 
 def _incremental(A, ds, ref, dims):
@@ -447,7 +586,7 @@ def _mu_of_I(A, ds, cs, ref, validity):
     I, mu = t["inertial_number"].values.ravel(), t["mu"].values.ravel()
     s = t["mu_sem"].values.ravel()
     try:
-        f = fits.fit_mu_of_I(I, mu, s if np.all(np.isfinite(s) & (s > 0)) else None)
+        f = fits.fit_mu_of_I(I, mu, s)  # rows with a non-finite value are dropped there
     except FitError as e:
         A.notes.append(f"mu(I): {e}")
         return
@@ -463,12 +602,22 @@ def write(
     particle_density: float | None = None,
     particle_diameter: float | None = None,
     provenance: dict | None = None,
+    allow_invalid: bool = False,
 ) -> Path:
     """Write ``card.json``, one PNG per fit and ``report.md`` into ``out``; returns the card path.
 
-    Entries of later analyses do not replace earlier ones. ``density`` is the
-    volume fraction times ``particle_density``; both particle values default to the
-    datasets' attrs ``particle_density`` and ``particle_diameter`` when present.
+    Entries of later analyses do not replace earlier ones. ``particle_density`` (of the
+    grains, kg/m^3; kg/m^2 in 2D) and ``particle_diameter`` (m) are inputs, defaulting to
+    the datasets' attrs ``particle_density`` and ``particle_diameter`` when present; with the
+    fitted ``solid_fraction`` they give the card's bulk density
+    (:meth:`~constitutive.card.MaterialCard.bulk_density`).
+
+    Raises
+    ------
+    CardError
+        The card has an invalid entry (:meth:`~constitutive.card.MaterialCard.invalid`) and
+        ``allow_invalid`` is False: one line per entry, naming it and why. The plots and the
+        report are written; the card is not.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -488,23 +637,19 @@ def write(
         particle_diameter if particle_diameter is not None else _attr(analyses, "particle_diameter")
     )
     if dia is not None:
-        card.add("particle_diameter", dia, None, model="input")
-    if rho is not None and "volume_fraction" in card.parameters:
-        nu = card.parameters["volume_fraction"]
-        card.add(
-            "density",
-            nu.value * rho,
-            None if nu.stderr is None else nu.stderr * rho,
-            model=f"volume_fraction x particle density {rho:g}",
-            validity=nu.validity,
-        )
-        card.micro["particle_density"] = rho
+        card.add("particle_diameter", dia, 0.0, model="input (exact)")
+    if rho is not None:
+        card.add("particle_density", rho, 0.0, model="input (exact)")
     card.provenance.update(provenance or {})
     card.provenance["inputs"] = [
         {"source": a.source, "reference_point": a.reference, "attrs": a.attrs} for a in analyses
     ]
+    card.provenance["dropped_rows"] = dropped_rows(analyses)
     built = card.build()
-    path = built.save(out / "card.json")
+    bad = built.invalid()
+    path = out / "card.json"
+    if not bad or allow_invalid:
+        built.save(path)
     for a in analyses:
         stem = Path(a.source).stem or "data"
         lines += [f"## Dataset {a.source}", "", f"reference point: {a.reference}", ""]
@@ -522,12 +667,66 @@ def write(
         if a.notes:
             lines += ["", "not fitted / notes:"] + [f"- {n}" for n in a.notes]
         lines.append("")
-    lines += ["## Material card", "", "| parameter | value | stderr | units |", "|---|---|---|---|"]
-    for k, p in built.parameters.items():
-        se = "" if p.stderr is None else f"{p.stderr:.3g}"
-        lines.append(f"| {k} | {p.value:.6g} | {se} | {p.units} |")
+    drop = built.provenance["dropped_rows"]
+    lines += [
+        f"rows with non-finite values dropped before fitting: {drop['total']}"
+        + (
+            f" ({', '.join(f'{k}: {v}' for k, v in drop['by_fit'].items())})"
+            if drop["total"]
+            else ""
+        ),
+        "",
+    ]
+    lines += card_table(built)
+    if bad:
+        lines += [
+            "",
+            "**The card has invalid entries**"
+            + (" (written because of --allow-invalid)." if allow_invalid else "; not written:"),
+        ] + [f"- {k}: {', '.join(f)}" for k, f in bad.items()]
     (out / "report.md").write_text("\n".join(lines) + "\n")
+    if bad and not allow_invalid:
+        raise CardError(
+            f"refusing to write an invalid card to {path} (--allow-invalid writes it flagged):\n"
+            + "\n".join(f"  {k}: " + "; ".join(f.values()) for k, f in bad.items())
+        )
     return path
+
+
+def card_table(card) -> list[str]:
+    """The card as a markdown table, with each entry's quality (``ok`` or its flags)."""
+    lines = [
+        "## Material card",
+        "",
+        "| parameter | value | stderr | units | quality |",
+        "|---|---|---|---|---|",
+    ]
+    notes = []
+    for k, p in card.parameters.items():
+        se = "" if p.stderr is None else f"{p.stderr:.3g}"
+        fl = p.flags
+        if not p.quality:
+            tag = "input" if "input" in p.model or "exact" in p.model else "not judged"
+        elif not fl:
+            tag = "ok"
+        else:
+            tag = ("INVALID: " if not p.valid else "") + ", ".join(fl)
+            notes += [f"- {k}, {c}: {w}" for c, w in fl.items()]
+        lines.append(f"| {k} | {p.value:.6g} | {se} | {p.units} | {tag} |")
+    if notes:
+        lines += ["", "Quality flags:", ""] + notes
+    return lines
+
+
+def dropped_rows(analyses) -> dict:
+    """Rows with non-finite values dropped before each fit: ``{"total", "by_fit"}``."""
+    by = {
+        f"{Path(a.source).stem or 'data'}:{k}": int(f.dropped)
+        for a in analyses
+        for k, f in a.fits.items()
+        if getattr(f, "dropped", 0)
+    }
+    return {"total": int(sum(by.values())), "by_fit": by}
 
 
 def _attr(analyses, key):

@@ -1,4 +1,5 @@
-"""The material card: exact JSON round trip, refusal by name, builder units."""
+"""The material card: exact JSON round trip, refusal by name, builder units, units read on
+load (converted to SI or refused by entry name), quality flags."""
 
 import json
 
@@ -7,6 +8,8 @@ import pytest
 
 from constitutive import CardError, MaterialCard
 from constitutive.builder import PARAMETERS, CardBuilder
+from constitutive.card import Parameter
+from constitutive.units import UNITS
 
 
 def _card():
@@ -19,7 +22,8 @@ def _card():
         validity={"pressure": np.array([2e4, 1e3, 5e3])},
     )
     b.add("cohesion", 120.0, None)
-    b.add("density", 1600.0, 3.0)
+    b.add("particle_density", 2650.0, 0.0)
+    b.add("solid_fraction", 0.81, 0.004)
     b.micro.update({"mu": np.float64(0.5), "seeds": np.arange(3)})
     return b.build()
 
@@ -38,7 +42,8 @@ def test_card_round_trips_json_exactly(tmp_path):
 def test_builder_units_and_validity():
     card = _card()
     assert card.parameters["cohesion"].units == "N/m"
-    assert card.parameters["density"].units == "kg/m^2"
+    assert card.parameters["particle_density"].units == "kg/m^2"
+    assert card.bulk_density() == 0.81 * 2650.0
     assert card.parameters["friction_angle"].validity == {"pressure": [1e3, 2e4]}
     b3 = CardBuilder(dim=3)
     b3.add("cohesion", 1.0)
@@ -60,10 +65,11 @@ def test_builder_units_and_validity():
         "beta_F",
         "A_max",
         "c0",
-        "density",
+        "particle_density",
+        "solid_fraction",
         "particle_diameter",
-        "volume_fraction",
     }
+    assert "density" not in PARAMETERS and "volume_fraction" not in PARAMETERS
 
 
 def test_card_refuses_missing_parameters_by_name():
@@ -84,3 +90,84 @@ def test_builder_refuses_bad_entries():
         b.add("my_parameter", 1.0)
     b.add("my_parameter", 1.0, units="1", description="a custom one")
     assert b.build().parameters["my_parameter"].description == "a custom one"
+
+
+def _loaded(entry: dict, name: str = "cohesion") -> MaterialCard:
+    d = _card().to_dict()
+    d["parameters"][name] = {"value": 1.0, **entry}
+    return MaterialCard.from_dict(d)
+
+
+def test_units_are_converted_to_si_on_load():
+    card = _loaded({"value": 20.0, "stderr": 0.5, "units": "kN/m"})
+    assert card["cohesion"] == 20e3 and card.parameters["cohesion"].stderr == 500.0
+    assert card.parameters["cohesion"].units == "N/m"
+    b3 = MaterialCard({"cohesion": Parameter(20.0, 1.0, "kPa")})
+    assert b3["cohesion"] == 2e4 and b3.parameters["cohesion"].units == "Pa"
+    assert MaterialCard({"youngs_modulus": Parameter(0.2, units="GPa")})["youngs_modulus"] == 2e8
+    rho = MaterialCard({"particle_density": Parameter(2.65, units="g/cm^3")})
+    assert rho["particle_density"] == pytest.approx(2650.0, rel=1e-15)
+    assert MaterialCard({"particle_diameter": Parameter(1.5, units="mm")})[
+        "particle_diameter"
+    ] == pytest.approx(1.5e-3, rel=1e-15)
+
+
+def test_angles_in_degrees_and_radians():
+    deg = _loaded({"value": 30.0, "stderr": 1.0, "units": "deg"}, "friction_angle")
+    assert deg["friction_angle"] == pytest.approx(np.pi / 6, rel=1e-15)
+    assert deg.parameters["friction_angle"].units == "rad"
+    assert deg.parameters["friction_angle"].stderr == pytest.approx(np.pi / 180, rel=1e-15)
+    # a small angle in degrees is not taken for radians
+    small = _loaded({"value": 1.2, "units": "deg"}, "dilatancy_angle")
+    assert small["dilatancy_angle"] == pytest.approx(0.020943951023931952, rel=1e-15)
+    rad = _loaded({"value": 0.5, "units": "rad"}, "friction_angle")
+    assert rad["friction_angle"] == 0.5
+    # the JSON of a converted card holds SI: loading it again changes nothing
+    assert MaterialCard.from_dict(deg.to_dict()) == deg
+
+
+@pytest.mark.parametrize(
+    "name, units, quantity",
+    [
+        ("cohesion", "furlongs", None),
+        ("friction_angle", "Pa", "angle"),
+        ("friction_angle", "1", "angle"),
+        ("cohesion", "deg", "stress"),
+        ("my_custom", "parsecs", None),
+    ],
+)
+def test_unknown_or_wrong_units_are_refused_by_entry_name(name, units, quantity):
+    with pytest.raises(CardError) as e:
+        _loaded({"value": 3.0, "units": units}, name)
+    msg = str(e.value)
+    assert repr(name) in msg and repr(units) in msg and "accepted" in msg
+    if quantity == "angle":
+        assert "'rad'" in msg and "'deg'" in msg
+    if quantity is None:
+        assert all(repr(u) in msg for u in ("Pa", "kPa", "N/m", "rad", "deg", "m", "mm"))
+
+
+def test_units_table_has_the_listed_spellings():
+    for u in ("Pa", "kPa", "MPa", "GPa", "N/m", "kN/m", "kg/m^3", "g/cm^3", "deg", "rad"):
+        assert u in UNITS
+    for u in ("1", "-", "dimensionless", "m", "mm", "um", "s"):
+        assert u in UNITS
+
+
+def test_card_mixing_2d_and_3d_units_is_refused():
+    with pytest.raises(CardError, match="mixes 2D units"):
+        MaterialCard(
+            {"cohesion": Parameter(1.0, units="N/m"), "shear_modulus": Parameter(1.0, units="Pa")}
+        )
+
+
+def test_quality_flags_make_an_entry_invalid():
+    ok = Parameter(1.0, 0.1, quality={"valid": True, "flags": {}})
+    zero = Parameter(
+        0.0, 3.0, "Pa", quality={"valid": True, "flags": {"consistent_with_zero": "c = -1 +- 3"}}
+    )
+    bad = Parameter(1.0, None, quality={"valid": False, "flags": {"no_stderr": "mu(I): no stderr"}})
+    card = MaterialCard({"mu_s": ok, "cohesion": zero, "mu_2": bad})
+    assert ok.valid and zero.valid and not bad.valid
+    assert card.invalid() == {"mu_2": {"no_stderr": "mu(I): no stderr"}}
+    assert MaterialCard.from_dict(card.to_dict()) == card

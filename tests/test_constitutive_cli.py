@@ -56,8 +56,8 @@ def test_fit_end_to_end(campaigns, tmp_path):
         "youngs_modulus",
         "poisson_ratio",
         "dilatancy_angle",
-        "volume_fraction",
-        "density",
+        "solid_fraction",
+        "particle_density",
         "particle_diameter",
     )
     assert v["friction_angle"] == pytest.approx(mat.friction_angle(0.3, 0.0), abs=0.01)
@@ -67,7 +67,16 @@ def test_fit_end_to_end(campaigns, tmp_path):
     c0 = card.parameters["c0"]
     assert abs(c0.value - mat.c0) < 3 * c0.stderr + 0.05 * mat.c0
     assert v["mu_s"] == pytest.approx(0.38, abs=0.01) and v["I_0"] == pytest.approx(0.28, rel=0.1)
-    assert v["density"] == pytest.approx(v["volume_fraction"] * mat.particle_density)
+    assert v["particle_density"] == mat.particle_density
+    assert card.bulk_density() == v["solid_fraction"] * mat.particle_density
+    # good synthetic data: no entry is invalid, every entry has a standard error, and the
+    # one flag is the cohesion of this cohesionless material (kc = 0), consistent with zero
+    assert card.invalid() == {}
+    assert all(p.stderr is not None for p in card.parameters.values())
+    flagged = {k: p.flags for k, p in card.parameters.items() if p.flags}
+    assert list(flagged) == ["cohesion"] and list(flagged["cohesion"]) == ["consistent_with_zero"]
+    assert v["cohesion"] == 0.0 and mat.cohesion(mat.k1_over_k2, mat.kc_over_k2) == 0.0
+    assert card.provenance["dropped_rows"] == {"total": 0, "by_fit": {}}
     assert card.parameters["friction_angle"].validity["pressure"][0] < 6e3
     assert card.micro["mu"] == 0.3
     # plots and the report
@@ -120,3 +129,45 @@ def test_docs_example_runs(tmp_path, monkeypatch):
     ns = {}
     for b in blocks:
         exec(compile(b, str(DOCS), "exec"), ns)
+
+
+def _noise_campaign(path, rng_seed=3):
+    """A shear campaign whose steady stress ratios are noise, independent of I (mean 0.44,
+    spread 0.05 between tests, each with a small standard error), and one test NaN."""
+    ds = synthetic.simple_shear_campaign([1e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0], seeds=(0, 1))
+    rng = np.random.default_rng(rng_seed)
+    st = ds["stress"].values.copy()
+    p = st[..., 1, 1].mean()
+    off = 0.44 + 0.05 * rng.standard_normal(st.shape[:-3] + (1,))
+    xy = p * (off + 0.02 * rng.standard_normal(st.shape[:-2]))
+    st[..., 0, 1] = st[..., 1, 0] = xy
+    st[0, 0] = np.nan  # one failed test: its row is dropped and counted
+    ds["stress"] = ds["stress"].copy(data=st)
+    ds.to_netcdf(path)
+    return path
+
+
+def test_pure_noise_is_refused_and_flagged(tmp_path, capsys):
+    f = str(_noise_campaign(tmp_path / "noise.nc"))
+    out = tmp_path / "o"
+    assert main([f, "--out", str(out)]) == 2
+    cap = capsys.readouterr()
+    assert "rows with non-finite values dropped before fitting: 1 (noise:mu_of_I: 1)" in cap.out
+    err = cap.err
+    assert "refusing to write an invalid card" in err and "--allow-invalid" in err
+    lines = [ln.strip() for ln in err.splitlines()[1:]]
+    named = {ln.split(":")[0] for ln in lines}
+    assert {"mu_s", "mu_2", "I_0"} <= named
+    assert any(ln.startswith("mu_2:") and "reduced chi-square" in ln for ln in lines)
+    assert not (out / "card.json").exists() and (out / "report.md").is_file()
+    assert "INVALID" in (out / "report.md").read_text()
+    # asked for: written, every mu(I) entry flagged, mu_2 > mu_s by construction
+    assert main([f, "--out", str(out), "--allow-invalid"]) == 0
+    assert "invalid entries" in capsys.readouterr().out
+    card = MaterialCard.load(out / "card.json")
+    assert set(card.invalid()) >= {"mu_s", "mu_2", "I_0"}
+    q = card.parameters["mu_2"].quality
+    assert q["valid"] is False and q["reduced_chi_square"] > q["chi_square_threshold"]
+    assert q["dropped_rows"] == 1
+    assert card["mu_2"] > card["mu_s"] > 0 and card["I_0"] > 0
+    assert card.provenance["dropped_rows"]["total"] == 1

@@ -204,3 +204,76 @@ def test_plot_writes_png(tmp_path):
     path = r.plot(tmp_path / "muI.png")
     assert path.stat().st_size > 1000
     assert "mu_s" in r.report() and "corr(" in r.report()
+
+
+# ------------------------------------------------------------------ validity bounds, flags
+@pytest.mark.parametrize("seed", range(5))
+def test_mu_of_I_on_noise_stays_valid_and_is_flagged(seed):
+    """Stress ratios independent of I (pure noise, spread 0.05, stated sigma 0.002): the fit
+    keeps mu_2 > mu_s > 0 and I_0 > 0 by construction and says the fit is poor."""
+    rng = np.random.default_rng(seed)
+    I = np.logspace(-3, 0, 10)
+    mu = 0.44 + rng.normal(0, 0.05, I.size)
+    r = fits.fit_mu_of_I(I, mu, sigma=0.002)
+    assert r.params["mu_2"] > r.params["mu_s"] > 0 and r.params["I_0"] > 0
+    q = r.assess("mu_2")
+    assert not q["valid"] and "reduced_chi_square" in q["flags"]
+    assert q["reduced_chi_square"] > 100 * q["chi_square_threshold"]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_mu_of_I_on_good_data_has_no_flags(seed):
+    rng = np.random.default_rng(100 + seed)
+    I = np.logspace(-3, 0, 12)
+    mu = laws.mu_of_I(I, 0.38, 0.64, 0.28) + rng.normal(0, 0.003, I.size)
+    r = fits.fit_mu_of_I(I, mu, sigma=0.003)
+    for p in ("mu_s", "mu_2", "I_0"):
+        assert r.assess(p)["flags"] == {}, (p, r.assess(p))
+
+
+def test_chi_square_threshold_is_the_0999_quantile():
+    I = np.logspace(-3, 0, 10)
+    r = fits.fit_mu_of_I(I, laws.mu_of_I(I, 0.38, 0.64, 0.28), sigma=0.01)
+    # chi2 table: the 0.999 quantile for 7 degrees of freedom is 24.322
+    assert r.chi2_threshold() == pytest.approx(24.322 / 7, rel=1e-4)
+    # without a stated noise the chi-square is not tested
+    assert (
+        fits.fit_mu_of_I(I, laws.mu_of_I(I, 0.38, 0.64, 0.28) + 1e-3 * np.sin(I)).chi2_threshold()
+        is None
+    )
+
+
+def test_anisotropy_maximum_is_bounded_and_a_linear_rise_is_flagged():
+    """s_D rising linearly (no saturation within the data) cannot give s_max >= 1, nor a
+    fabric A_max above 4/3: the maximum runs into its bound, which the flags say."""
+    e = np.linspace(0, 0.05, 60)
+    rng = np.random.default_rng(2)
+    s = 0.05 + 12.0 * e + rng.normal(0, 0.002, e.size)  # reaches 0.65, still rising
+    r = fits.fit_exponential_approach(e, s, symbols=("beta_s", "s_max"))
+    assert 0 <= r.params["s_max"] <= 1 and r.params["beta_s"] > 0
+    assert not r.assess("s_max")["valid"]
+    a = 0.02 + 40.0 * e + rng.normal(0, 0.002, e.size)  # up to 2.0: beyond any fabric
+    ra = fits.fit_exponential_approach(e, a, symbols=("beta_F", "A_max"))
+    assert ra.params["A_max"] <= 4 / 3 and "at_bound" in ra.assess("A_max")["flags"]
+    # a saturating law well inside the bounds: no flag
+    good = laws.exponential_approach(e * 4, 60.0, 0.5, 0.0) + rng.normal(0, 0.002, e.size)
+    rg = fits.fit_exponential_approach(e * 4, good, symbols=("beta_s", "s_max"))
+    assert rg.assess("s_max")["flags"] == {} and rg.assess("beta_s")["flags"] == {}
+
+
+def test_cohesion_law_keeps_c0_non_negative():
+    k1, kc = np.meshgrid([0.2, 0.5, 0.8], [0.2, 1.0, 5.0])
+    rng = np.random.default_rng(4)
+    c = -50.0 + rng.normal(0, 10.0, k1.shape)  # negative "cohesions": c0 >= 0 holds
+    r = fits.fit_cohesion(k1, kc, c, sigma=10.0)
+    assert r.params["c0"] >= 0
+    q = r.assess("c0")
+    assert not q["valid"] and "at_bound" in q["flags"]
+
+
+def test_dropped_rows_are_counted():
+    I = np.logspace(-3, 0, 10)
+    mu = laws.mu_of_I(I, 0.38, 0.64, 0.28)
+    mu[[2, 5]] = np.nan
+    r = fits.fit_mu_of_I(I, mu)
+    assert r.dropped == 2 and r.ndata == 8 and r.assess("mu_s")["dropped_rows"] == 2

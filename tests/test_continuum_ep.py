@@ -11,6 +11,7 @@ import pytest
 import skfem as fe
 import xarray as xr
 
+from constitutive.builder import PARAMETERS, CardBuilder
 from constitutive.card import CardError, MaterialCard, Parameter
 from continuum.elastoplastic import (
     Discretisation,
@@ -28,7 +29,10 @@ from continuum.elastoplastic.material import _tensor
 
 
 def make_card(**kw):
-    return MaterialCard({k: Parameter(float(v)) for k, v in kw.items()}, name="test")
+    units = lambda k: CardBuilder(dim=3).units(k) if k in PARAMETERS else "1"  # SI, 3D
+    return MaterialCard(
+        {k: Parameter(float(v), units=units(k)) for k, v in kw.items()}, name="test"
+    )
 
 
 SOIL = dict(youngs_modulus=1e7, poisson_ratio=0.3, cohesion=1e4)
@@ -361,7 +365,7 @@ def test_card_missing_a_parameter_is_refused_by_name():
         P.footing(card)
     with pytest.raises(CardError, match="youngs_modulus.*bulk_modulus"):
         model_from_card(make_card(cohesion=1.0, friction_angle=0.1, dilatancy_angle=0.0), "elastic")
-    with pytest.raises(CardError, match="'density'"):
+    with pytest.raises(CardError, match="'solid_fraction', 'particle_density'"):
         P.slope(make_card(**SOIL, friction_angle=0.3, dilatancy_angle=0.0))
 
 
@@ -397,7 +401,8 @@ def test_die_compaction_is_uniaxial_strain_of_the_material_point():
         cohesion=1e5,
         friction_angle=math.radians(35),
         dilatancy_angle=math.radians(5),
-        density=800.0,
+        solid_fraction=0.5,
+        particle_density=1600.0,
     )
     sol = P.die(card, compaction=0.05, hardening=5e7, nr=2, nz=2, order=1, control={"tol": 1e-12})
     assert sol.converged
@@ -426,7 +431,8 @@ def test_slope_factor_of_safety_griffiths_lane():
         cohesion=0.05 * gamma * H,
         friction_angle=math.radians(20),
         dilatancy_angle=0.0,
-        density=gamma / 9.81,
+        solid_fraction=0.6,
+        particle_density=gamma / 9.81 / 0.6,
     )
     bishop = P.bishop_fos(H, 2.0, 0.05 * gamma * H, math.radians(20), gamma)
     assert bishop == pytest.approx(1.4, abs=0.04)

@@ -25,7 +25,8 @@ def make_card(**drop):
         "mu_s": Parameter(MU_S, model="mu(I)"),
         "mu_2": Parameter(MU_S + B * I0, model="mu(I)"),
         "I_0": Parameter(I0, model="mu(I)"),
-        "density": Parameter(RHO, units="kg m-3"),
+        "particle_density": Parameter(RHO, units="kg m-3"),
+        "solid_fraction": Parameter(0.6),
         "particle_diameter": Parameter(D, units="m"),
     }
     for k in drop:

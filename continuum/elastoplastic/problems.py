@@ -505,7 +505,8 @@ def slope(
 ) -> Solution:
     """Factor of safety of a slope by strength reduction (Griffiths & Lane 1999).
 
-    The soil (Mohr-Coulomb; the card's ``density`` gives the weight, g = 9.81 m/s^2) is
+    The soil (Mohr-Coulomb; the card's bulk density ``solid_fraction * particle_density``
+    gives the weight, g = 9.81 m/s^2) is
     loaded by gravity in steps for trial factors F with ``c / F`` and
     ``atan(tan(phi) / F)`` (dilatancy reduced alike); F is stable when Newton converges
     up to full gravity. Bisection between ``fos_range`` to ``fos_tol``.
@@ -516,10 +517,10 @@ def slope(
         For the largest stable F (the state kept and written); attrs
         ``factor_of_safety``, ``bishop_factor_of_safety`` and the trials.
     """
-    card.require("density", model="slope self-weight")
+    rho = card.bulk_density(model="slope self-weight")
     st = strength_from_card(card, "Mohr-Coulomb")
     K, G = elastic_moduli(card)
-    gamma = card["density"] * 9.81
+    gamma = rho * 9.81
     mesh = slope_mesh(height, gradient, crest, nx, ny)
     disc = Discretisation(mesh, order)
     X = gradient * height + crest
@@ -614,7 +615,8 @@ def die(
     Solution
         Curves ``axial_strain`` (compression positive), ``axial_stress`` (punch pressure,
         Pa, compression positive), ``radial_stress`` (die-wall pressure, Pa) and
-        ``density`` (kg/m^3, from the card's ``density`` when present, small strain).
+        ``density`` (kg/m^3, bulk, from the card's ``bulk_density()`` when the card has
+        ``solid_fraction`` and ``particle_density``, small strain).
     """
     mat = _build_model(card, "drucker-prager", match, hardening)
     mesh = fe.MeshTri.init_tensor(np.linspace(0, radius, nr + 1), np.linspace(0, height, nz + 1))
@@ -663,9 +665,9 @@ def die(
             "die-wall pressure, compression positive",
         ),
     }
-    if "density" in card:
+    if "solid_fraction" in card and "particle_density" in card:
         curves["density"] = (
-            card["density"] / (1.0 - ea),
+            card.bulk_density() / (1.0 - ea),
             "kg m-3",
             "bulk density (small strain, frictionless die)",
         )

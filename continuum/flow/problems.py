@@ -621,8 +621,10 @@ def solve(config: dict, card, out_dir=None) -> xr.Dataset:
         Henann & Kamrin fit 0.48 for glass beads), or the card's ``A`` if present and the config
         does not set it.
     card : constitutive.card.MaterialCard
-        Must hold ``mu_s, mu_2, I_0, density`` (of the grains, kg/m3) and
-        ``particle_diameter`` (m); a missing one is refused by name (CardError).
+        Must hold ``mu_s, mu_2, I_0``, ``particle_density`` (of the grains, kg/m^3, for the
+        inertial number), ``solid_fraction`` (the weight is the bulk density
+        ``card.bulk_density()``) and ``particle_diameter`` (m); a missing one is refused by
+        name (CardError).
     out_dir : path, optional
         Where to write ``flow_<type>.nc`` (written atomically); None writes nothing.
 
@@ -641,6 +643,15 @@ def solve(config: dict, card, out_dir=None) -> xr.Dataset:
     """
     cfg = _validate(config)
     rheology = MuI.from_card(card)
+    # the weight is the card's bulk density solid_fraction * particle_density
+    phi = card.require("solid_fraction", model="flow (weight of the layer)")["solid_fraction"]
+    given = config.get("model", {}).get("volume_fraction")
+    if given is not None and given != phi:
+        raise ConfigError(
+            f"model.volume_fraction = {given!r} contradicts the card's solid_fraction = {phi!r}: "
+            "the card gives the material's bulk density; remove model.volume_fraction"
+        )
+    cfg["model"]["volume_fraction"] = phi
     if "nonlocal_amplitude" in config.get("model", {}) or "A" not in card:
         amplitude = float(cfg["model"]["nonlocal_amplitude"])
     else:

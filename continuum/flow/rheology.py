@@ -8,7 +8,7 @@ mu(I) (Jop, Forterre & Pouliquen 2006)::
 
     mu(I) = mu_s + (mu_2 - mu_s) / (1 + I_0 / I),      I = gamma_dot d / sqrt(P / rho_s)
 
-with ``rho_s`` the density of the grains (the card's ``density``), ``d`` the particle
+with ``rho_s`` the density of the grains (the card's ``particle_density``), ``d`` the particle
 diameter and ``gamma_dot`` the shear rate, ``gamma_dot = sqrt(2 D:D)`` (so that simple
 shear ``u_x(y)`` has ``gamma_dot = |du_x/dy|``).
 
@@ -99,13 +99,18 @@ class MuI:
 
     @classmethod
     def from_card(cls, card) -> MuI:
-        """Read ``mu_s, mu_2, I_0, density, particle_diameter`` from a material card.
+        """Read ``mu_s, mu_2, I_0, particle_density, particle_diameter`` from a material card.
 
-        A card that lacks any of them is refused by :meth:`MaterialCard.require`, which names
-        every missing parameter.
+        ``density`` is the card's ``particle_density`` (of the grains, kg/m^3): the inertial
+        number's ``rho_s``. The weight of the layer is the card's bulk density
+        (:meth:`MaterialCard.bulk_density`, ``solid_fraction * particle_density``), read by
+        :func:`continuum.flow.problems.solve`. A card that lacks any of them is refused by
+        :meth:`MaterialCard.require`, which names every missing parameter.
         """
-        p = card.require("mu_s", "mu_2", "I_0", "density", "particle_diameter", model="mu(I)")
-        return cls(p["mu_s"], p["mu_2"], p["I_0"], p["density"], p["particle_diameter"])
+        p = card.require(
+            "mu_s", "mu_2", "I_0", "particle_density", "particle_diameter", model="mu(I)"
+        )
+        return cls(p["mu_s"], p["mu_2"], p["I_0"], p["particle_density"], p["particle_diameter"])
 
     # --- the law -----------------------------------------------------------------------
     def mu(self, I):
