@@ -488,6 +488,8 @@ def _degenerate(v, s, bounds) -> str:
         return "no fit"
     if not (np.isfinite(s) and s > 0):
         return f"{v:.3g} without standard error"
+    if not bounds[0] <= v <= bounds[1]:
+        return f"{v:.3g} outside its validity [{bounds[0]:.4g}, {bounds[1]:.4g}]"
     if s > abs(v):
         return f"{v:.3g} +- {s:.2g} (relative standard error > 1)"
     for b in bounds:
@@ -503,6 +505,8 @@ def _anisotropy_entries(A, table, ref, var, rate, top, validity):
     if SEED not in t.dims:
         t = t.expand_dims(SEED)
     bounds = {rate: (0.0, np.inf), top: fits.MAXIMA.get(top, (-np.inf, np.inf))}
+    if top == "A_max":  # the fabric anisotropy 2 (F1 - F_d)/tr F is at most 2 (d - 1)/d
+        bounds[top] = (0.0, 2.0 * (A.dim - 1) / A.dim)
     vals = {q: np.asarray(t[q].values, dtype=float).ravel() for q in (rate, top)}
     errs = {q: np.asarray(t[f"{q}_stderr"].values, dtype=float).ravel() for q in (rate, top)}
     n = vals[rate].size
@@ -534,7 +538,11 @@ def _anisotropy_entries(A, table, ref, var, rate, top, validity):
                 A.notes.append(f"{q}: no test at the reference point could be fitted")
                 continue
             m = float(np.median(fin))
-            s = float(np.std(fin, ddof=1) / np.sqrt(fin.size)) if fin.size >= 2 else None
+            if fin.size >= 2:  # the scatter of the degenerate values
+                s = float(np.std(fin, ddof=1) / np.sqrt(fin.size))
+            else:  # one test: its own (large) standard error, if the fit gave one
+                ef = e[np.isfinite(v)]
+                s = float(ef[0]) if np.isfinite(ef[0]) else None
             flags["degenerate"] = (
                 f"all {n} per-test fits are degenerate ({'; '.join(bad)}): the median is "
                 "stored, not a mean"

@@ -301,6 +301,10 @@ def stage_fit(out: Path, cfg: dict) -> StageRecord:
         "demo",
         "--particle-diameter",
         f"{d:.6g}",
+        # the demo's single-realisation tests leave some entries without a standard error
+        # (and its fabric fits may be degenerate): the card is written with them flagged,
+        # and the report lists them
+        "--allow-invalid",
     ]
     code = _in_dir(out, fit_cli.main, args)
     if code != 0:
@@ -314,8 +318,11 @@ def stage_fit(out: Path, cfg: dict) -> StageRecord:
     phi = card.parameters["friction_angle"]
     c = card.parameters["cohesion"]
     rec.data = {k: p.to_dict() for k, p in card.parameters.items()}
+    bad = card.invalid()
     rec.summary = (
-        f"{len(card.parameters)} card entries: phi = {math.degrees(phi.value):.1f} "
+        f"{len(card.parameters)} card entries ({len(bad)} flagged invalid"
+        + (f": {', '.join(bad)}" if bad else "")
+        + f"): phi = {math.degrees(phi.value):.1f} "
         f"+- {math.degrees(phi.stderr or 0):.1f} deg, c = {c.value:.3g} +- {c.stderr or 0:.2g} N/m"
     )
     return rec
@@ -335,6 +342,10 @@ def footing_card(card, cfg: dict):
     notes = []
     phi = card.parameters["friction_angle"]
     c = card.parameters["cohesion"]
+    used = ("friction_angle", "cohesion", "youngs_modulus", "poisson_ratio")
+    for k, f in card.invalid().items():
+        if k in used:
+            notes.append(f"the card's {k} is flagged invalid ({'; '.join(f.values())})")
     new = {
         "dilatancy_angle": Parameter(
             phi.value,
@@ -356,7 +367,7 @@ def footing_card(card, cfg: dict):
         cn = cfg["footing"]["nominal_cohesion"] * p
         new["cohesion"] = Parameter(
             cn,
-            None,
+            0.0,
             c.units,
             model=f"nominal: {cfg['footing']['nominal_cohesion']} x reference pressure {p:.4g}",
             source="micromacro demo",

@@ -207,13 +207,35 @@ def _fmt_card(card_path: Path) -> list[str]:
     from constitutive.card import MaterialCard
 
     card = MaterialCard.load(card_path)
-    lines = ["| parameter | value | stderr | units | model |", "|---|---|---|---|---|"]
+    lines = [
+        "| parameter | value | stderr | units | quality | model |",
+        "|---|---|---|---|---|---|",
+    ]
+    notes = []
     for k, p in card.parameters.items():
         se = "" if p.stderr is None else f"{p.stderr:.3g}"
         v = f"{p.value:.5g}"
         if p.units == "rad":
             v += f" ({math.degrees(p.value):.2f} deg)"
-        lines.append(f"| {k} | {v} | {se} | {p.units} | {p.model} |")
+        fl = p.flags
+        if not p.quality:
+            tag = "input"
+        elif not fl:
+            tag = "ok"
+        else:
+            tag = ("**INVALID**: " if not p.valid else "") + ", ".join(fl)
+            notes += [f"- `{k}` {c}: {w}" for c, w in fl.items()]
+        lines.append(f"| {k} | {v} | {se} | {p.units} | {tag} | {p.model} |")
+    bad = card.invalid()
+    if bad:
+        lines += [
+            "",
+            f"**{len(bad)} card entries are invalid** ({', '.join(bad)}): the demo writes the card "
+            "with `--allow-invalid` so that the chain runs on; no continuum model of the demo "
+            "reads them unless said below. Why:",
+        ]
+    if notes:
+        lines += ([""] if not bad else []) + notes
     return lines
 
 
@@ -322,13 +344,30 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
             if mc is not None:
                 plot_friction(mc, fit, figs / "friction_map.png", coh_phi)
                 L += ["![friction map](figures/friction_map.png)", ""]
-                rows = ["| mu | peak phi [deg] | stderr | c [N/m] |", "|---|---|---|---|"]
+                rows = [
+                    "| mu | peak phi [deg] | stderr | Mohr-Coulomb intercept c [N/m] |",
+                    "|---|---|---|---|",
+                ]
                 for k, mu in enumerate(mc["mu"].values):
+                    c, sc = mc["cohesion"].values[k], mc["cohesion_stderr"].values[k]
+                    sig = (
+                        "significantly > 0"
+                        if c > 2 * sc
+                        else "consistent with 0"
+                        if c >= -2 * sc
+                        else "significantly < 0: curved envelope, not a cohesion"
+                    )
                     rows.append(
                         f"| {mu:g} | {math.degrees(mc['friction_angle'].values[k]):.2f} | "
                         f"{math.degrees(mc['friction_angle_stderr'].values[k]):.2f} | "
-                        f"{mc['cohesion'].values[k]:.3g} |"
+                        f"{c:.3g} +- {sc:.2g} ({sig}) |"
                     )
+                rows += [
+                    "",
+                    "The disks of the friction sweep are cohesionless: their Mohr-Coulomb "
+                    "intercepts are fit results with errors, not cohesions; the card never "
+                    "holds a negative cohesion (see its `cohesion` entry's quality).",
+                ]
                 L += rows + [""]
             if fit is not None:
                 pr = {k: v for k, v in fit.params.items()}

@@ -84,6 +84,19 @@ def test_card_loads_with_cohesion_and_friction_angle(demo):
     assert 0.1 < v["friction_angle"] < math.pi / 2
     assert v["cohesion"] >= 0
     assert list((demo / "fit").glob("*mohr_coulomb.png"))
+    # every entry carries its uncertainty, or says it has none; a fitted entry its quality
+    for k, p in card.parameters.items():
+        assert p.stderr is not None or "no_stderr" in p.flags or "degenerate" in p.flags, k
+    for k in ("beta_s", "s_max", "beta_F", "A_max", "cohesion", "friction_angle"):
+        assert card.parameters[k].quality, k
+    # an anisotropy entry is a mean of sound per-test fits, or flagged degenerate
+    for k in ("beta_F", "A_max"):
+        p = card.parameters[k]
+        assert "degenerate" in p.flags or (p.stderr is not None and p.stderr < abs(p.value)), k
+    # the invalid entries are named in both reports
+    for k in card.invalid():
+        assert f"`{k}`" in (demo / "report.md").read_text()
+        assert f"- {k}:" in (demo / "fit" / "report.md").read_text()
 
 
 def test_footing_limit_load_against_prandtl(demo):
