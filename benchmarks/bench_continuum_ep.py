@@ -53,11 +53,11 @@ def footing_cases(quick):
             continue
         card = MaterialCard(
             {
-                "youngs_modulus": Parameter(1e7),
+                "youngs_modulus": Parameter(1e7, units="Pa"),
                 "poisson_ratio": Parameter(0.3),
-                "cohesion": Parameter(1e4),
-                "friction_angle": Parameter(math.radians(phi)),
-                "dilatancy_angle": Parameter(math.radians(phi)),
+                "cohesion": Parameter(1e4, units="Pa"),
+                "friction_angle": Parameter(math.radians(phi), units="rad"),
+                "dilatancy_angle": Parameter(math.radians(phi), units="rad"),
             }
         )
         t0 = time.perf_counter()
