@@ -67,8 +67,8 @@ BLOCKING = {
 }
 #: quality flags that inform but do not invalidate
 INFORMATIVE = {
-    "consistent_with_zero": "not significantly positive: stored clipped at 0, with its error",
-    "weights_only": "the data's noise is not known: chi-square not tested",
+    "consistent_with_zero": "not significantly positive: stored as max(value, 0), with its error",
+    "negative_clipped": "significantly negative (a curved envelope): stored as 0, with its error",
     "dropped_tests": "some per-test fits were degenerate and left out of the mean",
 }
 
