@@ -322,12 +322,14 @@ TIMESERIES = Contract(
             _TT,
             "dimensionless",
             "fabric tensor <n n> over the contacts of the non-rattler network (trace 1)",
+            True,
         ),
         _V(
             "anisotropy_nonrattler",
             _T,
             "dimensionless",
             "fabric anisotropy 2 (F1 - F_d)/tr F of fabric_nonrattler",
+            True,
         ),
         _V(
             "kinetic_energy",
