@@ -150,21 +150,209 @@ def running_mean(da: xr.DataArray, window: int = 1, dim: str = TIME) -> xr.DataA
     return da.rolling({dim: int(window)}, center=True, min_periods=max(1, window // 2)).mean()
 
 
-def peak(da: xr.DataArray, window: int = 1, dim: str = TIME) -> tuple[xr.DataArray, xr.DataArray]:
-    """Maximum over ``dim`` of the running mean and the index where it occurs.
+def smooth_in_strain(strain, y, window=0.01, min_samples=5):
+    """Local linear smoothing of ``y`` against the strain path, over a window in strain.
 
-    The running mean (``window`` samples) keeps a single noisy sample from setting the peak;
-    choose it as a few correlation times of the fluctuations. Returns ``(value, index)``;
-    tests that are all-NaN give NaN and index -1.
+    The abscissa is the strain path length ``lam = sum |d strain|`` over the samples where
+    both are finite (the strain itself, from its first value, in a monotonic test). At each
+    sample ``y`` is fitted by a straight line in ``lam`` with tricube weights
+    ``(1 - (|d lam|/h)^3)^3`` over ``|d lam| < h = window/2``; where fewer than
+    ``min_samples`` samples fall inside (output coarser than the window) ``h`` is widened
+    there to take ``min_samples``. Two robustness iterations follow (LOWESS, Cleveland
+    1979): each sample is weighted by ``(1 - (r/6s)^2)^2`` of its residual ``r``, ``s`` the
+    median ``|r|`` (at least 1 % of the range of ``y``), so that a single outlying sample
+    does not move the curve. The window is a strain, not a number of samples, so the
+    smoothed curve does not depend on the output interval. Units: those of ``strain``
+    (``window``) and ``y`` (the result).
+
+    This function and :func:`peak_of_curve` are written out identically in
+    ``dem.protocols.drivers`` and ``constitutive.extract`` (neither package may import the
+    other; ``tests/test_peak.py`` checks that the two copies are the same text).
+
+    Returns
+    -------
+    ndarray
+        The smoothed ``y`` at every sample, NaN where ``strain`` or ``y`` is not finite.
     """
-    sm = running_mean(da, window, dim)
-    filled = sm.fillna(-np.inf)
-    idx = filled.argmax(dim)
-    val = sm.isel({dim: idx})
-    allnan = sm.isnull().all(dim)
-    val = val.where(~allnan)
-    idx = idx.where(~allnan, -1)
-    return val.drop_vars(dim, errors="ignore"), idx
+    import numpy as np
+
+    x, v = np.asarray(strain, dtype=float), np.asarray(y, dtype=float)
+    out = np.full(v.shape, np.nan)
+    keep = np.flatnonzero(np.isfinite(x) & np.isfinite(v))
+    if keep.size == 0:
+        return out
+    x, v = x[keep], v[keep]
+    lam = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(x)))])
+    n, h = lam.size, 0.5 * float(window)
+    m = int(min(max(int(min_samples), 2), n))
+    i = np.arange(n)
+    o = np.arange(1 - m, m)  # the m nearest samples lie within m - 1 places of a sample
+    j = np.clip(i[:, None] + o, 0, n - 1)
+    dist = np.where(np.abs(i[:, None] + o - j) == 0, np.abs(lam[j] - lam[:, None]), np.inf)
+    hh = np.maximum(h, np.partition(dist, m - 1, axis=1)[:, m - 1] * (1 + 1e-9) + 1e-300)
+    b = max(
+        int(np.max(i - np.searchsorted(lam, lam - hh, "left"))),
+        int(np.max(np.searchsorted(lam, lam + hh, "right") - 1 - i)),
+    )
+    j = i[:, None] + np.arange(-b, b + 1)  # the band of samples a window can reach
+    inside = (j >= 0) & (j < n)
+    j = np.clip(j, 0, n - 1)
+    d = lam[j] - lam[:, None]
+    kern = np.where(inside, np.clip(1.0 - (np.abs(d) / hh[:, None]) ** 3, 0.0, None) ** 3, 0.0)
+    vj, rob = v[j], np.ones(n)
+    for _ in range(3):  # the fit, then two robustness iterations (Cleveland 1979)
+        w = kern * rob[j]
+        s0, s1, s2 = w.sum(1), (w * d).sum(1), (w * d * d).sum(1)
+        t0, t1 = (w * vj).sum(1), (w * d * vj).sum(1)
+        det = s0 * s2 - s1 * s1
+        ok = det > 1e-12 * s0 * s2
+        ys = np.where(ok, (s2 * t0 - s1 * t1) / np.where(ok, det, 1.0), t0 / s0)
+        r = v - ys
+        scale = max(float(np.median(np.abs(r))), 0.01 * float(np.ptp(v)))
+        if not scale > 0:
+            break
+        rob = np.clip(1.0 - (r / (6.0 * scale)) ** 2, 0.0, None) ** 2
+    out[keep] = ys
+    return out
+
+
+def peak_of_curve(strain, y, window=0.01, min_samples=5, prominence=3.0):
+    """The peak of one loading curve ``y(strain)`` (e.g. ``s_D`` against ``e_D``).
+
+    The rule:
+
+    1. ``y`` is smoothed over a window in strain (:func:`smooth_in_strain`, full width
+       ``window``, at least ``min_samples`` samples).
+    2. The noise ``sigma`` is ``1.4826 MAD`` of the residual ``y - smoothed``.
+    3. The peak is the first local maximum of the smoothed curve whose fall after it, before
+       the curve rises above it again (or to the end of the test), exceeds
+       ``prominence * sigma`` and 1 % of the smoothed curve's range: ``kind = "maximum"``,
+       the value the smoothed one there. Later maxima, even higher ones (noise after
+       softening, a re-hardening), are not the peak; a shoulder during hardening (a fall
+       smaller than that) is not one either.
+    4. Without such a maximum (monotone hardening, or a maximum only at the end of the test)
+       the peak is the ``q_max`` of the exponential approach
+       ``y = q_max - (q_max - q_0) exp(-beta lam)`` fitted to the whole curve by least
+       squares (``kind = "plateau"``, index the last sample); if the curve does not bend over
+       within the test (best ``beta`` at ``1/lam_end``, the lowest tried) the largest
+       smoothed value (``kind = "end"``).
+
+    This function and :func:`smooth_in_strain` are written out identically in
+    ``dem.protocols.drivers`` and ``constitutive.extract`` (neither package may import the
+    other; ``tests/test_peak.py`` checks that the two copies are the same text).
+
+    Parameters
+    ----------
+    strain, y : array_like, one test
+        The loading variable (deviatoric strain ``e_D``, compression positive) and the curve
+        (stress ratio); samples where either is not finite are skipped.
+    window : float
+        Full width of the smoothing window, in the units of ``strain``.
+    min_samples : int
+        Fewest samples in a window (it is widened where the output is coarser).
+    prominence : float
+        Prominence a maximum needs, in units of the noise ``sigma``.
+
+    Returns
+    -------
+    (value, index, kind) : (float, int, str)
+        ``index`` into the given arrays; ``(nan, -1, "none")`` with fewer than 3 finite
+        samples.
+    """
+    import numpy as np
+    from scipy.optimize import minimize_scalar
+
+    x, v = np.asarray(strain, dtype=float), np.asarray(y, dtype=float)
+    keep = np.flatnonzero(np.isfinite(x) & np.isfinite(v))
+    if keep.size < 3:
+        return float("nan"), -1, "none"
+    ys = smooth_in_strain(x[keep], v[keep], window, min_samples)
+    v = v[keep]
+    r = v - ys
+    sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    thr = max(prominence * sigma, 0.01 * float(np.ptp(ys)))
+    n = ys.size
+    for k in range(1, n - 1):
+        if not (ys[k] > ys[k - 1] and ys[k] >= ys[k + 1]):
+            continue
+        higher = np.flatnonzero(ys[k + 1 :] > ys[k])
+        end = k + 1 + (int(higher[0]) if higher.size else n - k - 1)
+        if ys[k] - np.min(ys[k:end]) > thr:
+            return float(ys[k]), int(keep[k]), "maximum"
+    lam = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(x[keep])))])
+
+    def fit(logb):  # y = c0 + c1 exp(-beta lam): linear in c for a given beta
+        A = np.stack([np.ones_like(lam), np.exp(-np.exp(logb) * lam)], axis=1)
+        c = np.linalg.lstsq(A, v, rcond=None)[0]
+        return float(np.sum((A @ c - v) ** 2)), float(c[0])
+
+    if lam[-1] > 0:
+        grid = np.log(np.geomspace(1.0, 1e4, 81) / lam[-1])
+        j = int(np.argmin([fit(g)[0] for g in grid]))
+        if j > 0:
+            lo, hi = grid[j - 1], grid[min(j + 1, grid.size - 1)]
+            best = minimize_scalar(lambda g: fit(g)[0], bounds=(lo, hi), method="bounded")
+            return fit(best.x)[1], int(keep[-1]), "plateau"
+    k = int(np.argmax(ys))
+    return float(ys[k]), int(keep[k]), "end"
+
+
+#: full width of the peak's smoothing window in deviatoric strain (see :func:`peak_of_curve`)
+PEAK_STRAIN_WINDOW = 0.01
+
+
+def peak(
+    da: xr.DataArray,
+    strain: xr.DataArray | None = None,
+    window: float = PEAK_STRAIN_WINDOW,
+    min_samples: int = 5,
+    dim: str = TIME,
+) -> tuple[xr.DataArray, xr.DataArray]:
+    """The peak of each test's curve ``da(strain)`` by the rule of :func:`peak_of_curve`.
+
+    Parameters
+    ----------
+    da : DataArray with dim ``dim``
+        The curve, e.g. the stress ratio.
+    strain : DataArray, optional
+        The loading variable (deviatoric strain ``e_D``, compression positive), broadcast
+        against ``da``. Without it the abscissa is the sample number and ``window`` a number
+        of samples.
+    window : float
+        Full width of the smoothing window in the units of ``strain`` (default 0.01 in
+        ``e_D``).
+    min_samples : int
+        Fewest samples in a window (it is widened where the output is coarser).
+
+    Returns
+    -------
+    (value, index) : DataArrays without ``dim``
+        The smoothed value at the first true maximum (or the plateau of the exponential-
+        approach fit when the curve has none) and its index along ``dim``; all-NaN tests give
+        NaN and index -1.
+    """
+    value, index, _ = _peaks(da, strain, window, min_samples, dim)
+    return value, index
+
+
+def _peaks(da, strain, window, min_samples, dim=TIME):
+    """``(value, index, kind)`` of :func:`peak_of_curve` for every test of ``da``."""
+    if strain is None:
+        strain = xr.DataArray(np.arange(da.sizes[dim], dtype=float), dims=dim)
+    da, strain = xr.broadcast(da, strain)
+
+    def one(e, y):
+        return peak_of_curve(e, y, window, min_samples)
+
+    f = np.vectorize(one, signature="(n),(n)->(),(),()", otypes=[float, int, object])
+    value, index, kind = xr.apply_ufunc(
+        lambda e, y: tuple(np.asarray(a) for a in f(e, y)),
+        strain,
+        da,
+        input_core_dims=[[dim], [dim]],
+        output_core_dims=[[], [], []],
+    )
+    return value, index, kind.astype(str)
 
 
 def steady_state(
@@ -210,27 +398,73 @@ def at_index(da: xr.DataArray, idx: xr.DataArray, dim: str = TIME) -> xr.DataArr
     return out.where(idx >= 0).drop_vars(dim, errors="ignore")
 
 
-def peak_state(ds: xr.Dataset, window: int = 1) -> xr.Dataset:
-    """State at the peak of the stress ratio: ``s1``, ``s3``, friction angle, strain.
+def peak_state(ds: xr.Dataset, window: int = 5, strain_window: float = PEAK_STRAIN_WINDOW):
+    """State at the peak of the stress ratio ``(s1 - s3)/(s1 + s3)`` against ``e_D``.
 
-    Returns a dataset with ``major``, ``minor`` (principal stresses at the peak),
-    ``friction_angle`` (``arcsin`` of the peak smoothed stress ratio), ``index`` and, when
-    present, ``deviatoric_strain`` at the peak. Principal stresses are smoothed with the same
-    window as the ratio.
+    The peak is found by the rule of :func:`peak_of_curve` (the same as the attrs
+    ``friction_angle_peak_deg`` and ``strain_at_peak`` of ``dem.protocols``): the ratio is
+    smoothed over ``strain_window`` of deviatoric strain (local linear, tricube weights,
+    widened to at least ``window`` samples where the output is coarser), and the peak is the
+    first maximum of the smoothed curve that stands out of the noise; a curve without one
+    (monotone hardening) gives the plateau of the exponential-approach fit at the last
+    sample. Without ``deviatoric_strain`` the abscissa is the sample number and the window
+    ``window`` samples.
+
+    Parameters
+    ----------
+    ds : Dataset (contract 2)
+        ``stress`` (or in 2D ``pressure`` and ``deviatoric_stress``), and
+        ``deviatoric_strain``; stress positive in compression.
+    window : int
+        Fewest samples in a smoothing window (>= 1).
+    strain_window : float
+        Full width of the smoothing window in deviatoric strain (> 0).
+
+    Returns
+    -------
+    Dataset
+        ``major``, ``minor`` (smoothed principal stresses at the peak, units of the stress),
+        ``friction_angle`` (``arcsin`` of the peak ratio, rad), ``index`` (-1 for an all-NaN
+        test), ``kind`` (``"maximum"``, ``"plateau"``, ``"end"``, ``"none"``) and, when present,
+        ``deviatoric_strain`` at the peak (the last sample's for a plateau).
     """
+    if not (isinstance(window, int | np.integer) and window >= 1):
+        raise ValueError(f"window must be an integer >= 1 (samples), got {window!r}")
+    if not strain_window > 0:
+        raise ValueError(f"strain_window must be > 0, got {strain_window!r}")
     s1, s3 = major_minor(ds)
     r = ((s1 - s3) / (s1 + s3)).where(s1 + s3 > 0)
-    val, idx = peak(r, window)
+    if "deviatoric_strain" in ds:
+        eD, w = ds["deviatoric_strain"], strain_window
+    else:
+        eD, w = xr.DataArray(np.arange(ds.sizes[TIME], dtype=float), dims=TIME), float(window)
+    val, idx, kind = _peaks(r, eD, w, window)
+
+    def smoothed(a):
+        a, e = xr.broadcast(a, eD)
+        return xr.apply_ufunc(
+            lambda e_, y_: np.vectorize(
+                lambda p, q: smooth_in_strain(p, q, w, window), signature="(n),(n)->(n)"
+            )(e_, y_),
+            e,
+            a,
+            input_core_dims=[[TIME], [TIME]],
+            output_core_dims=[[TIME]],
+        )
+
     out = xr.Dataset(
         {
-            "major": at_index(running_mean(s1, window), idx),
-            "minor": at_index(running_mean(s3, window), idx),
+            "major": at_index(smoothed(s1), idx),
+            "minor": at_index(smoothed(s3), idx),
             "friction_angle": np.arcsin(val.clip(-1, 1)),
             "index": idx,
+            "kind": kind,
         }
     )
+    out["friction_angle"].attrs = {"units": "rad", "long_name": "peak friction angle"}
     if "deviatoric_strain" in ds:
         out["deviatoric_strain"] = at_index(ds["deviatoric_strain"], idx)
+    out.attrs["peak_strain_window"] = float(w)
     return out
 
 
@@ -440,8 +674,11 @@ def prepare(ds: xr.Dataset) -> xr.Dataset:
     return ds.assign(add) if add else ds
 
 
-def dilatancy_angle(ds: xr.Dataset, window: int = 11, peak_window: int = 1) -> xr.DataArray:
+def dilatancy_angle(ds: xr.Dataset, window: int = 11, peak_window: int = 5) -> xr.DataArray:
     """Dilatancy angle at the peak of the stress ratio, in radians.
+
+    The peak is that of :func:`peak_state` (``peak_window`` its fewest samples per smoothing
+    window); for a curve without a maximum (a plateau), the last sample.
 
     ``sin(psi) = -(de1 + de3)/(de1 - de3)`` with ``de1, de3`` the major and minor principal
     strain increments (compression positive, so dilation gives ``psi > 0``). In 2D,

@@ -66,10 +66,20 @@ def test_steady_state_mean_and_standard_error():
 
 
 def test_peak_ignores_padding_and_single_spikes():
+    """Without a strain the abscissa is the sample number (window 9 samples); the robustness
+    iterations of the smoothing drop a one-sample spike, the NaN padding is skipped."""
     x = np.r_[np.linspace(0, 1, 50), np.linspace(1, 0.5, 50), [np.nan] * 10]
     x[20] = 3.0  # one-sample spike
     v, i = ex.peak(xr.DataArray(x, dims="time"), window=9)
     assert int(i) == pytest.approx(49, abs=2) and float(v) == pytest.approx(0.97, abs=0.03)
+
+
+def test_peak_state_window_is_checked_before_work():
+    ds = _tensor_ds(np.broadcast_to(np.diag([1.0, 2.0]), (5, 2, 2)).copy())
+    with pytest.raises(ValueError, match="window must be an integer >= 1.*0"):
+        ex.peak_state(ds, 0)
+    with pytest.raises(ValueError, match="strain_window must be > 0.*-0.01"):
+        ex.peak_state(ds, 5, strain_window=-0.01)
 
 
 def test_prepare_renames_colliding_sweep_dims():

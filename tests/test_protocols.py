@@ -322,11 +322,13 @@ def test_walled_box_top_wall_follows_the_cosine_law(walled, modes):
 
 def test_walled_box_reaches_its_peak(walled):
     """The peak of the mobilised angle lies inside the test (not at its end: 8 % axial strain
-    reaches it), and the box softens after it; the side walls hold p in the mean."""
+    reaches it), and the box softens after it; the side walls hold p in the mean. The peak is
+    the attrs' (the first maximum of the smoothed curve that stands out of the noise,
+    tests/test_peak.py), not the largest raw sample, which noise after the softening can put
+    anywhere."""
     ds, _ = walled
-    ratio = ds["deviatoric_stress_fraction"].values[1:]
-    k = int(np.argmax(ratio))
-    assert k < 0.7 * ratio.size, (k, ratio.size)
+    assert ds.attrs["peak_kind"] == "maximum"
+    assert ds.attrs["strain_at_peak"] < 0.7 * float(ds["deviatoric_strain"][-1])
     assert ds.attrs["friction_angle_residual_deg"] < ds.attrs["friction_angle_peak_deg"]
     side = ds["wall_normal_stress"].values[ds.sizes["time"] // 5 :, 0, 0]
     assert abs(side.mean() / ds.attrs["confining_pressure"] - 1) < 0.01

@@ -41,12 +41,26 @@ def test_walled_box_and_periodic_cell_agree_on_the_peak_friction_angle(pairs):
     )
     print(f"\nwalled - periodic peak angle at N = {N}: {np.round(d, 2)} deg, mean {d.mean():.2f}")
     assert abs(d.mean()) < 2.5, d
-    # both are proper peaks of a frictional material at mu = 0.5 (published 2D range), reached
-    # inside the test (not at its end)
+
+
+def test_both_reach_a_peak_inside_the_test(pairs):
+    """Each sample is dense (prepared frictionless): at mu = 0.5 it mobilises a peak in the
+    published 2D range and softens after it, so the peak rule (the first maximum of the
+    stress ratio smoothed over 0.01 of e_D that stands out of the noise; tests/test_peak.py)
+    finds a maximum, early in the test. That holds for every realisation; the largest raw
+    sample does not: it was asserted here before, and on another machine it fell at the end
+    of the walled test (e_D = 0.094 > 0.7 * STRAIN), where the box's noise after the
+    softening exceeded its first maximum."""
     for p, w in pairs:
         for ds in (p, w):
-            assert 20.0 < ds.attrs["friction_angle_peak_deg"] < 35.0
-            assert ds.attrs["strain_at_peak"] < 0.7 * STRAIN
+            a = ds.attrs
+            print(
+                f"\n{a['protocol']} seed {a['seed']}: peak {a['friction_angle_peak_deg']:.2f} deg"
+                f" ({a['peak_kind']}) at e_D = {a['strain_at_peak']:.4f}"
+            )
+            assert 20.0 < a["friction_angle_peak_deg"] < 35.0
+            assert a["peak_kind"] == "maximum"
+            assert a["strain_at_peak"] < 0.7 * STRAIN
 
 
 def test_frictionless_walls_carry_the_box_stress(pairs):

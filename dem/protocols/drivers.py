@@ -951,9 +951,166 @@ def write_dataset(ds, path):
     return path
 
 
+#: full width of the peak's smoothing window in deviatoric strain (see :func:`peak_of_curve`)
+PEAK_STRAIN_WINDOW = 0.01
+
+
+def smooth_in_strain(strain, y, window=0.01, min_samples=5):
+    """Local linear smoothing of ``y`` against the strain path, over a window in strain.
+
+    The abscissa is the strain path length ``lam = sum |d strain|`` over the samples where
+    both are finite (the strain itself, from its first value, in a monotonic test). At each
+    sample ``y`` is fitted by a straight line in ``lam`` with tricube weights
+    ``(1 - (|d lam|/h)^3)^3`` over ``|d lam| < h = window/2``; where fewer than
+    ``min_samples`` samples fall inside (output coarser than the window) ``h`` is widened
+    there to take ``min_samples``. Two robustness iterations follow (LOWESS, Cleveland
+    1979): each sample is weighted by ``(1 - (r/6s)^2)^2`` of its residual ``r``, ``s`` the
+    median ``|r|`` (at least 1 % of the range of ``y``), so that a single outlying sample
+    does not move the curve. The window is a strain, not a number of samples, so the
+    smoothed curve does not depend on the output interval. Units: those of ``strain``
+    (``window``) and ``y`` (the result).
+
+    This function and :func:`peak_of_curve` are written out identically in
+    ``dem.protocols.drivers`` and ``constitutive.extract`` (neither package may import the
+    other; ``tests/test_peak.py`` checks that the two copies are the same text).
+
+    Returns
+    -------
+    ndarray
+        The smoothed ``y`` at every sample, NaN where ``strain`` or ``y`` is not finite.
+    """
+    import numpy as np
+
+    x, v = np.asarray(strain, dtype=float), np.asarray(y, dtype=float)
+    out = np.full(v.shape, np.nan)
+    keep = np.flatnonzero(np.isfinite(x) & np.isfinite(v))
+    if keep.size == 0:
+        return out
+    x, v = x[keep], v[keep]
+    lam = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(x)))])
+    n, h = lam.size, 0.5 * float(window)
+    m = int(min(max(int(min_samples), 2), n))
+    i = np.arange(n)
+    o = np.arange(1 - m, m)  # the m nearest samples lie within m - 1 places of a sample
+    j = np.clip(i[:, None] + o, 0, n - 1)
+    dist = np.where(np.abs(i[:, None] + o - j) == 0, np.abs(lam[j] - lam[:, None]), np.inf)
+    hh = np.maximum(h, np.partition(dist, m - 1, axis=1)[:, m - 1] * (1 + 1e-9) + 1e-300)
+    b = max(
+        int(np.max(i - np.searchsorted(lam, lam - hh, "left"))),
+        int(np.max(np.searchsorted(lam, lam + hh, "right") - 1 - i)),
+    )
+    j = i[:, None] + np.arange(-b, b + 1)  # the band of samples a window can reach
+    inside = (j >= 0) & (j < n)
+    j = np.clip(j, 0, n - 1)
+    d = lam[j] - lam[:, None]
+    kern = np.where(inside, np.clip(1.0 - (np.abs(d) / hh[:, None]) ** 3, 0.0, None) ** 3, 0.0)
+    vj, rob = v[j], np.ones(n)
+    for _ in range(3):  # the fit, then two robustness iterations (Cleveland 1979)
+        w = kern * rob[j]
+        s0, s1, s2 = w.sum(1), (w * d).sum(1), (w * d * d).sum(1)
+        t0, t1 = (w * vj).sum(1), (w * d * vj).sum(1)
+        det = s0 * s2 - s1 * s1
+        ok = det > 1e-12 * s0 * s2
+        ys = np.where(ok, (s2 * t0 - s1 * t1) / np.where(ok, det, 1.0), t0 / s0)
+        r = v - ys
+        scale = max(float(np.median(np.abs(r))), 0.01 * float(np.ptp(v)))
+        if not scale > 0:
+            break
+        rob = np.clip(1.0 - (r / (6.0 * scale)) ** 2, 0.0, None) ** 2
+    out[keep] = ys
+    return out
+
+
+def peak_of_curve(strain, y, window=0.01, min_samples=5, prominence=3.0):
+    """The peak of one loading curve ``y(strain)`` (e.g. ``s_D`` against ``e_D``).
+
+    The rule:
+
+    1. ``y`` is smoothed over a window in strain (:func:`smooth_in_strain`, full width
+       ``window``, at least ``min_samples`` samples).
+    2. The noise ``sigma`` is ``1.4826 MAD`` of the residual ``y - smoothed``.
+    3. The peak is the first local maximum of the smoothed curve whose fall after it, before
+       the curve rises above it again (or to the end of the test), exceeds
+       ``prominence * sigma`` and 1 % of the smoothed curve's range: ``kind = "maximum"``,
+       the value the smoothed one there. Later maxima, even higher ones (noise after
+       softening, a re-hardening), are not the peak; a shoulder during hardening (a fall
+       smaller than that) is not one either.
+    4. Without such a maximum (monotone hardening, or a maximum only at the end of the test)
+       the peak is the ``q_max`` of the exponential approach
+       ``y = q_max - (q_max - q_0) exp(-beta lam)`` fitted to the whole curve by least
+       squares (``kind = "plateau"``, index the last sample); if the curve does not bend over
+       within the test (best ``beta`` at ``1/lam_end``, the lowest tried) the largest
+       smoothed value (``kind = "end"``).
+
+    This function and :func:`smooth_in_strain` are written out identically in
+    ``dem.protocols.drivers`` and ``constitutive.extract`` (neither package may import the
+    other; ``tests/test_peak.py`` checks that the two copies are the same text).
+
+    Parameters
+    ----------
+    strain, y : array_like, one test
+        The loading variable (deviatoric strain ``e_D``, compression positive) and the curve
+        (stress ratio); samples where either is not finite are skipped.
+    window : float
+        Full width of the smoothing window, in the units of ``strain``.
+    min_samples : int
+        Fewest samples in a window (it is widened where the output is coarser).
+    prominence : float
+        Prominence a maximum needs, in units of the noise ``sigma``.
+
+    Returns
+    -------
+    (value, index, kind) : (float, int, str)
+        ``index`` into the given arrays; ``(nan, -1, "none")`` with fewer than 3 finite
+        samples.
+    """
+    import numpy as np
+    from scipy.optimize import minimize_scalar
+
+    x, v = np.asarray(strain, dtype=float), np.asarray(y, dtype=float)
+    keep = np.flatnonzero(np.isfinite(x) & np.isfinite(v))
+    if keep.size < 3:
+        return float("nan"), -1, "none"
+    ys = smooth_in_strain(x[keep], v[keep], window, min_samples)
+    v = v[keep]
+    r = v - ys
+    sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    thr = max(prominence * sigma, 0.01 * float(np.ptp(ys)))
+    n = ys.size
+    for k in range(1, n - 1):
+        if not (ys[k] > ys[k - 1] and ys[k] >= ys[k + 1]):
+            continue
+        higher = np.flatnonzero(ys[k + 1 :] > ys[k])
+        end = k + 1 + (int(higher[0]) if higher.size else n - k - 1)
+        if ys[k] - np.min(ys[k:end]) > thr:
+            return float(ys[k]), int(keep[k]), "maximum"
+    lam = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(x[keep])))])
+
+    def fit(logb):  # y = c0 + c1 exp(-beta lam): linear in c for a given beta
+        A = np.stack([np.ones_like(lam), np.exp(-np.exp(logb) * lam)], axis=1)
+        c = np.linalg.lstsq(A, v, rcond=None)[0]
+        return float(np.sum((A @ c - v) ** 2)), float(c[0])
+
+    if lam[-1] > 0:
+        grid = np.log(np.geomspace(1.0, 1e4, 81) / lam[-1])
+        j = int(np.argmin([fit(g)[0] for g in grid]))
+        if j > 0:
+            lo, hi = grid[j - 1], grid[min(j + 1, grid.size - 1)]
+            best = minimize_scalar(lambda g: fit(g)[0], bounds=(lo, hi), method="bounded")
+            return fit(best.x)[1], int(keep[-1]), "plateau"
+    k = int(np.argmax(ys))
+    return float(ys[k]), int(keep[k]), "end"
+
+
 def summarise(ds, cfg: Config, rate: float) -> dict:
     """Scalar results of a test: achieved inertial number, servo error, friction angles,
-    effective friction. Values over the last part of the test exclude the start-up."""
+    effective friction. Values over the last part of the test exclude the start-up.
+
+    The peak (``friction_angle_peak_deg``, ``strain_at_peak``, ``peak_kind``) is that of
+    :func:`peak_of_curve` on ``(s1 - s3)/(s1 + s3)`` against ``e_D``, smoothed over
+    ``PEAK_STRAIN_WINDOW`` of deviatoric strain (the rule of ``constitutive.extract.peak``);
+    the walls' and the core's peak angles and ``deviatoric_stress_fraction_peak`` follow the
+    same rule on their own curves."""
     prot, spec = cfg.protocol, cfg.scene
     out = {}
     n = ds.sizes["time"]
@@ -986,28 +1143,34 @@ def summarise(ds, cfg: Config, rate: float) -> dict:
     if isinstance(prot, Biaxial | WalledBiaxial | Isobaric | Deviatoric):
         ev = np.linalg.eigvalsh(0.5 * (sig + np.swapaxes(sig, 1, 2)))
         ratio = (ev[:, -1] - ev[:, 0]) / (ev[:, -1] + ev[:, 0])
+        e_D = ds["deviatoric_strain"].values  # the whole curve, from the isotropic start
+        value, k, kind = peak_of_curve(e_D, ratio, PEAK_STRAIN_WINDOW)
         ratio = ratio[1:]
-        k = int(np.nanargmax(ratio))
         tail = ratio[max(1, int(0.8 * ratio.size)) :]
-        out["friction_angle_peak_deg"] = float(np.degrees(np.arcsin(ratio[k])))
+        out["friction_angle_peak_deg"] = _degrees(value)
         out["friction_angle_residual_deg"] = float(np.degrees(np.arcsin(np.mean(tail))))
-        out["strain_at_peak"] = float(ds["deviatoric_strain"].values[1:][k])
-        out["deviatoric_stress_fraction_peak"] = float(
-            np.nanmax(ds["deviatoric_stress_fraction"].values[1:])
-        )
+        out["strain_at_peak"] = float(e_D[k]) if k >= 0 else float("nan")
+        out["peak_kind"] = kind
+        out["peak_strain_window"] = PEAK_STRAIN_WINDOW
+        s_D = ds["deviatoric_stress_fraction"].values
+        out["deviatoric_stress_fraction_peak"] = peak_of_curve(e_D, s_D, PEAK_STRAIN_WINDOW)[0]
     if isinstance(prot, WalledBiaxial):  # the same angle from the wall forces alone
         wn = ds["wall_normal_stress"].values
-        s_ax, s_lat = wn[1:, d - 1, d - 1], wn[1:, 0, 0]
+        s_ax, s_lat = wn[:, d - 1, d - 1], wn[:, 0, 0]
         ratio_w = (s_ax - s_lat) / (s_ax + s_lat)
-        out["friction_angle_peak_walls_deg"] = float(np.degrees(np.arcsin(np.nanmax(ratio_w))))
-        cs = ds["core_stress"].values[1:]
+        e_D = ds["deviatoric_strain"].values
+        out["friction_angle_peak_walls_deg"] = _degrees(
+            peak_of_curve(e_D, ratio_w, PEAK_STRAIN_WINDOW)[0]
+        )
+        cs = ds["core_stress"].values
         ok = np.all(np.isfinite(cs), axis=(1, 2))
-        peak_c = float("nan")
+        ratio_c = np.full(e_D.size, np.nan)  # NaN samples are skipped by the peak rule
         if ok.any():
             ev = np.linalg.eigvalsh(cs[ok])
-            ratio_c = (ev[:, -1] - ev[:, 0]) / (ev[:, -1] + ev[:, 0])
-            peak_c = float(np.degrees(np.arcsin(np.max(ratio_c))))
-        out["friction_angle_peak_core_deg"] = peak_c
+            ratio_c[ok] = (ev[:, -1] - ev[:, 0]) / (ev[:, -1] + ev[:, 0])
+        out["friction_angle_peak_core_deg"] = _degrees(
+            peak_of_curve(e_D, ratio_c, PEAK_STRAIN_WINDOW)[0]
+        )
         out["wall_tangential_ratio_max"] = float(np.nanmax(ds["wall_tangential_ratio"].values))
     if isinstance(prot, SimpleShear):
         mu = ds["stress_ratio"].values
@@ -1015,6 +1178,11 @@ def summarise(ds, cfg: Config, rate: float) -> dict:
         out["effective_friction_steady"] = float(np.mean(half))
         out["effective_friction_sem"] = float(np.std(half) / math.sqrt(max(half.size / 5, 1)))
     return out
+
+
+def _degrees(ratio: float) -> float:
+    """``asin`` of a stress ratio in degrees (NaN stays NaN)."""
+    return float(np.degrees(np.arcsin(np.clip(ratio, -1.0, 1.0))))
 
 
 def run_protocol(config, out_dir=None, progress: bool = False):
