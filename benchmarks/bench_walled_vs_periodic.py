@@ -5,7 +5,10 @@ pressure, friction switched on, relaxed; for the box the periodic images are cut
 the box compressed back to the pressure before friction is switched on), at the same
 inertial number (the box at the peak rate of its cosine law), mu = 0.5, 2D bidisperse disks,
 8 % axial strain. Printed side by side per N and seed: the periodic cell's peak angle
-asin((s1 - s2)/(s1 + s2)) from its virial stress, the box's from its virial over the box area
+asin((s1 - s2)/(s1 + s2)) from its virial stress (the peak rule of ``dem.protocols``: the
+first maximum of the ratio smoothed over 0.01 of e_D that stands out of the noise, see
+docs/element-tests.md "The peak"; rows measured before it, without ``peak_rule = 1``, hold the
+largest raw sample), the box's from its virial over the box area
 (equal to the wall stress up to the inertial part), from its core stress (farther than two
 diameters from the walls) and from the wall forces F/A alone, the difference walled -
 periodic, the volume fractions (periodic, box core, boundary layer within one diameter of a
@@ -49,11 +52,13 @@ FIELDS = [
     "periodic_peak_deg",
     "periodic_residual_deg",
     "periodic_strain_at_peak",
+    "periodic_peak_is_maximum",
     "walled_peak_deg",
     "walled_core_peak_deg",
     "walled_walls_peak_deg",
     "walled_residual_deg",
     "walled_strain_at_peak",
+    "walled_peak_is_maximum",
     "difference_deg",
     "periodic_volume_fraction",
     "walled_core_volume_fraction",
@@ -64,6 +69,7 @@ FIELDS = [
     "walled_inertial_number",
     "periodic_wall_time_s",
     "walled_wall_time_s",
+    "peak_rule",
 ]
 
 
@@ -95,11 +101,13 @@ def run_pair(
         "periodic_peak_deg": p["friction_angle_peak_deg"],
         "periodic_residual_deg": p["friction_angle_residual_deg"],
         "periodic_strain_at_peak": p["strain_at_peak"],
+        "periodic_peak_is_maximum": int(p["peak_kind"] == "maximum"),
         "walled_peak_deg": w["friction_angle_peak_deg"],
         "walled_core_peak_deg": w["friction_angle_peak_core_deg"],
         "walled_walls_peak_deg": w["friction_angle_peak_walls_deg"],
         "walled_residual_deg": w["friction_angle_residual_deg"],
         "walled_strain_at_peak": w["strain_at_peak"],
+        "walled_peak_is_maximum": int(w["peak_kind"] == "maximum"),
         "difference_deg": w["friction_angle_peak_deg"] - p["friction_angle_peak_deg"],
         "periodic_volume_fraction": p["prepared_volume_fraction"],
         "walled_core_volume_fraction": w["core_volume_fraction"],
@@ -110,34 +118,46 @@ def run_pair(
         "walled_inertial_number": w["inertial_number_achieved"],
         "periodic_wall_time_s": t_per,
         "walled_wall_time_s": t_wal,
+        "peak_rule": 1,
     }
 
 
 def read_csv(path):
     """The rows of a CSV written by :func:`write_csv`."""
     with open(path) as fh:
-        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+        rows = [
+            {k: float(v) if v not in ("", None) else float("nan") for k, v in r.items()}
+            for r in csv.DictReader(fh)
+        ]
     for r in rows:
         r["N"], r["seed"] = int(r["N"]), int(r["seed"])
         # rows measured before the walls could be frictionless had frictional walls
         r["wall_friction"] = int(r.get("wall_friction", 1))
+        # rows measured before the peak rule hold the largest raw sample (peak_rule 0)
+        r["peak_rule"] = int(np.nan_to_num(r.get("peak_rule", 0.0)))
     return rows
 
 
 def write_csv(rows, path):
     """All rows so far (rewritten after every pair, so a late failure loses nothing)."""
     with open(path, "w", newline="") as fh:
-        wr = csv.DictWriter(fh, fieldnames=FIELDS)
+        wr = csv.DictWriter(fh, fieldnames=FIELDS, restval="")
         wr.writeheader()
         wr.writerows(rows)
 
 
 def summary(rows):
-    """Per N: mean and standard deviation over seeds of both peaks and of the difference."""
+    """Per N (and wall type): mean and standard deviation over seeds of both peaks, of their
+    strains and of the difference, from the rows of the current peak rule where a group has
+    any (else from its old rows, flagged ``peak_rule = 0``)."""
     out = []
+    keys = ("periodic_peak_deg", "walled_peak_deg", "periodic_strain_at_peak")
+    keys += ("walled_strain_at_peak",)
     for wf, N in sorted({(r["wall_friction"], r["N"]) for r in rows}):
         sel = [r for r in rows if r["N"] == N and r["wall_friction"] == wf]
-        col = {k: np.array([r[k] for r in sel]) for k in ("periodic_peak_deg", "walled_peak_deg")}
+        if any(r["peak_rule"] for r in sel):  # the current rule's rows replace the old ones
+            sel = [r for r in sel if r["peak_rule"]]
+        col = {k: np.array([r[k] for r in sel]) for k in keys}
         diff = np.array([r["difference_deg"] for r in sel])
         sd = lambda a: float(np.std(a, ddof=1)) if a.size > 1 else float("nan")  # noqa: E731
         out.append(
@@ -151,6 +171,11 @@ def summary(rows):
                 "walled_sd": sd(col["walled_peak_deg"]),
                 "diff": float(diff.mean()),
                 "diff_sd": sd(diff),
+                "periodic_strain": float(col["periodic_strain_at_peak"].mean()),
+                "periodic_strain_sd": sd(col["periodic_strain_at_peak"]),
+                "walled_strain": float(col["walled_strain_at_peak"].mean()),
+                "walled_strain_sd": sd(col["walled_strain_at_peak"]),
+                "peak_rule": int(sel[0]["peak_rule"]),
             }
         )
     return out
@@ -182,6 +207,8 @@ def plot(rows, summ, path):
         curve(a1, ss, "walled", marker=m, color=col, label=f"walled box, {lab}")
         curve(a2, ss, "diff", marker=m, color=col, label=f"{lab}: mean +- sd over seeds")
         rr = [r for r in rows if r["wall_friction"] == wf]
+        new = {r["N"] for r in rr if r["peak_rule"]}  # the rows the summary used, as there
+        rr = [r for r in rr if r["peak_rule"] or r["N"] not in new]
         a2.scatter(
             [r["N"] for r in rr], [r["difference_deg"] for r in rr], marker="x", color=col, s=15
         )
@@ -254,7 +281,7 @@ def report(rows, out):
     summ = summary(rows)
     print(
         f"\n{'walls':>12} {'N':>6} {'seeds':>5} {'periodic':>14} {'walled':>14} "
-        f"{'walled-periodic':>16}"
+        f"{'walled-periodic':>16} {'e_D at peak: periodic':>22} {'walled':>16}"
     )
     for s in summ:
         walls = "frictional" if s["wall_friction"] else "frictionless"
@@ -262,6 +289,9 @@ def report(rows, out):
             f"{walls:>12} {s['N']:6d} {s['seeds']:5d} {s['periodic']:7.2f} +- "
             f"{s['periodic_sd']:4.2f} "
             f"{s['walled']:7.2f} +- {s['walled_sd']:4.2f} {s['diff']:+9.2f} +- {s['diff_sd']:4.2f}"
+            f" {s['periodic_strain']:13.4f} +- {s['periodic_strain_sd']:6.4f}"
+            f" {s['walled_strain']:7.4f} +- {s['walled_strain_sd']:6.4f}"
+            + ("" if s["peak_rule"] else "  (largest raw sample: rows before the peak rule)")
         )
     plot(rows, summ, out / f"{NAME}.png")
 

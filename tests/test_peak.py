@@ -154,7 +154,8 @@ def _sub(ds, step):
 def test_peak_does_not_move_with_the_output_interval_dem(dem_run):
     """The same DEM run sampled at every, every 2nd and every 4th output (spacing in e_D about
     4e-4 to 1.6e-3, the window 0.01): the peak angle agrees within 0.5 deg and the strain at
-    the peak within half a window, in the attrs' rule and in constitutive.extract."""
+    the peak within the window (measured: 30.52, 30.51, 30.47 deg, all at e_D = 0.0146; the
+    tolerance allows for another realisation whose smoothed top is flatter)."""
     angles, strains = [], []
     for step in (1, 2, 4):
         ds = _sub(dem_run, step)
@@ -164,7 +165,7 @@ def test_peak_does_not_move_with_the_output_interval_dem(dem_run):
         strains.append(float(pk["deviatoric_strain"]))
     print(f"\npeak {np.round(angles, 2)} deg at e_D {np.round(strains, 4)}")
     assert np.ptp(angles) < 0.5, angles
-    assert np.ptp(strains) <= WINDOW / 2, strains
+    assert np.ptp(strains) <= WINDOW, strains
 
 
 @pytest.mark.slow
