@@ -226,10 +226,11 @@ def peak_of_curve(strain, y, window=0.01, min_samples=5, prominence=3.0):
     2. The noise ``sigma`` is ``1.4826 MAD`` of the residual ``y - smoothed``.
     3. The peak is the first local maximum of the smoothed curve whose fall after it, before
        the curve rises above it again (or to the end of the test), exceeds
-       ``prominence * sigma`` and 1 % of the smoothed curve's range: ``kind = "maximum"``,
-       the value the smoothed one there. Later maxima, even higher ones (noise after
-       softening, a re-hardening), are not the peak; a shoulder during hardening (a fall
-       smaller than that) is not one either.
+       ``prominence * sigma`` and 1 % of the smoothed curve's range, and which lies in the
+       top 20 % of that range: ``kind = "maximum"``, the value the smoothed one there.
+       Later maxima, even higher ones (noise after softening, a re-hardening), are not the
+       peak; a shoulder during hardening (a smaller fall) and a transient maximum early in
+       the rise (below 80 % of the range) are not one either.
     4. Without such a maximum (monotone hardening, or a maximum only at the end of the test)
        the peak is the ``q_max`` of the exponential approach
        ``y = q_max - (q_max - q_0) exp(-beta lam)`` fitted to the whole curve by least
@@ -271,9 +272,10 @@ def peak_of_curve(strain, y, window=0.01, min_samples=5, prominence=3.0):
     r = v - ys
     sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
     thr = max(prominence * sigma, 0.01 * float(np.ptp(ys)))
+    floor = float(np.min(ys)) + 0.8 * float(np.ptp(ys))  # no transient of the initial rise
     n = ys.size
     for k in range(1, n - 1):
-        if not (ys[k] > ys[k - 1] and ys[k] >= ys[k + 1]):
+        if not (ys[k] > ys[k - 1] and ys[k] >= ys[k + 1]) or ys[k] < floor:
             continue
         higher = np.flatnonzero(ys[k + 1 :] > ys[k])
         end = k + 1 + (int(higher[0]) if higher.size else n - k - 1)

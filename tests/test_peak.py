@@ -88,6 +88,18 @@ def test_a_later_higher_maximum_and_a_shoulder_are_not_the_peak():
     assert kind == "maximum" and abs(E[k] - 0.03) <= WINDOW / 2, E[k]
 
 
+def test_a_transient_maximum_early_in_the_rise_is_not_the_peak():
+    """A transient at the start (the ratio overshoots to 0.2, falls back, and the main rise
+    follows, peaking at e_D = 0.038): the smoothed transient maximum (0.11 at e_D = 0.005)
+    falls by 0.03 after it, 10 noise sd, so the fall alone would make it the peak; it lies
+    below 80 % of the curve's range, so the peak is the main one."""
+    rng = np.random.default_rng(5)
+    y = 0.2 * np.exp(-(((E - 0.003) / 0.003) ** 2)) + softening(np.clip(E - 0.008, 0.0, None))
+    y += 0.003 * rng.standard_normal(E.size)
+    v, k, kind = ex.peak_of_curve(E, y)
+    assert kind == "maximum" and abs(E[k] - 0.038) <= WINDOW / 2, E[k]
+
+
 def test_monotone_hardening_gives_the_plateau_of_the_exponential_approach():
     """No maximum: the peak is the q_max of the exponential-approach fit (here the true
     0.45 within 0.005, noise sd 0.01), at the last sample."""
