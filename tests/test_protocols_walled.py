@@ -11,7 +11,9 @@ mean of three seeds has a standard error of 1.1 deg; agreement is asked within 2
 two standard errors. With frictional walls the box peaks 3.4 +- 2.5 deg lower (its walls carry
 tangential forces of 0.25-0.3 of the normal ones, raising its mean lateral stress to 1.5-1.9 p
 while F/A = p), which fails this; at N = 200 the boundary layer is a quarter of the box and the
-difference is -3.4 +- 2.9 deg even with frictionless walls.
+difference is -3.4 +- 2.9 deg even with frictionless walls. (Those benchmark figures are the
+largest raw sample of each test; with the peak rule this file measured -3.27, +0.33, -0.82 deg,
+mean -1.25.)
 """
 
 from __future__ import annotations
