@@ -1,6 +1,7 @@
 """The peak of a loading curve: one rule (smoothing over a window in strain, the first maximum
 that stands out of the noise, the exponential-approach plateau when there is none), the same
-in ``dem.protocols`` (the attrs of a test) and ``constitutive.extract`` (the fits).
+in ``dem.protocols`` (the attrs of a test) and ``constitutive.extract`` (the fits), written once
+in ``contracts.peak``.
 
 Before, the peak was the largest raw sample of ``asin(s_D)``: at N = 300, mu = 0.5 a noise
 extreme at e_D = 0.16 after softening while the first maximum is at e_D ~ 0.01, and on another
@@ -12,8 +13,6 @@ has the same peak.
 """
 
 from __future__ import annotations
-
-import inspect
 
 import numpy as np
 import pytest
@@ -34,13 +33,13 @@ def softening(e, top=0.45, beta=100.0, e_pk=0.03, residual=0.33, e_soft=0.02):
 
 
 def test_dem_and_constitutive_carry_the_same_rule():
-    """Neither package may import the other, so the rule is written out in both: the two
-    copies are the same text, with the same window."""
-    for name in ("smooth_in_strain", "peak_of_curve"):
-        a = inspect.getsource(getattr(drivers, name))
-        b = inspect.getsource(getattr(ex, name))
-        assert a == b, f"{name} differs between dem.protocols.drivers and constitutive.extract"
-    assert drivers.PEAK_STRAIN_WINDOW == ex.PEAK_STRAIN_WINDOW
+    """The rule is written once (``contracts.peak``): the time-series attrs of ``dem.protocols``
+    and the fits of ``constitutive.extract`` call the same functions with the same window."""
+    from contracts import peak as rule
+
+    assert drivers.peak_of_curve is rule.peak_of_curve is ex.peak_of_curve
+    assert ex.smooth_in_strain is rule.smooth_in_strain
+    assert drivers.PEAK_STRAIN_WINDOW == ex.PEAK_STRAIN_WINDOW == rule.PEAK_STRAIN_WINDOW
 
 
 def test_peak_of_a_softening_curve_with_noise_is_at_the_true_strain():

@@ -16,7 +16,7 @@ import pkgutil
 import sys
 from pathlib import Path
 
-PACKAGES = ("dem", "micromacro", "constitutive", "continuum")
+PACKAGES = ("contracts", "dem", "micromacro", "constitutive", "continuum")
 
 
 def public_modules():
