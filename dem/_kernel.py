@@ -1024,13 +1024,19 @@ def _rows(
             else:
                 _forget(c, ht, hr, ho, hm, pt, en)
                 if band > 0.0:
-                    # just outside contact: the dashpot's share of the step's interval
+                    # just outside contact: the dashpot's share of the step's interval. It is
+                    # applied to both particles but is no contact: not recorded, not in the
+                    # contact virial (so the recorded network and the stress stay consistent)
                     vd = vrx * nx + vry * ny + vrz * nz + dvn
                     if delta + abs(vd) * hdt > 0.0:
                         fd = _dashpot(delta, vd, _dashpot_coefficient(meff, aeff, pt, dt), dt)
-                        fx = -fd * nx
-                        fy = -fd * ny
-                        fz = -fd * nz
+                        fix -= fd * nx
+                        fiy -= fd * ny
+                        fiz -= fd * nz
+                        f[j, 0] += fd * nx
+                        f[j, 1] += fd * ny
+                        if DIM == 3:
+                            f[j, 2] += fd * nz
                         if ENERGY:
                             en[E_DISS] += fd * vd * dt
             if VDW:
@@ -1202,12 +1208,17 @@ def _walls(
                 else:
                     _forget(c, wt, wr, wo, wm, pt, en)
                     if band > 0.0:
+                        # as for pairs: applied (and felt by the wall), not recorded
                         vd = vrx * nx + vry * ny + vrz * nz + dvn
                         if delta + abs(vd) * 0.5 * dt > 0.0:
                             fd = _dashpot(delta, vd, _dashpot_coefficient(mass[i], ri, pt, dt), dt)
-                            fx = -fd * nx
-                            fy = -fd * ny
-                            fz = -fd * nz
+                            f[i, 0] -= fd * nx
+                            f[i, 1] -= fd * ny
+                            wall_f[wv, 0] += fd * nx
+                            wall_f[wv, 1] += fd * ny
+                            if DIM == 3:
+                                f[i, 2] -= fd * nz
+                                wall_f[wv, 2] += fd * nz
                             if ENERGY:
                                 en[E_DISS] += fd * vd * dt
                 if VDW:
