@@ -52,6 +52,8 @@ from constitutive.incremental import StrainPathTest, fit_incremental, relative_e
 
 PRESSURE = "confining_pressure"
 SEED = "seed"
+#: the incremental model is fitted on each test up to this fraction of its strain at peak
+HARDENING_FRACTION = 0.8
 
 
 @dataclass
@@ -558,13 +560,18 @@ def _incremental(A, ds, ref, dims):
     one = _sel(ds, ref, keep=[PRESSURE])
     if SEED in one.dims:
         one = one.isel({SEED: 0})
-    # the model describes the hardening towards the peak: use each test up to its peak,
-    # decimated to at most 200 samples
+    # the model describes the hardening towards the peak: use each test up to
+    # HARDENING_FRACTION of its strain at peak, decimated to at most 200 samples. Cut at the
+    # peak itself, the held-out error swung from 0.04 to 0.35 (0.56 through the CLI) between
+    # synthetic seed pairs (0, 1), (2, 3), (4, 5), as the peak moved by one sample; cut at
+    # 0.8 of it, 0.042 / 0.046 / 0.044.
     idx = ex.peak_state(one)["index"]
     tests = []
     try:
         for k in range(one.sizes[PRESSURE]):
             n = int(idx.isel({PRESSURE: k})) + 1
+            e_D = one["deviatoric_strain"].isel({PRESSURE: k}).values[:n]
+            n = int(np.searchsorted(e_D, HARDENING_FRACTION * e_D[-1])) + 1
             t = one.isel({PRESSURE: k, "time": slice(0, max(n, 3))})
             t = t.isel(time=slice(None, None, max(1, t.sizes["time"] // 200)))
             p = float(one[PRESSURE].values[k])
