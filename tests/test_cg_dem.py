@@ -12,8 +12,9 @@ dem = pytest.importorskip("dem")
 
 
 def test_dem_simple_shear_fields_match_the_dem_virial(tmp_path):
-    from dem.simulation import Simulation
     from dem_helpers import lattice_packing, periodic_scene
+
+    from dem.simulation import Simulation
 
     rng = np.random.default_rng(2)
     r, x, v, box = lattice_packing(2, (6, 4), rng, overlap=5e-3, speed=0.01)
