@@ -295,21 +295,7 @@ class FitResult:
         if group is not None:
             gv = np.broadcast_to(self.x[group], self.y.shape)
             groups = list(np.unique(gv))
-        made = ax is None
-        if made:
-            fig, (ax, axr) = plt.subplots(
-                2,
-                1,
-                figsize=(6.4, 6.0),
-                sharex=True,
-                gridspec_kw={"height_ratios": [3, 1]},
-                layout="constrained",
-            )
-        elif isinstance(ax, (list, tuple)):
-            ax, axr = ax
-            fig = ax.figure
-        else:
-            fig, axr = ax.figure, None
+        fig, ax, axr, made = data_and_residual_axes(ax, sharex=True)
         colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
         resid = self.residual
         for k, g in enumerate(groups):
@@ -491,3 +477,28 @@ def fit(
         starts={k: float(s.value) for k, s in specs.items()},
         dropped=int(dropped),
     )
+
+
+def data_and_residual_axes(ax=None, sharex=False):
+    """The axes of a data-and-residual plot: ``(fig, ax, axr, made)``.
+
+    ``ax=None`` makes a new figure with the data panel above a smaller residual panel
+    (``made`` True); a pair ``(ax, axr)`` draws on the two given Axes; a single Axes draws the
+    data there and no residuals (``axr`` None).
+    """
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        fig, (ax, axr) = plt.subplots(
+            2,
+            1,
+            figsize=(6.4, 6.0),
+            sharex=sharex,
+            gridspec_kw={"height_ratios": [3, 1]},
+            layout="constrained",
+        )
+        return fig, ax, axr, True
+    if isinstance(ax, (list, tuple)):
+        ax, axr = ax
+        return ax.figure, ax, axr, False
+    return ax.figure, ax, None, False

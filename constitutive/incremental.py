@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from constitutive.fitting import FitError, FitResult, ParamSpec, fit
+from constitutive.fitting import FitError, FitResult, ParamSpec, data_and_residual_axes, fit
 
 
 @dataclass(frozen=True)
@@ -212,20 +212,7 @@ class IncrementalFit(FitResult):
         """
         import matplotlib.pyplot as plt
 
-        made = ax is None
-        if made:
-            fig, (ax, axr) = plt.subplots(
-                2,
-                1,
-                figsize=(6.4, 6.0),
-                gridspec_kw={"height_ratios": [3, 1]},
-                layout="constrained",
-            )
-        elif isinstance(ax, (list, tuple)):
-            ax, axr = ax
-            fig = ax.figure
-        else:
-            fig, axr = ax.figure, None
+        fig, ax, axr, made = data_and_residual_axes(ax)
         colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
         items = [(t, False) for t in self.tests] + [(t, True) for t in (extra or [])]
         for k, (t, held) in enumerate(items):
