@@ -63,7 +63,14 @@ P_GX = 17
 P_GY = 18
 P_GZ = 19
 P_MAXOVL = 20
-NPRM = 21
+# the linear law's dashpot with e_n given: gamma = c sqrt(m_eff) (1 + x^2 (a0 + a1 x + a2 x^2)),
+# x = omega_0 dt = sqrt(k / m_eff) dt, so that the discrete binary collision returns e_n (see
+# dem.simulation._dashpot_calibration); P_SQK holds sqrt(k)
+P_DC0 = 21
+P_DC1 = 22
+P_DC2 = 23
+P_SQK = 24
+NPRM = 25
 
 # status codes returned by run()
 OK = 0
@@ -398,7 +405,79 @@ def _scalars(prm, fr):
         prm[18],
         prm[19],
         prm[20],
+        prm[21],
+        prm[22],
+        prm[23],
+        prm[24],
     )
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _dashpot_coefficient(meff, aeff, prm, dt):
+    """The normal dashpot's coefficient of a pair: gamma [kg/s] of ``gamma d(delta)/dt`` for the
+    linear and Luding laws; for Hertz ``c`` [kg s^-1 m^-1/4] of ``c delta^(1/4) d(delta)/dt``.
+
+    With e_n given for the linear law (``DAMP_MODE == 1``), gamma carries the factor
+    ``1 + x^2 (a0 + a1 x + a2 x^2)``, ``x = omega_0 dt``, that makes the discrete binary
+    collision return e_n (computed once by the simulation; it is 1 + O(dt^2), and 1 at dt = 0)."""
+    if NORMAL == 1:
+        return prm[P_DAMP] * np.sqrt(meff * prm[P_KN] * np.sqrt(aeff))
+    if DAMP_MODE == 0:
+        return prm[P_DAMP]
+    if DAMP_MODE == 2:
+        return prm[P_DAMP] * meff
+    sq = np.sqrt(meff)
+    g = prm[P_DAMP] * sq
+    if NORMAL == 0:
+        x = prm[P_SQK] * dt / sq
+        g *= 1.0 + x * x * (prm[P_DC0] + x * (prm[P_DC1] + x * prm[P_DC2]))
+    return g
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _dashpot(delta, vd, g, dt):
+    """Normal dashpot force [N] (compression positive) over the step, averaged over the step's
+    impulse interval ``[t - dt/2, t + dt/2]`` of velocity Verlet.
+
+    The dashpot force is ``dG(delta(t))/dt`` with ``G(delta) = int_0^delta gamma(u) du`` for
+    ``delta > 0`` (0 outside contact): its impulse over the interval is exactly
+    ``G(delta(t + dt/2)) - G(delta(t - dt/2))``, with the overlaps at the interval's ends
+    estimated as ``delta +- vd dt/2`` (``vd``: the predicted approach rate at t). Where the pair is
+    in contact over the whole interval this is the plain ``gamma(delta) vd`` (linear, Luding:
+    exactly); where the contact opens or closes within it, the force is its share of the
+    interval, so the jump of the linear dashpot at delta = 0 costs no first-order error.
+    A pair just outside contact (``-|vd| dt/2 < delta <= 0``) receives its share too.
+    """
+    hv = 0.5 * dt * vd
+    if NORMAL == 1:
+        # G = (4/5) c delta^(5/4); the difference of fifth powers of q = a^(1/4), p = b^(1/4)
+        # divided by that of fourth powers, so that nothing cancels when a ~ b
+        a = delta + hv
+        b = delta - hv
+        if a < 0.0:
+            a = 0.0
+        if b < 0.0:
+            b = 0.0
+        q = np.sqrt(np.sqrt(a))
+        p = np.sqrt(np.sqrt(b))
+        qp = q + p
+        if qp <= 0.0:
+            return 0.0
+        q2 = q * q
+        p2 = p * p
+        ratio = (q2 * q2 + q2 * q * p + q2 * p2 + q * p2 * p + p2 * p2) / (qp * (q2 + p2))
+        if delta >= abs(hv):
+            return 0.8 * g * vd * ratio
+        return 0.8 * g * (a - b) / dt * ratio
+    if delta >= abs(hv):
+        return g * vd
+    a = delta + hv
+    b = delta - hv
+    if a < 0.0:
+        a = 0.0
+    if b < 0.0:
+        b = 0.0
+    return g * (a - b) / dt
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
@@ -444,19 +523,11 @@ def _contact(
     fdiss_n = 0.0
     if NORMAL == 0:
         fel = kn * delta
-        if DAMP_MODE == 0:
-            gn = prm[P_DAMP]
-        elif DAMP_MODE == 1:
-            gn = prm[P_DAMP] * np.sqrt(meff)
-        else:
-            gn = prm[P_DAMP] * meff
         if ENERGY:
             epot = 0.5 * kn * delta * delta
     elif NORMAL == 1:
         sq = np.sqrt(aeff * delta)
-        kh = kn * np.sqrt(aeff)
         fel = kn * sq * delta
-        gn = prm[P_DAMP] * np.sqrt(meff * kh) * np.sqrt(np.sqrt(delta))
         if ENERGY:
             epot = 0.4 * fel * delta
     else:
@@ -486,24 +557,28 @@ def _contact(
                     hm[c] = delta
         elif fel <= -kc * delta:
             fel = -kc * delta
-        if DAMP_MODE == 0:
-            gn = prm[P_DAMP]
-        elif DAMP_MODE == 1:
-            gn = prm[P_DAMP] * np.sqrt(meff)
-        else:
-            gn = prm[P_DAMP] * meff
         if ENERGY:
             epot = 0.5 * fel * fel / k2
     # The dashpot acts on the approach rate at the end of the step, predicted from the half-step
     # rate with each particle's net force extrapolated linearly, f(t+dt) ~ 2 f(t) - f(t-dt)
     # (``dvn``). With the half-step rate alone the dashpot lags by dt/2, an error eta*dt in e_n
-    # (1.4 % at t_c/50); the prediction makes it second order, and it has no static bias (a
-    # particle in equilibrium has no net force). A contact that opens within a step still costs
-    # a first-order error: the linear dashpot force jumps there.
+    # (1.4 % at t_c/50); the prediction removes it, and it has no static bias (a particle in
+    # equilibrium has no net force). The force is the dashpot's impulse over the step's
+    # interval divided by dt (:func:`_dashpot`): where a contact opens or closes within a step
+    # the linear dashpot's jump then costs no first-order error.
     vd = vn + dvn
-    fn = fel + gn * vd
+    gn = _dashpot_coefficient(meff, aeff, prm, dt)
+    fd = _dashpot(delta, vd, gn, dt)
+    fn = fel + fd
     if ENERGY:
-        fdiss_n = gn * vd * vd * dt
+        fdiss_n = fd * vd * dt
+    if FRICTION:
+        # the tangential dashpot's gamma_t is damping_ratio times the normal gamma at this
+        # overlap (linear with e_n: without the discrete correction)
+        if NORMAL == 1:
+            gn *= np.sqrt(np.sqrt(delta))
+        elif NORMAL == 0 and DAMP_MODE == 1:
+            gn = prm[P_DAMP] * np.sqrt(meff)
     fx = -fn * nx
     fy = -fn * ny
     fz = -fn * nz
@@ -800,6 +875,7 @@ def _rows(
     hm,
     prm,
     dt,
+    band,
     en,
     sig,
     rec,
@@ -811,6 +887,8 @@ def _rows(
 
     Every list entry belongs to one row, so its history slot is written by one caller only;
     ``f``/``tq`` of the partners ``j`` may be any particle's: threads give their own buffers.
+    ``band`` [m] bounds ``|vd| dt/2`` of every pair (0 without a dashpot): pairs closer than
+    that to touching may receive a share of the dashpot (:func:`_dashpot`).
     Returns the largest overlap / smaller radius.
     """
     pt = _scalars(prm, 1.0)
@@ -819,6 +897,9 @@ def _rows(
     reach = 0.0
     if VDW:
         reach = prm[P_RVDW]
+    if band > reach:
+        reach = band
+    hdt = 0.5 * dt
     maxov = 0.0
     s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
     for i in range(lo, hi):
@@ -892,9 +973,14 @@ def _rows(
             else:
                 wjz = w[j, 0]
             fx = fy = fz = 0.0
+            dvn = (
+                (dvi0 - dv[j, 0]) * nx
+                + (dvi1 - dv[j, 1]) * ny
+                + ((dvi2 - dv[j, 2]) * nz if DIM == 3 else 0.0)
+            )
+            rj = radius[j]
+            aeff = ri * rj / rsum
             if delta > 0.0:
-                rj = radius[j]
-                aeff = ri * rj / rsum
                 ov = delta / min(ri, rj)
                 if ov > maxov:
                     maxov = ov
@@ -924,9 +1010,7 @@ def _rows(
                     hm,
                     dt,
                     en,
-                    (dvi0 - dv[j, 0]) * nx
-                    + (dvi1 - dv[j, 1]) * ny
-                    + ((dvi2 - dv[j, 2]) * nz if DIM == 3 else 0.0),
+                    dvn,
                 )
                 tix += qix
                 tiy += qiy
@@ -939,6 +1023,22 @@ def _rows(
                     tq[j, 0] += qjz
             else:
                 _forget(c, ht, hr, ho, hm, pt, en)
+                if band > 0.0:
+                    # just outside contact: the dashpot's share of the step's interval. It is
+                    # applied to both particles but is no contact: not recorded, not in the
+                    # contact virial (so the recorded network and the stress stay consistent)
+                    vd = vrx * nx + vry * ny + vrz * nz + dvn
+                    if delta + abs(vd) * hdt > 0.0:
+                        fd = _dashpot(delta, vd, _dashpot_coefficient(meff, aeff, pt, dt), dt)
+                        fix -= fd * nx
+                        fiy -= fd * ny
+                        fiz -= fd * nz
+                        f[j, 0] += fd * nx
+                        f[j, 1] += fd * ny
+                        if DIM == 3:
+                            f[j, 2] += fd * nz
+                        if ENERGY:
+                            en[E_DISS] += fd * vd * dt
             if VDW:
                 fa = _vdw(delta, pt)
                 fx -= fa * nx
@@ -1006,6 +1106,7 @@ def _walls(
     wall_fric,
     prm,
     dt,
+    band,
     en,
     sig,
     rec,
@@ -1013,7 +1114,8 @@ def _walls(
     rec_wd,
 ):
     """Wall contact forces (same laws, the wall flat and infinitely massive), added in; a wall
-    with ``wall_fric[w] == 0`` is frictionless (the normal law alone)."""
+    with ``wall_fric[w] == 0`` is frictionless (the normal law alone). With ``band > 0`` (a
+    dashpot) a particle just short of a wall receives its share of the dashpot, as a pair."""
     pt1 = _scalars(prm, 1.0)
     pt0 = _scalars(prm, 0.0)
     h00, h01, h02, h10, h11, h12, h20, h21, h22 = _entries(H, True)
@@ -1064,6 +1166,7 @@ def _walls(
                 else:
                     wiz = w[i, 0]
                 fx = fy = fz = 0.0
+                dvn = dv[i, 0] * nx + dv[i, 1] * ny + (dv[i, 2] * nz if DIM == 3 else 0.0)
                 if delta > 0.0:
                     ov = delta / ri
                     if ov > maxov:
@@ -1094,7 +1197,7 @@ def _walls(
                         wm,
                         dt,
                         en,
-                        dv[i, 0] * nx + dv[i, 1] * ny + (dv[i, 2] * nz if DIM == 3 else 0.0),
+                        dvn,
                     )
                     if DIM == 3:
                         tq[i, 0] += qix
@@ -1104,6 +1207,20 @@ def _walls(
                         tq[i, 0] += qiz
                 else:
                     _forget(c, wt, wr, wo, wm, pt, en)
+                    if band > 0.0:
+                        # as for pairs: applied (and felt by the wall), not recorded
+                        vd = vrx * nx + vry * ny + vrz * nz + dvn
+                        if delta + abs(vd) * 0.5 * dt > 0.0:
+                            fd = _dashpot(delta, vd, _dashpot_coefficient(mass[i], ri, pt, dt), dt)
+                            f[i, 0] -= fd * nx
+                            f[i, 1] -= fd * ny
+                            wall_f[wv, 0] += fd * nx
+                            wall_f[wv, 1] += fd * ny
+                            if DIM == 3:
+                                f[i, 2] -= fd * nz
+                                wall_f[wv, 2] += fd * nz
+                            if ENERGY:
+                                en[E_DISS] += fd * vd * dt
                 if VDW:
                     fa = _vdw(delta, pt)
                     fx -= fa * nx
@@ -1164,6 +1281,7 @@ def forces(
     hm,
     prm,
     dt,
+    band,
     en,
     sig,
     rec,
@@ -1211,6 +1329,7 @@ def forces(
         hm,
         prm,
         dt,
+        band,
         en,
         sig,
         rec,
@@ -1241,6 +1360,7 @@ def forces_threaded(
     hm,
     prm,
     dt,
+    band,
     en,
     sig,
     rec,
@@ -1294,6 +1414,7 @@ def forces_threaded(
             hm,
             prm,
             dt,
+            band,
             eb[t],
             sb[t],
             rec,
@@ -1559,10 +1680,11 @@ def _disp2(lo, hi, s, s_ref, H):
 
 
 @njit(cache=True)
-def _list_stale(dmax2, H, H_ref, wall_p, wall_p_ref, skin, cut_max):
+def _list_stale(dmax2, H, H_ref, wall_p, wall_p_ref, skin, cut_max, band):
     """Verlet criterion at the current positions: could some pair have closed in by more than
     the skin since the build (``dmax2``: the largest squared displacement, plus the cell's
-    deformation acting on the longest list distance ``cut_max``)?"""
+    deformation acting on the longest list distance ``cut_max``), less the dashpots' band
+    (pairs up to ``band`` apart must be listed)?"""
     dmax = np.sqrt(dmax2)
     strain = 0.0
     if DEFORM:
@@ -1572,11 +1694,11 @@ def _list_stale(dmax2, H, H_ref, wall_p, wall_p_ref, skin, cut_max):
                 e = Fm[a, b] - (1.0 if a == b else 0.0)
                 strain += e * e
         strain = np.sqrt(strain)
-    if 2.0 * dmax + strain * cut_max > skin:
+    if 2.0 * dmax + strain * cut_max + band > skin:
         return True
     if WALLS:
         for wv in range(wall_p.shape[0]):
-            if abs(wall_p[wv] - wall_p_ref[wv]) + dmax > 0.5 * skin:
+            if abs(wall_p[wv] - wall_p_ref[wv]) + dmax + band > 0.5 * skin:
                 return True
     return False
 
@@ -1587,11 +1709,13 @@ def _first_half(lo, hi, s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, 
     the start of the step, ``Hinv``), wrap, the dashpots' predictor ``dv`` (see
     :func:`_contact`), ``f_prev = f``, forces cleared. Returns the largest squared displacement
     since the list build (with the cell ``Hn`` at the end of the step), gravity's power and the
-    prescribed particles' power at the half step [W]."""
+    prescribed particles' power at the half step [W], and the largest ``|v + dv|^2`` [m^2/s^2]
+    (the predicted velocity at the end of the step, which bounds the dashpots' band)."""
     hdt = 0.5 * dt
     dmax2 = 0.0
     pg = 0.0
     pp = 0.0
+    umax2 = 0.0
     for i in range(lo, hi):
         free = fixed[i] == 0
         if free:
@@ -1610,6 +1734,11 @@ def _first_half(lo, hi, s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, 
         else:
             for a in range(DIM):
                 dv[i, a] = 0.0
+        u2 = 0.0
+        for a in range(DIM):
+            u = v[i, a] + dv[i, a]
+            u2 += u * u
+        umax2 = max(umax2, u2)
         if ENERGY:
             # gravity's work over the drift is exact with the half-step velocity
             if not free:
@@ -1635,7 +1764,7 @@ def _first_half(lo, hi, s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, 
         if DIM == 3 and PZ:
             s[i, 2] -= np.floor(s[i, 2])
         dmax2 = max(dmax2, _moved2(i, s, s_ref, Hn))
-    return dmax2, pg, pp
+    return dmax2, pg, pp, umax2
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
@@ -1690,7 +1819,7 @@ def _first_pass(s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, Hn, s_re
     if THREADED:
         T = part.shape[0]
         for t in prange(T):
-            a, b, c = _first_half(
+            a, b, c, u = _first_half(
                 t * N // T,
                 (t + 1) * N // T,
                 s,
@@ -1712,14 +1841,17 @@ def _first_pass(s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, Hn, s_re
             part[t, 0] = a
             part[t, 1] = b
             part[t, 2] = c
+            part[t, 3] = u
         dmax2 = 0.0
         pg = 0.0
         pp = 0.0
+        umax2 = 0.0
         for t in range(T):
             dmax2 = max(dmax2, part[t, 0])
             pg += part[t, 1]
             pp += part[t, 2]
-        return dmax2, pg, pp
+            umax2 = max(umax2, part[t, 3])
+        return dmax2, pg, pp, umax2
     return _first_half(
         0, N, s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, Hn, s_ref, dt, prm
     )
@@ -1869,6 +2001,7 @@ def run(
         record = rec != 0 and last
         # the virial is summed where it is used: stress control, the cell's power, the end
         vir = last or ctrl_any or (ENERGY and DEFORM)
+        band = 0.0
         if prime:
             dmax2 = _disp2(0, N, s, s_ref, H)
             for i in range(N):
@@ -1894,14 +2027,26 @@ def run(
                     for a in range(DIM):
                         vn += wall_v[wv, a] * wall_n[wv, a]
                     wall_p[wv] += vn * dt
-            dmax2, pg, pp = _first_pass(
+            dmax2, pg, pp, umax2 = _first_pass(
                 s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, H, s_ref, dt, prm, part
             )
             if ENERGY:
                 en[E_GRAV] += dt * pg
                 en[E_PRESC] += hdt * pp
+            if prm[P_DAMP] != 0.0:
+                # |vd| dt/2 of any pair is below this: two particles' predicted speeds, plus
+                # the affine flow over the longest list distance
+                lnorm = 0.0
+                if DEFORM:
+                    for a in range(DIM):
+                        for b in range(DIM):
+                            lnorm += L[a, b] * L[a, b]
+                    lnorm = np.sqrt(lnorm)
+                band = hdt * (2.0 * np.sqrt(umax2) + lnorm * cut_max)
         # ---- Verlet list: rebuilt when some pair may have closed in by more than the skin ----
-        rebuild = need_build != 0 or _list_stale(dmax2, H, H_ref, wall_p, wall_p_ref, skin, cut_max)
+        rebuild = need_build != 0 or _list_stale(
+            dmax2, H, H_ref, wall_p, wall_p_ref, skin, cut_max, band
+        )
         need_build = 0
         if rebuild:
             ok = _rebuild_from(
@@ -1960,6 +2105,7 @@ def run(
                 h[3],
                 prm,
                 fdt,
+                band,
                 en,
                 sig,
                 record,
@@ -1992,6 +2138,7 @@ def run(
                 h[3],
                 prm,
                 fdt,
+                band,
                 en,
                 sig,
                 record,
@@ -2024,6 +2171,7 @@ def run(
                 wall_fric,
                 prm,
                 fdt,
+                band,
                 en,
                 sig,
                 record,

@@ -27,6 +27,7 @@ import tempfile
 import time
 import warnings
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,82 @@ STATUS = {
     4: "overlap beyond max_overlap",
     5: "energy growing with no work put in",
 }
+
+
+def _discrete_restitution(zeta: float, x: float, scale: float, phases: int = 16) -> float:
+    """Restitution of the engine's discrete binary collision on the linear spring-dashpot,
+    averaged over ``phases`` starts of the contact spread evenly within a step.
+
+    Dimensionless (``k = m_eff = 1``, impact speed 1, ``dt = x = omega_0 dt``), the dashpot
+    ``gamma = 2 zeta scale``: the same steps as the kernel (velocity Verlet; the dashpot on the
+    approach rate predicted with the extrapolated force, averaged over the step's impulse
+    interval, including the share of a pair just outside contact; see ``dem._kernel``).
+    """
+    g = 2.0 * zeta * scale
+    h = 0.5 * x
+    d = -(2.0 + (np.arange(phases) + 0.5) / phases) * x  # overlaps at the start
+    u = np.ones(phases)  # approach rates
+    acc = np.zeros(phases)  # relative acceleration of the overlap at the last force evaluation
+    acc_prev = acc.copy()
+    touched = np.zeros(phases, bool)
+    done = np.zeros(phases, bool)
+    e = np.zeros(phases)
+    for _ in range(int(20.0 / x) + 100):
+        uh = u + h * acc
+        dvn = h * (2.0 * acc - acc_prev)
+        d = d + x * uh
+        vd = uh + dvn
+        hv = h * vd
+        full = d >= np.abs(hv)
+        share = (np.maximum(d + hv, 0.0) - np.maximum(d - hv, 0.0)) / x
+        fd = g * np.where(full, vd, share)
+        fn = np.where(d > 0.0, d, 0.0) + fd
+        acc_prev = acc
+        acc = -fn
+        u = uh + h * acc
+        touched |= d > 0.0
+        out = touched & ~done & (d + np.abs(vd) * h < 0.0) & (vd < 0.0)
+        e[out] = -u[out]
+        done |= out
+        if done.all():
+            return float(e.mean())
+    return 0.0  # the particles do not separate
+
+
+@lru_cache(maxsize=256)
+def _dashpot_calibration(e_n: float, x_max: float) -> tuple[float, float, float]:
+    """Coefficients ``(a0, a1, a2)`` of the linear dashpot's discrete correction
+    ``gamma -> gamma (1 + x^2 (a0 + a1 x + a2 x^2))``, ``x = omega_0 dt`` of a pair, for which the
+    engine's binary collision returns the requested ``e_n`` (mean over the contact's phase
+    within a step) at ``x = x_max, 0.7 x_max, 0.4 x_max``; below ``x_max`` (the stiffest pair
+    of the scene) the correction is interpolated.
+
+    ``gamma = 2 sqrt(m_eff k) (-ln e_n) / sqrt(pi^2 + ln^2 e_n)`` gives e_n only as dt -> 0: at
+    dt = t_c/50 the discrete collision is off by O(x^2) (2.6e-3 at e_n = 0.1); the correction is
+    1 + O(x^2) (7.6e-4 there), acts only on the dashpot (no effect on a static contact) and
+    leaves t_c to the integrator's own accuracy. Returns zeros where it does not apply
+    (e_n = 1, or dt above t_c/10, or a collision that does not separate).
+    """
+    if not (0.0 < e_n < 1.0) or not (0.0 < x_max <= 0.4):
+        return 0.0, 0.0, 0.0
+    ln = math.log(e_n)
+    zeta = -ln / math.sqrt(math.pi**2 + ln**2)
+    xs = x_max * np.array([1.0, 0.7, 0.4])
+    ys = []
+    for x in xs:
+        s0, s1 = 1.0, 1.0 + 0.1 * x * x
+        f0 = _discrete_restitution(zeta, x, s0) - e_n
+        f1 = _discrete_restitution(zeta, x, s1) - e_n
+        for _ in range(10):
+            if f1 == f0 or abs(f1) < 1e-12 * e_n:
+                break
+            s0, f0, s1 = s1, f1, s1 - f1 * (s1 - s0) / (f1 - f0)
+            f1 = _discrete_restitution(zeta, x, s1) - e_n
+        if not (abs(f1) < 1e-9 * e_n and abs(s1 - 1.0) < 0.5):
+            return 0.0, 0.0, 0.0
+        ys.append((s1 - 1.0) / (x * x))
+    a = np.linalg.solve(np.vander(xs, 3, increasing=True), np.array(ys))
+    return float(a[0]), float(a[1]), float(a[2])
 
 
 class BlowUpError(RuntimeError):
@@ -209,6 +286,13 @@ class Simulation:
                 stacklevel=2,
             )
         self.dt = dt
+        n = scene.contact.normal
+        if isinstance(n, LinearNormal):
+            self.prm[24] = math.sqrt(n.stiffness)
+            if self.features.DAMP_MODE == 1 and self.prm[1] > 0.0:
+                # the stiffest pair: the two lightest particles
+                x_max = math.sqrt(2.0 * n.stiffness / float(self.mass.min())) * dt
+                self.prm[21:24] = _dashpot_calibration(float(n.restitution), x_max)
         self.kernel = get_kernel(self.features)
         # walls (in the kernel frame: relative to the origin)
         W = len(scene.walls)
@@ -265,7 +349,7 @@ class Simulation:
         sc = self.scene
         c = sc.contact
         n = c.normal
-        prm = np.zeros(21)
+        prm = np.zeros(25)
         mmin = float(self.mass.min())
         rmin = float(self.radius.min())
         imin = float(self.inertia[np.argmin(self.mass)])

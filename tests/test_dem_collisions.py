@@ -98,19 +98,6 @@ def test_linear_restitution_and_duration(dim):
             assert abs(tc_num / tc - 1) < 1e-3, (e, phase, tc_num, tc)
 
 
-def test_linear_error_is_second_order_in_dt():
-    fracs = np.array([25, 50, 100, 200, 400])
-    err_e, err_t = [], []
-    for n in fracs:
-        e_num, tc_num, tc = linear_collision(3, 0.5, n, phase=0.5)
-        err_e.append(abs(e_num / 0.5 - 1))
-        err_t.append(abs(tc_num / tc - 1))
-    slope_e = np.polyfit(np.log(1.0 / fracs), np.log(err_e), 1)[0]
-    slope_t = np.polyfit(np.log(1.0 / fracs), np.log(err_t), 1)[0]
-    assert 1.8 < slope_e < 2.2, (slope_e, err_e)
-    assert 1.8 < slope_t < 2.2, (slope_t, err_t)
-
-
 def hertz_constant() -> float:
     """t_c v^(1/5) (m^2/(R E^2))^(-1/5) for f = (4/3) E sqrt(R) delta^1.5, from energy
     conservation: t_c = 2 (delta_max / v) int_0^1 dx / sqrt(1 - x^(5/2)),
@@ -305,3 +292,98 @@ def test_luding_impact_beyond_the_plastic_limit():
     assert dmax > dstar
     assert abs(dmax / dm - 1) < 1e-3, (dmax, dm)
     assert abs(e / e_exact - 1) < 2e-3, (e, e_exact)
+
+
+# --------------------------------------------------------------------------- many pairs at once
+SIZE_RATIOS = (1.0, 1.5, 2.0, 3.0, 5.0, 10.0)
+
+
+def pair_sweep(e, ratios=SIZE_RATIOS, phases=8, steps_per_tc=None, per_mass=False, k=1e4, v0=0.1):
+    """Independent head-on collisions in one scene: for each size ratio q (a sphere of radius R
+    against one of radius q R) ``phases`` pairs whose contacts start at phases (j + 1/2)/phases
+    of a step, far apart in a big box. dt is the default (t_c/50 of two spheres of radius R)
+    or t_c(R, R)/steps_per_tc.
+
+    Returns the relative errors of e_n and t_c of every pair against the closed forms
+    ``t_c = pi / sqrt(k/m_eff - eta^2)``, ``e_n = exp(-eta t_c)`` of its own m_eff and gamma
+    (with ``per_mass`` the law is given by gamma/m_eff, LAMMPS style, chosen for e_n at
+    R:R). t_c is measured exactly from the straight free flights: the contact starts at
+    gap/v0 (the pair flies freely from the start) and ends where the line of the separated
+    pair's overlap, delta(t) = delta_end + u (t - t_end), crosses zero.
+    """
+    m0 = mass(3)
+    tc0, gamma0 = linear_analytic(k, m0 / 2, e) if e < 1 else (math.pi * math.sqrt(m0 / 2 / k), 0)
+    if per_mass:
+        law = LinearNormal(stiffness=k, damping_per_mass=gamma0 / (m0 / 2))
+    else:
+        law = LinearNormal(stiffness=k, restitution=e)
+    dt = None if steps_per_tc is None else tc0 / steps_per_tc
+    dt_used = tc0 / 50 if dt is None else dt
+    q = np.repeat(np.asarray(ratios, float), phases)
+    ph = np.tile((np.arange(phases) + 0.5) / phases, len(ratios))
+    npair = len(q)
+    gap = (2.0 + ph) * v0 * dt_used
+    side = int(math.ceil(npair ** (1 / 3)))
+    spacing = 2.5 * R * (1 + max(ratios)) + 10 * R
+    cells = np.stack(np.meshgrid(*[np.arange(side)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    centre = (cells[:npair] + 0.5) * spacing
+    ra, rb = np.full(npair, R), q * R
+    ma, mb = mass(3, ra), mass(3, rb)
+    x = np.concatenate([centre, centre])
+    x[:npair, 0] -= ra + gap / 2
+    x[npair:, 0] += rb + gap / 2
+    v = np.zeros_like(x)
+    v[:npair, 0] = v0 * mb / (ma + mb)  # no net momentum: the pairs stay in their cells
+    v[npair:, 0] = -v0 * ma / (ma + mb)
+    hi = (side * spacing,) * 3
+    dom = Domain(lo=(0.0,) * 3, hi=hi, periodic=(False,) * 3)
+    sc = Scene(Particles(np.concatenate([ra, rb]), x, density=RHO, velocity=v), Contact(law), dom)
+    sim = Simulation(sc, dt=dt)
+    assert math.isclose(sim.dt, dt_used, rel_tol=1e-12)
+    meff = ma * mb / (ma + mb)
+    gamma = gamma0 / (m0 / 2) * meff if per_mass else gamma0 / math.sqrt(m0 / 2) * np.sqrt(meff)
+    eta = gamma / (2 * meff)
+    tc = np.pi / np.sqrt(k / meff - eta**2)
+    e_exact = np.exp(-eta * tc)
+    sim.run(int(math.ceil((1.3 * tc.max() + 4 * dt_used) / dt_used)))
+    xs = sim.to_scene_order(sim.positions)
+    vs = sim.to_scene_order(sim.v)
+    delta = ra + rb - (xs[npair:, 0] - xs[:npair, 0])
+    u = vs[:npair, 0] - vs[npair:, 0]  # approach rate d(delta)/dt
+    assert np.all(u < 0) and np.all(delta < -np.abs(u) * dt_used)  # all separated, free
+    t_out = sim.time - delta / u
+    t_in = gap / v0
+    return -u / v0 / e_exact - 1.0, (t_out - t_in) / tc - 1.0, sim
+
+
+@pytest.mark.parametrize("e", [0.1, 0.3, 0.5, 0.9, 1.0])
+def test_restitution_and_duration_at_the_default_dt_for_every_size_ratio_and_phase(e):
+    """At the default dt = t_c/50 of the smallest pair, every pair of size ratio 1:1 ... 1:10
+    (t_c/dt from 50 to 71), at every phase of the contact's start within a step, has e_n and t_c
+    within 1e-3 of the closed forms (before the step-averaged dashpot, a contact ending at
+    another phase than it started cost up to 2.4e-2 in e_n at e_n = 0.3)."""
+    err_e, err_t, sim = pair_sweep(e, phases=12)
+    assert sim.dt == pytest.approx(sim.t_c / 50, rel=1e-12)
+    assert np.abs(err_e).max() < 1e-3, np.abs(err_e).max()
+    assert np.abs(err_t).max() < 1e-3, np.abs(err_t).max()
+
+
+@pytest.mark.parametrize("per_mass", [False, True], ids=["restitution", "damping_per_mass"])
+def test_restitution_and_duration_are_second_order_at_any_phase(per_mass):
+    """Worst error over contact phases and size ratios 1:1 and 1:3, at t_c/dt = 25.3 ... 200.7
+    (no whole numbers, so the errors of the contact's start and end do not cancel): fitted order
+    >= 1.8 in dt for e_n and t_c, with e_n given (the dashpot's discrete correction on) and with
+    gamma/m_eff given (the scheme alone)."""
+    ratios = np.array([25.3, 50.5, 62.33, 100.5, 200.7])
+    for e in (0.3, 0.7):
+        we, wt = [], []
+        for n in ratios:
+            err_e, err_t, _ = pair_sweep(
+                e, ratios=(1.0, 3.0), phases=8, steps_per_tc=n, per_mass=per_mass
+            )
+            we.append(np.abs(err_e).max())
+            wt.append(np.abs(err_t).max())
+        order_e = np.polyfit(np.log(1 / ratios), np.log(we), 1)[0]
+        order_t = np.polyfit(np.log(1 / ratios), np.log(wt), 1)[0]
+        assert order_e >= 1.8, (e, order_e, we)
+        assert order_t >= 1.8, (e, order_t, wt)
