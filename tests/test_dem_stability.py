@@ -77,10 +77,12 @@ def head_on(dim, v_step=0.38, before=34):
     """Two particles closing at v0 with v0 dt = v_step R, dt = 0.95 of the limit, the gap
     closed after ``before + 0.4`` steps: the first overlap, ``0.6 v_step R``, is reached in
     step ``before + 1``, before any force has acted. Each particle moves less than half the
-    skin (0.4 R) per step, so the pair is in the Verlet list in time."""
+    skin (0.4 R) per step, so the pair is in the Verlet list in time. The contact is undamped:
+    a dashpot acts on a pair within ``|v| dt/2`` of touching (its share of the step's impulse
+    interval) and would slow the pair before the overlap this test needs."""
     dt = 0.95 * pair_limit(dim)
     v0 = v_step * R / dt
-    law = LinearNormal(stiffness=K, restitution=0.5)
+    law = LinearNormal(stiffness=K)
     scene = pair_scene(dim, law, v0, (before + 0.4) * v0 * dt)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # beyond t_c/10, on purpose
