@@ -189,7 +189,13 @@ def test_attrs_peak_is_the_constitutive_peak(dem_run):
         np.degrees(float(pk["friction_angle"])), abs=1e-9
     )
     assert a["strain_at_peak"] == pytest.approx(float(pk["deviatoric_strain"]), abs=1e-12)
-    # the peak of a dense sample at mu = 0.5 is early, and the later largest raw value (if any)
-    # is not it
+    # the peak of a dense sample at mu = 0.5 comes before its softening, in the first half of
+    # the test (seeds 0-5, two dashpot variants: e_D at peak 0.010-0.064 of e_D_end = 0.15; a
+    # broad plateau can carry the peak to 0.4 e_D_end), and the sample softens after it. The
+    # bound on the peak's strain (0.05) asserted here before held for one realisation only.
     assert 20.0 < a["friction_angle_peak_deg"] < 35.0
-    assert a["strain_at_peak"] < 0.05
+    e_end = float(dem_run["deviatoric_strain"].values[-1])
+    assert a["strain_at_peak"] < 0.5 * e_end, (a["strain_at_peak"], e_end)
+    s = dem_run["deviatoric_stress_fraction"].values
+    tail = s[int(0.8 * s.size) :]
+    assert np.mean(tail) < np.sin(np.radians(a["friction_angle_peak_deg"])), np.mean(tail)

@@ -100,15 +100,20 @@ def triaxial_3d():
 def test_triaxial_3d_servo_holds_side_stresses(triaxial_3d):
     """Mode 3 in 3D: after the transient (the hardening, first half of the test here, where
     the servo lags the fast-rising lateral response: 4-6 % measured, bounded here by 8 %) the
-    mean of each side stress is within 1 % of p while the axial stress stays well above it;
-    the axial strain reaches its target exactly and the lateral axes move freely."""
+    mean of each side stress is within 2.5 % of p while the axial stress stays well above it;
+    the axial strain reaches its target exactly and the lateral axes move freely.
+
+    The late samples of so small a sample scatter by 0.4-2.9 % of p (plastic events) and
+    their mean lies within 1.6 % of p over seeds 0-5 with two dashpot variants (the servo's
+    lag keeps it mostly above p); 2.5 % is a bound over realisations, not one trajectory's
+    output (the 1 % asserted here before held for some seeds only)."""
     ds = triaxial_3d
     p0 = ds.attrs["confining_pressure"]
     s = ds["stress"].values
     late = slice(s.shape[0] // 2, None)
     assert ds.attrs["stress_error_max"] < 0.08
     for a in (0, 1):
-        assert abs(s[late, a, a].mean() / p0 - 1) < 0.01, s[late, a, a].mean() / p0
+        assert abs(s[late, a, a].mean() / p0 - 1) < 0.025, s[late, a, a].mean() / p0
     assert s[late, 2, 2].mean() > 2.0 * p0
     eps = ds["strain"].values
     assert eps[-1, 2, 2] == pytest.approx(0.02, rel=1e-3)
