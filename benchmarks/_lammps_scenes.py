@@ -244,18 +244,22 @@ def build_packing(
     # land exactly on the target fraction, then relax at fixed volume
     sim.set_velocity_gradient(np.zeros((p.dim, p.dim)))
     scale = (vs / p.phi / sim.volume) ** (1.0 / p.dim)
+    # the engine keeps its particles in its own (Morton) order: back to the scene's, where
+    # the radii and masses are
+    order = sim.to_scene_order
     pk = {
-        "s": sim.s.copy(),
+        "s": order(sim.s),
         "H": sim.H * scale,
         "origin": sim.origin.copy(),
         "radius": r,
         "mass": m,
-        "v": sim.v.copy(),
-        "w": sim.w.copy(),
+        "v": order(sim.v),
+        "w": order(sim.w),
     }
     sim = Simulation(dem_scene(pk, p, "frictional"), dt=p.dt(r))
     sim.run(relax, progress=progress)
-    pk.update(s=sim.s.copy(), H=sim.H.copy(), v=sim.v.copy(), w=sim.w.copy())
+    order = sim.to_scene_order
+    pk.update(s=order(sim.s), H=sim.H.copy(), v=order(sim.v), w=order(sim.w))
     pk["pressure"] = np.array(np.trace(sim.stress()) / p.dim)
     pk["build_seconds"] = np.array(time.perf_counter() - t0)
     tmp = path.with_suffix(".tmp.npz")
