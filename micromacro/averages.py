@@ -108,6 +108,37 @@ def find_rattlers(
         rattler |= new
 
 
+def trajectory_is_frictional(ds: xr.Dataset, tol: float = 1e-9) -> bool:
+    """Whether the contact law behind a contract-1 trajectory has Coulomb friction, for the
+    rattler rule of :func:`volume_average` (``frictional=``).
+
+    A trajectory written by ``dem`` says it: its ``scene`` attribute holds the contact law
+    (friction with ``mu > 0``). Without it (a dump of another code) the forces tell: a
+    frictionless law has no tangential contact force, so the law is taken as frictional when
+    some pair contact force of some frame has a component normal to its branch above ``tol``
+    of its magnitude. A dump that records only the normal force of a frictional law (LAMMPS's
+    ``pair/local force``, or ``fx fy fz`` of its granular styles, without ``ftx ...``) looks
+    frictionless here: give the rule explicitly then.
+    """
+    scene = ds.attrs.get("scene")
+    if scene:
+        fr = (json.loads(scene).get("contact") or {}).get("friction")
+        return bool(fr) and float(fr.get("mu") or 0.0) > 0.0
+    if "contact_force" not in ds or ds.sizes.get("contact", 0) == 0:
+        return False
+    f = np.asarray(ds["contact_force"].values, float)
+    b = np.asarray(ds["contact_branch"].values, float)
+    j = np.asarray(ds["contact_j"].values) if "contact_j" in ds else np.zeros(f.shape[0])
+    ok = np.all(np.isfinite(f), axis=1) & np.all(np.isfinite(b), axis=1) & (j >= 0)
+    f, b = f[ok], b[ok]
+    nb = np.linalg.norm(b, axis=1)
+    keep = nb > 0
+    n = b[keep] / nb[keep, None]
+    f = f[keep]
+    ft = f - np.sum(f * n, axis=1)[:, None] * n
+    return bool(np.any(np.linalg.norm(ft, axis=1) > tol * np.linalg.norm(f, axis=1)))
+
+
 def _region_mask(frame: Frame, region, position) -> tuple[np.ndarray, float]:
     if region is None:
         return np.ones(frame.n_particles, bool), frame.cell_volume

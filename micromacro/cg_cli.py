@@ -5,6 +5,7 @@ Examples::
     micromacro cg run.nc -o fields.nc --kernel lucy --width 1e-3 --grid 32 32 32
     micromacro cg run.nc -o fields.nc --width 1e-3 --grid 64 64 --time-average --frames 10:
     micromacro cg run.nc -o avg.nc --average
+    micromacro cg atoms.dump --local pairs.dump -o avg.nc --average --rattlers frictional
     micromacro cg atoms.dump --local pairs.dump -o fields.nc --width 1e-3 --grid 16 16 16
 
 The grid: by default it follows each frame's cell (``--grid`` points per axis on the box
@@ -57,6 +58,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", default=":", help="python slice of frames, e.g. 10: or ::2")
     p.add_argument("--time-average", action="store_true", help="average over the frames")
     p.add_argument("--average", action="store_true", help="cell averages instead of fields")
+    p.add_argument(
+        "--rattlers",
+        default="auto",
+        choices=["auto", "frictional", "frictionless"],
+        help="rattler rule of --average: fewer than 2 contacts (frictional) or d + 1 "
+        "(frictionless); auto: the trajectory's scene, else tangential contact forces "
+        "(a dump with normal forces only looks frictionless)",
+    )
     p.add_argument("--threads", type=int, help="Numba threads")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -72,7 +81,7 @@ def _slice(text: str) -> slice:
 def main(argv: list[str] | None = None) -> int:
     """``micromacro cg TRAJECTORY``: coarse-grain a trajectory or dump; returns the exit code."""
     args = _parser().parse_args(argv)
-    from micromacro.averages import volume_average
+    from micromacro.averages import trajectory_is_frictional, volume_average
     from micromacro.cg.fields import CellGrid, Grid
     from micromacro.cg.stream import coarse_grain_trajectory
     from micromacro.trajectory import get_frame, read_trajectory, write_trajectory
@@ -103,8 +112,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.average:
             nf = ds.sizes["frame"]
+            fric = (
+                trajectory_is_frictional(ds)
+                if args.rattlers == "auto"
+                else args.rattlers == "frictional"
+            )
             out = xr.concat(
-                [volume_average(get_frame(ds, k)) for k in range(nf)[frames]],
+                [volume_average(get_frame(ds, k), frictional=fric) for k in range(nf)[frames]],
                 dim="time",
                 join="outer",  # force-pdf bins differ between frames
             )

@@ -1,5 +1,7 @@
 """Frame-by-frame coarse-graining of files, on Dask, and the ``micromacro cg`` command."""
 
+import json
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -121,3 +123,50 @@ def test_cli_grid_follows_a_deforming_cell(tmp_path):
     assert main(args + ["--time-average"]) == 0
     avg = xr.open_dataset(args[2]).load()
     np.testing.assert_allclose(avg["density"].values, ds["density"].mean("time").values)
+
+
+def _ring(tmp_path, tangential: float, scene=None):
+    """Six disks on a ring, each touching its two neighbours: two contacts per particle, so
+    none is a rattler by the frictional rule (< 2) and all are by the frictionless one
+    (< d + 1 = 3). The contact forces push apart along the branch, plus ``tangential`` of
+    that at right angles."""
+    n, L = 6, 10.0
+    ang = 2 * np.pi * np.arange(n) / n
+    x = 5.0 + np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    b = TrajectoryBuilder(np.full(n, 0.5001), np.ones(n), dim=2, cell=np.eye(2) * L,
+                          periodic=[1, 1])  # fmt: skip
+    i = np.arange(n)
+    j = (i + 1) % n
+    br = x[j] - x[i]
+    u = br / np.linalg.norm(br, axis=1)[:, None]
+    f = -u + tangential * np.stack([-u[:, 1], u[:, 0]], axis=1)
+    b.add_frame(0.0, x, np.zeros((n, 2)), contact_i=i, contact_j=j, contact_force=f,
+                contact_branch=br)  # fmt: skip
+    ds = b.to_dataset()
+    if scene is not None:
+        ds.attrs["scene"] = json.dumps(scene)
+    return write_trajectory(ds, tmp_path / f"ring{tangential}.nc")
+
+
+@pytest.mark.parametrize(
+    "tangential, rule, min_contacts",
+    [(0.0, "auto", 3), (0.3, "auto", 2), (0.0, "frictional", 2), (0.3, "frictionless", 3)],
+)
+def test_cli_average_rattler_rule_follows_the_contact_law(tmp_path, tangential, rule, min_contacts):
+    path = _ring(tmp_path, tangential)
+    out = tmp_path / "avg.nc"
+    assert main([str(path), "-o", str(out), "--average", "--rattlers", rule]) == 0
+    ds = xr.open_dataset(out)
+    assert ds.attrs["rattler_min_contacts"] == min_contacts
+    assert float(ds["rattler_fraction"].values.ravel()[0]) == (1.0 if min_contacts == 3 else 0.0)
+
+
+def test_the_scene_of_a_dem_trajectory_names_its_contact_law(tmp_path):
+    """A trajectory written by dem carries its scene: mu > 0 there is frictional even where no
+    frame has a tangential force (all contacts sticking at zero tangential load)."""
+    from micromacro.averages import trajectory_is_frictional
+
+    law = {"normal": {"model": "linear"}, "friction": {"mu": 0.5}}
+    assert trajectory_is_frictional(xr.open_dataset(_ring(tmp_path, 0.0, {"contact": law})))
+    law = {"normal": {"model": "linear"}, "friction": None}
+    assert not trajectory_is_frictional(xr.open_dataset(_ring(tmp_path, 0.3, {"contact": law})))
