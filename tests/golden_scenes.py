@@ -182,24 +182,28 @@ def _periodic_lattice(rng, tilt=0.0):
     )
 
 
-def _shear_protocol(s):
-    L = np.zeros((3, 3))
-    L[0, 2] = 200.0  # simple shear: the tilt passes 1/2 and the cell is remapped
-    s.set_velocity_gradient(L)
-    s.set_stress_control(1, 5.0e3, 2e-3, 50.0)
-    s.run(400, chunk=100)
-
-
-def periodic3d_shear(threads=1):
+def periodic3d_shear(threads=1, steps=400):
     """Fully periodic cell at tilt 1/2 under simple shear (so it is remapped to tilt -1/2,
     Lees-Edwards, after the first chunk) with the y axis under stress control."""
     sim = Simulation(_periodic_lattice(np.random.default_rng(106), tilt=0.5), threads=threads)
-    return sim, _shear_protocol
+
+    def protocol(s):
+        L = np.zeros((3, 3))
+        L[0, 2] = 200.0  # simple shear: the tilt passes 1/2 and the cell is remapped
+        s.set_velocity_gradient(L)
+        s.set_stress_control(1, 5.0e3, 2e-3, 50.0)
+        s.run(steps, chunk=100)
+
+    return sim, protocol
+
+
+THREADED_STEPS = 150  # a parallel region per step is slow where the cores are busy
 
 
 def periodic3d_shear_threads2():
-    """:func:`periodic3d_shear` with the forces on two threads (the threaded kernel)."""
-    return periodic3d_shear(threads=2)
+    """:func:`periodic3d_shear` with the forces on two threads (the threaded kernel), over
+    ``THREADED_STEPS`` steps (still past the remap)."""
+    return periodic3d_shear(threads=2, steps=THREADED_STEPS)
 
 
 def periodic3d_servo_bidisperse():

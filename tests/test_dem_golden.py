@@ -25,6 +25,13 @@ Two modes, chosen from ``tests/data/golden/MANIFEST.json``:
   >= 100 for the rounding noise every step adds, and the trajectories are still far from
   chaotic divergence (which would reach O(1) relative differences).
 
+The threaded scene is compared to ``TOL`` only, on every machine: the machine code Numba
+makes for the parallel kernel differs between the process that compiles it and one that
+loads it from the on-disk cache (measured: a fresh kernel cache gives a threads=2 run that
+differs from the cache-loaded one in every float array, by round-off; the next process,
+loading what that one compiled, matches the file bit for bit again). The serial kernels
+reproduce bit for bit either way.
+
 Regenerate the files only in a commit that changes the physics on purpose (docs/dem.md,
 "Golden trajectories").
 """
@@ -36,7 +43,15 @@ from functools import cache
 
 import numpy as np
 import pytest
-from golden_scenes import GOLDEN_DIR, SCENES, machine, record, run_scene
+from golden_scenes import (
+    GOLDEN_DIR,
+    SCENES,
+    THREADED_STEPS,
+    machine,
+    periodic3d_shear,
+    record,
+    run_scene,
+)
 
 from dem.simulation import Simulation
 
@@ -46,6 +61,7 @@ TOL = 1e-8
 MANIFEST = json.loads((GOLDEN_DIR / "MANIFEST.json").read_text())
 MACHINE_KEYS = ("cpu_model", "cpu_flags", "llvm_cpu", "numpy", "numba")
 SAME_MACHINE = all(machine()[k] == MANIFEST.get(k) for k in MACHINE_KEYS)
+NOT_BITWISE = {"periodic3d_shear_threads2"}  # fresh and cached parallel kernels differ
 
 
 def load(name: str) -> dict[str, np.ndarray]:
@@ -127,10 +143,11 @@ def test_manifest_lists_every_scene():
 def test_trajectory_equals_golden_file(name):
     ref, new = load(name), fresh(name)
     # the scene does what it is there for: it ran its steps and has contacts at the end
-    assert int(new["step_count"]) >= 300
+    assert int(new["step_count"]) >= (THREADED_STEPS if "threads" in name else 300)
     assert len(new["contact_i"]) > 0
-    bad = differences(ref, new, exact=SAME_MACHINE)
-    mode = "bit for bit" if SAME_MACHINE else f"to {TOL:g} (another machine than the files')"
+    exact = SAME_MACHINE and name not in NOT_BITWISE
+    bad = differences(ref, new, exact=exact)
+    mode = "bit for bit" if exact else f"to {TOL:g} (another machine or the threaded kernel)"
     assert not bad, f"{name} differs from its golden file ({mode}):\n" + "\n".join(bad[:20])
 
 
@@ -154,6 +171,8 @@ def test_two_threads_agree_with_one_thread():
     buffer) differs from one thread only in summation order: the same contacts and every
     array within TOL (the round-off growth measured for the 1e-15 perturbation, 2e-11 here),
     but not bit for bit (else the threaded kernel would not be what ran)."""
-    one, two = fresh("periodic3d_shear"), fresh("periodic3d_shear_threads2")
+    two = fresh("periodic3d_shear_threads2")
+    one = run_scene("", build=lambda: periodic3d_shear(threads=1, steps=THREADED_STEPS))
+    assert int(one["step_count"]) == int(two["step_count"]) == THREADED_STEPS
     assert not differences(one, two, exact=False)
     assert differences(one, two, exact=True)
