@@ -18,12 +18,13 @@ Two modes, chosen from ``tests/data/golden/MANIFEST.json``:
   CPU rounds differently): every float array within ``TOL = 1e-8`` of the file, relative to
   the largest magnitude of that array, and the same contacts (a pair may be missing on one
   side only if its force is below ``TOL`` of the largest). The bound is derived from
-  measured growth, a regression guard: perturbing the initial velocities or reduced
-  positions by 1e-15 (relative, a few ulp) moves every recorded array by at most 2e-10 of its
-  magnitude over each scene's steps (worst: the per-mass damped compression, 4.7e-10 at 400
-  steps, so it stops at 300 (3.6e-11); the others <= 8e-11), so 1e-8 leaves a factor of
-  >= 100 for the rounding noise every step adds, and the trajectories are still far from
-  chaotic divergence (which would reach O(1) relative differences).
+  measured growth, a regression guard (scratch runs with the engine the files were written
+  with): perturbing the initial velocities or the reduced positions by 1e-15
+  relative (a few ulp), or adding 1e-16 relative noise to every velocity every 10 steps,
+  moves every recorded array by at most 8.2e-11 of its magnitude over each scene's steps
+  (the per-mass damped compression grew to 4.7e-10 by 400 steps, so it stops at 300, where it
+  is 4.2e-11); 1e-8 leaves a factor of 100 for a CPU that rounds every operation
+  differently, on a horizon still far from chaotic divergence (O(1) differences).
 
 The threaded scene is compared to ``TOL`` only, on every machine: the machine code Numba
 makes for the parallel kernel differs between the process that compiles it and one that
