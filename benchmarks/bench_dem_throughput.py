@@ -76,7 +76,7 @@ def time_ours(
     sim.run(warmup)  # the step count is estimated from a second warm-up, without those
     t_w = max(time.perf_counter() - t0, 1e-9)
     steps = max(int(math.ceil(seconds * warmup / t_w)), 2)
-    b0 = int(sim.info[2])
+    b0 = sim.list_builds
     with S.LoadMeter() as lm:
         t0 = time.perf_counter()
         sim.run(steps)
@@ -87,7 +87,7 @@ def time_ours(
         "steps": steps,
         "atoms": n,
         "rate": n * steps / t,
-        "builds": int(sim.info[2]) - b0,
+        "builds": sim.list_builds - b0,
         "others": lm.others,
         "loadavg": lm.loadavg,
         "pressure": float(np.trace(sim.stress()) / p.dim),

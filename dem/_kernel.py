@@ -42,6 +42,9 @@ THREADED = False
 ROT = 3 if DIM == 3 else 1
 _FM = {"contract", "nsz", "arcp", "afn", "reassoc"} if FASTMATH else False
 
+# Slots of prm, en and info and the status codes: defined in dem.layout; this block is
+# replaced by dem.kernels.layout_block() in every generated kernel (tests check it is equal)
+# <layout>
 P_KN = 0
 P_DAMP = 1
 P_KT = 2
@@ -63,34 +66,35 @@ P_GX = 17
 P_GY = 18
 P_GZ = 19
 P_MAXOVL = 20
-# the linear law's dashpot with e_n given: gamma = c sqrt(m_eff) (1 + x^2 (a0 + a1 x + a2 x^2)),
-# x = omega_0 dt = sqrt(k / m_eff) dt, so that the discrete binary collision returns e_n (see
-# dem.simulation._dashpot_calibration); P_SQK holds sqrt(k)
 P_DC0 = 21
 P_DC1 = 22
 P_DC2 = 23
 P_SQK = 24
 NPRM = 25
-
-# status codes returned by run()
 OK = 0
 NL_OVERFLOW = 1
 WALL_OVERFLOW = 2
 BLOWUP_NAN = 3
 BLOWUP_OVERLAP = 4
 BLOWUP_ENERGY = 5
-
-# energy accumulator indices
-E_DISS = 0  # dissipated energy [J]
-E_WALL = 1  # work done by walls on the particles [J]
-E_CELL = 2  # work done by the deforming cell [J]
-E_GRAV = 3  # work done by gravity [J]
-E_PRESC = 4  # work done by particles with prescribed velocity [J]
-E_ELASTIC = 5  # elastic energy stored in contacts at the last force evaluation [J]
-E_XW = 6  # 9 slots: sum over wall contacts of f (x) x_c (contact point), for the cell power
-E_START = 15  # mechanical energy at the start of the run [J] (set by the driver)
-E_FLOOR = 16  # energy too small to call growth (set by the driver) [J]
+E_DISS = 0
+E_WALL = 1
+E_CELL = 2
+E_GRAV = 3
+E_PRESC = 4
+E_ELASTIC = 5
+E_XW = 6
+E_START = 15
+E_FLOOR = 16
 NEN = 17
+I_STEPS = 0
+I_BUFFER = 1
+I_BUILDS = 2
+I_PAIRS = 3
+I_WALL_PAIRS = 4
+I_STATUS = 5
+NINFO = 8
+# </layout>
 #: a run stops when kinetic + rotational + elastic + dissipated energy exceeds the start energy
 #: plus the work put in by more than this fraction of the turnover (the balance itself closes
 #: to ~1e-3 at dt = t_c/50)
@@ -1530,10 +1534,10 @@ def _rebuild(
         hm2,
     )
     if npair < 0:
-        info[3] = -npair
-        info[5] = NL_OVERFLOW
+        info[I_PAIRS] = -npair
+        info[I_STATUS] = NL_OVERFLOW
         return False
-    info[3] = npair
+    info[I_PAIRS] = npair
     if WALLS:
         wstart, wi = wl_cur
         wstart2, wi2 = wl_new
@@ -1561,10 +1565,10 @@ def _rebuild(
             wm2,
         )
         if nwl < 0:
-            info[4] = -nwl
-            info[5] = WALL_OVERFLOW
+            info[I_WALL_PAIRS] = -nwl
+            info[I_STATUS] = WALL_OVERFLOW
             return False
-        info[4] = nwl
+        info[I_WALL_PAIRS] = nwl
         for wv in range(wall_p.shape[0]):
             wall_p_ref[wv] = wall_p[wv]
     N = s.shape[0]
@@ -1574,7 +1578,7 @@ def _rebuild(
     for a in range(DIM):
         for b in range(DIM):
             H_ref[a, b] = H[a, b]
-    info[2] += 1
+    info[I_BUILDS] += 1
     return True
 
 
@@ -1959,7 +1963,7 @@ def run(
     With ``nsteps == 0`` it only (re)builds the lists and evaluates the forces at the current
     state with ``dt = 0`` (no spring increments): that primes a new run.
 
-    Lists and histories are double buffered: ``(nl_a, h_a)`` and ``(nl_b, h_b)``; ``info[1]``
+    Lists and histories are double buffered: ``(nl_a, h_a)`` and ``(nl_b, h_b)``; ``info[I_BUFFER]``
     says which is current (0: a, 1: b) on entry and on return. ``info`` receives: [0] steps
     done (accumulated), [1] current buffer, [2] rebuilds (accumulated), [3] pairs (or the
     capacity needed on overflow), [4] wall entries (or needed), [5] status. Returns the largest
@@ -1971,11 +1975,11 @@ def run(
     with ``gain * (target - F)``, F the particles' push on the wall, clipped to ``maxvel``.
     """
     N = s.shape[0]
-    buf = info[1]
+    buf = info[I_BUFFER]
     fb, tb, sb, eb, ob = tbuf
     reach = prm[P_RVDW] if VDW else 0.0
     nw = wall_n.shape[0]
-    info[5] = OK
+    info[I_STATUS] = OK
     maxov_seen = 0.0
     rmax = 0.0
     for i in range(N):
@@ -2199,7 +2203,7 @@ def run(
                 pc = _cell_power(sig, L, en)
                 en[E_CELL] += 0.5 * (pcell_old + pc) * dt
                 pcell_old = pc
-        info[0] += 1
+        info[I_STEPS] += 1
         # ---- controllers, from the same virial stress that is written out ----
         if DEFORM and ctrl_any:
             vol = _volume(H)
@@ -2226,15 +2230,15 @@ def run(
             work = en[E_WALL] + en[E_CELL] + en[E_GRAV] + en[E_PRESC]
             turnover = en[E_START] + abs(work) + en[E_DISS]
             if held - en[E_START] - work > E_TOL * turnover + en[E_FLOOR]:
-                info[5] = BLOWUP_ENERGY
+                info[I_STATUS] = BLOWUP_ENERGY
                 break
         if maxov > prm[P_MAXOVL]:
-            info[5] = BLOWUP_OVERLAP
+            info[I_STATUS] = BLOWUP_OVERLAP
             break
         if not np.isfinite(tot):
-            info[5] = BLOWUP_NAN
+            info[I_STATUS] = BLOWUP_NAN
             break
-    info[1] = buf
+    info[I_BUFFER] = buf
     return maxov_seen
 
 
@@ -2264,9 +2268,9 @@ def rebuild_only(
 ):
     """Rebuild the lists from the current buffer into the other one (history carried over),
     touching neither forces nor history values: a restart continues bit for bit."""
-    info[5] = OK
+    info[I_STATUS] = OK
     ok = _rebuild_from(
-        info[1],
+        info[I_BUFFER],
         s,
         H,
         radius,
@@ -2290,5 +2294,5 @@ def rebuild_only(
         info,
     )
     if ok:
-        info[1] = 1 - info[1]
+        info[I_BUFFER] = 1 - info[I_BUFFER]
     return ok

@@ -24,9 +24,13 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import ModuleType
 
+from dem.layout import NEN, NINFO, NPRM, Energy, Info, Param, Status
+
 _TEMPLATE = Path(__file__).with_name("_kernel.py")
 _BEGIN = "# <features>"
 _END = "# </features>"
+_LAYOUT_BEGIN = "# <layout>"
+_LAYOUT_END = "# </layout>"
 _loaded: dict[str, ModuleType] = {}
 
 
@@ -72,11 +76,33 @@ def cache_dir() -> Path:
     return base
 
 
+def layout_block() -> str:
+    """The kernel's array layout as module constants, from :mod:`dem.layout`: ``P_<name>``
+    for :class:`~dem.layout.Param`, the :class:`~dem.layout.Status` names, ``E_<name>`` for
+    :class:`~dem.layout.Energy`, ``I_<name>`` for :class:`~dem.layout.Info`, and the lengths.
+
+    It replaces the template's ``layout`` block in every generated kernel, so the layout is
+    defined once and a change of it changes the generated source (and so Numba's cache)."""
+    lines = [f"P_{m.name} = {int(m)}" for m in Param]
+    lines.append(f"NPRM = {NPRM}")
+    lines += [f"{m.name} = {int(m)}" for m in Status]
+    lines += [f"E_{m.name} = {int(m)}" for m in Energy]
+    lines.append(f"NEN = {NEN}")
+    lines += [f"I_{m.name} = {int(m)}" for m in Info]
+    lines.append(f"NINFO = {NINFO}")
+    return "\n".join(lines)
+
+
+def _replace_block(src: str, begin: str, end: str, text: str) -> str:
+    a = src.index(begin) + len(begin)
+    b = src.index(end)
+    return src[:a] + "\n" + text + "\n" + src[b:]
+
+
 def _specialised_source(features: Features) -> str:
     src = _TEMPLATE.read_text()
-    a = src.index(_BEGIN) + len(_BEGIN)
-    b = src.index(_END)
-    return src[:a] + "\n" + features.source_block() + "\n" + src[b:]
+    src = _replace_block(src, _LAYOUT_BEGIN, _LAYOUT_END, layout_block())
+    return _replace_block(src, _BEGIN, _END, features.source_block())
 
 
 def get_kernel(features: Features) -> ModuleType:

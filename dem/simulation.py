@@ -40,15 +40,17 @@ from dem.contact_laws import (
     stability_omega,
 )
 from dem.kernels import Features, get_kernel
+from dem.layout import NEN, NINFO, NPRM, Energy, Info, Status
+from dem.layout import Param as P
 from dem.scene import LinearNormal, LudingNormal, Scene, SceneError
 
 STATUS = {
-    0: "ok",
-    1: "neighbour list overflow",
-    2: "wall list overflow",
-    3: "non-finite position or velocity (NaN/inf)",
-    4: "overlap beyond max_overlap",
-    5: "energy growing with no work put in",
+    Status.OK: "ok",
+    Status.NL_OVERFLOW: "neighbour list overflow",
+    Status.WALL_OVERFLOW: "wall list overflow",
+    Status.BLOWUP_NAN: "non-finite position or velocity (NaN/inf)",
+    Status.BLOWUP_OVERLAP: "overlap beyond max_overlap",
+    Status.BLOWUP_ENERGY: "energy growing with no work put in",
 }
 
 
@@ -288,11 +290,11 @@ class Simulation:
         self.dt = dt
         n = scene.contact.normal
         if isinstance(n, LinearNormal):
-            self.prm[24] = math.sqrt(n.stiffness)
-            if self.features.DAMP_MODE == 1 and self.prm[1] > 0.0:
+            self.prm[P.SQK] = math.sqrt(n.stiffness)
+            if self.features.DAMP_MODE == 1 and self.prm[P.DAMP] > 0.0:
                 # the stiffest pair: the two lightest particles
                 x_max = math.sqrt(2.0 * n.stiffness / float(self.mass.min())) * dt
-                self.prm[21:24] = _dashpot_calibration(float(n.restitution), x_max)
+                self.prm[P.DC0 : P.DC2 + 1] = _dashpot_calibration(float(n.restitution), x_max)
         self.kernel = get_kernel(self.features)
         # walls (in the kernel frame: relative to the origin)
         W = len(scene.walls)
@@ -314,7 +316,7 @@ class Simulation:
         self.wall_fric = np.array([1.0 if w.friction else 0.0 for w in scene.walls], float)
         self.wall_f = np.zeros((W, d))
         self.controller = Controller(np.zeros(d, np.int64), np.zeros(d), np.zeros(d), np.zeros(d))
-        self.en = np.zeros(self.kernel.NEN)
+        self.en = np.zeros(NEN)
         T = self.threads
         rot_ = self.w.shape[1]
         n_b = self.N if T > 1 else 1  # per-thread buffers (dummies for one thread)
@@ -322,34 +324,32 @@ class Simulation:
             np.zeros((T, n_b, d)),
             np.zeros((T, n_b, rot_)),
             np.zeros((T, d, d)),
-            np.zeros((T, self.kernel.NEN)),
+            np.zeros((T, NEN)),
             np.zeros(T),
         )
         self.sig = np.zeros((d, d))
-        self.info = np.zeros(8, np.int64)
+        self.info = np.zeros(NINFO, np.int64)
         self.max_overlap_seen = 0.0
         self._contacts_cache = None  # the recorded network restored from a checkpoint
         self._alloc(max(16, (14 if d == 3 else 6) * self.N), max(16, self.N // 4 * max(W, 1)))
         self._prime()
         # mechanical energy at the start, for the energy-growth blow-up check [J]
         self.energy_start = (
-            self.kinetic_energy() + self.rotational_energy() + float(self.en[5])
+            self.kinetic_energy() + self.rotational_energy() + float(self.en[Energy.ELASTIC])
             if self.features.ENERGY
             else None
         )
         if self.features.ENERGY:
-            self.en[self.kernel.E_START] = self.energy_start  # checked every step (E_TOL)
+            self.en[Energy.START] = self.energy_start  # checked every step (E_TOL)
             # growth below the elastic energy of every particle at 1e-3 overlap is no blow-up
-            self.en[self.kernel.E_FLOOR] = (
-                self.N * 0.5 * self.k_ref * (1e-3 * self.radius.min()) ** 2
-            )
+            self.en[Energy.FLOOR] = self.N * 0.5 * self.k_ref * (1e-3 * self.radius.min()) ** 2
 
     # ------------------------------------------------------------------ setup
     def _parameters(self, fastmath: bool):
         sc = self.scene
         c = sc.contact
         n = c.normal
-        prm = np.zeros(25)
+        prm = np.zeros(NPRM)
         mmin = float(self.mass.min())
         rmin = float(self.radius.min())
         imin = float(self.inertia[np.argmin(self.mass)])
@@ -358,55 +358,55 @@ class Simulation:
         damp_mode = 1
         if isinstance(n, LinearNormal | LudingNormal):
             k_stiff = n.stiffness if isinstance(n, LinearNormal) else n.k2max
-            prm[0] = n.stiffness if isinstance(n, LinearNormal) else n.k1
+            prm[P.KN] = n.stiffness if isinstance(n, LinearNormal) else n.k1
             if n.damping is not None:
-                damp_mode, prm[1] = 0, n.damping
+                damp_mode, prm[P.DAMP] = 0, n.damping
                 gamma = n.damping
             elif n.damping_per_mass is not None:
-                damp_mode, prm[1] = 2, n.damping_per_mass
+                damp_mode, prm[P.DAMP] = 2, n.damping_per_mass
                 gamma = n.damping_per_mass * meff
             else:
                 e = 1.0 if n.restitution is None else n.restitution
                 cfac = linear_damping_factor(e) * math.sqrt(k_stiff) if e < 1 else 0.0
-                damp_mode, prm[1] = 1, cfac
+                damp_mode, prm[P.DAMP] = 1, cfac
                 gamma = cfac * math.sqrt(meff)
             normal = 0 if isinstance(n, LinearNormal) else 2
             if normal == 2:
-                prm[12], prm[13], prm[14] = n.k2max, n.kc, n.phi_f
-                prm[15], prm[16] = n.vdw_force, n.vdw_range
+                prm[P.K2MAX], prm[P.KC], prm[P.PHIF] = n.k2max, n.kc, n.phi_f
+                prm[P.FVDW], prm[P.RVDW] = n.vdw_force, n.vdw_range
             t_c = linear_contact_time(k_stiff, meff, min(gamma, 1.999 * math.sqrt(k_stiff * meff)))
             k_ref = max(k_stiff, n.kc if normal == 2 else 0.0)
         else:
             normal = 1
-            prm[0] = 4.0 / 3.0 * n.effective_modulus
-            prm[1] = hertz_damping_alpha(n.restitution)
+            prm[P.KN] = 4.0 / 3.0 * n.effective_modulus
+            prm[P.DAMP] = hertz_damping_alpha(n.restitution)
             # linearised stiffness at a reference overlap of 2 % of the smallest radius
-            kh = prm[0] * math.sqrt(reff)
+            kh = prm[P.KN] * math.sqrt(reff)
             delta_ref = 0.02 * rmin
             k_ref = 1.5 * kh * math.sqrt(delta_ref)
             v_ref = math.sqrt(0.8 * kh * delta_ref**2.5 / meff)
-            t_c = 2.8683 * (meff**2 / (reff * (0.75 * prm[0]) ** 2 * v_ref)) ** 0.2
+            t_c = 2.8683 * (meff**2 / (reff * (0.75 * prm[P.KN]) ** 2 * v_ref)) ** 0.2
         kt = kr = ko = 0.0
         fr = c.friction
         if fr is not None:
             kt = fr.stiffness if fr.stiffness is not None else 2.0 / 7.0 * k_ref
-            prm[2] = kt
-            prm[3] = fr.damping_ratio
+            prm[P.KT] = kt
+            prm[P.GT] = fr.damping_ratio
             if damp_mode == 0:
-                prm[3] = fr.damping_ratio * prm[1]
+                prm[P.GT] = fr.damping_ratio * prm[P.DAMP]
             elif damp_mode == 2:
-                prm[3] = fr.damping_ratio * prm[1]
-            prm[4] = fr.mu
-            prm[5] = fr.mu if fr.mu_dynamic is None else fr.mu_dynamic
+                prm[P.GT] = fr.damping_ratio * prm[P.DAMP]
+            prm[P.MUS] = fr.mu
+            prm[P.MUD] = fr.mu if fr.mu_dynamic is None else fr.mu_dynamic
         if c.rolling is not None:
             kr = c.rolling.stiffness
-            prm[6], prm[7], prm[8] = kr, c.rolling.damping, c.rolling.mu
+            prm[P.KR], prm[P.GR], prm[P.MUR] = kr, c.rolling.damping, c.rolling.mu
         if c.torsion is not None:
             ko = c.torsion.stiffness
-            prm[9], prm[10], prm[11] = ko, c.torsion.damping, c.torsion.mu
+            prm[P.KO], prm[P.GO], prm[P.MUO] = ko, c.torsion.damping, c.torsion.mu
         if sc.gravity is not None:
-            prm[17 : 17 + self.dim] = sc.gravity
-        prm[20] = sc.max_overlap
+            prm[P.GX : P.GX + self.dim] = sc.gravity
+        prm[P.MAXOVL] = sc.max_overlap
         self.k_ref = k_ref
         omega = stability_omega(k_ref, kt, kr, ko, mmin, imin, rmin)
         per = sc.domain.periodic_flags
@@ -452,15 +452,15 @@ class Simulation:
         self.s_ref = self.s.copy()
         self.H_ref = self.H.copy()
         self.wall_p_ref = self.wall_p.copy()
-        self.info[1] = 0
+        self.info[Info.BUFFER] = 0
 
     def _grow(self):
         """Enlarge the list capacities after an overflow, keeping the current history."""
-        cur = int(self.info[1])
+        cur = int(self.info[Info.BUFFER])
         old = (self.nl[cur], self.h[cur], self.wl[cur], self.wh[cur])
-        need = int(self.info[3])
+        need = int(self.info[Info.PAIRS])
         cap = max(self.cap, int(1.5 * max(need, self.cap)))
-        wneed = int(self.info[4])
+        wneed = int(self.info[Info.WALL_PAIRS])
         wcap = max(self.wcap, int(1.5 * max(wneed, self.wcap)))
         self._alloc(cap, wcap)
         # copy the current list + history into buffer 0 so the rebuild can carry it over
@@ -473,7 +473,7 @@ class Simulation:
         self.wl[0][1][: wi.size] = wi
         for dst, src in zip(self.wh[0], (wt, wr, wo, wm), strict=True):
             dst[: src.shape[0]] = src
-        self.info[1] = 0
+        self.info[Info.BUFFER] = 0
 
     def _call(self, nsteps: int, need_build: int, record: bool) -> float:
         ctl = self.controller
@@ -542,8 +542,8 @@ class Simulation:
         """Build the lists and evaluate forces at the current state (no time advance)."""
         while True:
             self._call(0, 1, True)
-            st = int(self.info[5])
-            if st in (1, 2):
+            st = int(self.info[Info.STATUS])
+            if st in (Status.NL_OVERFLOW, Status.WALL_OVERFLOW):
                 self._grow()
                 continue
             break
@@ -628,7 +628,7 @@ class Simulation:
             e = self.energies()
             held = e["kinetic"] + e["rotational"] + e["elastic"] + e["dissipated"]
             work = e["work_walls"] + e["work_cell"] + e["work_gravity"] + e["work_prescribed"]
-            self.en[self.kernel.E_START] = held - work
+            self.en[Energy.START] = held - work
         writer = None
         own_writer = False
         if output is not None:
@@ -684,23 +684,23 @@ class Simulation:
     def _advance(self, n: int, record: bool, checkpoint):
         self._contacts_cache = None
         good = self.copy_state()
-        steps_before = int(self.info[0])
+        steps_before = int(self.info[Info.STEPS])
         need = 0
         while True:
-            done_before = int(self.info[0])
+            done_before = int(self.info[Info.STEPS])
             ov = self._call(n - (done_before - steps_before), need, record)
             self.max_overlap_seen = max(self.max_overlap_seen, ov)
-            st = int(self.info[5])
-            if st in (1, 2):
+            st = int(self.info[Info.STATUS])
+            if st in (Status.NL_OVERFLOW, Status.WALL_OVERFLOW):
                 # the list overflowed before a step began: grow, rebuild, continue the chunk
                 self._grow()
                 need = 1
                 continue
             break
-        k = int(self.info[0]) - steps_before
+        k = int(self.info[Info.STEPS]) - steps_before
         self.step_count += k
         self.time += k * self.dt
-        if st in (3, 4, 5):
+        if st in (Status.BLOWUP_NAN, Status.BLOWUP_OVERLAP, Status.BLOWUP_ENERGY):
             path = Path(checkpoint or "dem-blowup.npz")
             bad = self.copy_state()
             self.restore_state(good)
@@ -798,7 +798,7 @@ class Simulation:
 
     def copy_state(self) -> dict:
         st = {k: getattr(self, k).copy() for k in self._STATE}
-        cur = int(self.info[1])
+        cur = int(self.info[Info.BUFFER])
         st["lists"] = self.current_lists()
         st["hist"] = tuple(a.copy() for a in self.h[cur])
         st["whist"] = tuple(a.copy() for a in self.wh[cur])
@@ -816,7 +816,7 @@ class Simulation:
         return st
 
     def current_lists(self):
-        cur = int(self.info[1])
+        cur = int(self.info[Info.BUFFER])
         return (
             self.nl[cur][0].copy(),
             self.nl[cur][1].copy(),
@@ -831,7 +831,7 @@ class Simulation:
         npair = int(start[-1])
         if npair > self.cap or int(wstart[-1]) > self.wcap:
             self._alloc(max(self.cap, 2 * npair), max(self.wcap, 2 * int(wstart[-1])))
-        self.info[1] = 0
+        self.info[Info.BUFFER] = 0
         self.nl[0][0][:] = start
         self.nl[0][1][: nbr.size] = nbr[: self.cap]
         for dst, src in zip(self.h[0], st["hist"], strict=True):
@@ -881,6 +881,23 @@ class Simulation:
         """Translational kinetic energy of the peculiar motion [J]."""
         return float(0.5 * np.sum(self.mass[:, None] * self.v**2))
 
+    @property
+    def list_builds(self) -> int:
+        """Neighbour-list builds so far (the Verlet criterion's rebuilds, and the first)."""
+        return int(self.info[Info.BUILDS])
+
+    def contact_stiffness(self) -> dict:
+        """The contact stiffnesses the engine uses [N/m]: ``normal`` (the linear law's k, or
+        Luding's loading k1), ``unloading`` (Luding's k2max; the linear k otherwise) and
+        ``tangential`` (the sliding spring's k_t as resolved, the default 2/7 of the normal
+        one included; 0 without friction). Hertz's normal stiffness depends on the overlap:
+        ``normal`` and ``unloading`` are None then."""
+        normal = self.features.NORMAL
+        kn = None if normal == 1 else float(self.prm[P.KN])
+        ku = {0: kn, 1: None, 2: float(self.prm[P.K2MAX])}[normal]
+        kt = float(self.prm[P.KT]) if self.features.FRICTION else 0.0
+        return {"normal": kn, "unloading": ku, "tangential": kt}
+
     def rotational_energy(self) -> float:
         return float(0.5 * np.sum(self.inertia[:, None] * self.w**2))
 
@@ -893,12 +910,12 @@ class Simulation:
         return {
             "kinetic": self.kinetic_energy(),
             "rotational": self.rotational_energy(),
-            "elastic": float(e[5]),
-            "dissipated": float(e[0]),
-            "work_walls": float(e[1]),
-            "work_cell": float(e[2]),
-            "work_gravity": float(e[3]),
-            "work_prescribed": float(e[4]),
+            "elastic": float(e[Energy.ELASTIC]),
+            "dissipated": float(e[Energy.DISS]),
+            "work_walls": float(e[Energy.WALL]),
+            "work_cell": float(e[Energy.CELL]),
+            "work_gravity": float(e[Energy.GRAV]),
+            "work_prescribed": float(e[Energy.PRESC]),
         }
 
     def contacts(self) -> dict:
@@ -913,7 +930,7 @@ class Simulation:
             return {k: v.copy() for k, v in self._contacts_cache.items()}
         (pf, pd), (wf, wd) = self.rec
         start, nbr, wstart, wi = self.current_lists()
-        cur = int(self.info[1])
+        cur = int(self.info[Info.BUFFER])
         ht, hr, ho, hm = self.h[cur]
         wt, wr, wo, wm = self.wh[cur]
         npair = int(start[-1])

@@ -48,7 +48,9 @@ def dem_strain_probe(
 
     def elastic_energy():
         c = sim.contacts()
-        n = sim.prm[0]  # linear normal stiffness (or k1); only used for the stopping rule
+        # the linear k (or Luding's k1; for Hertz the engine's reference stiffness): only a
+        # scale for the stopping rule
+        n = sim.contact_stiffness()["normal"] or sim.k_ref
         return 0.5 * n * float(np.sum(np.clip(c["overlap"], 0, None) ** 2))
 
     def apply_strain(e):
@@ -82,10 +84,10 @@ def dem_affine_stiffness(sim) -> np.ndarray:
     c = sim.contacts()
     pair = c["j"] >= 0
     touching = pair & (c["overlap"] > 0)
-    kn = float(sim.prm[12] if sim.features.NORMAL == 2 else sim.prm[0])
-    if sim.features.NORMAL == 1:
+    k = sim.contact_stiffness()
+    if k["unloading"] is None:
         raise ValueError("the affine estimate here needs a linear normal law (Hertz is not)")
-    kt = float(sim.prm[2]) if sim.features.FRICTION else 0.0
+    kn, kt = k["unloading"], k["tangential"]
     return affine_stiffness(c["branch"][touching], kn, kt, sim.volume)
 
 

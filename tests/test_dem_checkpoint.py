@@ -53,7 +53,7 @@ def test_restart_is_bitwise_with_friction_and_rolling(dim, tmp_path):
     assert np.abs(sa["contact_tangential_spring"]).max() > 0
     assert np.abs(sa["contact_rolling_spring"]).max() > 0
     assert sa["energy_dissipated"] > 0
-    assert a.info[2] >= 3  # rebuilt during the run, at other steps than the restart's
+    assert a.list_builds >= 3  # rebuilt during the run, at other steps than the restart's
     assert_bitwise_equal(sa, sc)
 
 

@@ -100,9 +100,9 @@ def test_trajectory_equals_all_pairs_velocity_verlet(dim, walls):
         walls=sc.walls,
         gravity=g,
     )
-    builds = int(sim.info[2])
+    builds = sim.list_builds
     sim.run(steps)
-    assert sim.info[2] - builds >= 5  # the list was rebuilt along the way
+    assert sim.list_builds - builds >= 5  # the list was rebuilt along the way
     dx = sim.positions - xr
     per = np.array(sc.domain.periodic_flags)
     dx[:, per] -= box[per] * np.round(dx[:, per] / box[per])
