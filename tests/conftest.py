@@ -1,8 +1,44 @@
-"""Test-session settings.
+"""Test-session settings and the fixtures shared by several test files.
 
 The library chooses no matplotlib backend (a notebook keeps its own); the tests draw
-off-screen unless the caller chose a backend (CI sets MPLBACKEND=Agg as well)."""
+off-screen unless the caller chose a backend (CI sets MPLBACKEND=Agg as well).
 
+Fixtures
+--------
+repo_root
+    The source checkout's root directory (``pathlib.Path``).
+load_script
+    ``load_script("benchmarks/bench_cg.py")`` imports a script of the checkout that is not
+    part of a package (benchmarks, tools) as a module, once per session.
+"""
+
+import importlib.util
 import os
+from pathlib import Path
+
+import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    return ROOT
+
+
+@pytest.fixture(scope="session")
+def load_script():
+    loaded = {}
+
+    def load(relative_path: str):
+        if relative_path not in loaded:
+            path = ROOT / relative_path
+            spec = importlib.util.spec_from_file_location(path.stem, path)
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+            loaded[relative_path] = module
+        return loaded[relative_path]
+
+    return load

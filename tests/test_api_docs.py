@@ -1,19 +1,17 @@
 """The API reference is complete: every public class and function has a docstring, and
 docs/api.md is what tools/build_api_docs.py makes of them now."""
 
-import importlib.util
 import inspect
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-spec = importlib.util.spec_from_file_location(
-    "build_api_docs", ROOT / "tools" / "build_api_docs.py"
-)
-api = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(api)
+import pytest
 
 
-def test_every_public_object_has_a_docstring():
+@pytest.fixture(scope="module")
+def api(load_script):
+    return load_script("tools/build_api_docs.py")
+
+
+def test_every_public_object_has_a_docstring(api):
     missing = [
         f"{m.__name__}.{n}"
         for m in api.public_modules()
@@ -23,7 +21,7 @@ def test_every_public_object_has_a_docstring():
     assert not missing, f"public objects without a docstring: {missing}"
 
 
-def test_api_reference_is_current():
-    assert (ROOT / "docs" / "api.md").read_text() == api.render(), (
+def test_api_reference_is_current(api, repo_root):
+    assert (repo_root / "docs" / "api.md").read_text() == api.render(), (
         "docs/api.md is stale: run python tools/build_api_docs.py"
     )

@@ -1,22 +1,10 @@
 """Smoke test of the CG benchmark: its NumPy baseline computes the same fields as Numba."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_cg.py"
 
-
-def load():
-    spec = importlib.util.spec_from_file_location("bench_cg", BENCH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_numpy_baseline_equals_numba_kernels():
-    bench = load()
+def test_numpy_baseline_equals_numba_kernels(load_script):
+    bench = load_script("benchmarks/bench_cg.py")
     # (the baseline takes one periodic image per grid point: keep the cell > 2 x reach)
     frame, L = bench.packing(500, 3)
     assert frame.n_contacts == 1500

@@ -522,13 +522,8 @@ def test_docs_examples_run(tmp_path, monkeypatch):
         exec(compile(code, "docs/continuum.md", "exec"), ns)
 
 
-def test_benchmark_script_runs_at_toy_size():
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_continuum_ep.py"
-    spec = importlib.util.spec_from_file_location("bench_continuum_ep", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+def test_benchmark_script_runs_at_toy_size(load_script):
+    mod = load_script("benchmarks/bench_continuum_ep.py")
     rows = mod.scaling_cases(3000, quick=True)
     assert len(rows) == 1 and rows[0]["dofs"] < 3000
     assert rows[0]["cg_iterations"] > 0

@@ -341,14 +341,8 @@ def test_netcdf_output_is_self_describing(tmp_path):
     np.testing.assert_array_equal(back.velocity.values, ds.velocity.values)
 
 
-def test_benchmark_smoke(tmp_path):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_continuum_flow.py"
-    spec = importlib.util.spec_from_file_location("bench_continuum_flow", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+def test_benchmark_smoke(tmp_path, load_script):
+    mod = load_script("benchmarks/bench_continuum_flow.py")
     assert mod.main(["--quick", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "continuum_flow_split_bottom.csv").exists()
     assert (tmp_path / "continuum_flow_split_bottom.png").exists()

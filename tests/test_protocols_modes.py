@@ -497,17 +497,12 @@ def test_cli_end_to_end_equals_python(tmp_path, capsys):
 
 
 # ----------------------------------------------------------------------------- benchmark
-def test_bench_protocols_runs_at_toy_size(tmp_path):
+def test_bench_protocols_runs_at_toy_size(tmp_path, load_script):
     """benchmarks/bench_protocols.py --quick (N = 30-60) runs and writes its tables and chart;
     a strain path at 10x lower I takes 10x the time steps (strain / (rate dt))."""
     import csv
-    import importlib.util
-    from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_protocols.py"
-    spec = importlib.util.spec_from_file_location("bench_protocols", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("benchmarks/bench_protocols.py")
     rows = mod.main(["--quick", "--out", str(tmp_path)])
     for name in ("protocols_cost.csv", "protocols_accuracy.csv"):
         with open(tmp_path / name) as fh:
