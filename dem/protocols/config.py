@@ -18,6 +18,10 @@ A flat dict works as well: scene and protocol keys have distinct names, so
 ``{"type": "biaxial", "mu": 0.3}`` is routed automatically. Every check runs when the object
 is made, before any work; a :class:`ProtocolError` names the key and the value.
 
+This module holds what every protocol shares (:class:`SceneSpec`, the :class:`Protocol`
+base, :func:`parse`); each protocol's own dataclass lives beside its driver, in its module
+of ``dem.protocols``, and is found through ``TYPES``.
+
 Units are SI (m, kg, s, N, Pa); in 2D stresses are N/m and densities kg/m^2.
 """
 
@@ -33,7 +37,10 @@ class ProtocolError(ValueError):
     """Invalid protocol or scene input; the message names the key and the value."""
 
 
-def _num(key, value, lo=None, hi=None, lo_open=False, integer=False):
+def check_number(key, value, lo=None, hi=None, lo_open=False, integer=False):
+    """``value`` as a float, checked: a finite number (not a bool), an integer if
+    ``integer``, ``>= lo`` (``> lo`` if ``lo_open``) and ``<= hi``; otherwise a
+    :class:`ProtocolError` naming ``key`` and the value. For a protocol's ``check``."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ProtocolError(f"{key} = {value!r}: must be a number")
     x = float(value)
@@ -126,45 +133,49 @@ class SceneSpec:
     def __post_init__(self):
         if self.dimension not in (2, 3) or isinstance(self.dimension, bool):
             raise ProtocolError(f"scene.dimension = {self.dimension!r}: must be 2 or 3")
-        _num("scene.N", self.N, lo=2, integer=True)
+        check_number("scene.N", self.N, lo=2, integer=True)
         object.__setattr__(self, "N", int(self.N))
         if self.distribution not in DISTRIBUTIONS:
             raise ProtocolError(
                 f"scene.distribution = {self.distribution!r}: must be one of {DISTRIBUTIONS}"
             )
-        _num("scene.radius", self.radius, lo=0, lo_open=True)
-        _num("scene.ratio", self.ratio, lo=1.0)
-        _num("scene.fraction", self.fraction, lo=0.0, hi=1.0)
-        _num("scene.sigma", self.sigma, lo=0.0, hi=2.0)
-        radii = tuple(float(_num("scene.radii[]", r, lo=0, lo_open=True)) for r in self.radii)
+        check_number("scene.radius", self.radius, lo=0, lo_open=True)
+        check_number("scene.ratio", self.ratio, lo=1.0)
+        check_number("scene.fraction", self.fraction, lo=0.0, hi=1.0)
+        check_number("scene.sigma", self.sigma, lo=0.0, hi=2.0)
+        radii = tuple(
+            float(check_number("scene.radii[]", r, lo=0, lo_open=True)) for r in self.radii
+        )
         object.__setattr__(self, "radii", radii)
         if self.distribution == "list" and not radii:
             raise ProtocolError("scene.radii = []: distribution = 'list' needs radii")
-        _num("scene.density", self.density, lo=0, lo_open=True)
-        _num("scene.k2", self.k2, lo=0, lo_open=True)
-        _num("scene.k1_over_k2", self.k1_over_k2, lo=0, hi=1.0, lo_open=True)
-        _num("scene.kc_over_k2", self.kc_over_k2, lo=0.0)
-        _num("scene.phi_f", self.phi_f, lo=0.0, hi=1.0)
-        _num("scene.restitution", self.restitution, lo=0.0, hi=1.0, lo_open=True)
-        _num("scene.mu", self.mu, lo=0.0)
-        _num("scene.kt_over_k2", self.kt_over_k2, lo=0.0, lo_open=True)
-        _num("scene.mu_r", self.mu_r, lo=0.0)
-        _num("scene.kr_over_k2", self.kr_over_k2, lo=0.0, lo_open=True)
+        check_number("scene.density", self.density, lo=0, lo_open=True)
+        check_number("scene.k2", self.k2, lo=0, lo_open=True)
+        check_number("scene.k1_over_k2", self.k1_over_k2, lo=0, hi=1.0, lo_open=True)
+        check_number("scene.kc_over_k2", self.kc_over_k2, lo=0.0)
+        check_number("scene.phi_f", self.phi_f, lo=0.0, hi=1.0)
+        check_number("scene.restitution", self.restitution, lo=0.0, hi=1.0, lo_open=True)
+        check_number("scene.mu", self.mu, lo=0.0)
+        check_number("scene.kt_over_k2", self.kt_over_k2, lo=0.0, lo_open=True)
+        check_number("scene.mu_r", self.mu_r, lo=0.0)
+        check_number("scene.kr_over_k2", self.kr_over_k2, lo=0.0, lo_open=True)
         if self.pressure is None:
             p = 1e-3 * self.k2 / self.mean_diameter ** (self.dimension - 2)
             object.__setattr__(self, "pressure", p)
-        _num("scene.pressure", self.pressure, lo=0, lo_open=True)
+        check_number("scene.pressure", self.pressure, lo=0, lo_open=True)
         if self.phi0 is None:
             object.__setattr__(self, "phi0", 0.45 if self.dimension == 2 else 0.3)
-        _num("scene.phi0", self.phi0, lo=0.01, hi=0.5 if self.dimension == 2 else 0.35)
+        check_number("scene.phi0", self.phi0, lo=0.01, hi=0.5 if self.dimension == 2 else 0.35)
         if not isinstance(self.friction_off_while_compressing, bool):
             raise ProtocolError(
                 "scene.friction_off_while_compressing = "
                 f"{self.friction_off_while_compressing!r}: must be true or false"
             )
-        _num("scene.relax_ratio", self.relax_ratio, lo=0.0, lo_open=True)
-        _num("scene.prepare_inertial_number", self.prepare_inertial_number, lo=0, lo_open=True)
-        _num("scene.seed", self.seed, lo=0, integer=True)
+        check_number("scene.relax_ratio", self.relax_ratio, lo=0.0, lo_open=True)
+        check_number(
+            "scene.prepare_inertial_number", self.prepare_inertial_number, lo=0, lo_open=True
+        )
+        check_number("scene.seed", self.seed, lo=0, integer=True)
         object.__setattr__(self, "seed", int(self.seed))
 
     @property
@@ -220,233 +231,22 @@ class Protocol:
         t = TYPES.get(self.type)
         if t is None or not isinstance(self, t):
             raise ProtocolError(f"protocol.type = {self.type!r}: must be one of {list(TYPES)}")
-        _num("protocol.inertial_number", self.inertial_number, lo=0, hi=1.0, lo_open=True)
+        check_number("protocol.inertial_number", self.inertial_number, lo=0, hi=1.0, lo_open=True)
         if self.strain_rate is not None:
-            _num("protocol.strain_rate", self.strain_rate, lo=0, lo_open=True)
-        _num("protocol.outputs", self.outputs, lo=1, integer=True)
+            check_number("protocol.strain_rate", self.strain_rate, lo=0, lo_open=True)
+        check_number("protocol.outputs", self.outputs, lo=1, integer=True)
         object.__setattr__(self, "outputs", int(self.outputs))
-        _num("protocol.trajectory_every", self.trajectory_every, lo=1, integer=True)
-        _num("protocol.servo_tau", self.servo_tau, lo=1.0)
+        check_number("protocol.trajectory_every", self.trajectory_every, lo=1, integer=True)
+        check_number("protocol.servo_tau", self.servo_tau, lo=1.0)
         self.check()
 
     def check(self):
         """Type-specific checks (overridden)."""
 
 
-def _path(key, path, allow_negative=False):
-    if isinstance(path, int | float) and not isinstance(path, bool):
-        path = (path,)
-    try:
-        out = tuple(float(_num(f"{key}[]", x)) for x in path)
-    except TypeError:
-        raise ProtocolError(f"{key} = {path!r}: must be a number or a list of numbers") from None
-    if not out:
-        raise ProtocolError(f"{key} = []: needs at least one target")
-    prev = 0.0
-    for x in out:
-        if x == prev:
-            raise ProtocolError(f"{key} = {list(out)}: successive targets must differ")
-        if not allow_negative and x < 0:
-            raise ProtocolError(f"{key} = {list(out)}: targets must be >= 0 (compression)")
-        prev = x
-    return out
-
-
-@dataclass(frozen=True)
-class Prepare(Protocol):
-    """Only the preparation: random gas, isotropic compression to the scene pressure (or to
-    ``volume_fraction``), relaxation. The time series covers the compression."""
-
-    type: str = "prepare"
-    volume_fraction: float | None = None
-
-    def check(self):
-        if self.volume_fraction is not None:
-            _num("protocol.volume_fraction", self.volume_fraction, lo=0.05, hi=0.95)
-
-
-@dataclass(frozen=True)
-class _StrainPath(Protocol):
-    """A strain-controlled test along ``path``: successive targets of the driving strain
-    (compression positive), e.g. ``[0.05, 0.03, 0.1]`` loads to 5 %, unloads to 3 %, reloads to
-    10 % (unloading/reloading branches). ``strain`` is the single target when ``path`` is
-    not given."""
-
-    strain: float = 0.1
-    path: tuple = ()
-
-    def check(self):
-        _num("protocol.strain", self.strain)
-        object.__setattr__(
-            self, "path", _path("protocol.path", self.path or (self.strain,), self.allow_tension)
-        )
-
-    allow_tension = False
-
-
-@dataclass(frozen=True)
-class Isotropic(_StrainPath):
-    """Mode 0: ``L = -(rate/d) 1``; the driving strain is the volumetric strain ``e_V``.
-
-    ``start = "gas"`` compresses the random gas itself (the jamming test; ``path`` in e_V
-    from the gas, or ``volume_fraction`` as the end point); ``"prepared"`` starts from the
-    relaxed sample at the scene pressure. From the gas, ``fast_until`` (a volume fraction)
-    is reached at the preparation rate before the test rate takes over (saves time below
-    jamming)."""
-
-    type: str = "isotropic"
-    start: str = "prepared"
-    volume_fraction: float | None = None
-    fast_until: float | None = None
-
-    def check(self):
-        if self.fast_until is not None:
-            _num("protocol.fast_until", self.fast_until, lo=0.05, hi=0.95)
-        if self.start not in ("gas", "prepared"):
-            raise ProtocolError(f"protocol.start = {self.start!r}: must be 'gas' or 'prepared'")
-        if self.volume_fraction is not None:
-            _num("protocol.volume_fraction", self.volume_fraction, lo=0.05, hi=0.95)
-        super().check()
-
-    allow_tension = True
-
-
-@dataclass(frozen=True)
-class Uniaxial(_StrainPath):
-    """Mode 1: compression along the last axis, lateral strains zero (oedometric)."""
-
-    type: str = "uniaxial"
-
-
-@dataclass(frozen=True)
-class Deviatoric(_StrainPath):
-    """Mode 2: volume-conserving, ``L = rate diag(1/(d-1), ..., -1)``: compression along the
-    last axis, extension of the others; the driving strain is the axial strain."""
-
-    type: str = "deviatoric"
-
-
-@dataclass(frozen=True)
-class Biaxial(_StrainPath):
-    """Mode 3: compression along the last axis at the set rate, the other axes held at the
-    scene pressure by the cell servo (biaxial in 2D, triaxial in 3D)."""
-
-    type: str = "biaxial"
-
-
-@dataclass(frozen=True)
-class Isobaric(_StrainPath):
-    """Mode 4: compression along the last axis, the pressure ``tr(sigma)/d`` held at the scene
-    pressure by servos on the other axes (their target is updated every ``control_every``
-    steps so that ``(d p - sigma_axial)/(d - 1)`` holds)."""
-
-    type: str = "isobaric"
-    control_every: int = 100
-
-    def check(self):
-        _num("protocol.control_every", self.control_every, lo=1, integer=True)
-        super().check()
-
-
-@dataclass(frozen=True)
-class SimpleShear(Protocol):
-    """Simple shear of the periodic cell (Lees-Edwards), ``L = [[0, gamma_dot], [0, 0]]`` (x
-    velocity grows along y; in 3D the x-y plane), to shear strain ``strain`` (gamma).
-
-    ``pressure_control``: hold sigma_yy at the scene pressure by the cell servo (constant
-    pressure); otherwise the volume is constant."""
-
-    type: str = "simple_shear"
-    strain: float = 1.0
-    pressure_control: bool = True
-
-    def check(self):
-        _num("protocol.strain", self.strain, lo=0, lo_open=True)
-        if not isinstance(self.pressure_control, bool):
-            raise ProtocolError(
-                f"protocol.pressure_control = {self.pressure_control!r}: must be true or false"
-            )
-
-
-@dataclass(frozen=True)
-class Cyclic(Protocol):
-    """Cyclic loading. ``mode = "axial"``: the notes' law on the cell height along the last
-    axis, ``z(t) = z_f + (z0 - z_f)/2 (1 + cos w t)`` with ``z_f = z0 (1 - amplitude)``, the
-    other axes stress controlled at the scene pressure; ``mode = "shear"``: cyclic simple
-    shear ``gamma(t) = amplitude sin(w t)`` at constant pressure. ``cycles`` periods; the
-    period follows from the peak strain rate of the target inertial number."""
-
-    type: str = "cyclic"
-    amplitude: float = 0.01
-    cycles: float = 2.0
-    mode: str = "axial"
-
-    def check(self):
-        _num("protocol.amplitude", self.amplitude, lo=0, hi=0.5, lo_open=True)
-        _num("protocol.cycles", self.cycles, lo=0, lo_open=True)
-        if self.mode not in ("axial", "shear"):
-            raise ProtocolError(f"protocol.mode = {self.mode!r}: must be 'axial' or 'shear'")
-
-
-@dataclass(frozen=True)
-class Tension(_StrainPath):
-    """Uniaxial tension / compression-tension of a (cohesive) sample: strain along the last
-    axis following ``path`` (negative = extension), the other axes held at ``lateral_pressure``
-    [Pa; N/m in 2D] by the servo (default 0: free). E.g. ``path = [0.02, -0.05]``."""
-
-    type: str = "tension"
-    strain: float = -0.05
-    lateral_pressure: float = 0.0
-
-    allow_tension = True
-
-    def check(self):
-        _num("protocol.lateral_pressure", self.lateral_pressure)
-        super().check()
-
-
-@dataclass(frozen=True)
-class WalledBiaxial(Protocol):
-    """The notes' walled biaxial box: 2d planar walls, the top wall strain controlled by
-    ``z(t) = z_f + (z0 - z_f)/2 (1 + cos w t)`` with ``z_f = z0 (1 - strain)`` over half a
-    period (``w t = pi``), the side walls stress controlled at the scene pressure (force
-    servos); the period follows from the target inertial number at the peak strain rate
-    ``(z0 - z_f) w / (2 z0)``, which is the periodic biaxial test's axial rate.
-
-    The sample is prepared as the periodic one: compressed in a periodic cell (at mu = 0
-    with ``friction_off_while_compressing``), cut by the walls, compressed back to the
-    pressure in the box still at the preparation friction, then relaxed with friction on;
-    its core then has the periodic sample's volume fraction (``core_volume_fraction``,
-    ``boundary_layer_volume_fraction`` in the attrs). The walls are frictionless by default
-    (``wall_friction = false``: the normal law alone, so the walls carry principal stresses
-    and their force per area is the box's stress); ``wall_friction = true`` gives them the
-    particles' law, friction included. The time series carries the wall stresses, the core
-    stress and the wall friction mobilisation (see ``docs/element-tests.md``)."""
-
-    type: str = "walled_biaxial"
-    strain: float = 0.1
-    wall_friction: bool = False
-
-    def check(self):
-        _num("protocol.strain", self.strain, lo=0, hi=0.5, lo_open=True)
-        if not isinstance(self.wall_friction, bool):
-            raise ProtocolError(
-                f"protocol.wall_friction = {self.wall_friction!r}: must be true or false"
-            )
-
-
-TYPES: dict[str, type] = {
-    "prepare": Prepare,
-    "isotropic": Isotropic,
-    "uniaxial": Uniaxial,
-    "deviatoric": Deviatoric,
-    "biaxial": Biaxial,
-    "isobaric": Isobaric,
-    "simple_shear": SimpleShear,
-    "cyclic": Cyclic,
-    "tension": Tension,
-    "walled_biaxial": WalledBiaxial,
-}
+TYPES: dict[str, type] = {}
+"""The config dataclass of every registered protocol, by TOML ``type`` (in registration
+order; filled by ``dem.protocols.drivers.register`` when ``dem.protocols`` is imported)."""
 MODES = {0: "isotropic", 1: "uniaxial", 2: "deviatoric", 3: "biaxial", 4: "isobaric"}
 
 SCENE_KEYS = frozenset(f.name for f in fields(SceneSpec))
