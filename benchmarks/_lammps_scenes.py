@@ -63,7 +63,7 @@ from dem.scene import (
     Resistance,
     Scene,
 )
-from micromacro.peers.lammps import find_lammps, run_lammps
+from micromacro.app.peers.lammps import find_lammps, run_lammps
 
 
 # ------------------------------------------------------------------------ parameters
@@ -432,7 +432,7 @@ def lammps_packages() -> set[str]:
 def run_lammps_timed(script: str, workdir: Path, cores: int = 1, timeout: float = 1800.0) -> dict:
     """Run LAMMPS and parse the last ``Loop time`` (the timed run) and its neighbour counts.
 
-    One core: :func:`micromacro.peers.lammps.run_lammps`. Two or more: OpenMP threads
+    One core: :func:`micromacro.app.peers.lammps.run_lammps`. Two or more: OpenMP threads
     (``-sf omp``) when the OPENMP package is installed, otherwise MPI ranks (``mpirun -np``;
     Debian's 2021/2022 build has no OPENMP package).
     """

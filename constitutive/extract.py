@@ -493,7 +493,7 @@ def prepare(ds: xr.Dataset) -> xr.Dataset:
       ``deviatoric_stress_fraction`` are computed from ``stress`` when missing.
     """
     if "record" in ds.dims and "time" not in ds.dims:
-        # a campaign (micromacro.campaign) stacks runs of different lengths along a
+        # a campaign (micromacro.app.campaign) stacks runs of different lengths along a
         # positional ``record`` dim, with each run's time as a variable along it
         if "time" in ds.variables:
             ds = ds.rename_vars({"time": "run_time"})

@@ -26,7 +26,7 @@ central differences: the error is O(amplitude^2) for a smooth response, and the 
 must stay small enough that no contact opens or slides (default ``1e-6``; DEM users should
 check that halving it changes C by less than their tolerance, and relax until the kinetic
 energy is below e.g. 1e-8 of the elastic energy). The DEM plugs in through a thin adapter in
-:mod:`micromacro.campaign` (not here: this module imports nothing of ours).
+:mod:`micromacro.app.probes` (not here: this module imports nothing of ours).
 :class:`SpringNetwork` is such a callable for a harmonic contact network, solved exactly
 with SciPy.
 

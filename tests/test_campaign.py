@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from micromacro.campaign import Campaign, CampaignError, collect, run_campaign
+from micromacro.app.campaign import Campaign, CampaignError, collect, run_campaign
 
-TASK = "micromacro.campaign:synthetic_task"
+TASK = "micromacro.app.campaign:synthetic_task"
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +104,7 @@ log = "{log}"
     cmd = [
         sys.executable,
         "-m",
-        "micromacro.cli",
+        "micromacro.app.cli",
         "campaign",
         str(toml),
         "--out",

@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from micromacro.campaign import Campaign, collect
+from micromacro.app.campaign import Campaign, collect
 
 
 def test_real_biaxial_campaign_survives_kills(tmp_path):
@@ -34,7 +34,7 @@ outputs = 10
     cmd = [
         sys.executable,
         "-m",
-        "micromacro.cli",
+        "micromacro.app.cli",
         "campaign",
         str(toml),
         "--out",

@@ -308,7 +308,7 @@ def test_sheared_lammps_dump_through_the_cli(tmp_path):
 
     import xarray as xr
 
-    from micromacro.cg_cli import main
+    from micromacro.app.cg_cli import main
     from micromacro.readers import write_lammps_dump
 
     b_frame, grad = sheared_lattice(2, m=6)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from micromacro.app.cg_cli import main
 from micromacro.cg import CoarseGrainer, Grid
 from micromacro.cg.stream import coarse_grain_trajectory
-from micromacro.cg_cli import main
 from micromacro.trajectory import TrajectoryBuilder, iter_frames, write_trajectory
 
 

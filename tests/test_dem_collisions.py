@@ -198,7 +198,7 @@ def test_luding_sticking_velocity_with_van_der_waals():
 # --------------------------------------------------------------------------- LAMMPS
 def lammps_collision(k, gn, v0, dt, gap, workdir):
     """The same head-on collision in LAMMPS (pair gran/hooke, no friction, no history)."""
-    from micromacro.peers.lammps import run_lammps
+    from micromacro.app.peers.lammps import run_lammps
 
     nsteps = int((gap / v0 + 3 * math.pi * math.sqrt(mass(3) / 2 / k)) / dt) + 5
     script = f"""
@@ -243,7 +243,7 @@ run {nsteps}
 
 @pytest.mark.peer
 def test_head_on_collision_matches_lammps(tmp_path):
-    from micromacro.peers.lammps import find_lammps
+    from micromacro.app.peers.lammps import find_lammps
 
     if find_lammps() is None:
         pytest.skip("LAMMPS (lmp) is not installed")

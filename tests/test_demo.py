@@ -19,7 +19,7 @@ import pytest
 import xarray as xr
 
 from constitutive.card import MaterialCard
-from micromacro.cli import main as cli
+from micromacro.app.cli import main as cli
 from micromacro.trajectory import read_trajectory, validate_trajectory
 
 

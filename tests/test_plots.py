@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 from constitutive import fits
 from constitutive.incremental import StrainPathTest, fit_incremental, integrate
 from dem import plots
-from micromacro import report
+from micromacro.app import report
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -29,7 +29,7 @@ def test_importing_and_plotting_do_not_change_the_backend(tmp_path):
     code = f"""
 import matplotlib
 before = matplotlib.get_backend()
-import dem.plots, constitutive.fitting, constitutive.incremental, micromacro.report
+import dem.plots, constitutive.fitting, constitutive.incremental, micromacro.app.report
 import numpy as np
 from constitutive import fits
 after_import = matplotlib.get_backend()

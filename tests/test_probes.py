@@ -11,8 +11,8 @@ import pytest
 from dem.packing import lattice
 from dem.scene import Contact, Domain, Friction, LinearNormal, Particles, Scene
 from dem.simulation import Simulation
+from micromacro.app.probes import dem_moduli
 from micromacro.moduli import to_voigt
-from micromacro.probes import dem_moduli
 
 
 @pytest.mark.parametrize("friction", [False, True])

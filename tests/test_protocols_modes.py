@@ -463,7 +463,7 @@ def test_cli_end_to_end_equals_python(tmp_path, capsys):
     long_name), attrs with protocol, scene and seed, and the PNGs; the same protocol from
     Python gives the same series bit for bit. Mode 2 at a fixed rate: I(t) sqrt(p(t)) is the
     constant gd d sqrt(rho) of the target, sample by sample (exact identity)."""
-    from micromacro.cli import main
+    from micromacro.app.cli import main
 
     f = tmp_path / "dev.toml"
     f.write_text(TOML)

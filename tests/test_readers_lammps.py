@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from micromacro.app.peers.lammps import find_lammps, run_lammps
 from micromacro.averages import volume_average
-from micromacro.peers.lammps import find_lammps, run_lammps
 from micromacro.readers import DumpFormatError, read_lammps_dump, write_lammps_dump
 from micromacro.trajectory import (
     TrajectoryBuilder,

@@ -22,10 +22,18 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
-from tqdm.auto import tqdm
 
 from micromacro.cg.fields import AXES, CellGrid, CoarseGrainer, Grid
 from micromacro.trajectory import get_frame, read_trajectory
+
+
+def _progress(items, show: bool, desc: str):
+    """``items`` behind a tqdm bar when ``show`` (tqdm is imported only then)."""
+    if not show:
+        return items
+    from tqdm.auto import tqdm
+
+    return tqdm(items, desc=desc)
 
 
 def _grid_of(grid, frame) -> Grid:
@@ -157,7 +165,7 @@ def _local(path, idx, grid, kernel, width, options, progress):
     fixed = None if isinstance(grid, CellGrid) else CoarseGrainer(grid, kernel, width, **options)
     with read_trajectory(path) as ds:
         offsets = np.concatenate([[0], np.cumsum(ds["contact_count"].values)])
-        for k in tqdm(idx, disable=not progress, desc="coarse-graining"):
+        for k in _progress(idx, progress, "coarse-graining"):
             frame = get_frame(ds, k, offsets=offsets)
             g = _grid_of(grid, frame)
             cg = fixed or CoarseGrainer(g, kernel, width, **options)
@@ -166,6 +174,6 @@ def _local(path, idx, grid, kernel, width, options, progress):
 
 def _gather(futures, progress):
     """Yield results in submission order (needed for stacking), releasing each when done."""
-    for fut in tqdm(futures, disable=not progress, desc="coarse-graining (dask)"):
+    for fut in _progress(futures, progress, "coarse-graining (dask)"):
         yield fut.result()
         fut.release()

@@ -286,7 +286,7 @@ def _fmt_card(card_path: Path) -> list[str]:
 
 def write_report(out, records, cfg: dict, failed=None) -> Path:
     """Write ``out/report.md`` and its figures for the stages in ``records`` (StageRecord of
-    :mod:`micromacro.demo`); ``failed`` = (stage, message) of a stage that stopped the demo."""
+    :mod:`micromacro.app.demo`); ``failed`` = (stage, message) of a stage that stopped the demo."""
     import xarray as xr
 
     out = Path(out)

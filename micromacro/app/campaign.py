@@ -23,7 +23,7 @@ campaign skips the runs whose file exists (and tries the failed ones again). The
 ``OUT/campaign.nc``, is one dataset with the sweep keys (and ``seed``) as dimensions, the
 element-test time series (contract 2) along ``record``, and ``run_status`` per point.
 
-Only this module and the CLI import :mod:`dem`.
+The default task is :func:`dem.protocols.run_protocol`, imported by name on the workers.
 """
 
 from __future__ import annotations

@@ -19,9 +19,9 @@ Stages (each reads only the files of the stage before, so each can be re-run alo
 4. ``continuum``: a rough strip footing on the card's material (``continuum/footing.nc``), by
    ``micromacro solve``; its limit load against Prandtl.
 
-Then ``report.md`` and ``figures/*.png`` in the output folder (:mod:`micromacro.report`).
+Then ``report.md`` and ``figures/*.png`` in the output folder (:mod:`micromacro.app.report`).
 The stage inputs (``state.toml``, ``friction.toml``, ``cohesive.toml``, ``footing.toml``) are
-written there from the embedded defaults (``micromacro/data/demo.toml``). A stage that fails
+written there from the embedded defaults (``micromacro/app/data/demo.toml``). A stage that fails
 stops the demo with a message; the files of the stages before it are kept, and
 ``--from STAGE`` continues from them.
 """
@@ -59,9 +59,9 @@ class StageRecord:
 
 # ------------------------------------------------------------------------------ configuration
 def load_defaults(quick: bool = False) -> dict:
-    """The embedded demo configuration (``micromacro/data/demo.toml``), with the ``[quick]``
+    """The embedded demo configuration (``micromacro/app/data/demo.toml``), with the ``[quick]``
     overrides merged in when ``quick``."""
-    text = resources.files("micromacro.data").joinpath("demo.toml").read_text()
+    text = resources.files("micromacro.app.data").joinpath("demo.toml").read_text()
     cfg = tomllib.loads(text)
     over = cfg.pop("quick", {})
     if quick:
@@ -153,7 +153,7 @@ def stage_dem(out: Path, cfg: dict, workers: int, progress: bool) -> StageRecord
 
     from dem.protocols import load as load_protocol
     from dem.protocols import run_protocol
-    from micromacro.campaign import Campaign, run_campaign
+    from micromacro.app.campaign import Campaign, run_campaign
 
     rec = StageRecord("dem")
     docs = stage_inputs(cfg)
@@ -189,8 +189,8 @@ def stage_dem(out: Path, cfg: dict, workers: int, progress: bool) -> StageRecord
         "micromacro run state.toml --out state",
         "micromacro campaign friction.toml --out friction",
         "micromacro campaign cohesive.toml --out cohesive",
-        "python -m micromacro.demo --fit-ready friction/campaign.nc friction.nc",
-        "python -m micromacro.demo --fit-ready cohesive/campaign.nc cohesive.nc",
+        "python -m micromacro.app.demo --fit-ready friction/campaign.nc friction.nc",
+        "python -m micromacro.app.demo --fit-ready cohesive/campaign.nc cohesive.nc",
     ]
     n = rec.data["friction_runs"] + rec.data["cohesive_runs"] + 1
     rec.summary = f"{n} element tests ({cfg['protocol']['N']} disks each) on {workers} workers"
@@ -199,7 +199,7 @@ def stage_dem(out: Path, cfg: dict, workers: int, progress: bool) -> StageRecord
 
 def fit_ready(ds):
     """A campaign dataset as ``micromacro fit`` reads it: the positional ``record`` dim of
-    :func:`micromacro.campaign.collect` renamed ``time`` (the contract-2 name)."""
+    :func:`micromacro.app.campaign.collect` renamed ``time`` (the contract-2 name)."""
     if "record" in ds.dims and "time" not in ds.dims:
         if "time" in ds.variables:
             ds = ds.rename({"time": "elapsed_time"})
@@ -212,7 +212,7 @@ def stage_cg(out: Path, cfg: dict, progress: bool) -> StageRecord:
     import numpy as np
     import xarray as xr
 
-    from micromacro import cg_cli
+    from micromacro.app import cg_cli
     from micromacro.averages import volume_average
     from micromacro.trajectory import get_frame, read_trajectory, validate_trajectory
 
@@ -461,7 +461,7 @@ def run_demo(
     A failing stage stops the run (``failed`` = its name and message) after writing the
     report of the stages done; files of the stages before it are kept.
     """
-    from micromacro import report
+    from micromacro.app import report
 
     if start not in STAGES:
         raise DemoError(f"--from {start!r}: must be one of {list(STAGES)}")

@@ -12,12 +12,12 @@ import sys
 
 COMMANDS = {
     "demo": (
-        "micromacro.demo",
+        "micromacro.app.demo",
         "run the main job: campaign, coarse-graining, fits, continuum, report",
     ),
     "run": ("dem.cli", "run a DEM scene or element-test protocol from a TOML file"),
-    "cg": ("micromacro.cg_cli", "coarse-grain a trajectory into fields or averages"),
-    "campaign": ("micromacro.campaign", "run a sweep of element tests on Dask"),
+    "cg": ("micromacro.app.cg_cli", "coarse-grain a trajectory into fields or averages"),
+    "campaign": ("micromacro.app.campaign", "run a sweep of element tests on Dask"),
     "fit": ("constitutive.cli", "fit the micro-macro laws and write a material card"),
     "solve": ("continuum.cli", "solve a continuum problem from a TOML file and a material card"),
 }

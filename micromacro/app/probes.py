@@ -1,8 +1,7 @@
 """Elastic moduli of a DEM state: strain probes on the engine and the affine estimate.
 
 This is the thin adapter between :mod:`micromacro.moduli` (which knows nothing of any DEM) and
-:mod:`dem`; besides :mod:`micromacro.campaign` and :mod:`micromacro.cli` it is the only module
-of ``micromacro`` that imports ``dem``.
+:mod:`dem`; it takes a :class:`dem.simulation.Simulation` and uses its public methods only.
 
 Probe protocol (:func:`dem_strain_probe`): every probe starts from the reference state (a copy
 of the simulation, contact history included), deforms the periodic cell by the small strain ``e``
@@ -47,11 +46,16 @@ def dem_strain_probe(
     d = sim.dim
 
     def elastic_energy():
+        # only a scale for the stopping rule [J]
         c = sim.contacts()
-        # the linear k (or Luding's k1; for Hertz the engine's reference stiffness): only a
-        # scale for the stopping rule
-        n = sim.contact_stiffness()["normal"] or sim.k_ref
-        return 0.5 * n * float(np.sum(np.clip(c["overlap"], 0, None) ** 2))
+        overlap = np.clip(c["overlap"], 0, None)
+        kn = sim.contact_stiffness()["normal"]  # the linear k, or Luding's k1
+        if kn is not None:
+            return 0.5 * kn * float(np.sum(overlap**2))
+        # Hertz (k depends on the overlap): E = 2/5 f_n delta per contact, f_n the normal force
+        branch = c["branch"]
+        f_n = np.einsum("ca,ca->c", c["force"], branch) / np.linalg.norm(branch, axis=1)
+        return 0.4 * float(np.sum(np.abs(f_n) * overlap))
 
     def apply_strain(e):
         e = np.asarray(e, float)

@@ -1,0 +1,108 @@
+"""The import rules of ``micromacro``: the coarse-graining library apart from the application.
+
+Each library module, imported in a fresh interpreter (so other tests' imports do not count),
+loads none of the engine, the application layer, the packages downstream, Dask or tqdm; and
+the application (:mod:`micromacro.app`) reaches :mod:`dem` through its public API only (a scan
+of its source: no private module or name of ``dem``, no private attribute of any object, none
+of the engine arrays that :mod:`dem.layout` describes).
+"""
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "micromacro"
+APP = PACKAGE / "app"
+FORBIDDEN = ("dem", "micromacro.app", "constitutive", "continuum", "dask", "distributed", "tqdm")
+# the arrays the engine shares with its compiled kernel (dem.layout: Param, Energy, Info)
+ENGINE_ARRAYS = {"prm", "en", "info"}
+# private names of the standard library the application may use
+ALLOWED_PRIVATE = {("os", "_exit")}
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+LIBRARY = sorted(
+    _module_name(p) for p in PACKAGE.rglob("*.py") if APP not in p.parents and p.parent != APP
+)
+APP_FILES = sorted(APP.rglob("*.py"))
+
+
+def test_the_library_and_the_application_are_found():
+    assert {"micromacro", "micromacro.cg", "micromacro.cg.stream", "micromacro.trajectory"} <= set(
+        LIBRARY
+    )
+    assert not [m for m in LIBRARY if m.startswith("micromacro.app")]
+    assert {p.name for p in APP_FILES} >= {"cli.py", "campaign.py", "demo.py", "probes.py"}
+
+
+@pytest.mark.parametrize("module", LIBRARY)
+def test_a_library_module_loads_no_application_engine_or_scheduler(module):
+    code = f"import json, sys, {module}; print(json.dumps(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    loaded = json.loads(out.stdout)
+    bad = sorted({f for m in loaded for f in FORBIDDEN if m == f or m.startswith(f + ".")})
+    assert not bad, f"importing {module} loads {bad}"
+    ours = {m.split(".")[0] for m in loaded} & {"dem", "constitutive", "continuum", "contracts"}
+    assert ours <= {"contracts"}, (module, ours)  # the contract tables are allowed
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def _violations(source: str, label: str) -> list[str]:
+    """``label:line: what`` for each private reach into ``dem`` in ``source``."""
+    tree = ast.parse(source, filename=label)
+    found = []
+
+    def where(node):
+        return f"{label}:{node.lineno}"
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                parts = alias.name.split(".")
+                if parts[0] == "dem" and any(_private(p) for p in parts):
+                    found.append(f"{where(node)}: import {alias.name}")
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            parts = node.module.split(".")
+            if parts[0] == "dem" and (
+                any(_private(p) for p in parts) or any(_private(a.name) for a in node.names)
+            ):
+                names = ", ".join(a.name for a in node.names)
+                found.append(f"{where(node)}: from {node.module} import {names}")
+        elif isinstance(node, ast.Attribute):
+            owner = node.value.id if isinstance(node.value, ast.Name) else None
+            if _private(node.attr) and (owner, node.attr) not in ALLOWED_PRIVATE:
+                found.append(f"{where(node)}: {ast.unparse(node)}")
+            elif node.attr in ENGINE_ARRAYS:
+                found.append(f"{where(node)}: {ast.unparse(node)} (an engine array)")
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str):
+            # task strings ("module:function") and import_module arguments
+            head = node.value.split(":")[0]
+            if head.startswith("dem.") and any(_private(p) for p in head.split(".")):
+                found.append(f"{where(node)}: {node.value!r}")
+    return found
+
+
+def test_the_scan_finds_what_it_forbids():
+    src = (
+        "import dem._kernel\nfrom dem.simulation import _levels\nfrom dem import _kernel\n"
+        "x = sim.prm[0]\ny = sim._contacts_cache\nz = 'dem._kernel:run'\nos._exit(1)\n"
+        "from dem.protocols import run_protocol\nk = sim.contact_stiffness()\n"
+    )
+    lines = sorted(int(v.split(":")[1]) for v in _violations(src, "probe.py"))
+    assert lines == [1, 2, 3, 4, 5, 6]
+
+
+@pytest.mark.parametrize("path", APP_FILES, ids=lambda p: p.name)
+def test_the_application_uses_the_public_api_of_dem_only(path):
+    assert not _violations(path.read_text(), str(path.relative_to(PACKAGE.parent)))
