@@ -29,9 +29,7 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-LIBRARY = sorted(
-    _module_name(p) for p in PACKAGE.rglob("*.py") if APP not in p.parents and p.parent != APP
-)
+LIBRARY = sorted(_module_name(p) for p in PACKAGE.rglob("*.py") if APP not in p.parents)
 APP_FILES = sorted(APP.rglob("*.py"))
 
 
@@ -43,14 +41,25 @@ def test_the_library_and_the_application_are_found():
     assert {p.name for p in APP_FILES} >= {"cli.py", "campaign.py", "demo.py", "probes.py"}
 
 
-@pytest.mark.parametrize("module", LIBRARY)
-def test_a_library_module_loads_no_application_engine_or_scheduler(module):
+def _loaded(module: str) -> tuple[list[str], set[str]]:
+    """(forbidden packages, packages of ours) that importing ``module`` loads, in a fresh
+    interpreter."""
     code = f"import json, sys, {module}; print(json.dumps(sorted(sys.modules)))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     loaded = json.loads(out.stdout)
     bad = sorted({f for m in loaded for f in FORBIDDEN if m == f or m.startswith(f + ".")})
-    assert not bad, f"importing {module} loads {bad}"
     ours = {m.split(".")[0] for m in loaded} & {"dem", "constitutive", "continuum", "contracts"}
+    return bad, ours
+
+
+def test_the_import_check_sees_a_forbidden_import():
+    assert _loaded("tqdm.auto")[0] == ["tqdm"]
+
+
+@pytest.mark.parametrize("module", LIBRARY)
+def test_a_library_module_loads_no_application_engine_or_scheduler(module):
+    bad, ours = _loaded(module)
+    assert not bad, f"importing {module} loads {bad}"
     assert ours <= {"contracts"}, (module, ours)  # the contract tables are allowed
 
 
