@@ -304,13 +304,13 @@ def test_old_2d_energy_label_is_read_with_a_warning(run):
 
 def test_campaign_stacking_validates(run):
     """A campaign stacks time series along sweep dims, with time as a positional record
-    (as micromacro.campaign does it; the dimension then comes from the size of i)."""
+    (as micromacro.app.campaign does it; the dimension then comes from the size of i)."""
     d, _, ts, _ = run
     one = ts.reset_index("time").reset_coords("time").rename_dims({"time": "record"})
     stacked = xr.concat(
         [one, one], dim=xr.DataArray([0.3, 0.5], dims="mu", name="mu"), combine_attrs="drop"
     )
-    for v in stacked.data_vars:  # micromacro.campaign copies the run's attrs back
+    for v in stacked.data_vars:  # micromacro.app.campaign copies the run's attrs back
         stacked[v].attrs = dict(ts[v].attrs)
     assert "dimension" not in stacked.attrs and stacked["time"].dims == ("mu", "record")
     assert stacked["stress"].dims == ("mu", "record", "i", "j")
