@@ -115,3 +115,59 @@ def test_the_scan_finds_what_it_forbids():
 @pytest.mark.parametrize("path", APP_FILES, ids=lambda p: p.name)
 def test_the_application_uses_the_public_api_of_dem_only(path):
     assert not _violations(path.read_text(), str(path.relative_to(PACKAGE.parent)))
+
+
+# --------------------------------------------------------------- the packages' import direction
+ROOT = PACKAGE.parent
+OURS = {"contracts", "dem", "micromacro", "constitutive", "continuum"}
+# what each package may import of ours besides itself (data flows left to right)
+MAY_IMPORT = {
+    "contracts": set(),
+    "dem": {"contracts"},
+    "micromacro": {"contracts"},  # the library; micromacro.app is the front door, below
+    "micromacro.app": OURS,
+    "constitutive": {"contracts"},
+    "continuum": {"constitutive", "contracts"},
+}
+
+
+def _package_of(path: Path) -> str:
+    rel = path.relative_to(ROOT).parts
+    return "micromacro.app" if rel[:2] == ("micromacro", "app") else rel[0]
+
+
+def _imports_of_ours(source: str) -> set[str]:
+    """Packages of ours that ``source`` imports anywhere (also inside functions): the top-level
+    name, or ``micromacro.app`` for the application layer."""
+    found = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        else:
+            continue
+        for name in names:
+            if name.startswith("micromacro.app"):
+                found.add("micromacro.app")
+            elif name.split(".")[0] in OURS:
+                found.add(name.split(".")[0])
+    return found
+
+
+SOURCES = sorted(p for pkg in OURS for p in (ROOT / pkg).rglob("*.py"))
+
+
+def test_the_import_scan_sees_a_late_import():
+    assert _imports_of_ours("def f():\n    from dem.scene import Scene\n") == {"dem"}
+    assert _imports_of_ours("from micromacro import app\n") == {"micromacro", "micromacro.app"}
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_imports_point_from_contacts_to_continuum(path):
+    """dem, the micromacro library and constitutive import only contracts of ours, continuum
+    only constitutive and contracts, and only micromacro.app (the application) everything."""
+    package = _package_of(path)
+    own = {package, package.split(".")[0]}
+    bad = _imports_of_ours(path.read_text()) - MAY_IMPORT[package] - own
+    assert not bad, f"{path.relative_to(ROOT)} ({package}) imports {sorted(bad)}"
