@@ -4,6 +4,7 @@ Internally tension positive (mechanics); the problem drivers and their datasets 
 stresses and loads positive in compression, as the rest of the project does.
 """
 
+from continuum.assembly import csr_pattern
 from continuum.elastoplastic.fem import (
     AUTO_DIRECT_MAX,
     Discretisation,
@@ -12,7 +13,6 @@ from continuum.elastoplastic.fem import (
     SolverFailure,
     State,
     StepControl,
-    csr_pattern,
     linear_solve,
     rigid_body_modes,
     solve,

@@ -1,6 +1,7 @@
 """Finite-element machinery: plane-strain / axisymmetric kinematics on scikit-fem bases,
-vectorised assembly of internal forces and consistent tangents, and a Newton solver with
-line search inside load/displacement stepping with automatic step control.
+internal forces and consistent tangents through the shared assembly
+(:mod:`continuum.assembly`), and a Newton solver with line search inside
+load/displacement stepping with automatic step control.
 
 Sign convention inside this module: **tension positive** (mechanics). Forces are in N per
 metre of thickness in plane strain and in N (whole circumference, weight ``2 pi r``) in
@@ -15,91 +16,17 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import skfem as fe
 
+from continuum.assembly import Assembler
+
 
 class SolverFailure(RuntimeError):
     """Newton did not converge even at the smallest allowed step, or an iterative linear
     solve did not reach its tolerance."""
-
-
-@numba.njit(cache=True)
-def _csr_pattern_kernel(edofs, n):
-    ne, nb = edofs.shape
-    m = ne * nb * nb
-    start = np.zeros(n + 1, np.int64)
-    for e in range(ne):
-        for a in range(nb):
-            start[edofs[e, a] + 1] += nb
-    for r in range(n):
-        start[r + 1] += start[r]
-    pos = start[:-1].copy()
-    bcol = np.empty(m, np.int64)
-    bidx = np.empty(m, np.int64)
-    for e in range(ne):
-        for a in range(nb):
-            r = edofs[e, a]
-            p = pos[r]
-            for c in range(nb):
-                bcol[p + c] = edofs[e, c]
-                bidx[p + c] = (e * nb + a) * nb + c
-            pos[r] = p + nb
-    indptr = np.zeros(n + 1, np.int64)
-    indices = np.empty(m, np.int32)
-    inv = np.empty(m, np.int64)
-    nnz = 0
-    for r in range(n):
-        s0, s1 = start[r], start[r + 1]
-        order = np.argsort(bcol[s0:s1])
-        last = -1
-        for k in order:
-            c = bcol[s0 + k]
-            if c != last:
-                indices[nnz] = c
-                nnz += 1
-                last = c
-            inv[bidx[s0 + k]] = nnz - 1
-        indptr[r + 1] = nnz
-    return indptr, indices[:nnz].copy(), inv
-
-
-def csr_pattern(edofs: np.ndarray, n: int):
-    """CSR sparsity pattern of a finite-element matrix and the scatter map of its
-    element matrices.
-
-    Parameters
-    ----------
-    edofs : ndarray of int, (ne, nbf)
-        Global DOFs of every element.
-    n : int
-        Number of global DOFs.
-
-    Returns
-    -------
-    indptr : ndarray of int64, (n + 1,)
-    indices : ndarray of int32, (nnz,)
-        Column indices, sorted within each row.
-    inv : ndarray of int64, (ne * nbf * nbf,)
-        Slot in the CSR data of entry ``(e, a, b)`` of the element matrices (C order), so
-        that ``np.bincount(inv, Ke.ravel(), minlength=nnz)`` is the assembled data.
-
-    Notes
-    -----
-    The entries are bucketed by row (a counting sort) and each row's few columns are
-    sorted on their own: O(nnz_elements) work and memory, where a global sort of the
-    (row, col) keys costs O(n log n) and dominated the set-up of large meshes.
-    """
-    edofs = np.ascontiguousarray(edofs, dtype=np.int64)
-    if edofs.ndim != 2 or (edofs.size and (edofs.min() < 0 or edofs.max() >= n)):
-        raise ValueError(f"edofs must be (ne, nbf) DOF indices in [0, {n}); got {edofs.shape}")
-    indptr, indices, inv = _csr_pattern_kernel(edofs, int(n))
-    if indptr[-1] < np.iinfo(np.int32).max:
-        indptr = indptr.astype(np.int32)
-    return indptr, indices, inv
 
 
 @dataclass
@@ -159,9 +86,10 @@ class Discretisation:
         self.nbf = nbf
         dofs = b.element_dofs  # (nbf, ne)
         self._edofs = np.ascontiguousarray(dofs.T)  # (ne, nbf)
-        # CSR pattern of the global matrix and, for every element-matrix entry, its slot
-        # in the CSR data (so an assembly is one bincount); bucketed by row in O(nnz)
-        self._indptr, self._indices, self._inv = csr_pattern(self._edofs, self.N)
+        # the shared assembly (continuum.assembly): B^T D B and B^T sigma with the CSR
+        # pattern and the slot of every element-matrix entry found once here, in O(nnz)
+        self._asm = Assembler(B, self.dx, self._edofs, self.N)
+        self._indptr, self._indices, self._inv = self._asm.pattern
         self.ux, self.uy = b.split_indices()
 
     @property
@@ -171,47 +99,34 @@ class Discretisation:
 
     def strain(self, u: np.ndarray) -> np.ndarray:
         """Voigt strain [e_xx, e_yy, e_zz, g_xy] at every material point, (nqp, 4)."""
-        ue = u[self._edofs]  # (ne, nbf)
-        return np.einsum("eqia,ea->eqi", self.B, ue).reshape(-1, 4)
+        return self._asm.gather(u).reshape(-1, 4)
 
     def internal_force(self, sig: np.ndarray) -> np.ndarray:
         """Nodal internal force vector int B^T sigma dV, (N,)."""
-        s = sig.reshape(self.ne, self.nq, 4) * self.dx[:, :, None]
-        fe_ = np.einsum("eqia,eqi->ea", self.B, s)
-        return np.bincount(self._edofs.ravel(), fe_.ravel(), minlength=self.N)
+        return self._asm.vector(sig.reshape(self.ne, self.nq, 4))
 
     def stiffness(self, D: np.ndarray) -> sp.csr_matrix:
-        """Tangent matrix int B^T D B dV from material tangents ``D`` (nqp, 4, 4)."""
-        D = np.broadcast_to(D, (self.nqp, 4, 4)).reshape(self.ne, self.nq, 4, 4)
-        DB = np.matmul(D * self.dx[:, :, None, None], self.B)  # (ne, nq, 4, nbf)
-        # sum over quadrature points inside one product: (nbf, nq*4) @ (nq*4, nbf)
-        Bf = self.B.reshape(self.ne, self.nq * 4, self.nbf)
-        Ke = np.matmul(Bf.transpose(0, 2, 1), DB.reshape(Bf.shape))  # (ne, nbf, nbf)
-        data = np.bincount(self._inv, Ke.ravel(), minlength=self._indices.size)
-        return sp.csr_matrix((data, self._indices, self._indptr), shape=(self.N, self.N))
+        """Tangent matrix int B^T D B dV from material tangents ``D`` (4, 4) or (nqp, 4, 4)."""
+        D = np.asarray(D, dtype=float)
+        if D.shape != (4, 4):
+            D = np.broadcast_to(D, (self.nqp, 4, 4)).reshape(self.ne, self.nq, 4, 4)
+        return self._asm.matrix(D)
 
     def body_force(self, b: tuple[float, float] | Callable) -> np.ndarray:
         """Nodal forces of a body force density ``b`` (N/m^3), constant or ``b(x, y)``."""
-        vals = np.stack([np.array(bf[0]) for bf in self.basis.basis])  # (nbf, 2, ne, nq)
         if callable(b):
             bq = np.asarray(b(self.xq[0], self.xq[1]))  # (2, ne, nq)
         else:
             bq = np.asarray(b, dtype=float)[:, None, None] * np.ones((1, self.ne, self.nq))
-        fe_ = np.einsum("aieq,ieq,eq->ea", vals, bq, self.dx)
-        return np.bincount(self._edofs.ravel(), fe_.ravel(), minlength=self.N)
+        return Assembler.values(self.basis, self.dx).vector(np.moveaxis(bq, 0, -1))
 
     def traction(self, facets: np.ndarray, t: Callable) -> np.ndarray:
         """Nodal forces of a surface traction ``t(x, y) -> (2, ...)`` (Pa) on ``facets``."""
         fb = fe.FacetBasis(self.mesh, self.basis.elem, facets=facets, intorder=self.intorder + 2)
-        axi = self.axisymmetric
-
-        @fe.LinearForm
-        def load(v, w):
-            tv = t(w.x[0], w.x[1])
-            wt = 2.0 * math.pi * w.x[0] if axi else 1.0
-            return (tv[0] * v[0] + tv[1] * v[1]) * wt
-
-        return load.assemble(fb)
+        x = np.asarray(fb.global_coordinates())  # (2, nfacets, nq)
+        dx = fb.dx * (2.0 * math.pi * x[0] if self.axisymmetric else 1.0)
+        tq = np.asarray(t(x[0], x[1])) * np.ones_like(x)
+        return Assembler.values(fb, dx).vector(np.moveaxis(tq, 0, -1))
 
     def dofs_where(self, pred: Callable, component: int) -> np.ndarray:
         """Global DOFs of displacement ``component`` (0: x/r, 1: y/z) at points where

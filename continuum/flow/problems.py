@@ -31,6 +31,8 @@ import xarray as xr
 from scipy.optimize import curve_fit
 from scipy.special import erf
 
+from continuum.assembly import Assembler
+
 from .rheology import IllPosedError, MuI, NoSteadyFlowError
 from .solvers import solve_local, solve_nonlocal
 
@@ -376,8 +378,8 @@ def _radial_nodes(Rs, Ro, nr, band_fraction):
     return r
 
 
-def _project(basis, qp):
-    return basis.project(qp)
+def _project(asm, qp):
+    return asm.project(qp)
 
 
 # --- problems --------------------------------------------------------------------------
@@ -469,8 +471,9 @@ def inclined_plane(cfg: dict, rheology: MuI, amplitude: float, progress=None) ->
 
     # fields at quadrature points, then projected to the DOFs
     x = np.asarray(basis.global_coordinates())
-    uh = basis.interpolate(st.u)
-    gam = np.abs(uh.grad[0])
+    asm = Assembler.scalar(basis)
+    uq = asm.gather(st.u)  # (ne, nq, [du/dz, u])
+    gam = np.abs(uq[..., 0])
     Pq = pressure(x)
     if m["name"] == "local" and not static:
         I_e, _, gam_e, vol_e = cell_inertial_number(rheology, gam, Pq, basis.dx, delta)
@@ -487,7 +490,7 @@ def inclined_plane(cfg: dict, rheology: MuI, amplitude: float, progress=None) ->
     z = basis.doflocs[0][o]
     u = st.u[o]
     Pn = pressure(basis.doflocs)[o]
-    gam_n = _project(basis, gam)[o]
+    gam_n = _project(asm, gam)[o]
     I_n = np.where(
         Pn > 0, gam_n * rheology.particle_diameter / np.sqrt(np.maximum(Pn, 1e-300) / rho), np.nan
     )
@@ -513,7 +516,7 @@ def inclined_plane(cfg: dict, rheology: MuI, amplitude: float, progress=None) ->
         ),
         "well_posed": (
             "z",
-            _project(basis, ok_q.astype(float))[o] > 0.5,
+            _project(asm, ok_q.astype(float))[o] > 0.5,
             _attrs("1", "True where mu(I) is well-posed (Barker et al. 2015) or not flowing"),
         ),
     }
@@ -540,7 +543,7 @@ def inclined_plane(cfg: dict, rheology: MuI, amplitude: float, progress=None) ->
         ub = bagnold_velocity(z, rheology, th, h, phi, G)
         data["velocity_bagnold"] = ("z", ub, _attrs("m s-1", "Bagnold profile of local mu(I)"))
         uq_exact = bagnold_velocity(x[0], rheology, th, h, phi, G)
-        err = math.sqrt(np.sum(basis.dx * (np.asarray(uh) - uq_exact) ** 2) / h) / float(ub.max())
+        err = math.sqrt(np.sum(basis.dx * (uq[..., 1] - uq_exact) ** 2) / h) / float(ub.max())
         extra.update(
             flow_regime="flowing",
             I_theta=rheology.bagnold_inertial_number(th),
@@ -618,8 +621,8 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
     wall = time.perf_counter() - t0
 
     x = np.asarray(basis.global_coordinates())
-    uh = basis.interpolate(st.u)
-    gam = x[0] * np.sqrt(np.sum(uh.grad**2, axis=0))
+    asm = Assembler.scalar(basis)
+    gam = x[0] * np.sqrt(np.sum(asm.gather(st.u)[..., :2] ** 2, axis=-1))
     Pq = pressure(x)
     if m["name"] == "local":
         I_e, _, gam_e, vol_e = cell_inertial_number(rheology, gam, Pq, basis.dx * x[0], delta)
@@ -636,7 +639,7 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
     top = top[np.argsort(X[0, top])]
     Rc, W = fit_shear_band(X[0, top], st.u[top] / Om, Rs, 0.1 * H)
     Pn = pressure(X)
-    gam_n = _project(basis, gam)
+    gam_n = _project(asm, gam)
     with np.errstate(divide="ignore", invalid="ignore"):
         I_n = np.where(Pn > 0, gam_n * rheology.particle_diameter / np.sqrt(Pn / rho), np.nan)
     coords = {
@@ -668,7 +671,7 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
         ),
         "well_posed": (
             "dof",
-            _project(basis, ok_q.astype(float)) > 0.5,
+            _project(asm, ok_q.astype(float)) > 0.5,
             _attrs("1", "True where mu(I) is well-posed (Barker et al. 2015) or not flowing"),
         ),
         "surface_angular_velocity": (

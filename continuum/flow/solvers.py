@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import skfem as fem
-from scipy.sparse import bmat
 from scipy.sparse.linalg import spsolve
-from skfem.helpers import dot, grad
+
+from continuum.assembly import Assembler
 
 from .rheology import MuI
 
@@ -66,42 +66,34 @@ class FlowState:
     converged: bool = False
 
 
-@fem.BilinearForm
-def _a_aniso(u, v, w):
-    gu = w["gu"]
-    return w["a"] * dot(grad(u), grad(v)) + w["b"] * dot(gu, grad(u)) * dot(gu, grad(v))
+def _diffusion(a, b=None, gu=None):
+    """Coefficient tensor ``a 1 + b gu gu^T``, (ne, nq, dim, dim), of ``grad v . (.) grad u``."""
+    d = gu.shape[-1]
+    T = a[..., None, None] * np.eye(d)
+    if b is not None:
+        T = T + b[..., None, None] * gu[..., :, None] * gu[..., None, :]
+    return T
 
 
-@fem.LinearForm
-def _l_flux(v, w):
-    return w["a"] * dot(w["gu"], grad(v)) - w["f"] * v
+def _flux_form(asm, a, gu, f):
+    """Residual ``int a gu . grad v - f v`` of the momentum balance, (N,)."""
+    s = np.empty(a.shape + (asm.k,))
+    s[..., :-1] = a[..., None] * gu
+    s[..., -1] = -f
+    return asm.vector(s)
 
 
-@fem.BilinearForm
-def _a_scalar(u, v, w):
-    return w["a"] * dot(grad(u), grad(v)) + w["m"] * u * v
+def _momentum_matrix(asm, a, b, gu):
+    """``int grad v . (a 1 + b gu gu^T) grad u``: the momentum Jacobian (b = 0: Picard)."""
+    D = np.zeros(a.shape + (asm.k, asm.k))
+    D[..., :-1, :-1] = _diffusion(a, b, gu)
+    return asm.matrix(D)
 
 
-@fem.BilinearForm
-def _a_vec_u_v(u, v, w):
-    # trial u enters as a value, test v as a gradient:  b * u * (gu . grad v)
-    return w["b"] * u * dot(w["gu"], grad(v))
-
-
-@fem.BilinearForm
-def _a_vec_gradu_v(u, v, w):
-    # trial u enters as a gradient, test v as a value:  b * (gu . grad u) * v
-    return w["b"] * dot(w["gu"], grad(u)) * v
-
-
-@fem.LinearForm
-def _l_fluidity(v, w):
-    return w["a"] * dot(w["gg"], grad(v)) + w["s"] * v
-
-
-def _qp(basis, u):
-    uh = basis.interpolate(u)
-    return np.asarray(uh), uh.grad
+def _qp(asm, u):
+    """Value (ne, nq) and gradient (ne, nq, dim) of the field ``u`` at the quadrature points."""
+    g = asm.gather(u)
+    return g[..., -1], g[..., :-1]
 
 
 def _solve_condensed(J, R, free):
@@ -170,14 +162,15 @@ def solve_local(
     f = force(x) * np.ones_like(P)
     kappa = rheology.particle_diameter * np.sqrt(rheology.density / P)  # I = kappa * s
     dx = basis.dx
+    asm = Assembler.scalar(basis)
 
     free = np.setdiff1d(np.arange(basis.N), dirichlet)
     u = np.zeros(basis.N) if u0 is None else np.array(u0, dtype=float)
     u[dirichlet] = dirichlet_values
 
     def energy(u, delta):
-        uv, gu = _qp(basis, u)
-        s = np.sqrt(c2 * np.sum(gu**2, axis=0) + delta**2)
+        uv, gu = _qp(asm, u)
+        s = np.sqrt(c2 * np.sum(gu**2, axis=-1) + delta**2)
         phi = P / kappa * rheology.mu_integral(kappa * s)
         return np.sum(dx * w * (phi - f * uv))
 
@@ -189,15 +182,15 @@ def solve_local(
     for dl in stages:
         ok = False
         for _ in range(max_iter):
-            _, gu = _qp(basis, u)
-            s = np.sqrt(c2 * np.sum(gu**2, axis=0) + dl**2)
+            _, gu = _qp(asm, u)
+            s = np.sqrt(c2 * np.sum(gu**2, axis=-1) + dl**2)
             I = kappa * s
             mu = rheology.mu(I)
             eta = mu * P / s
             beta = P * (I * rheology.dmu_dI(I) - mu) / s**3
             a = w * eta * c2
-            R = _l_flux.assemble(basis, a=a, gu=gu, f=w * f)
-            J = _a_aniso.assemble(basis, a=a, b=w * beta * c2**2, gu=gu)
+            R = _flux_form(asm, a, gu, w * f)
+            J = _momentum_matrix(asm, a, w * beta * c2**2, gu)
             du = _solve_condensed(J, R, free)
             step = np.abs(du).max() / max(np.abs(u + du).max(), 1e-300)
             E0 = energy(u, dl)
@@ -210,7 +203,7 @@ def solve_local(
             if alpha < 1 / 16:
                 # Newton stalls where mu saturates (tangent -> 0): take a Picard (Kacanov) step,
                 # the secant viscosity, which decreases the convex potential of a shear-thinning law
-                Jp = _a_aniso.assemble(basis, a=a, b=0 * beta, gu=gu)
+                Jp = _momentum_matrix(asm, a, None, gu)
                 du = _solve_condensed(Jp, R, free)
                 alpha = 1.0
                 while (
@@ -269,13 +262,16 @@ class NonlocalSystem:
         self.g_bg = float(g_background)
         self.N = basis.N
         self.ell2 = 0.0
+        self.asm = Assembler.scalar(basis)
+        self.asm2 = Assembler.coupled(self.asm, 2)  # z = [u, phi]
 
     def fields(self, z):
-        N, rh = self.N, self.rheology
-        _, gu = _qp(self.basis, z[:N])
-        ph, gph = _qp(self.basis, z[N:])
+        rh = self.rheology
+        G = self.asm2.gather(z)  # (ne, nq, 2k): [grad u, u, grad phi, phi]
+        k = self.asm.k
+        gu, ph, gph = G[..., : k - 1], G[..., 2 * k - 1], G[..., k : 2 * k - 1]
         g = self.g_scale * np.exp(np.clip(ph, -700.0, 700.0))
-        s = np.sqrt(self.c2 * np.sum(gu**2, axis=0) + self.delta**2)
+        s = np.sqrt(self.c2 * np.sum(gu**2, axis=-1) + self.delta**2)
         mu = s / g
         gl, dgl = rh._gloc(mu, self.P, self.smooth)
         m = np.sqrt((mu - rh.mu_s) ** 2 + self.eps_m**2)
@@ -284,21 +280,31 @@ class NonlocalSystem:
         return dict(gu=gu, gph=gph, g=g, s=s, mu=mu, gl=gl, dgl=dgl, m=m, dm=dm, S=m * (g - gl))
 
     def residual(self, q):
-        w, P, c2, b = self.w, self.P, self.c2, self.basis
-        Ru = _l_flux.assemble(b, a=w * P / q["g"] * c2, gu=q["gu"], f=w * self.f)
-        Rg = _l_fluidity.assemble(b, a=w * self.ell2 * q["g"], gg=q["gph"], s=w * q["S"])
-        return np.concatenate([Ru, Rg])
+        """``[R_u, R_phi]``: momentum ``int w (P/g) c^2 grad u . grad v - w f v`` and fluidity
+        ``int w ell^2 g grad phi . grad v + w S v`` (``ell^2 grad g = ell^2 g grad phi``)."""
+        w, k = self.w, self.asm.k
+        s = np.empty(w.shape + (2 * k,))
+        s[..., : k - 1] = (w * self.P / q["g"] * self.c2)[..., None] * q["gu"]
+        s[..., k - 1] = -w * self.f
+        s[..., k : 2 * k - 1] = (w * self.ell2 * q["g"])[..., None] * q["gph"]
+        s[..., 2 * k - 1] = w * q["S"]
+        return self.asm2.vector(s)
 
     def jacobian(self, q):
-        w, P, c2, b, ell2 = self.w, self.P, self.c2, self.basis, self.ell2
+        """Exact Jacobian of :meth:`residual` in ``z = [u, phi]``, one coupled assembly (CSR)."""
+        w, P, c2, ell2, k = self.w, self.P, self.c2, self.ell2, self.asm.k
         g, mu = q["g"], q["mu"]
         dSdmu = q["dm"] * (g - q["gl"]) - q["m"] * q["dgl"]
-        Juu = _a_aniso.assemble(b, a=w * P / g * c2, b=0 * P, gu=q["gu"])
-        Jup = _a_vec_u_v.assemble(b, b=-w * P / g * c2, gu=q["gu"])
-        Jpu = _a_vec_gradu_v.assemble(b, b=w * dSdmu * c2 / (g * q["s"]), gu=q["gu"])
-        Jpp = _a_scalar.assemble(b, a=w * ell2 * g, m=w * (g * q["m"] - dSdmu * mu))
-        Jpp = Jpp + _a_vec_u_v.assemble(b, b=w * ell2 * g, gu=q["gph"])
-        return bmat([[Juu, Jup], [Jpu, Jpp]], format="csr")
+        u, p = slice(0, k - 1), slice(k, 2 * k - 1)  # gradient rows of u and of phi
+        ip = 2 * k - 1  # value row of phi
+        D = np.zeros(w.shape + (2 * k, 2 * k))
+        D[..., u, u] = _diffusion(w * P / g * c2, gu=q["gu"])
+        D[..., u, ip] = (-w * P / g * c2)[..., None] * q["gu"]  # d/dphi of (P/g): -P/g
+        D[..., ip, u] = (w * dSdmu * c2 / (g * q["s"]))[..., None] * q["gu"]  # dS/dmu dmu/dgrad u
+        D[..., p, p] = _diffusion(w * ell2 * g, gu=q["gph"])
+        D[..., p, ip] = (w * ell2 * g)[..., None] * q["gph"]
+        D[..., ip, ip] = w * (g * q["m"] - dSdmu * mu)
+        return self.asm2.matrix(D)
 
 
 def solve_nonlocal(
@@ -365,9 +371,9 @@ def solve_nonlocal(
     z = np.zeros(2 * N)
     u = z[:N]
     u[dirichlet] = dirichlet_values
-    _, gu = _qp(basis, u)
-    K = _a_aniso.assemble(basis, a=w * P / g_scale * c2, b=0 * P, gu=gu)
-    F = _l_flux.assemble(basis, a=0 * P, gu=gu, f=w * f)
+    _, gu = _qp(sysm.asm, u)
+    K = _momentum_matrix(sysm.asm, w * P / g_scale * c2, None, gu)
+    F = _flux_form(sysm.asm, 0 * P, gu, w * f)
     rhs = F - K @ u
     u[free_u] = spsolve(K[free_u][:, free_u].tocsc(), rhs[free_u])
 
