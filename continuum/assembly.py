@@ -126,12 +126,14 @@ def _matrix_kernel(B, D, dx, inv, nnz):
         for q in range(nq):
             Dq = D[0, 0] if one else D[e, q]
             w = dx[e, q]
-            for i in range(k):
+            DB[:] = 0.0
+            for j in range(k):
                 for b in range(nb):
-                    acc = 0.0
-                    for j in range(k):
-                        acc += Dq[i, j] * B[e, q, j, b]
-                    DB[i, b] = w * acc
+                    Bjb = B[e, q, j, b]
+                    if Bjb != 0.0:
+                        Bjb *= w
+                        for i in range(k):
+                            DB[i, b] += Dq[i, j] * Bjb
             for a in range(nb):
                 for i in range(k):
                     Bia = B[e, q, i, a]
@@ -150,15 +152,17 @@ def _vector_kernel(B, s, dx, edofs, n):
     """Global vector of sum_q dx B^T s."""
     ne, nq, k, nb = B.shape
     f = np.zeros(n)
+    fe_ = np.empty(nb)
     for e in range(ne):
+        fe_[:] = 0.0
+        for q in range(nq):
+            for i in range(k):
+                t = dx[e, q] * s[e, q, i]
+                if t != 0.0:
+                    for a in range(nb):
+                        fe_[a] += B[e, q, i, a] * t
         for a in range(nb):
-            acc = 0.0
-            for q in range(nq):
-                t = 0.0
-                for i in range(k):
-                    t += B[e, q, i, a] * s[e, q, i]
-                acc += dx[e, q] * t
-            f[edofs[e, a]] += acc
+            f[edofs[e, a]] += fe_[a]
     return f
 
 
@@ -166,14 +170,17 @@ def _vector_kernel(B, s, dx, edofs, n):
 def _gather_kernel(B, edofs, u):
     """(ne, nq, k) values sum_a B[:, a] u[edofs[a]] at the quadrature points."""
     ne, nq, k, nb = B.shape
-    g = np.zeros((ne, nq, k))
+    g = np.empty((ne, nq, k))
+    ue = np.empty(nb)
     for e in range(ne):
         for a in range(nb):
-            ua = u[edofs[e, a]]
-            if ua != 0.0:
-                for q in range(nq):
-                    for i in range(k):
-                        g[e, q, i] += B[e, q, i, a] * ua
+            ue[a] = u[edofs[e, a]]
+        for q in range(nq):
+            for i in range(k):
+                acc = 0.0
+                for a in range(nb):
+                    acc += B[e, q, i, a] * ue[a]
+                g[e, q, i] = acc
     return g
 
 
