@@ -131,9 +131,11 @@ def _matrix_kernel(B, D, dx, inv, nnz):
                 for b in range(nb):
                     Bjb = B[e, q, j, b]
                     if Bjb != 0.0:
-                        Bjb *= w
                         for i in range(k):
                             DB[i, b] += Dq[i, j] * Bjb
+            for i in range(k):
+                for b in range(nb):
+                    DB[i, b] *= w
             for a in range(nb):
                 for i in range(k):
                     Bia = B[e, q, i, a]
@@ -153,14 +155,18 @@ def _vector_kernel(B, s, dx, edofs, n):
     ne, nq, k, nb = B.shape
     f = np.zeros(n)
     fe_ = np.empty(nb)
+    t = np.empty(nb)
     for e in range(ne):
         fe_[:] = 0.0
         for q in range(nq):
+            t[:] = 0.0
             for i in range(k):
-                t = dx[e, q] * s[e, q, i]
-                if t != 0.0:
+                sq = s[e, q, i]
+                if sq != 0.0:
                     for a in range(nb):
-                        fe_[a] += B[e, q, i, a] * t
+                        t[a] += B[e, q, i, a] * sq
+            for a in range(nb):
+                fe_[a] += dx[e, q] * t[a]
         for a in range(nb):
             f[edofs[e, a]] += fe_[a]
     return f
