@@ -8,17 +8,30 @@
    preconditioned by pyamg's smoothed-aggregation AMG, and CG with a Jacobi (diagonal)
    preconditioner, in DOFs per second.
 
-Writes ``benchmarks/results/continuum_ep_footing.csv|png`` and
-``benchmarks/results/continuum_ep_scaling.csv|png``.
+3. ``--against REV``: the same code at git revision ``REV`` (e.g. the commit before the
+   shared Numba assembly, ``continuum.assembly``) and the checkout, side by side: CPU time
+   of the stiffness, internal-force and strain assembly and of whole footing solves, with
+   their Newton iterations. Each side runs in its own process, the two interleaved
+   ``--reps`` times; the table gives medians.
 
-Usage: ``python benchmarks/bench_continuum_ep.py [--quick] [--max-dofs N]``
+Writes ``benchmarks/results/continuum_ep_footing.csv|png``,
+``benchmarks/results/continuum_ep_scaling.csv|png`` and (``--against``)
+``benchmarks/results/continuum_ep_against.csv``.
+
+Usage: ``python benchmarks/bench_continuum_ep.py [--quick] [--max-dofs N] [--against REV]``
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
+import os
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
 from pathlib import Path
 
@@ -157,6 +170,110 @@ def scaling_cases(max_dofs, quick, direct_max=6e5, jacobi_max=1.4e5):
     return rows
 
 
+def _cpu(f, *args, min_time=0.5):
+    """CPU seconds per call of ``f(*args)`` (repeated for at least ``min_time`` s, after a
+    warm-up call)."""
+    f(*args)
+    n, t0 = 0, time.process_time()
+    while True:
+        f(*args)
+        n += 1
+        t = time.process_time() - t0
+        if t >= min_time:
+            return t / n
+
+
+def measure(quick):
+    """CPU times (s) of the elastic P2 assembly and of footing solves, with Newton iterations:
+    the numbers ``--against`` compares. Uses only API that predates the shared assembly."""
+    out = {}
+    D = isotropic_stiffness(1e7, 4e6)
+    rng = np.random.default_rng(0)
+    for n in [8] if quick else [32, 128]:
+        m = fe.MeshTri.init_tensor(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1))
+        d = Discretisation(m, 2)
+        Dq = np.ascontiguousarray(np.broadcast_to(D, (d.nqp, 4, 4)))  # one tangent per point
+        u, sig = rng.normal(size=d.N), rng.normal(size=(d.nqp, 4))
+        out[f"P2 {d.N} DOFs: stiffness (s)"] = _cpu(d.stiffness, Dq)
+        out[f"P2 {d.N} DOFs: internal force (s)"] = _cpu(d.internal_force, sig)
+        out[f"P2 {d.N} DOFs: strain (s)"] = _cpu(d.strain, u)
+    card = lambda phi: MaterialCard(
+        {
+            "youngs_modulus": Parameter(1e7, units="Pa"),
+            "poisson_ratio": Parameter(0.3),
+            "cohesion": Parameter(1e4, units="Pa"),
+            "friction_angle": Parameter(math.radians(phi), units="rad"),
+            "dilatancy_angle": Parameter(math.radians(phi), units="rad"),
+        },
+        name="soil",
+    )
+    h = 0.25 if quick else 0.1
+    for phi, order in ((0, 2), (30, 2), (0, 1)):
+        t0 = time.process_time()
+        sol = P.footing(card(phi), order=order, h_edge=h, h_far=0.5, settlement=0.1)
+        key = f"footing P{order} phi={phi} h_edge={h}"
+        out[f"{key}: solve (s)"] = time.process_time() - t0
+        out[f"{key}: Newton iterations"] = sol.result.newton_iterations
+    return out
+
+
+def export_revision(rev, dest, packages=("continuum", "constitutive")):
+    """Write the ``packages`` of git revision ``rev`` of this checkout under ``dest``."""
+    root = Path(__file__).resolve().parents[1]
+    arch = subprocess.run(
+        ["git", "-C", str(root), "archive", "--format=tar", rev, *packages],
+        check=True,
+        capture_output=True,
+    ).stdout
+    with tempfile.TemporaryFile() as f:
+        f.write(arch)
+        f.seek(0)
+        with tarfile.open(fileobj=f) as tar:
+            tar.extractall(dest, filter="data")
+
+
+def against(script, rev, reps, extra=()):
+    """Run ``script --measure`` for git revision ``rev`` and for this checkout, each in its
+    own process (``PYTHONPATH`` = that code), interleaved ``reps`` times.
+
+    Returns ``{name: (old median, new median)}``; iteration counts must agree run by run.
+    """
+    root = Path(__file__).resolve().parents[1]
+    runs = {"old": [], "new": []}
+    with tempfile.TemporaryDirectory(prefix="bench-against-") as old:
+        export_revision(rev, old)
+        for _ in tqdm(range(reps), desc=f"{rev} vs checkout"):
+            for side, path in (("old", old), ("new", str(root))):
+                env = dict(os.environ, PYTHONPATH=path)
+                res = subprocess.run(
+                    [sys.executable, str(script), "--measure", *extra],
+                    env=env,
+                    check=True,
+                    capture_output=True,
+                    text=True,
+                    cwd=path,
+                )
+                runs[side].append(json.loads(res.stdout.strip().splitlines()[-1]))
+    return {
+        k: (
+            float(np.median([r[k] for r in runs["old"]])),
+            float(np.median([r[k] for r in runs["new"]])),
+        )
+        for k in runs["new"][0]
+    }
+
+
+def report_against(table, rev, path):
+    """Print ``{name: (old, new)}`` side by side (with old/new) and write it as CSV."""
+    print(f"\n{'':<48} {rev[:12]:>12} {'checkout':>12} {'old/new':>8}")
+    rows = []
+    for k, (o, n) in table.items():
+        ratio = o / n if n else float("nan")
+        print(f"{k:<48} {o:>12.4g} {n:>12.4g} {ratio:>8.2f}")
+        rows.append({"quantity": k, "old": o, "new": n, "old_over_new": ratio, "old_rev": rev})
+    write_csv(rows, path)
+
+
 def write_csv(rows, path):
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="") as f:
@@ -171,8 +288,19 @@ def main(argv=None):
     ap.add_argument("--max-dofs", type=float, default=1.1e6)
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--skip-footing", action="store_true", help="only the scaling part")
+    ap.add_argument("--against", metavar="REV", help="compare with git revision REV, no scaling")
+    ap.add_argument("--reps", type=int, default=3, help="interleaved runs per side (--against)")
+    ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     out = Path(args.out)
+    if args.measure:  # child process of --against: one JSON line
+        print(json.dumps(measure(args.quick)))
+        return 0
+    if args.against:
+        extra = ["--quick"] if args.quick else []
+        table = against(Path(__file__).resolve(), args.against, args.reps, extra)
+        report_against(table, args.against, out / "continuum_ep_against.csv")
+        return 0
 
     frows = [] if args.skip_footing else footing_cases(args.quick)
     if frows:

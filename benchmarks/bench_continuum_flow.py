@@ -6,16 +6,24 @@ throughput (DOFs x Newton iterations per second). Side by side: R_c against the
 Fenistein-van Hecke law (the experimental peer). Inclined plane (local mu(I)): L2 error against
 the Bagnold profile per DOF and per second.
 
-Writes benchmarks/results/continuum_flow_split_bottom.{csv,png} and
-benchmarks/results/continuum_flow_bagnold.csv.
+``--against REV``: the same code at git revision ``REV`` (e.g. the commit before the shared
+Numba assembly, when the flows used scikit-fem forms) and the checkout side by side, each in
+its own process, interleaved ``--reps`` times (medians): CPU time of one evaluation of the
+nonlocal system's fields, residual and Jacobian (the assembly of a Newton iteration) and of
+whole solves, with their Newton iterations.
 
-Usage: python benchmarks/bench_continuum_flow.py [--quick | --short]
+Writes benchmarks/results/continuum_flow_split_bottom.{csv,png},
+benchmarks/results/continuum_flow_bagnold.csv and (``--against``)
+benchmarks/results/continuum_flow_against.csv.
+
+Usage: python benchmarks/bench_continuum_flow.py [--quick | --short] [--against REV]
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 import time
 from pathlib import Path
@@ -24,10 +32,13 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import skfem as fem  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from constitutive.card import MaterialCard, Parameter  # noqa: E402
-from continuum.flow import fenistein_centre, solve  # noqa: E402
+from continuum.flow import MuI, fenistein_centre, solve  # noqa: E402
+from continuum.flow.solvers import NonlocalSystem  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RS, RO, H, D = 0.085, 0.12, 0.025, 1.5e-3
@@ -76,6 +87,84 @@ def split_run(nr, order, c):
     )
 
 
+def _split_config(nr, nz, order, model="nonlocal"):
+    return {
+        "problem": {"type": "split_bottom", "fill_height": H},
+        "model": {"name": model, "nonlocal_amplitude": 0.48},
+        "mesh": {"nr": nr, "nz": nz, "order": order},
+        "solver": {"ill_posed": "flag"},
+    }
+
+
+def measure(quick):
+    """CPU times (s) of the nonlocal system's assembly and of whole solves, with Newton
+    iterations: the numbers ``--against`` compares. Uses only API that predates the shared
+    assembly."""
+    ep = _ep_bench()
+    c = card()
+    rh = MuI.from_card(c)
+    out = {}
+    meshes = [(1, 16, 5)] if quick else [(1, 64, 20), (2, 32, 10)]
+    for order, nr, nz in meshes:
+        mesh = fem.MeshTri.init_tensor(np.linspace(0, RO, nr + 1), np.linspace(0, H, nz + 1))
+        el = fem.ElementTriP1() if order == 1 else fem.ElementTriP2()
+        b = fem.Basis(mesh, el, intorder=2 * order + 2)
+        radius = lambda x: x[0]  # torque balance: shear factor and volume weight r
+        sy = NonlocalSystem(
+            b,
+            rh,
+            pressure=lambda x: 0.6 * 2450.0 * 9.81 * (H - x[1]),
+            shear_factor=radius,
+            weight=radius,
+            force=lambda x: np.zeros_like(x[0]),
+            delta=1e-4,
+            g_scale=0.3,
+            g_background=1e-7,
+        )
+        sy.ell2 = (0.48 * D) ** 2
+        rng = np.random.default_rng(1)
+        z = np.concatenate([0.05 * rng.random(b.N), rng.normal(size=b.N)])
+        q = sy.fields(z)
+        key = f"nonlocal P{order} {nr}x{nz} ({b.N} DOFs/field)"
+        out[f"{key}: fields (s)"] = ep._cpu(sy.fields, z)
+        out[f"{key}: residual (s)"] = ep._cpu(sy.residual, q)
+        out[f"{key}: Jacobian (s)"] = ep._cpu(sy.jacobian, q)
+    runs = {
+        "split nonlocal P1 64x20": _split_config(64, 20, 1),
+        "split nonlocal P2 32x10": _split_config(32, 10, 2),
+        "split local P2 32x10": _split_config(32, 10, 2, "local"),
+        "plane local P2 64": {
+            "problem": {"type": "inclined_plane", "angle": 25.0, "depth": 0.02},
+            "mesh": {"order": 2, "elements": 64},
+        },
+    }
+    if quick:
+        runs = {
+            "split nonlocal P1 16x5": _split_config(16, 5, 1),
+            "plane local P2 8": {
+                "problem": {"type": "inclined_plane", "angle": 25.0, "depth": 0.02},
+                "mesh": {"order": 2, "elements": 8},
+            },
+        }
+    for key, cfg in runs.items():
+        t0 = time.process_time()
+        ds = solve(cfg, c)
+        out[f"{key}: solve (s)"] = time.process_time() - t0
+        out[f"{key}: Newton iterations"] = int(ds.attrs["newton_iterations"])
+    return out
+
+
+def _ep_bench():
+    """The elasto-plastic benchmark script as a module (its CPU timer and A/B harness)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parent / "bench_continuum_ep.py"
+    spec = importlib.util.spec_from_file_location("bench_continuum_ep", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="toy sizes (smoke test)")
@@ -85,9 +174,21 @@ def main(argv=None) -> int:
         help="P1 nr 32/64/96, P2 nr 24/32, reference P2 nr 48 (a few minutes)",
     )
     ap.add_argument("--out", default=str(RESULTS), help="results directory")
+    ap.add_argument("--against", metavar="REV", help="compare with git revision REV only")
+    ap.add_argument("--reps", type=int, default=3, help="interleaved runs per side (--against)")
+    ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     out = Path(args.out)
+    if args.measure:  # child process of --against: one JSON line
+        print(json.dumps(measure(args.quick)))
+        return 0
     out.mkdir(parents=True, exist_ok=True)
+    if args.against:
+        ep = _ep_bench()
+        extra = ["--quick"] if args.quick else []
+        table = ep.against(Path(__file__).resolve(), args.against, args.reps, extra)
+        ep.report_against(table, args.against, out / "continuum_flow_against.csv")
+        return 0
     c = card()
     if args.quick:
         plan, ref_plan = [(1, 24), (1, 32)], (1, 48)
