@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from contracts import TIMESERIES
 from micromacro import __version__
 
 DEFAULT_TASK = "dem.protocols:run_protocol"
@@ -472,14 +473,14 @@ def synthetic_task(config: dict) -> xr.Dataset:
     sd = smax * (1 - np.exp(-50 * ed)) + 1e-3 * rng.standard_normal(n)
     ds = xr.Dataset(
         {
-            "deviatoric_strain": ("time", ed, {"units": "1", "long_name": "deviatoric strain"}),
+            "deviatoric_strain": ("time", ed, TIMESERIES.attrs("deviatoric_strain", 2)),
             "deviatoric_stress_fraction": (
                 "time",
                 sd,
-                {"units": "1", "long_name": "deviatoric stress fraction s_D"},
+                TIMESERIES.attrs("deviatoric_stress_fraction", 2),
             ),
         },
-        coords={"time": ("time", np.arange(n) * 1e-3, {"units": "s", "long_name": "time"})},
+        coords={"time": ("time", np.arange(n) * 1e-3, TIMESERIES.attrs("time", 2))},
         attrs={"protocol": "synthetic", "seed": int(config.get("seed", 0))},
     )
     return ds
