@@ -132,29 +132,25 @@ def _cell_of(s, i, a, n):
     return c
 
 
+@njit(cache=True, inline="always")
+def _carry(old, o, found, new, m):
+    """Entry ``m`` of the list ``new`` takes the history of entry ``o`` of ``old`` if ``found``
+    (the same contact was listed), else a fresh (zero) history."""
+    for a in range(DIM):
+        if FRICTION:
+            new.tangential[m, a] = old.tangential[o, a] if found else 0.0
+        if ROLLING:
+            new.rolling[m, a] = old.rolling[o, a] if found else 0.0
+    if TORSION:
+        new.torsion[m] = old.torsion[o] if found else 0.0
+    if NORMAL == 2:
+        new.max_overlap[m] = old.max_overlap[o] if found else 0.0
+
+
 @njit(cache=True)
-def build_neighbors(
-    s,
-    H,
-    radius,
-    level,
-    level_cut,
-    skin,
-    reach,
-    old_start,
-    old_nbr,
-    old_ht,
-    old_hr,
-    old_ho,
-    old_hm,
-    start,
-    nbr,
-    ht,
-    hr,
-    ho,
-    hm,
-):
-    """Half Verlet list on a hierarchical grid, carrying contact history over.
+def build_neighbors(s, H, radius, level, level_cut, skin, reach, old, new):
+    """Half Verlet list on a hierarchical grid into the :class:`~dem.layout.ContactList`
+    ``new``, carrying the contact history over from the list ``old``.
 
     Each unordered pair appears once, in the row of the particle on the finer level (the lower
     index on the same level). Rows are sorted by column, so keys ``i*N + j`` are globally sorted
@@ -165,6 +161,10 @@ def build_neighbors(
     N = s.shape[0]
     nlev = level_cut.shape[0]
     periodic = (PX, PY, PZ)
+    old_start = old.start
+    old_nbr = old.index
+    start = new.start
+    nbr = new.index
     # counting sort of particles into the cells of each level
     ncell = np.zeros((nlev, DIM), np.int64)
     offs = np.zeros(nlev + 1, np.int64)
@@ -297,16 +297,7 @@ def build_neighbors(
                     lo = mid + 1
                 else:
                     hi = mid
-            found = lo < ohi and old_nbr[lo] == j
-            for a2 in range(DIM):
-                if FRICTION:
-                    ht[npair, a2] = old_ht[lo, a2] if found else 0.0
-                if ROLLING:
-                    hr[npair, a2] = old_hr[lo, a2] if found else 0.0
-            if TORSION:
-                ho[npair] = old_ho[lo] if found else 0.0
-            if NORMAL == 2:
-                hm[npair] = old_hm[lo] if found else 0.0
+            _carry(old, lo, lo < ohi and old_nbr[lo] == j, new, npair)
             npair += 1
     start[N] = min(npair, cap)
     if npair > cap:
@@ -315,29 +306,14 @@ def build_neighbors(
 
 
 @njit(cache=True)
-def build_wall_list(
-    s,
-    H,
-    radius,
-    wall_n,
-    wall_p,
-    skin,
-    reach,
-    old_wstart,
-    old_wi,
-    old_wt,
-    old_wr,
-    old_wo,
-    old_wm,
-    wstart,
-    wi,
-    wt,
-    wr,
-    wo,
-    wm,
-):
-    """Particles within reach of each planar wall, sorted by (wall, particle), history carried."""
+def build_wall_list(s, H, radius, wall_n, wall_p, skin, reach, old, new):
+    """Particles within reach of each planar wall, sorted by (wall, particle), into the
+    :class:`~dem.layout.ContactList` ``new``; the history is carried over from ``old``."""
     N = s.shape[0]
+    old_wstart = old.start
+    old_wi = old.index
+    wstart = new.start
+    wi = new.index
     nw = wall_n.shape[0]
     cap = wi.shape[0]
     m = 0
@@ -364,16 +340,7 @@ def build_wall_list(
                             lo = mid + 1
                         else:
                             hi = mid
-                    found = lo < ohi and old_wi[lo] == i
-                    for a in range(DIM):
-                        if FRICTION:
-                            wt[m, a] = old_wt[lo, a] if found else 0.0
-                        if ROLLING:
-                            wr[m, a] = old_wr[lo, a] if found else 0.0
-                    if TORSION:
-                        wo[m] = old_wo[lo] if found else 0.0
-                    if NORMAL == 2:
-                        wm[m] = old_wm[lo] if found else 0.0
+                    _carry(old, lo, lo < ohi and old_wi[lo] == i, new, m)
                 m += 1
     wstart[nw] = min(m, cap)
     if m > cap:
@@ -858,36 +825,9 @@ def _add_entries(M, e00, e01, e02, e10, e11, e12, e20, e21, e22):
 
 
 @njit(cache=True, fastmath=_FM)
-def _rows(
-    lo,
-    hi,
-    s,
-    v,
-    w,
-    f,
-    tq,
-    radius,
-    mass,
-    dv,
-    H,
-    L,
-    start,
-    nbr,
-    ht,
-    hr,
-    ho,
-    hm,
-    prm,
-    dt,
-    band,
-    en,
-    sig,
-    rec,
-    vir,
-    rec_f,
-    rec_d,
-):
-    """Pair forces of the list rows ``lo <= i < hi``, added into ``f``, ``tq``, ``sig``, ``en``.
+def _rows(lo, hi, p, f, tq, H, L, pairs, prm, dt, band, en, sig, rec, vir, rec_f, rec_d):
+    """Pair forces of the rows ``lo <= i < hi`` of the list ``pairs``, for the particles ``p``
+    (a :class:`~dem.layout.Particles`), added into ``f``, ``tq``, ``sig``, ``en``.
 
     Every list entry belongs to one row, so its history slot is written by one caller only;
     ``f``/``tq`` of the partners ``j`` may be any particle's: threads give their own buffers.
@@ -895,6 +835,9 @@ def _rows(
     that to touching may receive a share of the dashpot (:func:`_dashpot`).
     Returns the largest overlap / smaller radius.
     """
+    s, v, w, radius, mass, dv = p.s, p.v, p.w, p.radius, p.mass, p.dv
+    start, nbr = pairs.start, pairs.index
+    ht, hr, ho, hm = pairs.tangential, pairs.rolling, pairs.torsion, pairs.max_overlap
     pt = _scalars(prm, 1.0)
     h00, h01, h02, h10, h11, h12, h20, h21, h22 = _entries(H, True)
     l00, l01, l02, l10, l11, l12, l20, l21, l22 = _entries(L, DEFORM)
@@ -1086,40 +1029,19 @@ def _rows(
 
 
 @njit(cache=True, fastmath=_FM)
-def _walls(
-    s,
-    v,
-    w,
-    f,
-    tq,
-    radius,
-    mass,
-    dv,
-    H,
-    L,
-    wall_n,
-    wall_p,
-    wall_v,
-    wstart,
-    wi,
-    wt,
-    wr,
-    wo,
-    wm,
-    wall_f,
-    wall_fric,
-    prm,
-    dt,
-    band,
-    en,
-    sig,
-    rec,
-    rec_wf,
-    rec_wd,
-):
-    """Wall contact forces (same laws, the wall flat and infinitely massive), added in; a wall
-    with ``wall_fric[w] == 0`` is frictionless (the normal law alone). With ``band > 0`` (a
-    dashpot) a particle just short of a wall receives its share of the dashpot, as a pair."""
+def _walls(p, cell, walls, wl, prm, dt, band, out, rec):
+    """Wall contact forces of the list ``wl`` (same laws, the wall flat and infinitely
+    massive), added into ``p.f``, ``p.tq``, ``cell.sig``, ``out.en`` and ``walls.force``; a
+    wall with ``walls.friction[w] == 0`` is frictionless (the normal law alone). With
+    ``band > 0`` (a dashpot) a particle just short of a wall receives its share of the
+    dashpot, as a pair. With ``rec`` the entries' forces and overlaps go to ``out``."""
+    s, v, w, f, tq, radius, mass, dv = p.s, p.v, p.w, p.f, p.tq, p.radius, p.mass, p.dv
+    H, L, sig = cell.H, cell.L, cell.sig
+    wall_n, wall_p, wall_v = walls.normal, walls.position, walls.velocity
+    wall_f, wall_fric = walls.force, walls.friction
+    wstart, wi = wl.start, wl.index
+    wt, wr, wo, wm = wl.tangential, wl.rolling, wl.torsion, wl.max_overlap
+    en, rec_wf, rec_wd = out.en, out.wall_force, out.wall_overlap
     pt1 = _scalars(prm, 1.0)
     pt0 = _scalars(prm, 0.0)
     h00, h01, h02, h10, h11, h12, h20, h21, h22 = _entries(H, True)
@@ -1265,123 +1187,68 @@ def _walls(
     return maxov
 
 
-@njit(cache=True, fastmath=_FM)
-def forces(
-    s,
-    v,
-    w,
-    f,
-    tq,
-    radius,
-    mass,
-    dv,
-    H,
-    L,
-    start,
-    nbr,
-    ht,
-    hr,
-    ho,
-    hm,
-    prm,
-    dt,
-    band,
-    en,
-    sig,
-    rec,
-    vir,
-    rec_f,
-    rec_d,
-):
-    """All pair contact forces and torques (walls: :func:`_walls`, called after it by
-    :func:`run`); returns the largest overlap relative to the smaller radius.
-
-    ``dv`` (N, d) is each particle's predicted velocity change over the coming half kick,
-    ``dt/2 (2 f(t) - f(t - dt)) / m``, used by the dashpots (see :func:`_contact`).
-
-    ``sig`` receives the contact virial sum ``-sum_c f_ij (x) l_ij`` (not divided by volume;
-    compression positive; summed only with ``vir``). With ``rec`` the force on i and the overlap
-    of every list entry are written to ``rec_f``, ``rec_d``. ``f`` and ``tq`` are added to: the
-    caller clears them.
-    """
-    N = s.shape[0]
-    for a in range(DIM):
-        for b in range(DIM):
-            sig[a, b] = 0.0
+@njit(cache=True, inline="always")
+def _clear_contact_energies(en):
+    """Clear the energy slots that hold the value of the last force evaluation."""
     if ENERGY:
         en[E_ELASTIC] = 0.0
         for k in range(9):
             en[E_XW + k] = 0.0
-    maxov = _rows(
+
+
+@njit(cache=True, fastmath=_FM)
+def forces(p, cell, pairs, prm, dt, band, out, rec, vir):
+    """All pair contact forces and torques (walls: :func:`_walls`, called after it by
+    :func:`run`); returns the largest overlap relative to the smaller radius.
+
+    ``p.dv`` (N, d) is each particle's predicted velocity change over the coming half kick,
+    ``dt/2 (2 f(t) - f(t - dt)) / m``, used by the dashpots (see :func:`_contact`).
+
+    ``cell.sig`` receives the contact virial sum ``-sum_c f_ij (x) l_ij`` (not divided by
+    volume; compression positive; summed only with ``vir``). With ``rec`` the force on i and the
+    overlap of every list entry are written to ``out.pair_force``, ``out.pair_overlap``.
+    ``p.f`` and ``p.tq`` are added to: the caller clears them.
+    """
+    N = p.s.shape[0]
+    sig = cell.sig
+    for a in range(DIM):
+        for b in range(DIM):
+            sig[a, b] = 0.0
+    _clear_contact_energies(out.en)
+    return _rows(
         0,
         N,
-        s,
-        v,
-        w,
-        f,
-        tq,
-        radius,
-        mass,
-        dv,
-        H,
-        L,
-        start,
-        nbr,
-        ht,
-        hr,
-        ho,
-        hm,
+        p,
+        p.f,
+        p.tq,
+        cell.H,
+        cell.L,
+        pairs,
         prm,
         dt,
         band,
-        en,
+        out.en,
         sig,
         rec,
         vir,
-        rec_f,
-        rec_d,
+        out.pair_force,
+        out.pair_overlap,
     )
-    return maxov
 
 
 @njit(cache=True, fastmath=_FM, parallel=True)
-def forces_threaded(
-    s,
-    v,
-    w,
-    f,
-    tq,
-    radius,
-    mass,
-    dv,
-    H,
-    L,
-    start,
-    nbr,
-    ht,
-    hr,
-    ho,
-    hm,
-    prm,
-    dt,
-    band,
-    en,
-    sig,
-    rec,
-    vir,
-    rec_f,
-    rec_d,
-    fb,
-    tb,
-    sb,
-    eb,
-    ob,
-):
-    """:func:`forces` on ``fb.shape[0]`` threads: each takes a block of list rows with about the
-    same number of entries and adds into its own buffers (``sb``, ``eb``; forces and torques:
-    thread 0 into ``f``, ``tq`` (cleared by the caller), thread t > 0 into ``fb[t]``, ``tb[t]``,
-    which are then added per particle and cleared): no two threads write the same memory."""
-    N = s.shape[0]
+def forces_threaded(p, cell, pairs, prm, dt, band, out, rec, vir):
+    """:func:`forces` on ``T = fb.shape[0]`` threads (``fb, tb, sb, eb, ob = out.threads``):
+    each takes a block of list rows with about the same number of entries and adds into its
+    own buffers (``sb``, ``eb``; forces and torques: thread 0 into ``p.f``, ``p.tq`` (cleared by
+    the caller), thread t > 0 into ``fb[t]``, ``tb[t]``, which are then added per particle and
+    cleared): no two threads write the same memory."""
+    f, tq = p.f, p.tq
+    start = pairs.start
+    H, L = cell.H, cell.L
+    en, rec_f, rec_d = out.en, out.pair_force, out.pair_overlap
+    fb, tb, sb, eb, ob = out.threads
+    N = p.s.shape[0]
     T = fb.shape[0]
     npair = start[N]
     for t in prange(T):
@@ -1400,22 +1267,12 @@ def forces_threaded(
         ob[t] = _rows(
             lo,
             hi,
-            s,
-            v,
-            w,
+            p,
             f if t == 0 else fb[t],
             tq if t == 0 else tb[t],
-            radius,
-            mass,
-            dv,
             H,
             L,
-            start,
-            nbr,
-            ht,
-            hr,
-            ho,
-            hm,
+            pairs,
             prm,
             dt,
             band,
@@ -1441,6 +1298,7 @@ def forces_threaded(
                 tb[t, i, a] = 0.0
             tq[i, a] = acc
     maxov = 0.0
+    sig = cell.sig
     for a in range(DIM):
         for b in range(DIM):
             acc = 0.0
@@ -1448,9 +1306,7 @@ def forces_threaded(
                 acc += sb[t, a, b]
             sig[a, b] = acc
     if ENERGY:
-        en[E_ELASTIC] = 0.0
-        for k in range(9):
-            en[E_XW + k] = 0.0
+        _clear_contact_energies(en)
         for t in range(T):
             en[E_DISS] += eb[t, E_DISS]
             en[E_ELASTIC] += eb[t, E_ELASTIC]
@@ -1484,54 +1340,20 @@ def _cell_power(sig, L, en):
 
 
 @njit(cache=True)
-def _rebuild(
-    s,
-    H,
-    radius,
-    level,
-    level_cut,
-    skin,
-    reach,
-    nl_cur,
-    h_cur,
-    nl_new,
-    h_new,
-    wall_n,
-    wall_p,
-    wl_cur,
-    wh_cur,
-    wl_new,
-    wh_new,
-    s_ref,
-    H_ref,
-    wall_p_ref,
-    info,
-):
-    """Rebuild the pair (and wall) lists into the ``new`` buffers; False on overflow."""
-    start, nbr = nl_cur
-    start2, nbr2 = nl_new
-    ht, hr, ho, hm = h_cur
-    ht2, hr2, ho2, hm2 = h_new
+def _rebuild(buf, s, H, radius, walls, lists, reach, info):
+    """Rebuild the pair (and wall) lists from buffer ``buf`` of ``lists`` (a
+    :class:`~dem.layout.Lists`) into the other one, carrying the history over, and take the
+    Verlet references; False on overflow (``info`` says which list needs how much)."""
     npair = build_neighbors(
         s,
         H,
         radius,
-        level,
-        level_cut,
-        skin,
+        lists.level,
+        lists.level_cut,
+        lists.skin,
         reach,
-        start,
-        nbr,
-        ht,
-        hr,
-        ho,
-        hm,
-        start2,
-        nbr2,
-        ht2,
-        hr2,
-        ho2,
-        hm2,
+        lists.pairs[buf],
+        lists.pairs[1 - buf],
     )
     if npair < 0:
         info[I_PAIRS] = -npair
@@ -1539,122 +1361,33 @@ def _rebuild(
         return False
     info[I_PAIRS] = npair
     if WALLS:
-        wstart, wi = wl_cur
-        wstart2, wi2 = wl_new
-        wt, wr, wo, wm = wh_cur
-        wt2, wr2, wo2, wm2 = wh_new
         nwl = build_wall_list(
             s,
             H,
             radius,
-            wall_n,
-            wall_p,
-            skin,
+            walls.normal,
+            walls.position,
+            lists.skin,
             reach,
-            wstart,
-            wi,
-            wt,
-            wr,
-            wo,
-            wm,
-            wstart2,
-            wi2,
-            wt2,
-            wr2,
-            wo2,
-            wm2,
+            lists.walls[buf],
+            lists.walls[1 - buf],
         )
         if nwl < 0:
             info[I_WALL_PAIRS] = -nwl
             info[I_STATUS] = WALL_OVERFLOW
             return False
         info[I_WALL_PAIRS] = nwl
-        for wv in range(wall_p.shape[0]):
-            wall_p_ref[wv] = wall_p[wv]
+        for wv in range(walls.position.shape[0]):
+            lists.wall_ref[wv] = walls.position[wv]
     N = s.shape[0]
     for i in range(N):
         for a in range(DIM):
-            s_ref[i, a] = s[i, a]
+            lists.s_ref[i, a] = s[i, a]
     for a in range(DIM):
         for b in range(DIM):
-            H_ref[a, b] = H[a, b]
+            lists.H_ref[a, b] = H[a, b]
     info[I_BUILDS] += 1
     return True
-
-
-@njit(cache=True)
-def _rebuild_from(
-    buf,
-    s,
-    H,
-    radius,
-    level,
-    level_cut,
-    skin,
-    reach,
-    nl_a,
-    h_a,
-    nl_b,
-    h_b,
-    wall_n,
-    wall_p,
-    wl_a,
-    wh_a,
-    wl_b,
-    wh_b,
-    s_ref,
-    H_ref,
-    wall_p_ref,
-    info,
-):
-    """:func:`_rebuild` from the current buffer set (``buf`` 0: a, 1: b) into the other."""
-    if buf == 0:
-        return _rebuild(
-            s,
-            H,
-            radius,
-            level,
-            level_cut,
-            skin,
-            reach,
-            nl_a,
-            h_a,
-            nl_b,
-            h_b,
-            wall_n,
-            wall_p,
-            wl_a,
-            wh_a,
-            wl_b,
-            wh_b,
-            s_ref,
-            H_ref,
-            wall_p_ref,
-            info,
-        )
-    return _rebuild(
-        s,
-        H,
-        radius,
-        level,
-        level_cut,
-        skin,
-        reach,
-        nl_b,
-        h_b,
-        nl_a,
-        h_a,
-        wall_n,
-        wall_p,
-        wl_b,
-        wh_b,
-        wl_a,
-        wh_a,
-        s_ref,
-        H_ref,
-        wall_p_ref,
-        info,
-    )
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
@@ -1905,79 +1638,41 @@ def _second_pass(s, v, w, f, tq, mass, inertia, fixed, hdt, prm, kin, want_kin, 
 
 
 @njit(cache=True)
-def run(
-    nsteps,
-    dt,
-    s,
-    v,
-    w,
-    f,
-    tq,
-    radius,
-    mass,
-    inertia,
-    fixed,
-    level,
-    level_cut,
-    skin,
-    H,
-    L,
-    ctrl_mask,
-    ctrl_target,
-    ctrl_gain,
-    ctrl_maxrate,
-    nl_a,
-    h_a,
-    nl_b,
-    h_b,
-    wall_n,
-    wall_p,
-    wall_v,
-    wall_mode,
-    wall_target,
-    wall_gain,
-    wall_maxvel,
-    wall_f,
-    wall_fric,
-    wl_a,
-    wh_a,
-    wl_b,
-    wh_b,
-    prm,
-    en,
-    sig,
-    s_ref,
-    H_ref,
-    wall_p_ref,
-    need_build,
-    rec,
-    rec_a,
-    rec_b,
-    info,
-    f_prev,
-    dv,
-    tbuf,
-):
+def run(nsteps, dt, need_build, rec, p, cell, walls, lists, prm, out):
     """Advance ``nsteps`` velocity-Verlet steps, the whole loop compiled.
+
+    The records (:mod:`dem.layout`) are read and written in place: ``p`` the
+    :class:`~dem.layout.Particles`, ``cell`` the :class:`~dem.layout.Cell`, ``walls`` the
+    :class:`~dem.layout.Walls`, ``lists`` the :class:`~dem.layout.Lists`, ``out`` the
+    :class:`~dem.layout.Output`; ``prm`` the :class:`~dem.layout.Param` vector. ``need_build``
+    (0/1) forces a list build before the first step; with ``rec`` (0/1) the contacts of the
+    last step are recorded into ``out``.
 
     With ``nsteps == 0`` it only (re)builds the lists and evaluates the forces at the current
     state with ``dt = 0`` (no spring increments): that primes a new run.
 
-    Lists and histories are double buffered: ``(nl_a, h_a)`` and ``(nl_b, h_b)``; ``info[I_BUFFER]``
-    says which is current (0: a, 1: b) on entry and on return. ``info`` receives: [0] steps
-    done (accumulated), [1] current buffer, [2] rebuilds (accumulated), [3] pairs (or the
-    capacity needed on overflow), [4] wall entries (or needed), [5] status. Returns the largest
-    overlap / radius seen.
+    Lists and histories are double buffered (``lists.pairs``, ``lists.walls``);
+    ``info[I_BUFFER]`` says which is current (0 or 1) on entry and on return. ``out.info``
+    receives the :class:`~dem.layout.Info` slots: steps done and rebuilds (accumulated),
+    the current buffer, pairs and wall entries (or the capacity needed on overflow) and the
+    status. Returns the largest overlap / radius seen.
 
-    Stress-controlled cell axes (``ctrl_mask[a] != 0``) get
+    Stress-controlled cell axes (``cell.mask[a] != 0``) get
     ``L[a, a] = -gain * (target - sigma_aa)`` from the virial stress after each step
-    (compression positive), clipped to ``+-maxrate``. Walls in mode 2 move along their normal
-    with ``gain * (target - F)``, F the particles' push on the wall, clipped to ``maxvel``.
+    (compression positive), clipped to ``+-max_rate``. Walls in mode 2 move along their normal
+    with ``gain * (target - F)``, F the particles' push on the wall, clipped to ``max_velocity``.
     """
+    s, v, w, f, tq, f_prev, dv = p.s, p.v, p.w, p.f, p.tq, p.f_prev, p.dv
+    radius, mass, inertia, fixed = p.radius, p.mass, p.inertia, p.fixed
+    H, L, sig = cell.H, cell.L, cell.sig
+    wall_n, wall_p, wall_v, wall_f = walls.normal, walls.position, walls.velocity, walls.force
+    en, info = out.en, out.info
+    s_ref = lists.s_ref
     N = s.shape[0]
     buf = info[I_BUFFER]
-    fb, tb, sb, eb, ob = tbuf
+    fb, tb = out.threads[0], out.threads[1]
     reach = prm[P_RVDW] if VDW else 0.0
+    skin = lists.skin
     nw = wall_n.shape[0]
     info[I_STATUS] = OK
     maxov_seen = 0.0
@@ -1994,7 +1689,7 @@ def run(
     ctrl_any = False
     if DEFORM:
         for a in range(DIM):
-            ctrl_any = ctrl_any or ctrl_mask[a] != 0
+            ctrl_any = ctrl_any or cell.mask[a] != 0
     if THREADED:
         # the per-thread force buffers are cleared as they are summed: start them clear
         fb[:] = 0.0
@@ -2032,7 +1727,22 @@ def run(
                         vn += wall_v[wv, a] * wall_n[wv, a]
                     wall_p[wv] += vn * dt
             dmax2, pg, pp, umax2 = _first_pass(
-                s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, H, s_ref, dt, prm, part
+                s,
+                v,
+                w,
+                f,
+                tq,
+                f_prev,
+                dv,
+                mass,
+                inertia,
+                fixed,
+                Hinv,
+                H,
+                lists.s_ref,
+                dt,
+                prm,
+                part,
             )
             if ENERGY:
                 en[E_GRAV] += dt * pg
@@ -2049,139 +1759,25 @@ def run(
                 band = hdt * (2.0 * np.sqrt(umax2) + lnorm * cut_max)
         # ---- Verlet list: rebuilt when some pair may have closed in by more than the skin ----
         rebuild = need_build != 0 or _list_stale(
-            dmax2, H, H_ref, wall_p, wall_p_ref, skin, cut_max, band
+            dmax2, H, lists.H_ref, wall_p, lists.wall_ref, skin, cut_max, band
         )
         need_build = 0
         if rebuild:
-            ok = _rebuild_from(
-                buf,
-                s,
-                H,
-                radius,
-                level,
-                level_cut,
-                skin,
-                reach,
-                nl_a,
-                h_a,
-                nl_b,
-                h_b,
-                wall_n,
-                wall_p,
-                wl_a,
-                wh_a,
-                wl_b,
-                wh_b,
-                s_ref,
-                H_ref,
-                wall_p_ref,
-                info,
-            )
-            if not ok:
+            if not _rebuild(buf, s, H, radius, walls, lists, reach, info):
                 break
             buf = 1 - buf
-        nl, h, wl, wh = (nl_a, h_a, wl_a, wh_a) if buf == 0 else (nl_b, h_b, wl_b, wh_b)
         pw_old = 0.0
         if ENERGY and WALLS:
             for wv in range(nw):
                 for a in range(DIM):
                     pw_old -= wall_f[wv, a] * wall_v[wv, a]
         fdt = 0.0 if prime else dt
-        rec_f, rec_d = rec_a
-        rec_wf, rec_wd = rec_b
         if THREADED:
-            maxov = forces_threaded(
-                s,
-                v,
-                w,
-                f,
-                tq,
-                radius,
-                mass,
-                dv,
-                H,
-                L,
-                nl[0],
-                nl[1],
-                h[0],
-                h[1],
-                h[2],
-                h[3],
-                prm,
-                fdt,
-                band,
-                en,
-                sig,
-                record,
-                vir,
-                rec_f,
-                rec_d,
-                fb,
-                tb,
-                sb,
-                eb,
-                ob,
-            )
+            maxov = forces_threaded(p, cell, lists.pairs[buf], prm, fdt, band, out, record, vir)
         else:
-            maxov = forces(
-                s,
-                v,
-                w,
-                f,
-                tq,
-                radius,
-                mass,
-                dv,
-                H,
-                L,
-                nl[0],
-                nl[1],
-                h[0],
-                h[1],
-                h[2],
-                h[3],
-                prm,
-                fdt,
-                band,
-                en,
-                sig,
-                record,
-                vir,
-                rec_f,
-                rec_d,
-            )
+            maxov = forces(p, cell, lists.pairs[buf], prm, fdt, band, out, record, vir)
         if WALLS:
-            mw = _walls(
-                s,
-                v,
-                w,
-                f,
-                tq,
-                radius,
-                mass,
-                dv,
-                H,
-                L,
-                wall_n,
-                wall_p,
-                wall_v,
-                wl[0],
-                wl[1],
-                wh[0],
-                wh[1],
-                wh[2],
-                wh[3],
-                wall_f,
-                wall_fric,
-                prm,
-                fdt,
-                band,
-                en,
-                sig,
-                record,
-                rec_wf,
-                rec_wd,
-            )
+            mw = _walls(p, cell, walls, lists.walls[buf], prm, fdt, band, out, record)
             maxov = max(maxov, mw)
         if maxov > maxov_seen:
             maxov_seen = maxov
@@ -2208,20 +1804,20 @@ def run(
         if DEFORM and ctrl_any:
             vol = _volume(H)
             for a in range(DIM):
-                if ctrl_mask[a] != 0:
+                if cell.mask[a] != 0:
                     saa = (sig[a, a] + kin[a]) / vol
-                    rate = -ctrl_gain[a] * (ctrl_target[a] - saa)
-                    rate = min(max(rate, -ctrl_maxrate[a]), ctrl_maxrate[a])
+                    rate = -cell.gain[a] * (cell.target[a] - saa)
+                    rate = min(max(rate, -cell.max_rate[a]), cell.max_rate[a])
                     L[a, a] = rate
             pcell_old = _cell_power(sig, L, en)
         if WALLS:
             for wv in range(nw):
-                if wall_mode[wv] == 2:
+                if walls.mode[wv] == 2:
                     fnw = 0.0
                     for a in range(DIM):
                         fnw -= wall_f[wv, a] * wall_n[wv, a]
-                    vel = wall_gain[wv] * (wall_target[wv] - fnw)
-                    vel = min(max(vel, -wall_maxvel[wv]), wall_maxvel[wv])
+                    vel = walls.gain[wv] * (walls.target[wv] - fnw)
+                    vel = min(max(vel, -walls.max_velocity[wv]), walls.max_velocity[wv])
                     for a in range(DIM):
                         wall_v[wv, a] = vel * wall_n[wv, a]
         # ---- blow-up detection ----
@@ -2243,56 +1839,11 @@ def run(
 
 
 @njit(cache=True)
-def rebuild_only(
-    s,
-    H,
-    radius,
-    level,
-    level_cut,
-    skin,
-    reach,
-    nl_a,
-    h_a,
-    nl_b,
-    h_b,
-    wall_n,
-    wall_p,
-    wl_a,
-    wh_a,
-    wl_b,
-    wh_b,
-    s_ref,
-    H_ref,
-    wall_p_ref,
-    info,
-):
+def rebuild_only(particles, cell, walls, lists, reach, info):
     """Rebuild the lists from the current buffer into the other one (history carried over),
     touching neither forces nor history values: a restart continues bit for bit."""
     info[I_STATUS] = OK
-    ok = _rebuild_from(
-        info[I_BUFFER],
-        s,
-        H,
-        radius,
-        level,
-        level_cut,
-        skin,
-        reach,
-        nl_a,
-        h_a,
-        nl_b,
-        h_b,
-        wall_n,
-        wall_p,
-        wl_a,
-        wh_a,
-        wl_b,
-        wh_b,
-        s_ref,
-        H_ref,
-        wall_p_ref,
-        info,
-    )
+    ok = _rebuild(info[I_BUFFER], particles.s, cell.H, particles.radius, walls, lists, reach, info)
     if ok:
         info[I_BUFFER] = 1 - info[I_BUFFER]
     return ok

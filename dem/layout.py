@@ -5,7 +5,10 @@
   ``_scalars`` for what each law reads);
 * :class:`Energy`: the slots of the energy accumulator ``en`` [J];
 * :class:`Status`: the codes the kernel's ``run`` leaves in ``info[Info.STATUS]``;
-* :class:`Info`: the slots of the integer ``info`` vector.
+* :class:`Info`: the slots of the integer ``info`` vector;
+* the records the kernel takes (NamedTuples of arrays, passed by reference and updated in
+  place): :class:`Particles`, :class:`Cell`, :class:`Walls`, :class:`Lists` (of
+  :class:`ContactList`), :class:`Output`.
 
 The kernel turns them into plain module integers (``P_KN = int(Param.KN)``, ...), which Numba
 compiles as constants: naming a slot costs nothing at run time.
@@ -14,6 +17,9 @@ compiles as constants: naming a slot costs nothing at run time.
 from __future__ import annotations
 
 from enum import IntEnum
+from typing import NamedTuple
+
+import numpy as np
 
 
 class Param(IntEnum):
@@ -93,3 +99,93 @@ class Info(IntEnum):
 
 #: length of ``info``
 NINFO = 8
+
+
+# ---------------------------------------------------------------------------------- records
+# The kernel's inputs: a few records of arrays, built by the driver (dem.simulation) and read
+# and written in place by the kernel (Numba passes a NamedTuple of arrays by reference). Shapes
+# use N particles, d = 2 or 3 dimensions, r = 1 (2D) or 3 (3D) rotational components, W walls
+# and C the capacity of a contact list.
+
+
+class Particles(NamedTuple):
+    """The particles: state, forces and constant properties (internal particle order)."""
+
+    s: np.ndarray  #: (N, d) reduced (cell) coordinates, x = H s
+    v: np.ndarray  #: (N, d) peculiar velocities [m/s] (relative to the cell's affine flow)
+    w: np.ndarray  #: (N, r) angular velocities [rad/s]
+    f: np.ndarray  #: (N, d) forces [N]
+    tq: np.ndarray  #: (N, r) torques [N m]
+    f_prev: np.ndarray  #: (N, d) forces of the step before [N] (the dashpots' predictor)
+    dv: np.ndarray  #: (N, d) scratch: predicted velocity change of the coming half kick [m/s]
+    radius: np.ndarray  #: (N,) [m]
+    mass: np.ndarray  #: (N,) [kg]
+    inertia: np.ndarray  #: (N,) [kg m^2]
+    fixed: np.ndarray  #: (N,) int64: 1 for a particle with prescribed velocity
+
+
+class Cell(NamedTuple):
+    """The periodic cell, its velocity gradient and the stress servo of its axes."""
+
+    H: np.ndarray  #: (d, d) cell matrix [m] (columns are the cell vectors)
+    L: np.ndarray  #: (d, d) velocity gradient [1/s], dH/dt = L H
+    sig: np.ndarray  #: (d, d) contact virial sum -sum_c f_ij (x) l_ij [N m] (compression > 0)
+    mask: np.ndarray  #: (d,) int64: 1 for a stress-controlled axis
+    target: np.ndarray  #: (d,) target stress [Pa; N/m in 2D] (compression positive)
+    gain: np.ndarray  #: (d,) servo gain [1/(Pa s)]
+    max_rate: np.ndarray  #: (d,) largest |L_aa| [1/s]
+
+
+class Walls(NamedTuple):
+    """Planar walls ``n . x = p`` (particles on the side ``n`` points to), in the kernel frame."""
+
+    normal: np.ndarray  #: (W, d) unit normals
+    position: np.ndarray  #: (W,) p [m]
+    velocity: np.ndarray  #: (W, d) [m/s]
+    mode: np.ndarray  #: (W,) int64: 0 fixed, 1 prescribed velocity, 2 force servo
+    target: np.ndarray  #: (W,) target push of the particles on the wall [N]
+    gain: np.ndarray  #: (W,) servo gain [m/(N s)]
+    max_velocity: np.ndarray  #: (W,) [m/s]
+    force: np.ndarray  #: (W, d) force of the particles on the wall [N]
+    friction: np.ndarray  #: (W,) 1.0 for a frictional wall, 0.0 for a frictionless one
+
+
+class ContactList(NamedTuple):
+    """One buffer of a contact list in compressed rows, with the contact history per entry.
+
+    Pairs: row i lists the partners j; walls: row w lists the particles i. Entries beyond
+    ``start[-1]`` are free capacity."""
+
+    start: np.ndarray  #: (rows + 1,) int64 row offsets
+    index: np.ndarray  #: (C,) int64 partner j (pairs) or particle i (walls)
+    tangential: np.ndarray  #: (C, d) tangential spring [m]
+    rolling: np.ndarray  #: (C, d) rolling spring [m]
+    torsion: np.ndarray  #: (C,) torsion spring [m]
+    max_overlap: np.ndarray  #: (C,) largest overlap so far [m] (Luding)
+
+
+class Lists(NamedTuple):
+    """The double-buffered pair and wall lists (``Info.BUFFER`` says which is current), the
+    hierarchical grid and the references of the Verlet criterion."""
+
+    pairs: tuple  #: two :class:`ContactList` of pairs
+    walls: tuple  #: two :class:`ContactList` of wall contacts
+    level: np.ndarray  #: (N,) int64 grid level of each particle
+    level_cut: np.ndarray  #: (levels,) cell width of each level [m]
+    skin: float  #: Verlet skin [m]
+    s_ref: np.ndarray  #: (N, d) reduced coordinates at the last build
+    H_ref: np.ndarray  #: (d, d) cell at the last build [m]
+    wall_ref: np.ndarray  #: (W,) wall positions at the last build [m]
+
+
+class Output(NamedTuple):
+    """What the kernel reports besides the state: energies, counters and status, the recorded
+    contact forces and overlaps, and the per-thread scratch buffers."""
+
+    en: np.ndarray  #: (NEN,) :class:`Energy` slots [J]
+    info: np.ndarray  #: (NINFO,) int64 :class:`Info` slots
+    pair_force: np.ndarray  #: (C, d) force on i of each pair entry [N], when recorded
+    pair_overlap: np.ndarray  #: (C,) overlap of each pair entry [m] (negative: a gap)
+    wall_force: np.ndarray  #: (C_w, d) force on i of each wall entry [N]
+    wall_overlap: np.ndarray  #: (C_w,) overlap of each wall entry [m]
+    threads: tuple  #: per-thread buffers (forces, torques, virials, energies, overlaps)

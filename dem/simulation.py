@@ -40,7 +40,20 @@ from dem.contact_laws import (
     stability_omega,
 )
 from dem.kernels import Features, get_kernel
-from dem.layout import NEN, NINFO, NPRM, Energy, Info, Status
+from dem.layout import (
+    NEN,
+    NINFO,
+    NPRM,
+    Cell,
+    ContactList,
+    Energy,
+    Info,
+    Lists,
+    Output,
+    Particles,
+    Status,
+    Walls,
+)
 from dem.layout import Param as P
 from dem.scene import LinearNormal, LudingNormal, Scene, SceneError
 
@@ -476,7 +489,6 @@ class Simulation:
         self.info[Info.BUFFER] = 0
 
     def _call(self, nsteps: int, need_build: int, record: bool) -> float:
-        ctl = self.controller
         if self.threads > 1:
             import numba
 
@@ -484,31 +496,30 @@ class Simulation:
                 # OpenMP first: it launched parallel regions fastest (tbb, workqueue after it)
                 numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+        p, cell, walls, lists, out = self._records()
         return self.kernel.run(
-            nsteps,
-            self.dt,
+            nsteps, self.dt, need_build, 1 if record else 0, p, cell, walls, lists, self.prm, out
+        )
+
+    def _records(self) -> tuple[Particles, Cell, Walls, Lists, Output]:
+        """The kernel's records (:mod:`dem.layout`) over this simulation's arrays (no copies:
+        the kernel updates them in place)."""
+        ctl = self.controller
+        p = Particles(
             self.s,
             self.v,
             self.w,
             self.f,
             self.tq,
+            self.f_prev,
+            self.dv,
             self.radius,
             self.mass,
             self.inertia,
             self.fixed,
-            self.level,
-            self.level_cut,
-            self.skin,
-            self.H,
-            self.L,
-            ctl.mask,
-            ctl.target,
-            ctl.gain,
-            ctl.max_rate,
-            self.nl[0],
-            self.h[0],
-            self.nl[1],
-            self.h[1],
+        )
+        cell = Cell(self.H, self.L, self.sig, ctl.mask, ctl.target, ctl.gain, ctl.max_rate)
+        walls = Walls(
             self.wall_n,
             self.wall_p,
             self.wall_v,
@@ -518,25 +529,20 @@ class Simulation:
             self.wall_maxvel,
             self.wall_f,
             self.wall_fric,
-            self.wl[0],
-            self.wh[0],
-            self.wl[1],
-            self.wh[1],
-            self.prm,
-            self.en,
-            self.sig,
+        )
+        lists = Lists(
+            tuple(ContactList(*self.nl[k], *self.h[k]) for k in (0, 1)),
+            tuple(ContactList(*self.wl[k], *self.wh[k]) for k in (0, 1)),
+            self.level,
+            self.level_cut,
+            float(self.skin),
             self.s_ref,
             self.H_ref,
             self.wall_p_ref,
-            need_build,
-            1 if record else 0,
-            self.rec[0],
-            self.rec[1],
-            self.info,
-            self.f_prev,
-            self.dv,
-            self.tbuf,
         )
+        (pf, pd), (wf, wd) = self.rec
+        out = Output(self.en, self.info, pf, pd, wf, wd, self.tbuf)
+        return p, cell, walls, lists, out
 
     def _prime(self):
         """Build the lists and evaluate forces at the current state (no time advance)."""
@@ -719,29 +725,8 @@ class Simulation:
     def _call_rebuild_only(self):
         """Rebuild the lists (history carried over) without touching forces or history."""
         while True:
-            ok = self.kernel.rebuild_only(
-                self.s,
-                self.H,
-                self.radius,
-                self.level,
-                self.level_cut,
-                self.skin,
-                self.scene.reach,
-                self.nl[0],
-                self.h[0],
-                self.nl[1],
-                self.h[1],
-                self.wall_n,
-                self.wall_p,
-                self.wl[0],
-                self.wh[0],
-                self.wl[1],
-                self.wh[1],
-                self.s_ref,
-                self.H_ref,
-                self.wall_p_ref,
-                self.info,
-            )
+            p, cell, walls, lists, out = self._records()
+            ok = self.kernel.rebuild_only(p, cell, walls, lists, self.scene.reach, self.info)
             if ok:
                 return
             self._grow()
