@@ -133,9 +133,19 @@ def _cell_of(s, i, a, n):
 
 
 @njit(cache=True, inline="always")
-def _carry(old, o, found, new, m):
-    """Entry ``m`` of the list ``new`` takes the history of entry ``o`` of ``old`` if ``found``
-    (the same contact was listed), else a fresh (zero) history."""
+def _carry(old, olo, ohi, key, new, m):
+    """Entry ``m`` of the list ``new`` takes the history of the entry of ``old`` with index
+    ``key`` in the (sorted) row ``olo <= o < ohi`` of ``old``, found by binary search, if the
+    contact was listed there; else a fresh (zero) history."""
+    o = olo
+    hi = ohi
+    while o < hi:
+        mid = (o + hi) // 2
+        if old.index[mid] < key:
+            o = mid + 1
+        else:
+            hi = mid
+    found = o < ohi and old.index[o] == key
     for a in range(DIM):
         if FRICTION:
             new.tangential[m, a] = old.tangential[o, a] if found else 0.0
@@ -162,7 +172,6 @@ def build_neighbors(s, H, radius, level, level_cut, skin, reach, old, new):
     nlev = level_cut.shape[0]
     periodic = (PX, PY, PZ)
     old_start = old.start
-    old_nbr = old.index
     start = new.start
     nbr = new.index
     # counting sort of particles into the cells of each level
@@ -288,16 +297,7 @@ def build_neighbors(s, H, radius, level, level_cut, skin, reach, old, new):
         for a in range(nrow):
             j = row[a]
             nbr[npair] = j
-            # binary search j in the old row
-            lo = olo
-            hi = ohi
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if old_nbr[mid] < j:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            _carry(old, lo, lo < ohi and old_nbr[lo] == j, new, npair)
+            _carry(old, olo, ohi, j, new, npair)
             npair += 1
     start[N] = min(npair, cap)
     if npair > cap:
@@ -311,7 +311,6 @@ def build_wall_list(s, H, radius, wall_n, wall_p, skin, reach, old, new):
     :class:`~dem.layout.ContactList` ``new``; the history is carried over from ``old``."""
     N = s.shape[0]
     old_wstart = old.start
-    old_wi = old.index
     wstart = new.start
     wi = new.index
     nw = wall_n.shape[0]
@@ -332,15 +331,7 @@ def build_wall_list(s, H, radius, wall_n, wall_p, skin, reach, old, new):
             if gap < skin + reach:
                 if m < cap:
                     wi[m] = i
-                    lo = olo
-                    hi = ohi
-                    while lo < hi:
-                        mid = (lo + hi) // 2
-                        if old_wi[mid] < i:
-                            lo = mid + 1
-                        else:
-                            hi = mid
-                    _carry(old, lo, lo < ohi and old_wi[lo] == i, new, m)
+                    _carry(old, olo, ohi, i, new, m)
                 m += 1
     wstart[nw] = min(m, cap)
     if m > cap:
@@ -406,6 +397,19 @@ def _dashpot_coefficient(meff, aeff, prm, dt):
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
+def _interval_overlaps(delta, hv):
+    """The overlaps ``delta + hv`` and ``delta - hv`` at the ends of the step's impulse
+    interval [m], where the pair is in contact (0 where it is not)."""
+    a = delta + hv
+    b = delta - hv
+    if a < 0.0:
+        a = 0.0
+    if b < 0.0:
+        b = 0.0
+    return a, b
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
 def _dashpot(delta, vd, g, dt):
     """Normal dashpot force [N] (compression positive) over the step, averaged over the step's
     impulse interval ``[t - dt/2, t + dt/2]`` of velocity Verlet.
@@ -423,12 +427,7 @@ def _dashpot(delta, vd, g, dt):
     if NORMAL == 1:
         # G = (4/5) c delta^(5/4); the difference of fifth powers of q = a^(1/4), p = b^(1/4)
         # divided by that of fourth powers, so that nothing cancels when a ~ b
-        a = delta + hv
-        b = delta - hv
-        if a < 0.0:
-            a = 0.0
-        if b < 0.0:
-            b = 0.0
+        a, b = _interval_overlaps(delta, hv)
         q = np.sqrt(np.sqrt(a))
         p = np.sqrt(np.sqrt(b))
         qp = q + p
@@ -442,51 +441,89 @@ def _dashpot(delta, vd, g, dt):
         return 0.8 * g * (a - b) / dt * ratio
     if delta >= abs(hv):
         return g * vd
-    a = delta + hv
-    b = delta - hv
-    if a < 0.0:
-        a = 0.0
-    if b < 0.0:
-        b = 0.0
+    a, b = _interval_overlaps(delta, hv)
     return g * (a - b) / dt
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
-def _contact(
-    delta,
-    nx,
-    ny,
-    nz,
-    vrx,
-    vry,
-    vrz,
-    wix,
-    wiy,
-    wiz,
-    wjx,
-    wjy,
-    wjz,
-    ri,
-    rj,
-    meff,
-    aeff,
-    prm,
-    c,
-    ht,
-    hr,
-    ho,
-    hm,
-    dt,
-    en,
-    dvn,
-):
-    """Force and torques of one contact; updates the history of slot ``c`` in place.
+def _spring_slider(hist, c, nx, ny, nz, ux, uy, uz, k, g, lim_static, lim_dynamic, dt):
+    """A tangential spring-dashpot-slider (sliding friction, rolling resistance) whose spring
+    is ``hist[c]`` [m], updated in place, driven by the relative velocity ``u`` [m/s] in the
+    plane normal to ``n``.
 
-    ``(vrx, vry, vrz)`` is v_i - v_j (translational); ``w*`` are angular velocities; rj is the
-    radius of j (0 for a wall, which then contributes no rotation). Returns the force on i
-    (fx, fy, fz), the torques on i and j (3 components each; in 2D only the z one is used),
-    the normal elastic force, and the elastic energy of this contact.
+    The spring is first rotated into the current tangent plane, keeping its length
+    (objective), then incremented by ``u dt``. The trial force is ``-k s - g u`` [N]; beyond the
+    Coulomb limit ``lim_static`` [N] the contact slides: the force is scaled to
+    ``lim_dynamic`` and the spring reset to be consistent with it. Returns the force (3
+    components), the energy dissipated over the step [J] and the energy left in the spring [J]
+    (both 0 without ``ENERGY``)."""
+    sx = hist[c, 0]
+    sy = hist[c, 1]
+    sz = hist[c, 2] if DIM == 3 else 0.0
+    s2 = sx * sx + sy * sy + sz * sz
+    sn = sx * nx + sy * ny + sz * nz
+    sx -= sn * nx
+    sy -= sn * ny
+    sz -= sn * nz
+    p2 = sx * sx + sy * sy + sz * sz
+    if p2 > 0.0:
+        scale = np.sqrt(s2 / p2)
+        sx *= scale
+        sy *= scale
+        sz *= scale
+    e_old = 0.0
+    if ENERGY:
+        e_old = 0.5 * k * (sx * sx + sy * sy + sz * sz)
+    sx += ux * dt
+    sy += uy * dt
+    sz += uz * dt
+    fx = -k * sx - g * ux
+    fy = -k * sy - g * uy
+    fz = -k * sz - g * uz
+    f2 = fx * fx + fy * fy + fz * fz
+    slide = f2 > lim_static * lim_static
+    if slide:
+        r = lim_dynamic / np.sqrt(f2)
+        fx *= r
+        fy *= r
+        fz *= r
+        sx = -(fx + g * ux) / k
+        sy = -(fy + g * uy) / k
+        sz = -(fz + g * uz) / k
+    hist[c, 0] = sx
+    hist[c, 1] = sy
+    if DIM == 3:
+        hist[c, 2] = sz
+    e_diss = 0.0
+    e_new = 0.0
+    if ENERGY:
+        e_new = 0.5 * k * (sx * sx + sy * sy + sz * sz)
+        if slide:
+            # work of the force on the slip minus the change of the stored energy
+            e_diss = -(fx * ux + fy * uy + fz * uz) * dt - (e_new - e_old)
+        else:
+            # sticking: the spring's work over the step is exactly its energy change (the
+            # increment is the exact relative displacement); the dashpot dissipates
+            e_diss = g * (ux * ux + uy * uy + uz * uz) * dt
+    return fx, fy, fz, e_diss, e_new
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _contact(delta, n, vr, wi, wj, ri, rj, meff, aeff, prm, lst, c, dt, en, dvn):
+    """Force and torques of one contact; updates its history, entry ``c`` of the
+    :class:`~dem.layout.ContactList` ``lst``, in place.
+
+    ``n`` is the unit vector from i to j, ``vr`` the translational v_i - v_j, ``wi``, ``wj``
+    the angular velocities (3 components each; in 2D only the z one is used); rj is the radius
+    of j (0 for a wall, which then contributes no rotation). Returns the force on i
+    (fx, fy, fz), the torques on i and j (3 components each; in 2D only the z one is used) and
+    the normal elastic force.
     """
+    nx, ny, nz = n
+    vrx, vry, vrz = vr
+    wix, wiy, wiz = wi
+    wjx, wjy, wjz = wj
+    ht, hr, ho, hm = lst.tangential, lst.rolling, lst.torsion, lst.max_overlap
     # ---- normal ----
     vn = vrx * nx + vry * ny + vrz * nz  # approach rate d(delta)/dt
     kn = prm[P_KN]
@@ -581,63 +618,29 @@ def _contact(
         vtx = vrx + cx - vn * nx
         vty = vry + cy - vn * ny
         vtz = vrz + cz - vn * nz
-        # rotate the spring into the current tangent plane, keeping its length (objective)
-        sx = ht[c, 0]
-        sy = ht[c, 1]
-        sz = ht[c, 2] if DIM == 3 else 0.0
-        s2 = sx * sx + sy * sy + sz * sz
-        sn = sx * nx + sy * ny + sz * nz
-        sx -= sn * nx
-        sy -= sn * ny
-        sz -= sn * nz
-        p2 = sx * sx + sy * sy + sz * sz
-        if p2 > 0.0:
-            scale = np.sqrt(s2 / p2)
-            sx *= scale
-            sy *= scale
-            sz *= scale
-        e_old = 0.0
-        kt = prm[P_KT]
-        if ENERGY:
-            e_old = 0.5 * kt * (sx * sx + sy * sy + sz * sz)
-        sx += vtx * dt
-        sy += vty * dt
-        sz += vtz * dt
         if DAMP_MODE == 0:
             gt = prm[P_GT]
         elif DAMP_MODE == 2:
             gt = prm[P_GT] * meff
         else:
             gt = prm[P_GT] * gn
-        ftx = -kt * sx - gt * vtx
-        fty = -kt * sy - gt * vty
-        ftz = -kt * sz - gt * vtz
-        ft2 = ftx * ftx + fty * fty + ftz * ftz
-        lim_s = prm[P_MUS] * fcoul
-        slide = ft2 > lim_s * lim_s
-        if slide:
-            # sliding: dynamic friction, spring reset to be consistent with the force
-            ft = np.sqrt(ft2)
-            r = prm[P_MUD] * fcoul / ft
-            ftx *= r
-            fty *= r
-            ftz *= r
-            sx = -(ftx + gt * vtx) / kt
-            sy = -(fty + gt * vty) / kt
-            sz = -(ftz + gt * vtz) / kt
-        ht[c, 0] = sx
-        ht[c, 1] = sy
-        if DIM == 3:
-            ht[c, 2] = sz
+        ftx, fty, ftz, e_diss, e_new = _spring_slider(
+            ht,
+            c,
+            nx,
+            ny,
+            nz,
+            vtx,
+            vty,
+            vtz,
+            prm[P_KT],
+            gt,
+            prm[P_MUS] * fcoul,
+            prm[P_MUD] * fcoul,
+            dt,
+        )
         if ENERGY:
-            e_new = 0.5 * kt * (sx * sx + sy * sy + sz * sz)
-            if slide:
-                # work of the friction force on the slip minus the change of the stored energy
-                fdiss_n += -(ftx * vtx + fty * vty + ftz * vtz) * dt - (e_new - e_old)
-            else:
-                # sticking: the spring's work over the step is exactly its energy change (the
-                # increment is the exact relative displacement); the dashpot dissipates
-                fdiss_n += gt * (vtx * vtx + vty * vty + vtz * vtz) * dt
+            fdiss_n += e_diss
             epot += e_new
         fx += ftx
         fy += fty
@@ -658,52 +661,12 @@ def _contact(
         vx = aeff * (ny * oz - nz * oy)
         vy = aeff * (nz * ox - nx * oz)
         vz = aeff * (nx * oy - ny * ox)
-        sx = hr[c, 0]
-        sy = hr[c, 1]
-        sz = hr[c, 2] if DIM == 3 else 0.0
-        s2 = sx * sx + sy * sy + sz * sz
-        sn = sx * nx + sy * ny + sz * nz
-        sx -= sn * nx
-        sy -= sn * ny
-        sz -= sn * nz
-        p2 = sx * sx + sy * sy + sz * sz
-        if p2 > 0.0:
-            scale = np.sqrt(s2 / p2)
-            sx *= scale
-            sy *= scale
-            sz *= scale
-        kr = prm[P_KR]
-        gr = prm[P_GR]
-        e_old = 0.0
-        if ENERGY:
-            e_old = 0.5 * kr * (sx * sx + sy * sy + sz * sz)
-        sx += vx * dt
-        sy += vy * dt
-        sz += vz * dt
-        frx = -kr * sx - gr * vx
-        fry = -kr * sy - gr * vy
-        frz = -kr * sz - gr * vz
-        fr2 = frx * frx + fry * fry + frz * frz
         lim = prm[P_MUR] * fcoul
-        slide = fr2 > lim * lim
-        if slide:
-            r = lim / np.sqrt(fr2)
-            frx *= r
-            fry *= r
-            frz *= r
-            sx = -(frx + gr * vx) / kr
-            sy = -(fry + gr * vy) / kr
-            sz = -(frz + gr * vz) / kr
-        hr[c, 0] = sx
-        hr[c, 1] = sy
-        if DIM == 3:
-            hr[c, 2] = sz
+        frx, fry, frz, e_diss, e_new = _spring_slider(
+            hr, c, nx, ny, nz, vx, vy, vz, prm[P_KR], prm[P_GR], lim, lim, dt
+        )
         if ENERGY:
-            e_new = 0.5 * kr * (sx * sx + sy * sy + sz * sz)
-            if slide:
-                fdiss_n += -(frx * vx + fry * vy + frz * vz) * dt - (e_new - e_old)
-            else:
-                fdiss_n += gr * (vx * vx + vy * vy + vz * vz) * dt
+            fdiss_n += e_diss
             epot += e_new
         # torque on i: -a n x f_r, on j: +a n x f_r
         qx = aeff * (ny * frz - nz * fry)
@@ -751,10 +714,12 @@ def _contact(
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
-def _forget(c, ht, hr, ho, hm, prm, en):
-    """A contact has opened: clear its history slot. The energy its springs still held (a damped
-    contact opens with a tangential spring -gamma_t v_t / k_t, since the Coulomb limit is zero
-    there) is released: it is booked as dissipated, so the energy balance closes."""
+def _forget(lst, c, prm, en):
+    """A contact has opened: clear its history, entry ``c`` of ``lst``. The energy its springs
+    still held (a damped contact opens with a tangential spring -gamma_t v_t / k_t, since the
+    Coulomb limit is zero there) is released: it is booked as dissipated, so the energy
+    balance closes."""
+    ht, hr, ho, hm = lst.tangential, lst.rolling, lst.torsion, lst.max_overlap
     if ENERGY:
         e = 0.0
         if FRICTION:
@@ -788,6 +753,50 @@ def _vdw(delta, prm):
     if delta > -ra:
         return -f0 * (1.0 + delta / ra)
     return 0.0
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _opened(lst, c, delta, vd, meff, aeff, prm, dt, band, en):
+    """A listed contact that is not (or no longer) touching, ``delta <= 0``: its history is
+    cleared (:func:`_forget`). Returns whether it is within the dashpot's reach over the
+    step's impulse interval (``band > 0`` and ``delta + |vd| dt/2 > 0``; ``vd`` the predicted
+    approach rate [m/s]) and then its share of the dashpot force [N] (:func:`_dashpot`, booked
+    as dissipated), which the caller applies along the normal."""
+    _forget(lst, c, prm, en)
+    if band > 0.0 and delta + abs(vd) * (0.5 * dt) > 0.0:
+        fd = _dashpot(delta, vd, _dashpot_coefficient(meff, aeff, prm, dt), dt)
+        if ENERGY:
+            en[E_DISS] += fd * vd * dt
+        return True, fd
+    return False, 0.0
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _with_vdw(fx, fy, fz, delta, nx, ny, nz, prm):
+    """The force ``f`` on i plus the van der Waals attraction (:func:`_vdw`) along ``n``."""
+    fa = _vdw(delta, prm)
+    return fx - fa * nx, fy - fa * ny, fz - fa * nz
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _add_torque(tq, i, x, y, z):
+    """Add the torque ``(x, y, z)`` [N m] to particle i (in 2D its z component only)."""
+    if DIM == 3:
+        tq[i, 0] += x
+        tq[i, 1] += y
+        tq[i, 2] += z
+    else:
+        tq[i, 0] += z
+
+
+@njit(cache=True, inline="always")
+def _record(rec_f, rec_d, c, delta, fx, fy, fz):
+    """Record entry ``c`` of a contact list: the force on i [N] and the overlap [m]."""
+    rec_d[c] = delta
+    rec_f[c, 0] = fx
+    rec_f[c, 1] = fy
+    if DIM == 3:
+        rec_f[c, 2] = fz
 
 
 @njit(cache=True, inline="always")
@@ -837,7 +846,6 @@ def _rows(lo, hi, p, f, tq, H, L, pairs, prm, dt, band, en, sig, rec, vir, rec_f
     """
     s, v, w, radius, mass, dv = p.s, p.v, p.w, p.radius, p.mass, p.dv
     start, nbr = pairs.start, pairs.index
-    ht, hr, ho, hm = pairs.tangential, pairs.rolling, pairs.torsion, pairs.max_overlap
     pt = _scalars(prm, 1.0)
     h00, h01, h02, h10, h11, h12, h20, h21, h22 = _entries(H, True)
     l00, l01, l02, l10, l11, l12, l20, l21, l22 = _entries(L, DEFORM)
@@ -846,7 +854,6 @@ def _rows(lo, hi, p, f, tq, H, L, pairs, prm, dt, band, en, sig, rec, vir, rec_f
         reach = prm[P_RVDW]
     if band > reach:
         reach = band
-    hdt = 0.5 * dt
     maxov = 0.0
     s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
     for i in range(lo, hi):
@@ -888,7 +895,7 @@ def _rows(lo, hi, p, f, tq, H, L, pairs, prm, dt, band, en, sig, rec, vir, rec_f
             rsum = ri + radius[j]
             cut = rsum + reach
             if r2 >= cut * cut:
-                _forget(c, ht, hr, ho, hm, pt, en)
+                _forget(pairs, c, pt, en)
                 if rec:
                     rec_d[c] = rsum - np.sqrt(r2)
                     for a in range(DIM):
@@ -933,28 +940,17 @@ def _rows(lo, hi, p, f, tq, H, L, pairs, prm, dt, band, en, sig, rec, vir, rec_f
                     maxov = ov
                 fx, fy, fz, qix, qiy, qiz, qjx, qjy, qjz, fel = _contact(
                     delta,
-                    nx,
-                    ny,
-                    nz,
-                    vrx,
-                    vry,
-                    vrz,
-                    wix,
-                    wiy,
-                    wiz,
-                    wjx,
-                    wjy,
-                    wjz,
+                    (nx, ny, nz),
+                    (vrx, vry, vrz),
+                    (wix, wiy, wiz),
+                    (wjx, wjy, wjz),
                     ri,
                     rj,
                     meff,
                     aeff,
                     pt,
+                    pairs,
                     c,
-                    ht,
-                    hr,
-                    ho,
-                    hm,
                     dt,
                     en,
                     dvn,
@@ -962,35 +958,33 @@ def _rows(lo, hi, p, f, tq, H, L, pairs, prm, dt, band, en, sig, rec, vir, rec_f
                 tix += qix
                 tiy += qiy
                 tiz += qiz
-                if DIM == 3:
-                    tq[j, 0] += qjx
-                    tq[j, 1] += qjy
-                    tq[j, 2] += qjz
-                else:
-                    tq[j, 0] += qjz
+                _add_torque(tq, j, qjx, qjy, qjz)
             else:
-                _forget(c, ht, hr, ho, hm, pt, en)
-                if band > 0.0:
-                    # just outside contact: the dashpot's share of the step's interval. It is
-                    # applied to both particles but is no contact: not recorded, not in the
-                    # contact virial (so the recorded network and the stress stay consistent)
-                    vd = vrx * nx + vry * ny + vrz * nz + dvn
-                    if delta + abs(vd) * hdt > 0.0:
-                        fd = _dashpot(delta, vd, _dashpot_coefficient(meff, aeff, pt, dt), dt)
-                        fix -= fd * nx
-                        fiy -= fd * ny
-                        fiz -= fd * nz
-                        f[j, 0] += fd * nx
-                        f[j, 1] += fd * ny
-                        if DIM == 3:
-                            f[j, 2] += fd * nz
-                        if ENERGY:
-                            en[E_DISS] += fd * vd * dt
+                # just outside contact: the dashpot's share of the step's interval. It is
+                # applied to both particles but is no contact: not recorded, not in the
+                # contact virial (so the recorded network and the stress stay consistent)
+                near, fd = _opened(
+                    pairs,
+                    c,
+                    delta,
+                    vrx * nx + vry * ny + vrz * nz + dvn,
+                    meff,
+                    aeff,
+                    pt,
+                    dt,
+                    band,
+                    en,
+                )
+                if near:
+                    fix -= fd * nx
+                    fiy -= fd * ny
+                    fiz -= fd * nz
+                    f[j, 0] += fd * nx
+                    f[j, 1] += fd * ny
+                    if DIM == 3:
+                        f[j, 2] += fd * nz
             if VDW:
-                fa = _vdw(delta, pt)
-                fx -= fa * nx
-                fy -= fa * ny
-                fz -= fa * nz
+                fx, fy, fz = _with_vdw(fx, fy, fz, delta, nx, ny, nz, pt)
             fix += fx
             fiy += fy
             fiz += fz
@@ -1010,20 +1004,12 @@ def _rows(lo, hi, p, f, tq, H, L, pairs, prm, dt, band, en, sig, rec, vir, rec_f
                     s21 -= fz * ly
                     s22 -= fz * lz
             if rec:
-                rec_d[c] = delta
-                rec_f[c, 0] = fx
-                rec_f[c, 1] = fy
-                if DIM == 3:
-                    rec_f[c, 2] = fz
+                _record(rec_f, rec_d, c, delta, fx, fy, fz)
         f[i, 0] += fix
         f[i, 1] += fiy
         if DIM == 3:
             f[i, 2] += fiz
-            tq[i, 0] += tix
-            tq[i, 1] += tiy
-            tq[i, 2] += tiz
-        else:
-            tq[i, 0] += tiz
+        _add_torque(tq, i, tix, tiy, tiz)
     _add_entries(sig, s00, s01, s02, s10, s11, s12, s20, s21, s22)
     return maxov
 
@@ -1040,7 +1026,6 @@ def _walls(p, cell, walls, wl, prm, dt, band, out, rec):
     wall_n, wall_p, wall_v = walls.normal, walls.position, walls.velocity
     wall_f, wall_fric = walls.force, walls.friction
     wstart, wi = wl.start, wl.index
-    wt, wr, wo, wm = wl.tangential, wl.rolling, wl.torsion, wl.max_overlap
     en, rec_wf, rec_wd = out.en, out.wall_force, out.wall_overlap
     pt1 = _scalars(prm, 1.0)
     pt0 = _scalars(prm, 0.0)
@@ -1099,59 +1084,46 @@ def _walls(p, cell, walls, wl, prm, dt, band, out, rec):
                         maxov = ov
                     fx, fy, fz, qix, qiy, qiz, qjx, qjy, qjz, fel = _contact(
                         delta,
-                        nx,
-                        ny,
-                        nz,
-                        vrx,
-                        vry,
-                        vrz,
-                        wix,
-                        wiy,
-                        wiz,
-                        0.0,
-                        0.0,
-                        0.0,
+                        (nx, ny, nz),
+                        (vrx, vry, vrz),
+                        (wix, wiy, wiz),
+                        (0.0, 0.0, 0.0),
                         ri,
                         0.0,
                         mass[i],
                         ri,
                         pt,
+                        wl,
                         c,
-                        wt,
-                        wr,
-                        wo,
-                        wm,
                         dt,
                         en,
                         dvn,
                     )
-                    if DIM == 3:
-                        tq[i, 0] += qix
-                        tq[i, 1] += qiy
-                        tq[i, 2] += qiz
-                    else:
-                        tq[i, 0] += qiz
+                    _add_torque(tq, i, qix, qiy, qiz)
                 else:
-                    _forget(c, wt, wr, wo, wm, pt, en)
-                    if band > 0.0:
-                        # as for pairs: applied (and felt by the wall), not recorded
-                        vd = vrx * nx + vry * ny + vrz * nz + dvn
-                        if delta + abs(vd) * 0.5 * dt > 0.0:
-                            fd = _dashpot(delta, vd, _dashpot_coefficient(mass[i], ri, pt, dt), dt)
-                            f[i, 0] -= fd * nx
-                            f[i, 1] -= fd * ny
-                            wall_f[wv, 0] += fd * nx
-                            wall_f[wv, 1] += fd * ny
-                            if DIM == 3:
-                                f[i, 2] -= fd * nz
-                                wall_f[wv, 2] += fd * nz
-                            if ENERGY:
-                                en[E_DISS] += fd * vd * dt
+                    # as for pairs: applied (and felt by the wall), not recorded
+                    near, fd = _opened(
+                        wl,
+                        c,
+                        delta,
+                        vrx * nx + vry * ny + vrz * nz + dvn,
+                        mass[i],
+                        ri,
+                        pt,
+                        dt,
+                        band,
+                        en,
+                    )
+                    if near:
+                        f[i, 0] -= fd * nx
+                        f[i, 1] -= fd * ny
+                        wall_f[wv, 0] += fd * nx
+                        wall_f[wv, 1] += fd * ny
+                        if DIM == 3:
+                            f[i, 2] -= fd * nz
+                            wall_f[wv, 2] += fd * nz
                 if VDW:
-                    fa = _vdw(delta, pt)
-                    fx -= fa * nx
-                    fy -= fa * ny
-                    fz -= fa * nz
+                    fx, fy, fz = _with_vdw(fx, fy, fz, delta, nx, ny, nz, pt)
                 f[i, 0] += fx
                 f[i, 1] += fy
                 wall_f[wv, 0] -= fx
@@ -1178,11 +1150,7 @@ def _walls(p, cell, walls, wl, prm, dt, band, out, rec):
                     s21 -= fz * ny * bl
                     s22 -= fz * nz * bl
                 if rec:
-                    rec_wd[c] = delta
-                    rec_wf[c, 0] = fx
-                    rec_wf[c, 1] = fy
-                    if DIM == 3:
-                        rec_wf[c, 2] = fz
+                    _record(rec_wf, rec_wd, c, delta, fx, fy, fz)
     _add_entries(sig, s00, s01, s02, s10, s11, s12, s20, s21, s22)
     return maxov
 
@@ -1665,7 +1633,12 @@ def run(nsteps, dt, need_build, rec, p, cell, walls, lists, prm, out):
     s, v, w, f, tq, f_prev, dv = p.s, p.v, p.w, p.f, p.tq, p.f_prev, p.dv
     radius, mass, inertia, fixed = p.radius, p.mass, p.inertia, p.fixed
     H, L, sig = cell.H, cell.L, cell.sig
-    wall_n, wall_p, wall_v, wall_f = walls.normal, walls.position, walls.velocity, walls.force
+    wall_n, wall_p, wall_v, wall_f = (
+        walls.normal,
+        walls.position,
+        walls.velocity,
+        walls.force,
+    )
     en, info = out.en, out.info
     s_ref = lists.s_ref
     N = s.shape[0]
@@ -1727,22 +1700,7 @@ def run(nsteps, dt, need_build, rec, p, cell, walls, lists, prm, out):
                         vn += wall_v[wv, a] * wall_n[wv, a]
                     wall_p[wv] += vn * dt
             dmax2, pg, pp, umax2 = _first_pass(
-                s,
-                v,
-                w,
-                f,
-                tq,
-                f_prev,
-                dv,
-                mass,
-                inertia,
-                fixed,
-                Hinv,
-                H,
-                lists.s_ref,
-                dt,
-                prm,
-                part,
+                s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, H, s_ref, dt, prm, part
             )
             if ENERGY:
                 en[E_GRAV] += dt * pg
