@@ -1,10 +1,20 @@
 """One compiled kernel per combination of scene features.
 
-The step loop is written once, in :mod:`dem._kernel`, with the features as module-level
-constants. For a scene, :func:`get_kernel` writes a copy of that source with the scene's
-constants into a cache folder (one file per combination, named by a hash of the features and of
-the template) and imports it; Numba compiles it on first use and caches the machine code on disk
-next to it (``cache=True``), so a second process with the same features starts warm.
+The step loop is written once, as a template in parts by concept: the head
+:mod:`dem._kernel` (the features as module-level constants, the array layout, small shared
+helpers) and the parts in :mod:`dem._kernel_parts` (:data:`PARTS`: neighbour search, contact
+laws, pair forces, walls, integrator, the step loop with its servos). :func:`template_source`
+puts them together into one module source; for a scene, :func:`get_kernel` writes a copy of it
+with the scene's constants into a cache folder (one file per combination, named by a hash of the
+features and of the template) and imports it; Numba compiles it on first use and caches the
+machine code on disk next to it (``cache=True``), so a second process with the same features
+starts warm. Numba compiles a function when it is first called or typed as a callee, so a
+feature set compiles only the functions its branches reach (no wall code without walls, no
+threaded force loop on one thread).
+
+Each part is a module of its own for readers, linters and tests: its imports of the head and of
+the other parts sit between ``# <imports>`` and ``# </imports>``, which :func:`template_source`
+removes (in the assembled module those names are already defined).
 
 A feature that is off is a compile-time constant ``False`` in its copy: the branch it guards is
 removed by the compiler, and a frictionless linear scene runs the same machine code whether or
@@ -27,6 +37,21 @@ from types import ModuleType
 from dem.layout import NEN, NINFO, NPRM, Energy, Info, Param, Status
 
 _TEMPLATE = Path(__file__).with_name("_kernel.py")
+_PARTS_DIR = Path(__file__).with_name("_kernel_parts")
+#: the template's parts (modules of :mod:`dem._kernel_parts`), in the order they follow the head
+PARTS = (
+    "neighbours",
+    "normal",
+    "sliders",
+    "contact",
+    "pairs",
+    "walls",
+    "integrator",
+    "servo",
+    "step",
+)
+_IMPORTS_BEGIN = "# <imports>"
+_IMPORTS_END = "# </imports>"
 _BEGIN = "# <features>"
 _END = "# </features>"
 _LAYOUT_BEGIN = "# <layout>"
@@ -99,8 +124,20 @@ def _replace_block(src: str, begin: str, end: str, text: str) -> str:
     return src[:a] + "\n" + text + "\n" + src[b:]
 
 
+def template_source() -> str:
+    """The kernel template as one module source: the head :mod:`dem._kernel`, then each of
+    :data:`PARTS` without its import block."""
+    texts = [_TEMPLATE.read_text()]
+    for part in PARTS:
+        text = (_PARTS_DIR / f"{part}.py").read_text()
+        a = text.index(_IMPORTS_BEGIN)
+        b = text.index(_IMPORTS_END) + len(_IMPORTS_END)
+        texts.append(f"# {'-' * 30} part: {part}\n" + text[:a] + text[b:].lstrip("\n"))
+    return "\n\n".join(t.rstrip("\n") + "\n" for t in texts)
+
+
 def _specialised_source(features: Features) -> str:
-    src = _TEMPLATE.read_text()
+    src = template_source()
     src = _replace_block(src, _LAYOUT_BEGIN, _LAYOUT_END, layout_block())
     return _replace_block(src, _BEGIN, _END, features.source_block())
 

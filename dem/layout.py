@@ -14,8 +14,6 @@ The kernel turns them into plain module integers (``P_KN = int(Param.KN)``, ...)
 compiles as constants: naming a slot costs nothing at run time.
 """
 
-from __future__ import annotations
-
 from enum import IntEnum
 from typing import NamedTuple
 

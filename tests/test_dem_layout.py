@@ -39,3 +39,25 @@ def test_a_generated_kernel_carries_the_layout():
     for m in Info:
         assert getattr(k, f"I_{m.name}") == int(m)
     assert (k.NPRM, k.NEN, k.NINFO) == (NPRM, NEN, NINFO)
+
+
+def test_the_parts_put_together_define_each_function_once():
+    """Every module of ``dem/_kernel_parts`` is a part of the template, and the assembled
+    template has no import blocks left and no function defined twice."""
+    import ast
+
+    files = {p.stem for p in kernels._PARTS_DIR.glob("*.py")} - {"__init__"}
+    assert files == set(kernels.PARTS)
+    src = kernels.template_source()
+    assert kernels._IMPORTS_BEGIN not in src
+    names = [n.name for n in ast.parse(src).body if isinstance(n, ast.FunctionDef)]
+    assert len(names) == len(set(names))
+    assert {"run", "rebuild_only", "forces", "build_neighbors"} <= set(names)
+
+
+def test_each_part_imports_on_its_own():
+    """A part is a module of its own (its import block names what it uses of the others)."""
+    import importlib
+
+    for part in kernels.PARTS:
+        importlib.import_module(f"dem._kernel_parts.{part}")

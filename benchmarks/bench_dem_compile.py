@@ -1,0 +1,92 @@
+"""Cold compile time of the DEM kernel for the common feature sets.
+
+Each feature set is that of a golden scene (``tests/golden_scenes.py``: together they are the
+kernels the tests compile). For each, a fresh process builds the scene with an empty kernel
+cache (``MICROMACRO_KERNEL_CACHE`` pointed at a new temporary folder) and runs one step: its
+CPU time is the cold start; a second process with the same folder gives the warm start, and
+cold minus warm is the compile time. With ``--functions`` the cold process also reports the
+compile time of each kernel function (exclusive of the functions it calls), from Numba's
+compile events.
+
+Usage::
+
+    python benchmarks/bench_dem_compile.py                      # the default scenes
+    python benchmarks/bench_dem_compile.py --scenes hertz3d_cluster --functions
+
+CPU times (``time.process_time``), not wall times: compilation is single-threaded, and on a
+shared machine the wall time scatters with the load. Prints one JSON line per scene.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT = ("periodic3d_shear", "walled3d_fixed_velocity", "hertz3d_cluster", "luding2d_shear")
+
+_SNIPPET = """
+import collections, json, sys, time
+t0 = time.process_time()
+excl = collections.Counter()
+if {functions}:
+    from numba.core import event
+
+    stack = []
+
+    class Timer(event.Listener):
+        def on_start(self, ev):
+            stack.append([ev.data["dispatcher"].py_func.__name__, time.process_time(), 0.0])
+
+        def on_end(self, ev):
+            name, t1, inner = stack.pop()
+            dt = time.process_time() - t1
+            excl[name] += dt - inner
+            if stack:
+                stack[-1][2] += dt
+
+    event.register("numba:compile", Timer())
+from golden_scenes import SCENES
+
+sim, protocol = SCENES[{scene!r}]()
+sim.run(1)
+print(json.dumps({{"cpu": time.process_time() - t0, "functions": dict(excl.most_common(12))}}))
+"""
+
+
+def measure(scene: str, functions: bool) -> dict:
+    """Cold and warm start [CPU s] of ``scene``'s kernel, in fresh processes."""
+    path = os.pathsep.join([str(ROOT / "tests"), os.environ.get("PYTHONPATH", str(ROOT))])
+    code = _SNIPPET.format(scene=scene, functions=functions)
+    out = {"scene": scene}
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, MICROMACRO_KERNEL_CACHE=cache, PYTHONPATH=path)
+        for label in ("cold", "warm"):
+            res = subprocess.run(
+                [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+            )
+            r = json.loads(res.stdout.strip().splitlines()[-1])
+            out[f"{label}_cpu"] = round(r["cpu"], 2)
+            if label == "cold" and functions:
+                out["functions"] = {k: round(v, 2) for k, v in r["functions"].items()}
+    out["compile_cpu"] = round(out["cold_cpu"] - out["warm_cpu"], 2)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenes", nargs="+", default=list(DEFAULT))
+    ap.add_argument("--functions", action="store_true", help="per-function compile times")
+    args = ap.parse_args(argv)
+    for scene in args.scenes:
+        print(json.dumps(measure(scene, args.functions)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
