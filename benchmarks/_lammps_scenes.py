@@ -491,13 +491,14 @@ def run_lammps_timed(script: str, workdir: Path, cores: int = 1, timeout: float 
 # ------------------------------------------------------------------------ measuring
 def engine_version() -> str:
     """Which engine was measured: package version, git commit, and a hash of the kernel
-    template (the engine may be edited between commits)."""
+    template, head and parts joined (the engine may be edited between commits)."""
     import hashlib
 
     import dem
+    from dem.kernels import template_source
 
     root = Path(dem.__file__).resolve().parent
-    digest = hashlib.sha1((root / "_kernel.py").read_bytes()).hexdigest()[:10]
+    digest = hashlib.sha1(template_source().encode()).hexdigest()[:10]
     try:
         rev = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True
@@ -508,7 +509,7 @@ def engine_version() -> str:
     except OSError:
         rev, dirty = "", ""
     return f"dem {dem.__version__}, git {rev or '?'}{' (dem/ modified)' if dirty else ''}, " + (
-        f"_kernel.py sha1 {digest}"
+        f"kernel template sha1 {digest}"
     )
 
 

@@ -54,8 +54,8 @@ VARIANTS = {
 def make_sim(pk, p, contact: str, mode: str | None):
     """A sheared simulation of the packing; ``mode="all_off"`` swaps in the all-features
     kernel with every extra feature switched off by its parameters."""
-    from dem import _kernel as K
     from dem.kernels import get_kernel
+    from dem.layout import Param as K
     from dem.simulation import Simulation
 
     kw = {"track_energy": True} if mode == "energy" else {}
@@ -67,10 +67,10 @@ def make_sim(pk, p, contact: str, mode: str | None):
         sim.features = feats
         sim.kernel = get_kernel(feats)
         prm = sim.prm
-        prm[K.P_KT], prm[K.P_GT], prm[K.P_MUS], prm[K.P_MUD] = 1.0, 0.0, 0.0, 0.0
-        prm[K.P_KR], prm[K.P_GR], prm[K.P_MUR] = 1.0, 0.0, 0.0
-        prm[K.P_KO], prm[K.P_GO], prm[K.P_MUO] = 1.0, 0.0, 0.0
-        prm[K.P_GX : K.P_GX + 3] = 0.0
+        prm[K.KT], prm[K.GT], prm[K.MUS], prm[K.MUD] = 1.0, 0.0, 0.0, 0.0
+        prm[K.KR], prm[K.GR], prm[K.MUR] = 1.0, 0.0, 0.0
+        prm[K.KO], prm[K.GO], prm[K.MUO] = 1.0, 0.0, 0.0
+        prm[K.GX : K.GX + 3] = 0.0
         sim._prime()
     L = np.zeros((p.dim, p.dim))
     L[0, 1] = p.shear_rate
