@@ -13,6 +13,20 @@ PAGES = [DOCS.parent / "README.md", *sorted(DOCS.glob("*.md"))]
 BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
 
 
+@pytest.fixture(autouse=True)
+def _restore_protocol_registry():
+    """A page may register a protocol (docs/architecture.md does): the registry is global,
+    so it is restored after each page, and no other test of the same process sees it."""
+    from dem.protocols.config import TYPES
+    from dem.protocols.drivers import DRIVERS
+
+    saved = dict(TYPES), dict(DRIVERS)
+    yield
+    for registry, old in zip((TYPES, DRIVERS), saved, strict=True):
+        registry.clear()
+        registry.update(old)
+
+
 @pytest.mark.parametrize("page", PAGES, ids=[p.name for p in PAGES])
 def test_doc_examples_run(page, tmp_path, monkeypatch):
     blocks = BLOCK.findall(page.read_text())
