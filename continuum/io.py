@@ -54,17 +54,18 @@ def field_dataset(result, *, problem: str, config: dict, card=None, curves=None)
         ``displacement`` (node, i) at mesh vertices, ``stress`` and ``plastic_strain``
         (element, i, j) as element averages (compression positive),
         ``equivalent_plastic_strain`` (element), the load curves over ``step``, and the
-        node/element coordinates and connectivity.
+        node/element coordinates and connectivity. ``plastic_strain`` and
+        ``equivalent_plastic_strain`` are written when the model names them
+        (``result.model.internal_variables(state)``, as the models of
+        :mod:`continuum.elastoplastic.material` do).
     """
     disc, st = result.disc, result.state
     mesh = disc.mesh
     axi = disc.axisymmetric
     u = disc.vertex_displacement(st.u)
     sig = -_tensor_from_voigt(disc.element_average(st.sig))
-    epv = disc.element_average(st.eps_p).copy()
-    epv[:, 3] *= 0.5  # engineering -> tensor shear
-    eps_p = -_tensor_from_voigt(epv)
-    alpha = disc.element_average(st.alpha)
+    names = getattr(result.model, "internal_variables", None)
+    iv = names(st.state) if names is not None else {}
     centroid = mesh.p[:, mesh.t].mean(axis=1)
     ds = xr.Dataset(
         coords={
@@ -92,16 +93,23 @@ def field_dataset(result, *, problem: str, config: dict, card=None, curves=None)
         sig,
         {"units": "Pa", "long_name": "Cauchy stress, element average, positive in compression"},
     )
-    ds["plastic_strain"] = (
-        ("element", "i", "j"),
-        eps_p,
-        {"units": "1", "long_name": "plastic strain, element average, positive in compression"},
-    )
-    ds["equivalent_plastic_strain"] = (
-        ("element",),
-        alpha,
-        {"units": "1", "long_name": "accumulated equivalent plastic strain"},
-    )
+    if "plastic_strain" in iv:
+        epv = disc.element_average(iv["plastic_strain"]).copy()
+        epv[:, 3] *= 0.5  # engineering -> tensor shear
+        ds["plastic_strain"] = (
+            ("element", "i", "j"),
+            -_tensor_from_voigt(epv),
+            {
+                "units": "1",
+                "long_name": "plastic strain, element average, positive in compression",
+            },
+        )
+    if "equivalent_plastic_strain" in iv:
+        ds["equivalent_plastic_strain"] = (
+            ("element",),
+            disc.element_average(iv["equivalent_plastic_strain"]),
+            {"units": "1", "long_name": "accumulated equivalent plastic strain"},
+        )
     hist = result.history
     ds["load_factor"] = (
         ("step",),
@@ -243,13 +251,15 @@ def to_meshio(ds: xr.Dataset):
         n = ds.sizes["node"]
         pts = np.column_stack([f64(ds["x_node"]), f64(ds["y_node"]), np.zeros(n)])
         disp = np.column_stack([f64(ds["displacement"]), np.zeros(n)])
-        s = f64(ds["stress"])
-        e = f64(ds["plastic_strain"])
         cell_data = {}
-        for name, t in (("stress", s), ("plastic_strain", e)):
+        for name in ("stress", "plastic_strain"):
+            if name not in ds:  # a model that keeps no plastic strain
+                continue
+            t = f64(ds[name])
             for a, b, lab in ((0, 0, "xx"), (1, 1, "yy"), (2, 2, "zz"), (0, 1, "xy")):
                 cell_data[f"{name}_{lab}"] = [np.ascontiguousarray(t[:, a, b])]
-        cell_data["equivalent_plastic_strain"] = [f64(ds["equivalent_plastic_strain"])]
+        if "equivalent_plastic_strain" in ds:
+            cell_data["equivalent_plastic_strain"] = [f64(ds["equivalent_plastic_strain"])]
         return meshio.Mesh(
             pts,
             [("triangle", np.asarray(ds["triangles"].values, dtype=np.int64))],

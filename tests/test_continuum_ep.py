@@ -61,15 +61,15 @@ def _random_strains(n, rng):
 def test_consistent_tangent_is_the_derivative_of_the_return_map(model):
     rng = np.random.default_rng(7)
     eps = _random_strains(3000, rng)
-    z, a = np.zeros_like(eps), np.zeros(len(eps))
-    _, D, _, _ = model.update(eps, z, a)
+    q = model.initial_state(len(eps))
+    _, D, _ = model.update(eps, q)
     h = 1e-9
     Dfd = np.zeros_like(D)
     for j in range(4):
         e1, e2 = eps.copy(), eps.copy()
         e1[:, j] += h
         e2[:, j] -= h
-        Dfd[:, :, j] = (model.update(e1, z, a)[0] - model.update(e2, z, a)[0]) / (2 * h)
+        Dfd[:, :, j] = (model.update(e1, q)[0] - model.update(e2, q)[0]) / (2 * h)
     err = np.abs(D - Dfd).max(axis=(1, 2)) / np.abs(Dfd).max()
     assert err.max() < 1e-6
 

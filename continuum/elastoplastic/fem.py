@@ -149,14 +149,29 @@ class Discretisation:
 
 @dataclass
 class State:
-    """Converged state: displacement (N,) m, plastic strain (nqp, 4), equivalent plastic
-    strain (nqp,), stress (nqp, 4) Pa tension positive, load factor."""
+    """Converged state: displacement ``u`` (N,) m, the material's internal state ``state``
+    (nqp, model.nstate; what the model keeps, e.g. plastic strain and initial stress), the
+    stress ``sig`` (nqp, 4) Pa tension positive, and the load factor ``lam``."""
 
     u: np.ndarray
-    eps_p: np.ndarray
-    alpha: np.ndarray
+    state: np.ndarray
     sig: np.ndarray
     lam: float = 0.0
+
+    @classmethod
+    def initial(cls, disc: Discretisation, model, sigma0=None, lam: float = 0.0) -> State:
+        """The unloaded state (``u = 0``) of ``model`` at every material point of ``disc``.
+
+        Parameters
+        ----------
+        sigma0 : array_like (4,) or (nqp, 4), optional
+            Initial stress [s_xx, s_yy, s_zz, s_xy] (Pa, **tension positive**); the caller
+            balances it (supports or tractions), the solver does not.
+        """
+        q = model.initial_state(disc.nqp, sigma0)
+        u = np.zeros(disc.N)
+        sig, _, _ = model.update(disc.strain(u), q)
+        return cls(u, q, sig, lam)
 
 
 @dataclass
@@ -240,7 +255,8 @@ class Result:
 
     ``state`` is the last converged state (at ``state.lam``); ``converged`` says whether
     the target load factor was reached; ``history`` holds one dict per converged step with
-    the load factor, Newton iterations, residual norm and the monitors.
+    the load factor, Newton iterations, residual norm and the monitors; ``model`` is the
+    constitutive model solved with (the writers ask it to name its internal variables).
     """
 
     disc: Discretisation
@@ -250,6 +266,7 @@ class Result:
     history: list[dict]
     wall_time: float
     newton_iterations: int = 0
+    model: object = None
 
 
 def _lu_solve(A, b):
@@ -280,7 +297,7 @@ def _newton(disc, model, load, state, lam, ctl, free):
     cons = np.union1d(load.fixed, load.driven)
     du_c = np.zeros(disc.N)
     du_c[cons] = target[cons] - u[cons]
-    sig0, D0, _, _ = model.update(disc.strain(u), state.eps_p, state.alpha)
+    sig0, D0, _ = model.update(disc.strain(u), state.state)
     K0 = disc.stiffness(D0)
     r0 = disc.internal_force(sig0) - f_ext + K0 @ du_c
     u[cons] = target[cons]
@@ -290,18 +307,18 @@ def _newton(disc, model, load, state, lam, ctl, free):
 
     def evaluate(u):
         eps = disc.strain(u)
-        sig, D, ep, al = model.update(eps, state.eps_p, state.alpha)
+        sig, D, q = model.update(eps, state.state)
         R = disc.internal_force(sig) - f_ext
-        return sig, D, ep, al, R
+        return sig, D, q, R
 
-    sig, D, ep, al, R = evaluate(u)
+    sig, D, q, R = evaluate(u)
     for it in range(1, ctl.max_iter + 1):
         ref = max(np.linalg.norm(R + f_ext), np.linalg.norm(f_ext), 1e-300)
         rn = np.linalg.norm(R[free])
         if not np.isfinite(rn):
             raise FloatingPointError("non-finite residual")
         if rn <= ctl.tol * ref:
-            return State(u, ep, al, sig, lam), it - 1, rn / ref
+            return State(u, q, sig, lam), it - 1, rn / ref
         K = disc.stiffness(D)
         Kff = K[free][:, free]
         du = _lu_solve(Kff, -R[free])
@@ -314,13 +331,13 @@ def _newton(disc, model, load, state, lam, ctl, free):
             ut = u.copy()
             ut[free] += a * du
             out = evaluate(ut)
-            rt = np.linalg.norm(out[4][free])
+            rt = np.linalg.norm(out[3][free])
             if best is None or rt < best[0]:
                 best = (rt, ut, out)
             if np.isfinite(rt) and rt <= (1.0 - 1e-4 * a) * rn:
                 break
             a *= 0.5
-        _, u, (sig, D, ep, al, R) = best
+        _, u, (sig, D, q, R) = best
     raise FloatingPointError(f"no convergence in {ctl.max_iter} iterations")
 
 
@@ -340,7 +357,10 @@ def solve(
     Parameters
     ----------
     disc : Discretisation
-    model : constitutive model with ``update(eps, eps_p, alpha)`` (tension positive)
+    model : constitutive model
+        With the state interface of :mod:`continuum.elastoplastic.material`:
+        ``nstate``, ``initial_state(n, sigma0)`` and ``update(eps, state) -> (sigma, D,
+        state_new)`` (tension positive).
     load : Loading
     lam_end : float
         Target load factor.
@@ -349,7 +369,8 @@ def solve(
         ``name -> f(state, f_int)`` evaluated after every converged step and stored in
         ``history``; ``f_int`` is the nodal internal force (reactions at supports).
     state : State, optional
-        Initial state (e.g. after gravity); its ``lam`` is the starting factor.
+        Initial state (e.g. after gravity, or :meth:`State.initial` with an initial
+        stress); its ``lam`` is the starting factor. Default ``State.initial(disc, model)``.
     progress : bool
         Show a tqdm bar of the load factor.
     stop : callable, optional
@@ -366,8 +387,7 @@ def solve(
     monitors = monitors or {}
     t0 = time.perf_counter()
     if state is None:
-        z = np.zeros((disc.nqp, 4))
-        state = State(np.zeros(disc.N), z, np.zeros(disc.nqp), z.copy(), 0.0)
+        state = State.initial(disc, model)
     constrained = np.union1d(load.fixed, load.driven)
     free = np.setdiff1d(np.arange(disc.N), constrained)
     history = []
@@ -421,7 +441,9 @@ def solve(
             dlam = math.copysign(min(abs(dlam) * ctl.grow, ctl.max_step * abs(span)), span)
     if bar is not None:
         bar.close()
-    return Result(disc, state, converged, message, history, time.perf_counter() - t0, total_it)
+    return Result(
+        disc, state, converged, message, history, time.perf_counter() - t0, total_it, model
+    )
 
 
 #: ``method = "auto"`` solves systems up to this many unknowns with SuperLU and larger

@@ -13,19 +13,36 @@ axisymmetry)::
 In axisymmetry x is the radius r, y the axis z and "zz" the hoop direction theta. With this
 storage ``s . e`` is the work per unit volume and the tangent ``D = ds/de`` is a 4 x 4 array.
 
-Every model exposes ``update(eps, eps_p, alpha) -> (sigma, D, eps_p_new, alpha_new)``
-(the return mapping with its consistent, algorithmic tangent) for arrays of material
-points (leading dimension ``n``).
+Every model has one state interface, for arrays of material points (leading dimension
+``n``)::
+
+    model.nstate                                  # columns of the internal state
+    model.initial_state(n, sigma0=None)           # (n, nstate); sigma0 (4,) or (n, 4) Pa
+    model.update(eps, state) -> (sigma, D, state_new)
+
+``eps`` (n, 4) is the total strain at the end of the step, ``state`` (n, nstate) the
+converged state of the last step (not modified), ``sigma`` (n, 4) the stress (Pa) and ``D``
+(n, 4, 4) the consistent, algorithmic tangent ``d sigma / d eps``. The models of this module
+keep the state :data:`STATE_COLUMNS`: the plastic strain ``eps_p`` (4), the equivalent plastic
+strain ``alpha`` and the initial stress ``sigma0`` (4), with ``sigma = sigma0 + D_e (eps -
+eps_p)``; :meth:`internal_variables` names them for the writers. A rate (incremental) model
+may keep anything else in its state; the finite-element solver only stores it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from constitutive.card import CardError, MaterialCard
+
+#: the columns of the state of :class:`LinearElastic`, :class:`DruckerPrager` and
+#: :class:`MohrCoulomb`: plastic strain (Voigt, engineering shear, tension positive), the
+#: equivalent plastic strain and the initial stress (Pa, tension positive)
+STATE_COLUMNS = {"eps_p": slice(0, 4), "alpha": 4, "sigma0": slice(5, 9)}
 
 #: identity in Voigt form (stress-like)
 _M = np.array([1.0, 1.0, 1.0, 0.0])
@@ -112,8 +129,95 @@ def anisotropic_stiffness(card: MaterialCard) -> np.ndarray | None:
     return C
 
 
+class PlasticState:
+    """The state interface of the models of this module (a mixin).
+
+    State columns :data:`STATE_COLUMNS`: ``eps_p`` (4), ``alpha``, ``sigma0`` (4). A model
+    defines ``_elastic_stiffness()`` (4 x 4, Pa) and ``_return_map(eps, eps_p, alpha) ->
+    (sigma, D, eps_p_new, alpha_new)`` for a stress-free reference (``sigma = D_e (eps -
+    eps_p)``); the initial stress enters as a shift of the plastic strain, ``eps_p -
+    D_e^-1 sigma0``, which is exact (and changes nothing when ``sigma0 = 0``).
+    """
+
+    nstate = 9
+
+    def initial_state(self, n: int, sigma0=None) -> np.ndarray:
+        """The state of ``n`` material points at zero strain.
+
+        Parameters
+        ----------
+        n : int
+            Number of material points.
+        sigma0 : array_like (4,) or (n, 4), optional
+            Initial stress [s_xx, s_yy, s_zz, s_xy] (Pa, **tension positive**); it must be
+            admissible (on or inside the yield surface).
+
+        Returns
+        -------
+        ndarray (n, 9)
+            ``eps_p = 0``, ``alpha = 0``, ``sigma0``.
+
+        Raises
+        ------
+        ValueError
+            ``sigma0`` of the wrong shape, not finite, or outside the yield surface.
+        """
+        q = np.zeros((int(n), self.nstate))
+        if sigma0 is None:
+            return q
+        s0 = np.asarray(sigma0, dtype=float)
+        if s0.shape not in ((4,), (int(n), 4)) or not np.all(np.isfinite(s0)):
+            raise ValueError(f"initial stress: need finite (4,) or ({n}, 4) values, got {s0!r}")
+        q[:, STATE_COLUMNS["sigma0"]] = s0
+        sig, _, _ = self.update(np.zeros((int(n), 4)), q)
+        scale = np.abs(s0).max() + 1e-300
+        if np.abs(sig - np.broadcast_to(s0, sig.shape)).max() > 1e-9 * scale:
+            raise ValueError(
+                f"initial stress {s0.tolist()} Pa (tension positive) is outside the yield "
+                f"surface of {type(self).__name__}"
+            )
+        return q
+
+    def update(self, eps, state):
+        """Stress, consistent tangent and new state at total strain ``eps``.
+
+        Parameters
+        ----------
+        eps : ndarray (n, 4)
+            Total strain [e_xx, e_yy, e_zz, g_xy] at the end of the step (tension positive,
+            engineering shear).
+        state : ndarray (n, 9)
+            Converged state of the last step (:data:`STATE_COLUMNS`); not modified.
+
+        Returns
+        -------
+        sigma : ndarray (n, 4)
+            Stress (Pa, tension positive), ``sigma0 + D_e (eps - eps_p_new)``.
+        D : ndarray (n, 4, 4)
+            Consistent tangent (Pa).
+        state_new : ndarray (n, 9)
+        """
+        c = STATE_COLUMNS
+        eps_p, alpha, s0 = state[:, c["eps_p"]], state[:, c["alpha"]], state[:, c["sigma0"]]
+        shift = s0 @ np.linalg.inv(self._elastic_stiffness()).T
+        sig, D, ep_new, al_new = self._return_map(eps, eps_p - shift, alpha)
+        new = state.copy()
+        new[:, c["eps_p"]] = ep_new + shift
+        new[:, c["alpha"]] = al_new
+        return sig, D, new
+
+    def internal_variables(self, state) -> dict[str, np.ndarray]:
+        """``plastic_strain`` (n, 4; Voigt, engineering shear, tension positive) and
+        ``equivalent_plastic_strain`` (n,) of a state, for the writers."""
+        c = STATE_COLUMNS
+        return {
+            "plastic_strain": state[:, c["eps_p"]],
+            "equivalent_plastic_strain": state[:, c["alpha"]],
+        }
+
+
 @dataclass(frozen=True)
-class LinearElastic:
+class LinearElastic(PlasticState):
     """Linear elasticity, isotropic or anisotropic (tension positive).
 
     Parameters
@@ -128,14 +232,35 @@ class LinearElastic:
     def isotropic(cls, K: float, G: float) -> LinearElastic:
         return cls(isotropic_stiffness(K, G))
 
-    def update(self, eps, eps_p, alpha):
+    def _elastic_stiffness(self):
+        return self.D
+
+    def _return_map(self, eps, eps_p, alpha):
         sig = (eps - eps_p) @ self.D.T
         Dt = np.broadcast_to(self.D, eps.shape[:-1] + (4, 4))
         return sig, Dt, eps_p, alpha
 
 
+class Frictional(PlasticState):
+    """Isotropic elasticity (``K``, ``G``) with a cohesive-frictional strength (``c``,
+    ``phi``, ``psi``): the shared part of :class:`DruckerPrager` and :class:`MohrCoulomb`."""
+
+    def _elastic_stiffness(self):
+        return isotropic_stiffness(self.K, self.G)
+
+    def reduced(self, F: float):
+        """The model with strength reduced by ``F`` (Griffiths & Lane): ``c / F``,
+        ``atan(tan(phi) / F)``, ``atan(tan(psi) / F)``."""
+        return dataclasses.replace(
+            self,
+            c=self.c / F,
+            phi=math.atan(math.tan(self.phi) / F),
+            psi=math.atan(math.tan(self.psi) / F),
+        )
+
+
 @dataclass(frozen=True)
-class DruckerPrager:
+class DruckerPrager(Frictional):
     """Drucker-Prager plasticity with non-associated flow and linear cohesion hardening.
 
     Yield function and flow potential (tension positive, p = tr(sigma)/3, J2 of the
@@ -197,7 +322,7 @@ class DruckerPrager:
     def eta_bar(self):
         return self._coefficients(self.psi)[0]
 
-    def update(self, eps, eps_p, alpha):
+    def _return_map(self, eps, eps_p, alpha):
         K, G, H = self.K, self.G, self.H
         eta, xi, etab = self.eta, self.xi, self.eta_bar
         n = eps.shape[0]
@@ -277,7 +402,7 @@ def _check_strength(c, phi, psi):
 
 
 @dataclass(frozen=True)
-class MohrCoulomb:
+class MohrCoulomb(Frictional):
     """Perfectly plastic Mohr-Coulomb with non-associated flow (tension positive).
 
     With ordered principal stresses s1 >= s2 >= s3::
@@ -380,7 +505,7 @@ class MohrCoulomb:
             kind[ia] = 4
         return out, Dp, kind
 
-    def update(self, eps, eps_p, alpha):
+    def _return_map(self, eps, eps_p, alpha):
         K, G = self.K, self.G
         De4 = isotropic_stiffness(K, G)
         ee = _tensor(eps - eps_p, 0.5)
@@ -436,8 +561,16 @@ def strength_from_card(card: MaterialCard, model: str) -> dict[str, float]:
     return {"c": v["cohesion"], "phi": v["friction_angle"], "psi": v["dilatancy_angle"]}
 
 
+#: the model names :func:`model_from_card` knows
+MODELS = ("elastic", "drucker-prager", "mohr-coulomb", "anisotropic")
+
+
 def model_from_card(
-    card: MaterialCard, model: str = "mohr-coulomb", match: str = "plane_strain", hardening=0.0
+    card: MaterialCard,
+    model: str = "mohr-coulomb",
+    match: str = "plane_strain",
+    hardening=0.0,
+    **options,
 ):
     """Build a constitutive model from a material card.
 
@@ -447,20 +580,39 @@ def model_from_card(
         Needs the elastic moduli ((E, nu) or (K, G)) and, for plasticity, ``cohesion`` (Pa),
         ``friction_angle`` and ``dilatancy_angle`` (rad). A missing parameter is refused
         by name (:class:`CardError`).
-    model : {"elastic", "drucker-prager", "mohr-coulomb"}
+    model : {"elastic", "drucker-prager", "mohr-coulomb", "anisotropic"}
+        ``"anisotropic"`` is ``continuum.elastoplastic.anisotropic.Anisotropic.from_card(card,
+        **options)`` (imported when asked for; it reads the entries it documents).
     match : str
         Drucker-Prager fit to Mohr-Coulomb (see :class:`DruckerPrager`).
     hardening : float
         Drucker-Prager linear cohesion hardening modulus (Pa).
+    **options
+        Passed to ``Anisotropic.from_card``; refused for the other models.
+
+    Returns
+    -------
+    A model with the state interface of this module (``nstate``, ``initial_state``,
+    ``update``).
     """
     key = model.lower().replace("_", "-")
+    if key not in MODELS:
+        raise ValueError(f"model = {model!r}: use one of {list(MODELS)}")
+    if key == "anisotropic":
+        try:
+            from continuum.elastoplastic.anisotropic import Anisotropic
+        except ImportError as e:
+            raise ValueError(
+                f"model = 'anisotropic': continuum.elastoplastic.anisotropic is not available ({e})"
+            ) from None
+        return Anisotropic.from_card(card, **options)
+    if options:
+        raise TypeError(f"model {model!r} takes no options {sorted(options)}")
     if key == "elastic":
         C = anisotropic_stiffness(card)
         if C is not None:
             return LinearElastic(C)
         return LinearElastic.isotropic(*elastic_moduli(card))
-    if key not in ("drucker-prager", "mohr-coulomb"):
-        raise ValueError(f"model = {model!r}: use 'elastic', 'drucker-prager' or 'mohr-coulomb'")
     name = "Drucker-Prager" if key == "drucker-prager" else "Mohr-Coulomb"
     st = strength_from_card(card, name)
     if anisotropic_stiffness(card) is not None:

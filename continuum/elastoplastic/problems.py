@@ -74,7 +74,28 @@ def _control(control):
 
 
 def _build_model(card, model, match="plane_strain", hardening=0.0):
-    return model_from_card(card, model, match=match, hardening=hardening)
+    """``model``: a name for :func:`model_from_card`, or a model object with the state
+    interface (``nstate``, ``initial_state``, ``update``), returned as it is."""
+    if isinstance(model, str):
+        return model_from_card(card, model, match=match, hardening=hardening)
+    missing = [k for k in ("nstate", "initial_state", "update") if not hasattr(model, k)]
+    if missing:
+        raise TypeError(
+            f"model = {model!r}: not a model name and lacks {missing} of the state interface"
+        )
+    return model
+
+
+def _voigt_initial_stress(initial_stress):
+    """Compression-positive Voigt [xx, yy, zz, xy] (Pa) -> tension positive, or None."""
+    if initial_stress is None:
+        return None
+    s = np.asarray(initial_stress, dtype=float)
+    if s.shape != (4,) or not np.all(np.isfinite(s)):
+        raise ValueError(
+            f"initial_stress = {initial_stress!r}: need 4 finite values [xx, yy, zz, xy] (Pa)"
+        )
+    return -s
 
 
 def graded(a: float, b: float, h_a: float, h_b: float) -> np.ndarray:
@@ -100,45 +121,37 @@ def graded(a: float, b: float, h_a: float, h_b: float) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
-def material_point(model, path, tol: float = 1e-14, max_iter: int = 50):
+def material_point(model, path, tol: float = 1e-14, max_iter: int = 50, sigma0=None):
     """Integrate ``model`` at one material point under mixed strain/stress control.
 
     Parameters
     ----------
-    model : constitutive model (tension positive, Voigt [xx, yy, zz, xy])
+    model : constitutive model with the state interface (tension positive, Voigt [xx, yy,
+        zz, xy], engineering shear)
     path : sequence of (strain_mask, strain, stress)
         Per increment: a boolean mask (4,) of the strain components prescribed, their
         values (4,) and the stress (4,) prescribed on the other components (Pa).
     tol : float
         Relative tolerance on the stress residual.
+    sigma0 : array_like (4,), optional
+        Initial stress at zero strain (Pa, tension positive).
 
     Returns
     -------
     sig, eps : ndarray (n_steps, 4)
         Stress (Pa) and strain after each increment, tension positive.
+
+    See :func:`continuum.elastoplastic.point.drive` for general linear stress constraints
+    and the states along the path.
     """
-    eps = np.zeros((1, 4))
-    ep, al = np.zeros((1, 4)), np.zeros(1)
-    out_s, out_e = [], []
+    from continuum.elastoplastic.point import Step, drive
+
+    steps = []
     for mask, e_t, s_t in path:
         mask = np.asarray(mask, dtype=bool)
-        free = ~mask
-        eps = eps.copy()
-        eps[0, mask] = np.asarray(e_t)[mask]
-        for _ in range(max_iter):
-            sig, D, ep_n, al_n = model.update(eps, ep, al)
-            r = sig[0, free] - np.asarray(s_t)[free]
-            scale = max(np.abs(sig).max(), np.abs(s_t).max(), 1e-300)
-            if np.all(np.abs(r) <= tol * scale):
-                break
-            Duu = D[0][np.ix_(free, free)]
-            eps[0, free] -= np.linalg.solve(Duu, r)
-        else:
-            raise FloatingPointError("material point: mixed control did not converge")
-        ep, al = ep_n, al_n
-        out_s.append(sig[0].copy())
-        out_e.append(eps[0].copy())
-    return np.array(out_s), np.array(out_e)
+        steps.append(Step(np.where(mask, np.asarray(e_t, dtype=float), np.nan), s_t))
+    out = drive(model, steps, tol=tol, max_iter=max_iter, sigma0=sigma0)
+    return out.stress, out.strain
 
 
 # --------------------------------------------------------------------------------------
@@ -149,7 +162,7 @@ def material_point(model, path, tol: float = 1e-14, max_iter: int = 50):
 def biaxial(
     card: MaterialCard,
     *,
-    model: str = "mohr-coulomb",
+    model="mohr-coulomb",
     match: str = "plane_strain",
     confining_pressure: float = 1e5,
     axial_strain: float = 0.02,
@@ -158,6 +171,7 @@ def biaxial(
     order: int = 1,
     control: StepControl | dict | None = None,
     config: dict | None = None,
+    initial_stress: bool = False,
 ) -> Solution:
     """Homogeneous plane-strain biaxial test on a square sample.
 
@@ -167,6 +181,11 @@ def biaxial(
 
     Parameters
     ----------
+    model : str or model
+        A name of :func:`model_from_card` or a model object with the state interface.
+    initial_stress : bool
+        Start from the isotropic confining stress ``-p (1, 1, 1, 0)`` as the material's
+        initial stress (balanced by the confining tractions) instead of phase 1.
     confining_pressure : float
         Lateral pressure (Pa, compression positive), > 0.
     axial_strain : float
@@ -208,7 +227,13 @@ def biaxial(
     mons["exx"] = lambda st, f: float(st.u[disc.dofs_where(lambda x, y: x > L - tol, 0)].mean() / L)
     mons["eyy"] = lambda st, f: float(st.u[top].mean() / L)
     del area
-    r1 = solve(disc, mat, Loading(fixed, f_ref=f_right + f_top), 1.0, ctl, monitors=mons)
+    if initial_stress:
+        st0 = State.initial(disc, mat, np.array([-p, -p, -p, 0.0]), lam=1.0)
+        r1 = solve(
+            disc, mat, Loading(fixed, f_ref=f_right + f_top), 1.0, ctl, monitors=mons, state=st0
+        )
+    else:
+        r1 = solve(disc, mat, Loading(fixed, f_ref=f_right + f_top), 1.0, ctl, monitors=mons)
     for h in r1.history:
         h["phase"] = 1
     res = r1
@@ -229,7 +254,7 @@ def biaxial(
             1.0,
             ctl,
             monitors=mons,
-            state=State(st.u, st.eps_p, st.alpha, st.sig, 0.0),
+            state=State(st.u, st.state, st.sig, 0.0),
         )
         for h in res.history:
             h["phase"] = 2
@@ -271,12 +296,15 @@ def biaxial(
 
     ds = field_dataset(res, problem="biaxial", config=config or {}, card=card, curves=curves)
     ds.attrs["confining_pressure"] = p
+    ds.attrs["initial_stress"] = int(bool(initial_stress))
     return Solution(res, ds)
 
 
 def biaxial_path(solution: Solution):
     """The loading path of a :func:`biaxial` run as a :func:`material_point` path with the
-    same increments as the finite-element run (tension positive)."""
+    same increments as the finite-element run (tension positive). A run with
+    ``initial_stress`` has no phase-1 increments: give the material point ``sigma0 = -p (1,
+    1, 1, 0)``."""
     ds = solution.dataset
     p = float(ds.attrs["confining_pressure"])
     phase = ds["phase"].values
@@ -315,7 +343,7 @@ def footing_mesh(width: float, h_edge: float, h_far: float, extent=(5.0, 3.0)) -
 def footing(
     card: MaterialCard,
     *,
-    model: str = "mohr-coulomb",
+    model="mohr-coulomb",
     match: str = "plane_strain",
     width: float = 1.0,
     rough: bool = True,
@@ -337,6 +365,9 @@ def footing(
 
     Parameters
     ----------
+    model : str or model
+        A name of :func:`model_from_card` or a model object with the state interface
+        (the Prandtl reference still takes c and phi from the card).
     settlement : float
         Final settlement as a fraction of ``width``.
     h_edge, h_far : float
@@ -356,7 +387,7 @@ def footing(
         ``prandtl_pressure`` = c N_c and ``bearing_ratio`` = q / c.
     """
     mat = _build_model(card, model, match)
-    st = strength_from_card(card, model)
+    st = strength_from_card(card, model if isinstance(model, str) else "the Prandtl reference")
     mesh = footing_mesh(width, h_edge, h_far, extent)
     disc = Discretisation(mesh, order)
     b = width / 2.0
@@ -502,6 +533,7 @@ def slope(
     control: StepControl | dict | None = None,
     config: dict | None = None,
     progress: bool = False,
+    model="mohr-coulomb",
 ) -> Solution:
     """Factor of safety of a slope by strength reduction (Griffiths & Lane 1999).
 
@@ -510,6 +542,15 @@ def slope(
     loaded by gravity in steps for trial factors F with ``c / F`` and
     ``atan(tan(phi) / F)`` (dilatancy reduced alike); F is stable when Newton converges
     up to full gravity. Bisection between ``fos_range`` to ``fos_tol``.
+
+    Parameters
+    ----------
+    model : str or model
+        ``"mohr-coulomb"`` (default; the card's isotropic moduli and strength), another
+        name of :func:`model_from_card`, or a model object with the state interface; it
+        must have ``reduced(F)``, the model with its strength reduced by F (as
+        :class:`~continuum.elastoplastic.material.DruckerPrager` and
+        :class:`~continuum.elastoplastic.material.MohrCoulomb` do).
 
     Returns
     -------
@@ -521,6 +562,14 @@ def slope(
     st = strength_from_card(card, "Mohr-Coulomb")
     K, G = elastic_moduli(card)
     gamma = rho * 9.81
+    if isinstance(model, str) and model.lower().replace("_", "-") == "mohr-coulomb":
+        base = MohrCoulomb(K, G, st["c"], st["phi"], st["psi"])
+    else:
+        base = _build_model(card, model)
+    if not hasattr(base, "reduced"):
+        raise TypeError(
+            f"slope: model {type(base).__name__} has no reduced(F) for the strength reduction"
+        )
     mesh = slope_mesh(height, gradient, crest, nx, ny)
     disc = Discretisation(mesh, order)
     X = gradient * height + crest
@@ -540,14 +589,7 @@ def slope(
     )
 
     def trial(F):
-        mat = MohrCoulomb(
-            K,
-            G,
-            st["c"] / F,
-            math.atan(math.tan(st["phi"]) / F),
-            math.atan(math.tan(st["psi"]) / F),
-        )
-        return solve(disc, mat, load, 1.0, ctl)
+        return solve(disc, base.reduced(F), load, 1.0, ctl)
 
     lo, hi = fos_range
     trials = []
@@ -603,12 +645,23 @@ def die(
     unload: bool = True,
     control: StepControl | dict | None = None,
     config: dict | None = None,
+    model="drucker-prager",
+    initial_stress=None,
 ) -> Solution:
     """Uniaxial compaction of a powder in a rigid, frictionless cylindrical die.
 
     Axisymmetric (r, z); the punch drives the top face down by ``compaction * height``,
     then (``unload``) back until the axial stress vanishes. Drucker-Prager (``match``
     'outer': triaxial-compression fit of Mohr-Coulomb) with linear cohesion hardening.
+
+    Parameters
+    ----------
+    model : str or model
+        A name of :func:`model_from_card` (default Drucker-Prager with ``match`` and
+        ``hardening``) or a model object with the state interface.
+    initial_stress : array_like (4,), optional
+        Uniform initial stress [s_rr, s_zz, s_thth, s_rz] of the filled die (Pa,
+        **compression positive**), carried by the walls, the base and the punch.
 
     Returns
     -------
@@ -618,7 +671,7 @@ def die(
         ``density`` (kg/m^3, bulk, from the card's ``bulk_density()`` when the card has
         ``solid_fraction`` and ``particle_density``, small strain).
     """
-    mat = _build_model(card, "drucker-prager", match, hardening)
+    mat = _build_model(card, model, match, hardening)
     mesh = fe.MeshTri.init_tensor(np.linspace(0, radius, nr + 1), np.linspace(0, height, nz + 1))
     disc = Discretisation(mesh, order, axisymmetric=True)
     tol = 1e-9 * height
@@ -637,7 +690,8 @@ def die(
     mons = {"axial_stress": mon_axial, "radial_stress": mon_radial}
     ctl = _control(control)
     load = Loading(np.concatenate([wall, bottom]), driven=top, driven_values=-compaction * height)
-    res = solve(disc, mat, load, 1.0, ctl, monitors=mons)
+    st0 = State.initial(disc, mat, _voigt_initial_stress(initial_stress))
+    res = solve(disc, mat, load, 1.0, ctl, monitors=mons, state=st0)
     hist = list(res.history)
     if unload and res.converged:
         # unload elastically-plastically until the punch force vanishes: the
@@ -645,11 +699,17 @@ def die(
         s0 = res.state
         M = 4.0 / 3.0 * mat.G + mat.K if hasattr(mat, "G") else None
         back = mon_axial(s0, disc.internal_force(s0.sig)) / M / compaction if M else 0.0
-        st1 = State(s0.u, s0.eps_p, s0.alpha, s0.sig, 1.0)
+        st1 = State(s0.u, s0.state, s0.sig, 1.0)
         res2 = solve(disc, mat, load, 1.0 - 0.999 * back, ctl, monitors=mons, state=st1)
         hist += res2.history[1:]
         res = Result(
-            disc, res2.state, res2.converged, res2.message, hist, res.wall_time + res2.wall_time
+            disc,
+            res2.state,
+            res2.converged,
+            res2.message,
+            hist,
+            res.wall_time + res2.wall_time,
+            model=mat,
         )
     ea = np.array([h["lam"] for h in hist]) * compaction
     curves = {
