@@ -1,8 +1,8 @@
 """The ``micromacro`` command line: the front door to all four packages.
 
-Each sub-command lives in the module that owns it and exposes ``main(argv) -> int``;
-this file only dispatches, importing the module when its command is used (so ``micromacro
-fit`` does not pay for compiling the DEM).
+Each sub-command lives in the module that owns it and exposes ``main(argv) -> int`` (or the
+function named after ``module:``); this file only dispatches, importing the module when its
+command is used (so ``micromacro fit`` does not pay for compiling the DEM).
 """
 
 from __future__ import annotations
@@ -20,6 +20,14 @@ COMMANDS = {
     "campaign": ("micromacro.app.campaign", "run a sweep of element tests on Dask"),
     "fit": ("constitutive.cli", "fit the micro-macro laws and write a material card"),
     "solve": ("continuum.cli", "solve a continuum problem from a TOML file and a material card"),
+    "predict": (
+        "micromacro.app.predict",
+        "integrate a model of a material card along an element-test protocol",
+    ),
+    "compare": (
+        "micromacro.app.predict:compare_main",
+        "rms errors of a model time series against a DEM one",
+    ),
 }
 
 
@@ -45,8 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"micromacro: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
-    module = importlib.import_module(COMMANDS[name][0])
-    return int(module.main(rest) or 0)
+    target, _, func = COMMANDS[name][0].partition(":")
+    module = importlib.import_module(target)
+    return int(getattr(module, func or "main")(rest) or 0)
 
 
 if __name__ == "__main__":
