@@ -63,6 +63,10 @@ def test_biaxial_holds_the_lateral_stress_starts_with_the_cards_slope_ends_at_it
     np.testing.assert_allclose(
         ds["deviatoric_stress_fraction"].values[-5:], math.sin(PHI), rtol=1e-6
     )
+    # the DEM's clock: axial rate gamma_dot / 2 in 2D, gamma_dot = I / (d_mean sqrt(rho / p))
+    gd = 1e-3 / (1.2e-3 * math.sqrt(2000.0 / P0))
+    assert ds["time"].values[-1] == pytest.approx(0.05 / (gd / 2), rel=1e-12)
+    assert ds.attrs["stress_error_max"] < 1e-12  # the DEM's servo summary, of the model
     assert json.loads(ds.attrs["not_predicted"])[0] == "coordination_number"
     assert np.all(np.isnan(ds["coordination_number"].values))
     assert ds.attrs["protocol"] == "biaxial" and ds.attrs["model"] == model

@@ -247,7 +247,7 @@ def program(cfg) -> Program:
             return -np.log((1.0 - A) + 0.5 * A * (1.0 + np.cos(w * tt)))
 
         t, v, smp = _time_grid(t_end, prot.outputs, law, scale=prot.cycles * A)
-        return Program(t, smp, axial(v, held(p)), servo=lambda sig: np.full(sig.shape[0], p))
+        return Program(t, smp, axial(v, held(p)))  # the DEM writes no servo_target here
     raise PredictError(
         f"protocol type {typ!r} has no material-point equivalent: "
         + (
@@ -532,6 +532,10 @@ def predict(card, cfg, model: str = "drucker-prager") -> xr.Dataset:
         attrs["model_parameters_source"] = mat.source
     attrs.update(card.to_attrs())
     ds = xr.Dataset(data, coords=coords, attrs=attrs)
+    # the scalar results a DEM run of the protocol reports (servo error, peak angles, ...)
+    from dem.protocols import summarise
+
+    ds.attrs.update(summarise(ds, cfg, _rate(cfg)))
     validate(ds, TIMESERIES)
     return ds
 
