@@ -155,6 +155,30 @@ def test_triaxial_3d_reaches_the_mohr_coulomb_strength():
     assert (sig[1, 2, 2] - p) / e[1, 2, 2] == pytest.approx(1e8, rel=1e-9)  # Young's modulus
     with pytest.raises(PredictError, match="card 'disks' is 2D"):
         predict(card2d(), cfg, "mohr-coulomb")
+    # cohesionless: the two lateral strains split undetermined at the MC edge; they move
+    # together (symmetry), so the laterals stay at p and the axial stress at p N_phi
+    card0 = MaterialCard(
+        {k: Parameter(v, units=u(k)) for k, v in {**vals, "cohesion": 0.0}.items()}, name="3d"
+    )
+    ds0 = predict(card0, cfg, "mohr-coulomb")
+    np.testing.assert_allclose(ds0["stress"].values[:, 0, 0], p, rtol=1e-10)
+    assert ds0["stress"].values[-1, 2, 2] == pytest.approx(p * (1 + sf) / (1 - sf), rel=1e-9)
+    iso = parse(
+        {
+            "protocol": {"type": "isobaric", "strain": 0.02, "outputs": 10},
+            "scene": {"dimension": 3, "N": 500, "pressure": p},
+        }
+    )
+    inc = MaterialCard(
+        {
+            k: Parameter(v, units=u(k))
+            for k, v in dict(bulk_modulus=3e7, shear_modulus=2e7, s_max=0.4).items()
+        },
+        name="inc",
+    )
+    ds_i = predict(inc, iso, "incremental")
+    np.testing.assert_allclose(ds_i["pressure"].values, p, rtol=1e-9)
+    np.testing.assert_allclose(ds_i["stress"].values[:, 0, 0], ds_i["stress"].values[:, 1, 1])
 
 
 def test_protocols_without_a_material_point_are_refused_by_name():

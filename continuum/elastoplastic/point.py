@@ -6,10 +6,13 @@ engineering shear, as in :mod:`continuum.elastoplastic.material`. The drivers of
 tests (``micromacro predict``) convert to the project's compression-positive convention.
 
 Mixed control. Each :class:`Step` prescribes the total strain on some components (the others
-are NaN) and, for the free components, as many linear stress conditions ``P sigma = t`` (the
-rows of ``P`` and the targets ``t``; by default ``sigma_k = stress_k`` on each free component
-k). Newton on the free strains with the model's tangent, ``J = P D[:, free]``, solves them
-at the end of every step, from the converged state of the step before.
+are NaN); the free components move along m strain directions ``M`` (default: each free
+component on its own) and meet m linear stress conditions ``P sigma = t`` (default: ``sigma_k =
+stress_k`` on each free component k). Newton on the m amplitudes with the model's tangent,
+``J = P D M^T``, solves them at the end of every step, from the converged state of the step
+before. Directions tie components that symmetry makes equal (the two lateral strains of a
+triaxial test, ``M = [[1, 1, 0, 0]]``), where a tangent of perfect plasticity leaves their
+split undetermined.
 """
 
 from __future__ import annotations
@@ -38,12 +41,27 @@ class Step:
         components (e.g. ``[1, 1, 0, 0]`` holds ``s_xx + s_yy``).
     targets : array_like (k,), optional
         Right-hand sides of ``rows`` (Pa).
+    modes : array_like (k, 4), optional
+        The directions the free strains move along (nonzero on free components only);
+        default the unit vector of each free component. With ``modes`` give ``rows`` and
+        ``targets``, one per mode.
     """
 
     strain: np.ndarray
     stress: np.ndarray | None = None
     rows: np.ndarray | None = None
     targets: np.ndarray | None = None
+    modes: np.ndarray | None = None
+
+    def directions(self):
+        """The strain directions ``M`` (k, 4) of the free components."""
+        free = ~np.isfinite(np.asarray(self.strain, dtype=float))
+        if self.modes is None:
+            return np.eye(4)[free]
+        M = np.atleast_2d(np.asarray(self.modes, dtype=float))
+        if M.shape[1] != 4 or np.any(M[:, ~free] != 0):
+            raise ValueError(f"step modes {M.tolist()} must move free components only")
+        return M
 
     def conditions(self):
         """``(free mask (4,), P (k, 4), t (k,), scale of the targets)``."""
@@ -51,6 +69,7 @@ class Step:
         if e.shape != (4,):
             raise ValueError(f"step strain must have 4 components, got {e.shape}")
         free = ~np.isfinite(e)
+        k = self.directions().shape[0]
         if self.rows is not None:
             P = np.atleast_2d(np.asarray(self.rows, dtype=float))
             t = np.asarray(self.targets, dtype=float).reshape(-1)
@@ -59,10 +78,10 @@ class Step:
             s = np.zeros(4) if self.stress is None else np.asarray(self.stress, dtype=float)
             P, t = np.eye(4)[free], s[free]
             scale = np.abs(s).max()
-        if P.shape != (int(free.sum()), 4) or t.shape != (P.shape[0],):
+        if P.shape != (k, 4) or t.shape != (k,):
             raise ValueError(
-                f"step: {int(free.sum())} free strain components need as many stress "
-                f"conditions, got rows {P.shape} and targets {t.shape}"
+                f"step: {k} free strain directions need as many stress conditions, got "
+                f"rows {P.shape} and targets {t.shape}"
             )
         return free, P, t, scale
 
@@ -107,6 +126,7 @@ def drive(model, steps, sigma0=None, tol: float = 1e-14, max_iter: int = 50) -> 
     out_e, out_s, out_q, its = [], [], [], []
     for k, step in enumerate(steps):
         free, P, t, t_scale = step.conditions()
+        M = step.directions()
         eps = eps.copy()
         e_t = np.asarray(step.strain, dtype=float)
         eps[0, ~free] = e_t[~free]
@@ -117,8 +137,10 @@ def drive(model, steps, sigma0=None, tol: float = 1e-14, max_iter: int = 50) -> 
             scale = max(np.abs(sig).max(), t_scale, 1e-300)
             if np.all(np.abs(r) <= tol * scale):
                 break
-            J = P @ D[0][:, free]
-            eps[0, free] -= np.linalg.solve(J, r)
+            if step.modes is None:
+                eps[0, free] -= np.linalg.solve(P @ D[0][:, free], r)
+            else:
+                eps[0] -= np.linalg.solve(P @ D[0] @ M.T, r) @ M
         else:
             raise FloatingPointError(
                 f"material point: mixed control did not converge at step {k} "

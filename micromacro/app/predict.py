@@ -78,10 +78,11 @@ class Program:
 
     ``times`` (n,) s, ``samples`` (n,) bool (the output samples), ``control(k)`` the
     conditions at grid point k: ``(strain (4,) with NaN on the free components, rows (m, 4),
-    targets (m,))`` for the m free components, Voigt ``[xx, yy, zz, xy]`` in the model's
-    storage (engineering shear), stresses in Pa (N/m in 2D). ``gamma`` (n,) the shear strain
-    of shear tests (None otherwise) and ``servo`` (n,) -> the lateral target of stress-held
-    tests, given the stress (None otherwise).
+    targets (m,))``: one condition per free component, or one for all of them, which then
+    move together (the two laterals of a 3D test, equal by symmetry); Voigt ``[xx, yy, zz,
+    xy]`` in the model's storage (engineering shear), stresses in Pa (N/m in 2D).
+    ``gamma`` (n,) the shear strain of shear tests (None otherwise) and ``servo`` (n,) -> the
+    lateral target of stress-held tests, given the stress (None otherwise).
     """
 
     def __init__(self, times, samples, control, gamma=None, servo=None):
@@ -173,9 +174,11 @@ def program(cfg) -> Program:
         return control
 
     def held(value):
-        rows = np.zeros((d - 1, 4))
-        rows[np.arange(d - 1), lat] = 1.0
-        return rows, np.full(d - 1, value)
+        """Every lateral stress at ``value``: in 3D the two lateral strains move together
+        (one strain direction) and their mean stress is held."""
+        rows = np.zeros((1, 4))
+        rows[0, lat] = 1.0 / (d - 1)
+        return rows, np.array([value])
 
     if typ in ("uniaxial", "deviatoric", "biaxial", "isobaric", "tension"):
         r = gd / math.sqrt(2.0) if typ == "uniaxial" else axial_rate
@@ -191,11 +194,10 @@ def program(cfg) -> Program:
         elif typ == "tension":
             ctl = axial(v, held(float(prot.lateral_pressure)))
             servo = lambda sig: np.full(sig.shape[0], float(prot.lateral_pressure))
-        else:  # isobaric: (d p - s_a)/(d - 1) on every lateral axis
-            rows = np.zeros((d - 1, 4))
-            rows[np.arange(d - 1), lat] = d - 1
-            rows[:, a] = 1.0
-            ctl = axial(v, (rows, np.full(d - 1, d * p)))
+        else:  # isobaric: (d p - s_a)/(d - 1) on every lateral axis, i.e. tr sigma = d p
+            rows = np.zeros((1, 4))
+            rows[0, : a + 1] = 1.0
+            ctl = axial(v, (rows, np.array([d * p])))
             servo = lambda sig: (d * p - sig[:, a, a]) / (d - 1)
         return Program(t, smp, ctl, servo=servo)
     if typ == "isotropic":
@@ -425,8 +427,13 @@ def predict(card, cfg, model: str = "drucker-prager") -> xr.Dataset:
     steps = []
     for k in range(1, prog.times.size):
         e, rows, targets = prog.control(k)
+        free = ~np.isfinite(e)
+        # the free strains move together (the laterals of a test, by symmetry)
+        modes = free[None, :].astype(float) if free.any() and len(targets) == 1 else None
+        if modes is not None and free.sum() == 1:
+            modes = None
         # compression positive -> the model's tension positive
-        steps.append(Step(-e, rows=rows, targets=-np.asarray(targets, dtype=float)))
+        steps.append(Step(-e, rows=rows, targets=-np.asarray(targets, dtype=float), modes=modes))
     try:
         out = drive(mat, steps, sigma0=sigma0, tol=1e-12)
     except (FloatingPointError, np.linalg.LinAlgError) as e:
@@ -611,6 +618,12 @@ def compare(dem, model) -> dict:
             validate(ds, "timeseries")
         except ContractError as e:
             raise PredictError(f"{label} file is not a contract-2 time series: {e}") from None
+    for label, ds in (("DEM", dem), ("model", model)):
+        if ds["pressure"].dims != ("time",):
+            raise PredictError(
+                f"{label} file holds more than one test (pressure dims {ds['pressure'].dims}): "
+                "compare one test with one prediction (select a record of a campaign first)"
+            )
     pd_, pm = dem.attrs.get("protocol"), model.attrs.get("protocol")
     if pd_ != pm:
         raise PredictError(f"different protocols: DEM {pd_!r}, model {pm!r}")
