@@ -187,3 +187,33 @@ def test_anisotropic_key_without_the_module_is_a_clear_error():
     card = make_card(youngs_modulus=1e8, poisson_ratio=0.3)
     with pytest.raises(ValueError, match="anisotropic.*not available"):
         model_from_card(card, "anisotropic")
+
+
+class _Wrapped:
+    """A model with the state interface only (no internal_variables), e.g. a rate model."""
+
+    def __init__(self, inner):
+        self.inner, self.nstate = inner, inner.nstate
+
+    def initial_state(self, n, sigma0=None):
+        return self.inner.initial_state(n, sigma0)
+
+    def update(self, eps, state):
+        return self.inner.update(eps, state)
+
+
+def test_footing_takes_a_model_object_and_writes_what_the_model_names(tmp_path):
+    from continuum.io import write_mesh
+
+    card = make_card(**SOIL, friction_angle=0.0, dilatancy_angle=0.0)
+    kw = dict(order=1, h_edge=0.5, h_far=1.5, settlement=0.005, control={"initial_step": 0.5})
+    by_name = P.footing(card, **kw).dataset
+    assert "plastic_strain" in by_name and "equivalent_plastic_strain" in by_name
+    # a model object, here one that names no internal variables: the same solution, and
+    # the writers leave out what it does not name
+    bare = P.footing(card, model=_Wrapped(model_from_card(card, "mohr-coulomb")), **kw).dataset
+    for v in ("pressure", "stress", "displacement"):
+        assert np.array_equal(bare[v].values, by_name[v].values)
+    assert "plastic_strain" not in bare and "equivalent_plastic_strain" not in bare
+    mesh = write_mesh(bare, tmp_path / "bare.vtu")
+    assert mesh is not None and (tmp_path / "bare.vtu").stat().st_size > 0
