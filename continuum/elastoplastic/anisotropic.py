@@ -1,0 +1,502 @@
+"""The anisotropic rate model of the material card: the lecture's incremental model as tensors.
+
+A hypoplastic model of the Magnanimo-Luding family (Magnanimo and Luding, Granular Matter 13
+(2011) 225; Kumar, Luding and Magnanimo, Acta Mech. 225 (2014) 2319): the scalar incremental
+model of :mod:`constitutive.incremental` written for stress and strain tensors, with a
+deviatoric *structure tensor* (the fabric anisotropy) as internal variable.
+
+Inside the model, as in :mod:`constitutive`, stress and strain are **positive in
+compression**; :meth:`Anisotropic.update` takes and returns the continuum's tension-positive
+Voigt arrays ``[xx, yy, zz, xy]`` (engineering shear strain), as the other materials of
+:mod:`continuum.elastoplastic.material` do. The tangent is the same in both conventions.
+
+Model space of dimension ``d`` (2 for a 2D card, disks; 3 for a 3D card). For tensors ``a``,
+``b`` of that space: ``tr a``, ``dev a = a - (tr a/d) I``, ``a : b``, ``|a| = sqrt(a : a)`` and
+the *principal difference* ``a_D = kappa |dev a|`` with ``kappa^2 = d/(d - 1)``; ``a_D`` is
+``a1 - a_d`` (major minus minor principal value) in the biaxial (2D) and triaxial (3D,
+axisymmetric) eigen-system, where the contract-2 variables are measured. With
+``p = tr(sigma)/d``, ``S = dev sigma``, a strain increment ``de`` with ``de_v = tr de``,
+``e = dev de``, ``de_D = kappa |e|``, and the structure tensor ``Phi`` (deviatoric,
+dimensionless, ``Phi_D`` is the card's fabric anisotropy ``2 (F1 - F_d)/tr F``)::
+
+    p* = p + p_c                                   (p_c = c cot(phi): the cohesion shift)
+    dp   = K(p*) (de_v + c_A kappa^2 Phi : e)
+    dS   = c_A K(p*) Phi de_v + H(p*) (e - de_D S/(d p* s_max))
+    dPhi = beta_F (A_max e - de_D Phi)
+
+``K(p*) = K0 (p*/p0)^n_K``; ``H`` is the deviatoric loading modulus, by default
+``H = beta_s s_max d p*`` (then ``s_D = S_D/(d p*)`` approaches ``s_max`` at the card's rate
+``beta_s`` at constant pressure, exactly), or with ``deviatoric="shear_modulus"`` the
+lecture's ``B = 2G``, ``H = 2 G0 (p*/p0)^n_G``. In the eigen-system, for ``de_D >= 0`` and a
+fixed structure (``beta_F = 0``), these are the scalar model's
+``d sigma_V = f (E de_V + A de_D)``, ``d sigma_D = f (A de_V + B (1 - s_D/s_max) de_D)`` with
+``E = K0``, ``B = H``, ``A = c_A K0 Phi_D``; the structure approaches ``A_max`` along the
+strain-rate direction at rate ``beta_F`` (``dPhi_D/de_D = beta_F (A_max - Phi_D)``), rotates
+with it and, after a strain reversal, passes through zero and re-aligns. The ``|e|`` terms
+(in ``de_D``) make the response direction dependent: loading along ``S`` saturates, loading
+against it (a reversal) is stiffer, ``H (1 + s_D/s_max)``.
+
+Integration at a material point: the strain increment of a step is applied linearly in
+``m = ceil(|de| / max_substep_strain)`` equal sub-steps of classical Runge-Kutta (RK4,
+global error of order 4 in the sub-step), ``|de| = sqrt(de : de)`` of the tensor increment.
+The tangent ``D = d sigma/d eps`` is the exact derivative of that algorithm (complex-step
+differentiation of the whole update, Squire and Trapp 1998: no cancellation, exact to
+round-off), for a zero increment (a step's predictor) the hypoelastic tangent without the
+``|e|`` terms, whose derivative at ``e = 0`` does not exist. Where ``p* <= 0`` (loss of
+confinement) the rates vanish: the point keeps its stress and has no stiffness, as the scalar
+model.
+
+2D cards (disks, stresses in N/m): the model lives in the ``[xx, yy, xy]`` plane; the strain
+``eps_zz`` is ignored and the returned ``sigma_zz`` is the in-plane pressure, ``-p`` (tension
+positive), a passive value that makes ``tr(sigma)/3`` the 2D pressure: for plane strain only
+(a 2D card in axisymmetry is meaningless). 3D cards: the full 3D model restricted to the four
+components (``yz = zx = 0``): plane strain, axisymmetry (x radius, zz hoop), the triaxial.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from constitutive import laws
+from constitutive.card import CardError, MaterialCard
+
+#: Voigt strain -> compression-positive tensor components [xx, yy, zz, xy] (shear halved)
+_STRAIN_TO_TENSOR = np.array([-1.0, -1.0, -1.0, -0.5])
+#: weights of the double contraction a : b in tensor components (xy counted twice)
+_W = np.array([1.0, 1.0, 1.0, 2.0])
+#: layout of the state array: last strain (Voigt), last stress (Voigt), structure tensor
+STATE_SLICES = {"eps": slice(0, 4), "sigma": slice(4, 8), "structure": slice(8, 12)}
+_STEP = 1e-30  # complex-step size (any size below ~1e-20 gives the same derivative)
+
+
+def _ddot(a, b):
+    """``a : b`` of tensor components (..., 4)."""
+    return (a * b) @ _W
+
+
+@dataclass(frozen=True)
+class Anisotropic:
+    """Hypoplastic anisotropic rate model (see the module docstring for the equations).
+
+    Parameters
+    ----------
+    dim : int
+        2 (2D card: stresses and moduli in N/m) or 3 (Pa).
+    bulk_modulus : float
+        ``K0`` at ``reference_pressure`` (stress units).
+    s_max : float
+        Maximal deviatoric stress fraction, ``0 < s_max < 1``.
+    beta_F, A_max : float
+        Rate and amplitude of the structure (fabric anisotropy) law, ``>= 0``.
+    beta_s : float
+        Rate of the stress-anisotropy law (used by ``deviatoric="beta_s"``).
+    shear_modulus : float
+        ``G0`` at ``reference_pressure`` (used by ``deviatoric="shear_modulus"``).
+    bulk_exponent, shear_exponent : float
+        ``n_K``, ``n_G`` of ``K = K0 (p*/p0)^n_K``, ``G = G0 (p*/p0)^n_G``.
+    reference_pressure : float
+        ``p0`` of the power laws (stress units).
+    coupling : float
+        ``c_A``: the volumetric-deviatoric coupling is ``A = c_A K Phi_D``.
+    pressure_shift : float
+        ``p_c = c cot(phi)`` (stress units, >= 0).
+    deviatoric : {"beta_s", "shear_modulus"}
+        Which deviatoric loading modulus ``H``.
+    max_substep_strain : float
+        Largest tensor norm of the strain increment of one RK4 sub-step.
+    """
+
+    dim: int
+    bulk_modulus: float
+    s_max: float
+    beta_F: float
+    A_max: float
+    beta_s: float = math.nan
+    shear_modulus: float = math.nan
+    bulk_exponent: float = 0.0
+    shear_exponent: float = 0.0
+    reference_pressure: float = 1.0
+    coupling: float = 0.0
+    pressure_shift: float = 0.0
+    deviatoric: str = "beta_s"
+    max_substep_strain: float = 2e-4
+
+    nstate = 12  # last strain (4), last stress (4), structure tensor (4): STATE_SLICES
+
+    def __post_init__(self):
+        if self.dim not in (2, 3):
+            raise CardError(f"dim must be 2 or 3, got {self.dim!r}")
+        if self.deviatoric not in ("beta_s", "shear_modulus"):
+            raise ValueError(f"deviatoric = {self.deviatoric!r}: use 'beta_s' or 'shear_modulus'")
+        checks = {
+            "bulk_modulus": self.bulk_modulus > 0,
+            "s_max": 0 < self.s_max < 1,
+            "beta_F": self.beta_F >= 0,
+            "A_max": self.A_max >= 0,
+            "reference_pressure": self.reference_pressure > 0,
+            "pressure_shift": self.pressure_shift >= 0,
+            "max_substep_strain": self.max_substep_strain > 0,
+        }
+        if self.deviatoric == "beta_s":
+            checks["beta_s"] = self.beta_s > 0
+        else:
+            checks["shear_modulus"] = self.shear_modulus > 0
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise CardError(
+                "anisotropic model: out of range: "
+                + ", ".join(f"{k} = {getattr(self, k)!r}" for k in bad)
+            )
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_card(
+        cls,
+        card: MaterialCard,
+        dimension: int | None = None,
+        *,
+        mu: float | None = None,
+        mu_r: float | None = None,
+        k1_over_k2: float | None = None,
+        kc_over_k2: float | None = None,
+        deviatoric: str = "beta_s",
+        max_substep_strain: float = 2e-4,
+    ) -> Anisotropic:
+        """The model of a card; a missing entry is refused by name (:class:`CardError`).
+
+        Entries read (docs/constitutive.md, "The anisotropic model", has the table):
+        ``bulk_modulus`` (or ``youngs_modulus`` + ``poisson_ratio``), ``s_max``, ``beta_F``,
+        ``A_max``, ``beta_s`` (``deviatoric="beta_s"``) or ``shear_modulus``
+        (``"shear_modulus"``); optional ``bulk_modulus_exponent``,
+        ``shear_modulus_exponent`` (default 0: constant moduli; ``reference_pressure`` is
+        then required if one is not 0), ``anisotropy_coupling`` (default ``(d - 1)/2``,
+        the affine normal-contact estimate), ``cohesion`` with ``friction_angle`` (default
+        no cohesion), ``c0`` (with ``k1_over_k2``, ``kc_over_k2``).
+
+        Parameters
+        ----------
+        card : MaterialCard
+        dimension : int, optional
+            2 or 3; default from the card's stress units (N/m: 2, Pa: 3).
+        mu, mu_r : float, optional
+            Contact sliding friction and rolling resistance to predict for: ``s_max`` is
+            scaled by the friction-angle map (card entries ``phi_0``, ``phi_inf``,
+            ``mu_c``, with ``mu_r`` also ``dphi_r``, ``mu_rc``) from the card's reference
+            point (``card.micro["mu"]``, ``card.micro.get("mu_r", 0)``):
+            ``s_max g(phi(mu, mu_r))/g(phi_ref)``, with ``g`` the stress fraction at
+            Mohr-Coulomb failure, ``sin(phi)`` in 2D and ``2 sin(phi)/(3 - sin(phi))`` in
+            triaxial compression; the friction angle of the cohesion shift moves by the
+            same map difference.
+        k1_over_k2, kc_over_k2 : float, optional
+            Contact-law ratios to predict for: the cohesion is the card's cohesion law
+            ``c = c0 (1 - k1/k2)/(1 + k2/kc)`` (needs ``c0``) instead of its ``cohesion``.
+        deviatoric : {"beta_s", "shear_modulus"}
+            The deviatoric loading modulus (see the module docstring).
+        max_substep_strain : float
+            Sub-step bound of the integration.
+        """
+        d = _card_dimension(card, dimension)
+        what = "the anisotropic model"
+        K0 = _modulus(card, d, "bulk_modulus", what)
+        v = card.require("s_max", "beta_F", "A_max", model=what)
+        kw = {}
+        if deviatoric == "beta_s":
+            kw["beta_s"] = card.require("beta_s", model=what + " (deviatoric='beta_s')")["beta_s"]
+        elif deviatoric == "shear_modulus":
+            kw["shear_modulus"] = _modulus(
+                card, d, "shear_modulus", what + " (deviatoric='shear_modulus')"
+            )
+        nK = card["bulk_modulus_exponent"] if "bulk_modulus_exponent" in card else 0.0
+        nG = 0.0
+        if deviatoric == "shear_modulus" and "shear_modulus_exponent" in card:
+            nG = card["shear_modulus_exponent"]
+        p0 = 1.0
+        if nK != 0.0 or nG != 0.0:
+            p0 = card.require("reference_pressure", model=what + " (pressure-dependent moduli)")[
+                "reference_pressure"
+            ]
+        c_A = card["anisotropy_coupling"] if "anisotropy_coupling" in card else (d - 1) / 2.0
+        s_max, dphi = v["s_max"], 0.0
+        if mu is not None or mu_r is not None:
+            s_max, dphi = _friction_map_scaling(card, d, s_max, mu, mu_r)
+        p_c = _pressure_shift(card, d, k1_over_k2, kc_over_k2, dphi)
+        kw.update(bulk_exponent=nK, shear_exponent=nG, reference_pressure=p0, coupling=c_A)
+        kw.update(pressure_shift=p_c, deviatoric=deviatoric, max_substep_strain=max_substep_strain)
+        return cls(d, K0, s_max, v["beta_F"], v["A_max"], **kw)
+
+    def initial_state(self, n: int, sigma0=None, structure=None) -> np.ndarray:
+        """State of ``n`` points at zero strain.
+
+        Parameters
+        ----------
+        n : int
+        sigma0 : array_like (4,) or (n, 4), optional
+            Initial stress, tension positive, Voigt ``[xx, yy, zz, xy]`` (Pa; N/m for a 2D
+            card, whose ``zz`` is replaced by the in-plane ``-p``). Default zero (no
+            stiffness until ``p + p_c > 0``).
+        structure : array_like (4,) or (n, 4), optional
+            Initial structure tensor ``Phi``, tensor components ``[xx, yy, zz, xy]``
+            (dimensionless, compression-positive sense: positive along the direction of
+            most contacts); its deviator is taken. Default isotropic (zero).
+
+        Returns
+        -------
+        ndarray (n, nstate)
+            ``STATE_SLICES``: last strain (Voigt), last stress (Voigt), structure.
+        """
+        st = np.zeros((int(n), self.nstate))
+        if sigma0 is not None:
+            s = np.broadcast_to(np.asarray(sigma0, dtype=float), (int(n), 4)).copy()
+            if self.dim == 2:
+                s[:, 2] = 0.5 * (s[:, 0] + s[:, 1])
+            st[:, STATE_SLICES["sigma"]] = s
+        if structure is not None:
+            f = np.broadcast_to(np.asarray(structure, dtype=float), (int(n), 4)).copy()
+            st[:, STATE_SLICES["structure"]] = self._dev(f)
+        return st
+
+    # ------------------------------------------------------------------ tensor algebra
+    @property
+    def _identity(self):
+        return np.array([1.0, 1.0, 1.0 if self.dim == 3 else 0.0, 0.0])
+
+    @property
+    def kappa(self) -> float:
+        """``kappa = sqrt(d/(d - 1))``: the principal difference ``a_D = kappa |dev a|``."""
+        return math.sqrt(self.dim / (self.dim - 1.0))
+
+    def _dev(self, a):
+        if self.dim == 2:
+            a = a * np.array([1.0, 1.0, 0.0, 1.0])
+        return a - (a @ self._identity / self.dim)[..., None] * self._identity
+
+    # ------------------------------------------------------------------ the rate
+    def _rates(self, sig, phi, dv, e, dD):
+        """Increments of stress and structure (compression positive, tensor components) for
+        the strain increment ``(dv, e, dD)``; arrays may be complex (complex step)."""
+        d, I = self.dim, self._identity
+        p = sig @ I / d
+        ps = p + self.pressure_shift
+        alive = ps.real > 0.0
+        ps = np.where(alive, ps, 1.0)
+        x = ps / self.reference_pressure
+        K = self.bulk_modulus * (x**self.bulk_exponent if self.bulk_exponent else 1.0)
+        if self.deviatoric == "beta_s":
+            H = self.beta_s * self.s_max * d * ps
+        else:
+            H = 2.0 * self.shear_modulus * (x**self.shear_exponent if self.shear_exponent else 1.0)
+        S = sig - p[:, None] * I
+        c = self.coupling
+        dp = K * (dv + c * self.kappa**2 * _ddot(phi, e))
+        dS = (c * K * dv)[:, None] * phi + H[:, None] * (
+            e - (dD / (d * ps * self.s_max))[:, None] * S
+        )
+        dphi = self.beta_F * (self.A_max * e - dD[:, None] * phi)
+        dsig = np.where(alive[:, None], dp[:, None] * I + dS, 0.0)
+        return dsig, dphi
+
+    def _integrate(self, sig, phi, de, m):
+        """RK4 in ``m`` (per point) equal sub-steps of the tensor increment ``de``."""
+        dv = de @ self._identity
+        e = self._dev(de)
+        ee = _ddot(e, e)
+        nz = ee.real > 0.0
+        # |e| = sqrt(e : e), analytic for the complex step; at e = 0 the |e| terms are dropped
+        dD = self.kappa * np.where(nz, np.sqrt(np.where(nz, ee, 1.0)), 0.0) / m
+        dv, e = dv / m, e / m[:, None]
+        for k in range(int(m.max(initial=1))):
+            a1 = self._rates(sig, phi, dv, e, dD)
+            a2 = self._rates(sig + 0.5 * a1[0], phi + 0.5 * a1[1], dv, e, dD)
+            a3 = self._rates(sig + 0.5 * a2[0], phi + 0.5 * a2[1], dv, e, dD)
+            a4 = self._rates(sig + a3[0], phi + a3[1], dv, e, dD)
+            on = (k < m)[:, None]
+            sig = np.where(on, sig + (a1[0] + 2 * a2[0] + 2 * a3[0] + a4[0]) / 6.0, sig)
+            phi = np.where(on, phi + (a1[1] + 2 * a2[1] + 2 * a3[1] + a4[1]) / 6.0, phi)
+        return sig, phi
+
+    def substeps(self, eps, state) -> np.ndarray:
+        """Sub-steps per point of the step from ``state`` to ``eps``, ``ceil(|de|/h)``."""
+        de = (np.asarray(eps, dtype=float) - state[:, STATE_SLICES["eps"]]) * _STRAIN_TO_TENSOR
+        if self.dim == 2:
+            de[:, 2] = 0.0
+        return np.maximum(1, np.ceil(np.sqrt(_ddot(de, de)) / self.max_substep_strain)).astype(int)
+
+    def update(self, eps, state):
+        """Stress, tangent and new state at the end of a step.
+
+        Parameters
+        ----------
+        eps : ndarray (n, 4)
+            Total strain at the end of the step, tension positive, Voigt ``[xx, yy, zz,
+            xy]`` with engineering shear.
+        state : ndarray (n, nstate)
+            Converged state of the last step (not modified).
+
+        Returns
+        -------
+        sigma : ndarray (n, 4)
+            Stress, tension positive, Pa (N/m for a 2D card).
+        D : ndarray (n, 4, 4)
+            Tangent ``d sigma/d eps`` of the integration algorithm (exact derivative).
+        state_new : ndarray (n, nstate)
+        """
+        eps = np.asarray(eps, dtype=float)
+        state = np.asarray(state, dtype=float)
+        n = eps.shape[0]
+        if eps.shape != (n, 4) or state.shape != (n, self.nstate):
+            raise ValueError(
+                f"eps must be (n, 4) and state (n, {self.nstate}); got {eps.shape}, {state.shape}"
+            )
+        m = self.substeps(eps, state)
+        de = (eps - state[:, STATE_SLICES["eps"]]) * _STRAIN_TO_TENSOR
+        sig = -state[:, STATE_SLICES["sigma"]]
+        phi = state[:, STATE_SLICES["structure"]]
+        if self.dim == 2:
+            de[:, 2] = sig[:, 2] = 0.0
+        # complex step: four copies, copy k with the imaginary perturbation of eps_k
+        pert = np.eye(4) * _STRAIN_TO_TENSOR * _STEP
+        if self.dim == 2:
+            pert[:, 2] = 0.0
+        dec = (de[:, None, :] + 1j * pert[None]).reshape(4 * n, 4)
+        sc, fc = self._integrate(
+            np.repeat(sig, 4, axis=0).astype(complex),
+            np.repeat(phi, 4, axis=0).astype(complex),
+            dec,
+            np.repeat(m, 4),
+        )
+        sc, fc = sc.reshape(n, 4, 4), fc.reshape(n, 4, 4)
+        if self.dim == 2:
+            sc[..., 2] = sc[..., :2].mean(axis=-1)
+        sigma = -sc[:, 0, :].real
+        D = -np.swapaxes(sc.imag, 1, 2) / _STEP  # D[:, i, k] = d sigma_i / d eps_k
+        new = np.empty_like(state)
+        new[:, STATE_SLICES["eps"]] = eps
+        new[:, STATE_SLICES["sigma"]] = sigma
+        new[:, STATE_SLICES["structure"]] = fc[:, 0, :].real
+        return sigma, D, new
+
+    # ------------------------------------------------------------------ read-outs
+    def invariants(self, state) -> dict[str, np.ndarray]:
+        """Compression-positive read-outs of states (n, nstate), as contract 2 names them.
+
+        ``pressure`` p, ``deviatoric_stress`` ``S_D = kappa |dev sigma|``,
+        ``deviatoric_stress_fraction`` ``S_D/(d p)`` and ``anisotropy`` ``Phi_D =
+        kappa |Phi|`` (the fabric anisotropy 2 (F1 - F_d)/tr F in the eigen-system).
+        """
+        state = np.atleast_2d(state)
+        sig = -state[:, STATE_SLICES["sigma"]]
+        if self.dim == 2:
+            sig = sig * np.array([1.0, 1.0, 0.0, 1.0])
+        p = sig @ self._identity / self.dim
+        S = self._dev(sig)
+        sD = self.kappa * np.sqrt(_ddot(S, S))
+        phi = state[:, STATE_SLICES["structure"]]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            frac = sD / (self.dim * p)
+        return {
+            "pressure": p,
+            "deviatoric_stress": sD,
+            "deviatoric_stress_fraction": frac,
+            "anisotropy": self.kappa * np.sqrt(_ddot(phi, phi)),
+        }
+
+
+# ---------------------------------------------------------------------- card readers
+def _card_dimension(card: MaterialCard, dimension: int | None) -> int:
+    from constitutive.units import quantity
+
+    kinds = {
+        quantity(p.units)
+        for p in card.parameters.values()
+        if quantity(p.units) in ("stress", "stress_2d")
+    }
+    found = {"stress": 3, "stress_2d": 2}
+    dims = {found[k] for k in kinds}
+    if dimension is not None:
+        if dimension not in (2, 3):
+            raise CardError(f"dimension must be 2 or 3, got {dimension!r}")
+        if dims and dims != {dimension}:
+            raise CardError(
+                f"material card {card.name!r} has {'2D (N/m)' if 2 in dims else '3D (Pa)'} "
+                f"stresses, but dimension = {dimension} was asked for"
+            )
+        return int(dimension)
+    if not dims:
+        raise CardError(
+            f"material card {card.name!r}: no stress-valued entry tells the dimension; "
+            "pass dimension=2 or 3"
+        )
+    return dims.pop()
+
+
+def _from_young(card, d):
+    E, nu = card["youngs_modulus"], card["poisson_ratio"]
+    if d == 3:
+        return E / (3.0 * (1.0 - 2.0 * nu)), E / (2.0 * (1.0 + nu))
+    return E / (2.0 * (1.0 - nu)), E / (2.0 * (1.0 + nu))  # areal: E = 4KG/(K+G), nu=(K-G)/(K+G)
+
+
+def _modulus(card, d, name, what):
+    """``bulk_modulus`` or ``shear_modulus`` of the card, else from (E, nu) (2D: areal)."""
+    if name in card:
+        return card[name]
+    if "youngs_modulus" in card and "poisson_ratio" in card:
+        return _from_young(card, d)[0 if name == "bulk_modulus" else 1]
+    card.require(name, model=what + " (or youngs_modulus and poisson_ratio)")
+
+
+def failure_fraction(phi, dim: int):
+    """Deviatoric stress fraction ``(s1 - s_d)/tr sigma`` at cohesionless Mohr-Coulomb
+    failure: ``sin(phi)`` in 2D, ``2 sin(phi)/(3 - sin(phi))`` in triaxial compression (3D).
+    ``phi`` in rad."""
+    s = np.sin(phi)
+    return s if dim == 2 else 2.0 * s / (3.0 - s)
+
+
+def _friction_map_scaling(card, d, s_max, mu, mu_r):
+    what = "the anisotropic model's friction-angle map (mu, mu_r given)"
+    if "mu" not in card.micro:
+        raise CardError(
+            f"material card {card.name!r}: micro has no 'mu' (the reference contact friction "
+            f"of the map); it has {sorted(card.micro)}; {what}"
+        )
+    mu0 = float(card.micro["mu"])
+    mur0 = float(card.micro.get("mu_r", 0.0))
+    mu = mu0 if mu is None else float(mu)
+    mu_r = mur0 if mu_r is None else float(mu_r)
+    v = card.require("phi_0", "phi_inf", "mu_c", model=what)
+    if mu_r != 0.0 or mur0 != 0.0:
+        v.update(card.require("dphi_r", "mu_rc", model=what + " with rolling resistance"))
+    else:
+        v.update(dphi_r=0.0, mu_rc=1.0)
+
+    def phi(a, b):
+        return float(laws.friction_map(a, b, **v))
+
+    p_ref, p_new = phi(mu0, mur0), phi(mu, mu_r)
+    s = s_max * failure_fraction(p_new, d) / failure_fraction(p_ref, d)
+    if not 0.0 < s < 1.0:
+        raise CardError(f"friction-angle map gives s_max = {s!r} at mu = {mu}, mu_r = {mu_r}")
+    return float(s), p_new - p_ref
+
+
+def _pressure_shift(card, d, k1_over_k2, kc_over_k2, dphi):
+    what = "the anisotropic model's cohesion shift"
+    if k1_over_k2 is not None or kc_over_k2 is not None:
+        if k1_over_k2 is None or kc_over_k2 is None:
+            raise CardError(f"{what}: give both k1_over_k2 and kc_over_k2")
+        c0 = card.require("c0", model=what + " (cohesion law)")["c0"]
+        c = float(laws.cohesion_law(k1_over_k2, kc_over_k2, c0))
+    elif "cohesion" in card:
+        c = card["cohesion"]
+    else:
+        return 0.0  # documented default: a card without a cohesion is cohesionless
+    if c == 0.0:
+        return 0.0
+    phi = card.require("friction_angle", model=what + " (c cot(phi))")["friction_angle"] + dphi
+    if not 0.0 < phi < math.pi / 2:
+        raise CardError(f"{what}: friction_angle = {phi!r} rad gives no c cot(phi)")
+    return float(c / math.tan(phi))

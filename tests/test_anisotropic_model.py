@@ -1,0 +1,328 @@
+"""The anisotropic rate model: its scalar limit, objectivity, saturation laws, reversal,
+the tangent against finite differences and the order of the sub-stepping."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from constitutive import incremental
+from constitutive.builder import CardBuilder
+from constitutive.card import CardError
+from continuum.elastoplastic.anisotropic import STATE_SLICES, Anisotropic
+
+P0 = 1e4  # initial pressure (Pa, N/m in 2D)
+
+
+def model(dim=2, **kw):
+    base = dict(
+        dim=dim,
+        bulk_modulus=200 * P0,
+        s_max=0.35,
+        beta_F=40.0,
+        A_max=0.3,
+        beta_s=60.0,
+        shear_modulus=150 * P0,
+        reference_pressure=P0,
+        coupling=(dim - 1) / 2,
+    )
+    base.update(kw)
+    return Anisotropic(**base)
+
+
+def eigen_path(dim, e_V, e_D):
+    """Tension-positive Voigt strains of the biaxial (2D) / triaxial (3D) eigen-system with
+    compression-positive volumetric and deviatoric strains (e_D = e1 - e_d along x)."""
+    e_V, e_D = np.asarray(e_V, float), np.asarray(e_D, float)
+    out = np.zeros((e_V.size, 4))
+    if dim == 2:
+        out[:, 0], out[:, 1] = e_V / 2 + e_D / 2, e_V / 2 - e_D / 2
+    else:
+        out[:, 0] = e_V / 3 + 2 * e_D / 3
+        out[:, 1] = out[:, 2] = e_V / 3 - e_D / 3
+    return -out
+
+
+def eigen_structure(dim, a):
+    """Structure tensor with principal difference ``a`` along x (compression sense)."""
+    return a * (np.array([0.5, -0.5, 0, 0]) if dim == 2 else np.array([2, -1, -1, 0]) / 3)
+
+
+def run(m, path, state):
+    """States along a path of total strains (one update per sample)."""
+    out = [state]
+    for eps in path:
+        _, _, state = m.update(np.broadcast_to(eps, (state.shape[0], 4)), state)
+        out.append(state)
+    return np.stack(out)
+
+
+def signed_eigen(dim, states):
+    """(sigma_V, sigma_D, Phi_D) along x, compression positive, of states (..., nstate)."""
+    sig = -states[..., STATE_SLICES["sigma"]]
+    phi = states[..., STATE_SLICES["structure"]]
+    sV = sig[..., :dim].sum(-1) / dim
+    return sV, sig[..., 0] - sig[..., 1], phi[..., 0] - phi[..., 1]
+
+
+# ------------------------------------------------------------------ the scalar limit
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("deviatoric", ["shear_modulus", "beta_s"])
+def test_reduces_to_the_scalar_incremental_model(dim, deviatoric):
+    """Eigen-system, fixed axis, monotonic e_D (de_D >= 0), fixed structure (beta_F = 0):
+    the tensorial model is the scalar one with E = K0, A = c_A K0 Phi_D, B = H (2 G0, or
+    beta_s s_max d p0 with n = 1), both integrated by RK4 with the same sub-steps: equal to
+    round-off, compacting and dilating, from an anisotropic stress."""
+    a0 = 0.2
+    if deviatoric == "shear_modulus":
+        m = model(dim, deviatoric=deviatoric, bulk_exponent=0.5, shear_exponent=0.5, beta_F=0.0)
+        B, n = 2 * m.shear_modulus, 0.5
+    else:
+        m = model(dim, deviatoric=deviatoric, bulk_exponent=1.0, beta_F=0.0)
+        B, n = m.beta_s * m.s_max * dim * P0, 1.0
+    A = m.coupling * m.bulk_modulus * a0
+    t = np.linspace(0, 1, 41)
+    for e_V_end in (3e-3, -4e-3):
+        e_V, e_D = e_V_end * t, 0.06 * t
+        sig0 = -np.array([P0 * 1.1, P0 * 0.9, P0, 0.0])  # sigma_D0 = 0.2 P0, p0 = P0
+        st0 = m.initial_state(1, sig0, structure=eigen_structure(dim, a0))
+        sV0, sD0, _ = signed_eigen(dim, st0[0])
+        states = run(m, eigen_path(dim, e_V, e_D)[1:], st0)
+        sub = m.substeps(eigen_path(dim, e_V, e_D)[1:2], st0)[0]
+        v, d = incremental.integrate(
+            e_V, e_D, sV0, sD0, m.bulk_modulus, A, B, m.s_max, n, P0, dim, substeps=sub
+        )
+        sV, sD, aD = signed_eigen(dim, states[:, 0])
+        assert sub > 1
+        np.testing.assert_allclose(sV, v, rtol=1e-11)
+        np.testing.assert_allclose(sD, d, rtol=1e-11, atol=1e-11 * P0)
+        np.testing.assert_allclose(aD, a0, rtol=1e-14)  # the structure is fixed
+        assert d[-1] > 0.5 * m.s_max * dim * v[-1]  # the path reached the saturating range
+
+
+# ------------------------------------------------------------------ objectivity
+def rotate(t, theta, shear_factor=1.0):
+    """Rotate Voigt [xx, yy, zz, xy] (xy scaled by ``shear_factor`` to a tensor) in xy."""
+    c, s = math.cos(theta), math.sin(theta)
+    R = np.array([[c, -s], [s, c]])
+    T = np.zeros(t.shape[:-1] + (2, 2))
+    T[..., 0, 0], T[..., 1, 1] = t[..., 0], t[..., 1]
+    T[..., 0, 1] = T[..., 1, 0] = t[..., 3] * shear_factor
+    T = R @ T @ R.T
+    out = t.copy()
+    out[..., 0], out[..., 1], out[..., 3] = T[..., 0, 0], T[..., 1, 1], T[..., 0, 1] / shear_factor
+    return out
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_rotating_the_strain_path_rotates_the_response(dim):
+    """Objectivity in the plane: the path, the initial stress and the structure rotated by
+    theta give the rotated stress and structure (and the rotated tangent), to round-off."""
+    m = model(dim)
+    k = np.linspace(0, 1, 16)[:, None]
+    path = k * np.array([-2e-3, 1e-3, -5e-4, 3e-3]) + k**2 * np.array([1e-3, -3e-3, 0, -2e-3])
+    sig0 = -np.array([1.2 * P0, 0.8 * P0, P0, 0.1 * P0])
+    phi0 = np.array([0.05, -0.08, 0.03, 0.04])
+    st = m.initial_state(1, sig0, structure=phi0)
+    ref = run(m, path, st)[-1, 0]
+    for theta in (0.3, 1.1, -2.0):
+        st_r = m.initial_state(1, rotate(sig0, theta), structure=rotate(st[0, 8:], theta))
+        got = run(m, rotate(path, theta, 0.5), st_r)[-1, 0]
+        s_ref, s_got = ref[STATE_SLICES["sigma"]], got[STATE_SLICES["sigma"]]
+        np.testing.assert_allclose(s_got, rotate(s_ref, theta), atol=1e-10 * P0)
+        f_ref, f_got = ref[STATE_SLICES["structure"]], got[STATE_SLICES["structure"]]
+        np.testing.assert_allclose(f_got, rotate(f_ref, theta), atol=1e-13)
+    assert np.abs(ref[STATE_SLICES["structure"]]).max() > 0.05  # the structure did move
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_isotropic_structure_has_no_coupling(dim):
+    """Predictor tangent at an isotropic stress: a deviatoric strain changes the pressure
+    by K c_A kappa^2 Phi : e and a volumetric one the deviator by c_A K Phi de_v; both are
+    zero for an isotropic structure (Phi = 0), and an isotropic compression then stays
+    isotropic."""
+    m = model(dim)
+    I = np.array([1.0, 1.0, 1.0 if dim == 3 else 0.0, 0.0])
+    dev = np.array([-1.0, 1.0, 0.0, 0.0])  # tension-positive Voigt: compression along x
+    vol = -I / dim
+    for phi in (np.zeros(4), eigen_structure(dim, 0.25)):
+        st = m.initial_state(1, -P0 * np.array([1, 1, 1, 0.0]), structure=phi)
+        _, D, _ = m.update(np.zeros((1, 4)), st)
+        dp = -(D[0] @ dev)[:dim].sum() / dim
+        e_c = -dev * np.array([1, 1, 1 if dim == 3 else 0, 0.5])
+        e_c = e_c - e_c[:dim].sum() / dim * I
+        phi_e = float((phi * e_c * [1, 1, 1, 2]).sum())
+        assert dp == pytest.approx(m.bulk_modulus * m.coupling * m.kappa**2 * phi_e, abs=1e-6)
+        dsig = -(D[0] @ vol)
+        dS = (dsig - dsig[:dim].sum() / dim * I) * (I + [0, 0, 0, 1])  # 2D: zz is passive
+        np.testing.assert_allclose(dS, m.coupling * m.bulk_modulus * phi, atol=1e-6)
+    st = m.initial_state(1, -P0 * np.array([1, 1, 1, 0.0]))
+    out = run(m, np.linspace(0, 1, 5)[1:, None] * (-3e-3 * I / dim), st)[-1, 0]
+    inv = m.invariants(out)
+    assert inv["deviatoric_stress"][0] < 1e-9 * P0 and inv["pressure"][0] > P0 * 1.5
+
+
+# ------------------------------------------------------------------ saturation laws
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("shear", [False, True])
+def test_saturation_at_constant_pressure_follows_the_exponential_laws(dim, shear):
+    """Without coupling (c_A = 0) an isochoric deviatoric strain keeps p constant; then
+    s_D = s_max (1 - exp(-beta_s e_D)) and Phi_D = A_max (1 - exp(-beta_F e_D)) (the
+    lecture's laws, closed form), in the eigen-system and in pure shear (e_D = gamma in 2D,
+    sqrt(3) gamma/2 in 3D) alike."""
+    m = model(dim, coupling=0.0)
+    e_D = np.linspace(0, 0.1, 51)
+    if shear:
+        gam = e_D * (1.0 if dim == 2 else 2 / math.sqrt(3))
+        path = np.zeros((e_D.size, 4))
+        path[:, 3] = gam
+    else:
+        path = eigen_path(dim, 0 * e_D, e_D)
+    st = run(m, path[1:], m.initial_state(1, -P0 * np.array([1, 1, 1, 0.0])))[:, 0]
+    inv = m.invariants(st)
+    np.testing.assert_allclose(inv["pressure"], P0, rtol=1e-12)
+    s_law = m.s_max * (1 - np.exp(-m.beta_s * e_D))
+    a_law = m.A_max * (1 - np.exp(-m.beta_F * e_D))
+    np.testing.assert_allclose(inv["deviatoric_stress_fraction"], s_law, atol=1e-9)
+    np.testing.assert_allclose(inv["anisotropy"], a_law, atol=1e-9)
+    assert s_law[-1] > 0.99 * m.s_max and a_law[-1] > 0.98 * m.A_max
+
+
+# ------------------------------------------------------------------ reversal and tangent
+def fd_tangent(m, eps, state, h=1e-7):
+    D = np.zeros((eps.shape[0], 4, 4))
+    for k in range(4):
+        ep, em = eps.copy(), eps.copy()
+        ep[:, k] += h
+        em[:, k] -= h
+        D[:, :, k] = (m.update(ep, state)[0] - m.update(em, state)[0]) / (2 * h)
+    return D
+
+
+def check_tangent(m, eps, state):
+    _, D, _ = m.update(eps, state)
+    Dfd = fd_tangent(m, eps, state)
+    scale = np.abs(D).max(axis=(1, 2))[:, None, None]
+    assert np.all(np.abs(D - Dfd) <= 1e-6 * scale), np.abs(D - Dfd).max() / scale.min()
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_strain_reversal_structure_through_zero_and_tangent(dim):
+    """Deviatoric loading to e_D = 0.04, then back to -0.04 (eigen-system): the signed
+    structure Phi_D follows its closed form (it does not depend on the stress), passes
+    through zero at ln((a_r + A_max)/A_max)/beta_F after the reversal and re-aligns toward
+    -A_max; the stress fraction changes sign too. The tangent equals central finite
+    differences of update before, just after and long after the reversal."""
+    m = model(dim)
+    up = np.linspace(0, 0.04, 41)
+    e_D = np.concatenate([up, up[-2::-1], -up[1:]])
+    path = eigen_path(dim, 0 * e_D, e_D)
+    st = run(m, path[1:], m.initial_state(1, -P0 * np.array([1, 1, 1, 0.0])))[:, 0]
+    _, sD, aD = signed_eigen(dim, st)
+    a_r = m.A_max * (1 - math.exp(-m.beta_F * 0.04))
+    back = 0.04 - e_D[40:]
+    np.testing.assert_allclose(aD[:41], m.A_max * (1 - np.exp(-m.beta_F * up)), atol=1e-10)
+    np.testing.assert_allclose(
+        aD[40:], -m.A_max + (a_r + m.A_max) * np.exp(-m.beta_F * back), atol=1e-10
+    )
+    zero = math.log((a_r + m.A_max) / m.A_max) / m.beta_F
+    k = 40 + int(np.argmax(aD[40:] < 0))
+    assert back[k - 41] < zero <= back[k - 40]
+    assert sD[40] > 0 > sD[-1] and aD[-1] < -0.8 * m.A_max
+    for k in (20, 42, 70, 110):  # the next step's tangent from the state of sample k
+        check_tangent(m, path[k + 1][None], st[k][None])
+
+
+def test_tangent_matches_finite_differences_at_general_states():
+    """3D and 2D, stresses with shear and an anisotropic structure, a general increment."""
+    rng = np.random.default_rng(3)
+    for dim in (2, 3):
+        m = model(dim, deviatoric="shear_modulus", bulk_exponent=0.5, shear_exponent=0.4)
+        sig0 = -P0 * (np.array([1, 1, 1, 0.0]) + 0.2 * rng.standard_normal((5, 4)))
+        st = m.initial_state(5, sig0, structure=0.1 * rng.standard_normal((5, 4)))
+        eps = 2e-3 * rng.standard_normal((5, 4))
+        check_tangent(m, eps, st)
+
+
+# ------------------------------------------------------------------ sub-stepping order
+def test_substepping_converges_at_fourth_order():
+    """One large 3D increment with shear, volumetric and deviatoric parts from an
+    anisotropic state: halving the RK4 sub-step divides the error by 16 (order 4)."""
+    m0 = model(3, deviatoric="shear_modulus", bulk_exponent=0.5, shear_exponent=0.5)
+    st = m0.initial_state(
+        1, -P0 * np.array([1.2, 0.9, 1.0, 0.1]), structure=[0.1, -0.05, -0.05, 0.03]
+    )
+    eps = np.array([[-0.01, 0.02, -0.005, 0.03]])
+    norm = math.sqrt(0.01**2 + 0.02**2 + 0.005**2 + 2 * 0.015**2)
+
+    def sig(m):
+        m = dataclasses.replace(m0, max_substep_strain=norm / m * (1 + 1e-9))
+        return m.update(eps, st)[0][0]
+
+    ref = sig(2048)
+    err = [np.abs(sig(k) - ref).max() for k in (32, 64, 128)]  # 16 and fewer: pre-asymptotic
+    ratios = np.array(err[:-1]) / np.array(err[1:])
+    assert np.all((14 < ratios) & (ratios < 19)), ratios
+    assert err[0] < 1e-6 * P0  # 32 sub-steps of 1.1e-3 each
+
+
+# ------------------------------------------------------------------ the card
+def card(dim=2, **extra):
+    b = CardBuilder("t", dim=dim)
+    vals = dict(bulk_modulus=2e6, shear_modulus=1.5e6, s_max=0.3, beta_s=60.0, beta_F=40.0)
+    vals.update(A_max=0.3, **extra)
+    for k, v in vals.items():
+        if k in ("phi_0", "phi_inf", "dphi_r"):
+            b.add(k, v, units="rad", description=k)
+        elif k in ("mu_c", "mu_rc", "anisotropy_coupling"):
+            b.add(k, v, units="1", description=k)
+        else:
+            b.add(k, v)
+    b.micro.update(mu=0.3)
+    return b.build()
+
+
+def test_from_card_reads_and_refuses_by_name():
+    m = Anisotropic.from_card(card(2))
+    assert (m.dim, m.bulk_modulus, m.s_max, m.beta_s) == (2, 2e6, 0.3, 60.0)
+    assert m.coupling == 0.5 and m.pressure_shift == 0.0  # documented defaults
+    assert Anisotropic.from_card(card(3)).coupling == 1.0
+    assert Anisotropic.from_card(card(2, anisotropy_coupling=0.2)).coupling == 0.2
+    with pytest.raises(CardError, match="3D"):
+        Anisotropic.from_card(card(3), dimension=2)
+    c = card(2)
+    bad = type(c)({k: v for k, v in c.parameters.items() if k != "beta_F"}, c.micro)
+    with pytest.raises(CardError, match="'beta_F'"):
+        Anisotropic.from_card(bad)
+    with pytest.raises(CardError, match="'reference_pressure'"):
+        Anisotropic.from_card(card(2, bulk_modulus_exponent=0.5))
+    # cohesion: c cot(phi), or the cohesion law at other contact-law ratios
+    m = Anisotropic.from_card(card(2, cohesion=100.0, friction_angle=math.pi / 4))
+    assert m.pressure_shift == pytest.approx(100.0)
+    m = Anisotropic.from_card(
+        card(2, c0=300.0, cohesion=1.0, friction_angle=math.pi / 4), k1_over_k2=0.5, kc_over_k2=1
+    )
+    assert m.pressure_shift == pytest.approx(300 * 0.5 * 0.5)
+    with pytest.raises(CardError, match="'c0'"):
+        Anisotropic.from_card(card(2), k1_over_k2=0.5, kc_over_k2=1.0)
+
+
+def test_friction_map_sets_s_max():
+    """At the card's reference friction s_max is the card's; at another mu it scales with
+    the stress fraction at failure of the mapped friction angle (sin(phi) in 2D)."""
+    mp = dict(phi_0=0.3, phi_inf=0.6, mu_c=0.2)
+    c = card(2, **mp)
+    assert Anisotropic.from_card(c, mu=0.3).s_max == pytest.approx(0.3, rel=1e-14)
+
+    def phi(mu):
+        return 0.3 + 0.3 * (1 - math.exp(-mu / 0.2))
+
+    s = Anisotropic.from_card(c, mu=1.0).s_max
+    assert s == pytest.approx(0.3 * math.sin(phi(1.0)) / math.sin(phi(0.3)), rel=1e-14)
+    with pytest.raises(CardError, match="'dphi_r'"):
+        Anisotropic.from_card(c, mu_r=0.1)
+    with pytest.raises(CardError, match="'phi_0'"):
+        Anisotropic.from_card(card(2), mu=0.5)
