@@ -291,6 +291,9 @@ def test_from_card_reads_and_refuses_by_name():
     assert m.coupling == 0.5 and m.pressure_shift == 0.0  # documented defaults
     assert Anisotropic.from_card(card(3)).coupling == 1.0
     assert Anisotropic.from_card(card(2, anisotropy_coupling=0.2)).coupling == 0.2
+    # the coupling from the dilatancy at the peak: sin(psi) = c_A A_max
+    m = Anisotropic.from_card(card(2, dilatancy_angle=0.1))
+    assert m.coupling == pytest.approx(math.sin(0.1) / 0.3, rel=1e-14)
     with pytest.raises(CardError, match="3D"):
         Anisotropic.from_card(card(3), dimension=2)
     c = card(2)

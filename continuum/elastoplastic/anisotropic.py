@@ -100,7 +100,8 @@ class Anisotropic:
     reference_pressure : float
         ``p0`` of the power laws (stress units).
     coupling : float
-        ``c_A``: the volumetric-deviatoric coupling is ``A = c_A K Phi_D``.
+        ``c_A``: the volumetric-deviatoric coupling is ``A = c_A K Phi_D`` (negative:
+        contraction under shear).
     pressure_shift : float
         ``p_c = c cot(phi)`` (stress units, >= 0).
     deviatoric : {"beta_s", "shear_modulus"}
@@ -172,9 +173,10 @@ class Anisotropic:
         ``A_max``, ``beta_s`` (``deviatoric="beta_s"``) or ``shear_modulus``
         (``"shear_modulus"``); optional ``bulk_modulus_exponent``,
         ``shear_modulus_exponent`` (default 0: constant moduli; ``reference_pressure`` is
-        then required if one is not 0), ``anisotropy_coupling`` (default ``(d - 1)/2``,
-        the affine normal-contact estimate), ``cohesion`` with ``friction_angle`` (default
-        no cohesion), ``c0`` (with ``k1_over_k2``, ``kc_over_k2``).
+        then required if one is not 0), ``anisotropy_coupling`` (else
+        ``sin(dilatancy_angle)/A_max``, else ``(d - 1)/2``, the affine normal-contact
+        estimate), ``cohesion`` with ``friction_angle`` (default no cohesion), ``c0`` (with
+        ``k1_over_k2``, ``kc_over_k2``).
 
         Parameters
         ----------
@@ -218,7 +220,7 @@ class Anisotropic:
             p0 = card.require("reference_pressure", model=what + " (pressure-dependent moduli)")[
                 "reference_pressure"
             ]
-        c_A = card["anisotropy_coupling"] if "anisotropy_coupling" in card else (d - 1) / 2.0
+        c_A = _coupling(card, d, v["A_max"])
         s_max, dphi = v["s_max"], 0.0
         if mu is not None or mu_r is not None:
             s_max, dphi = _friction_map_scaling(card, d, s_max, mu, mu_r)
@@ -446,6 +448,17 @@ def _modulus(card, d, name, what):
     if "youngs_modulus" in card and "poisson_ratio" in card:
         return _from_young(card, d)[0 if name == "bulk_modulus" else 1]
     card.require(name, model=what + " (or youngs_modulus and poisson_ratio)")
+
+
+def _coupling(card, d, A_max):
+    """``c_A``: the card's ``anisotropy_coupling``; else from its ``dilatancy_angle``,
+    ``sin(psi) = c_A Phi_D`` at the peak of a biaxial/triaxial test (where ``dp = 0``),
+    with ``Phi_D`` taken as ``A_max``; else the affine normal-contact estimate ``(d-1)/2``."""
+    if "anisotropy_coupling" in card:
+        return card["anisotropy_coupling"]
+    if "dilatancy_angle" in card and A_max > 0:
+        return math.sin(card["dilatancy_angle"]) / A_max
+    return (d - 1) / 2.0
 
 
 def failure_fraction(phi, dim: int):
