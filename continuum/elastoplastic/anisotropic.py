@@ -40,8 +40,8 @@ Integration at a material point: the strain increment of a step is applied linea
 ``m = ceil(|de| / max_substep_strain)`` equal sub-steps of classical Runge-Kutta (RK4,
 global error of order 4 in the sub-step), ``|de| = sqrt(de : de)`` of the tensor increment.
 The tangent ``D = d sigma/d eps`` is the exact derivative of that algorithm (complex-step
-differentiation of the whole update, Squire and Trapp 1998: no cancellation, exact to
-round-off), for a zero increment (a step's predictor) the hypoelastic tangent without the
+differentiation of the whole update in a Numba kernel, Squire and Trapp 1998: no
+cancellation, exact to round-off), for a zero increment (a step's predictor) the hypoelastic tangent without the
 ``|e|`` terms, whose derivative at ``e = 0`` does not exist. Where ``p* <= 0`` (loss of
 confinement) the rates vanish: the point keeps its stress and has no stiffness, as the scalar
 model.
@@ -58,6 +58,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from constitutive import laws
@@ -275,49 +276,24 @@ class Anisotropic:
             a = a * np.array([1.0, 1.0, 0.0, 1.0])
         return a - (a @ self._identity / self.dim)[..., None] * self._identity
 
-    # ------------------------------------------------------------------ the rate
-    def _rates(self, sig, phi, dv, e, dD):
-        """Increments of stress and structure (compression positive, tensor components) for
-        the strain increment ``(dv, e, dD)``; arrays may be complex (complex step)."""
-        d, I = self.dim, self._identity
-        p = sig @ I / d
-        ps = p + self.pressure_shift
-        alive = ps.real > 0.0
-        ps = np.where(alive, ps, 1.0)
-        x = ps / self.reference_pressure
-        K = self.bulk_modulus * (x**self.bulk_exponent if self.bulk_exponent else 1.0)
-        if self.deviatoric == "beta_s":
-            H = self.beta_s * self.s_max * d * ps
-        else:
-            H = 2.0 * self.shear_modulus * (x**self.shear_exponent if self.shear_exponent else 1.0)
-        S = sig - p[:, None] * I
-        c = self.coupling
-        dp = K * (dv + c * self.kappa**2 * _ddot(phi, e))
-        dS = (c * K * dv)[:, None] * phi + H[:, None] * (
-            e - (dD / (d * ps * self.s_max))[:, None] * S
+    def _parameters(self) -> np.ndarray:
+        """The kernel's parameter vector (order of :func:`_rate`)."""
+        return np.array(
+            [
+                self.bulk_modulus,
+                self.bulk_exponent,
+                self.reference_pressure,
+                self.s_max,
+                self.beta_s,
+                self.shear_modulus,
+                self.shear_exponent,
+                self.coupling,
+                self.pressure_shift,
+                self.beta_F,
+                self.A_max,
+                0.0 if self.deviatoric == "beta_s" else 1.0,
+            ]
         )
-        dphi = self.beta_F * (self.A_max * e - dD[:, None] * phi)
-        dsig = np.where(alive[:, None], dp[:, None] * I + dS, 0.0)
-        return dsig, dphi
-
-    def _integrate(self, sig, phi, de, m):
-        """RK4 in ``m`` (per point) equal sub-steps of the tensor increment ``de``."""
-        dv = de @ self._identity
-        e = self._dev(de)
-        ee = _ddot(e, e)
-        nz = ee.real > 0.0
-        # |e| = sqrt(e : e), analytic for the complex step; at e = 0 the |e| terms are dropped
-        dD = self.kappa * np.where(nz, np.sqrt(np.where(nz, ee, 1.0)), 0.0) / m
-        dv, e = dv / m, e / m[:, None]
-        for k in range(int(m.max(initial=1))):
-            a1 = self._rates(sig, phi, dv, e, dD)
-            a2 = self._rates(sig + 0.5 * a1[0], phi + 0.5 * a1[1], dv, e, dD)
-            a3 = self._rates(sig + 0.5 * a2[0], phi + 0.5 * a2[1], dv, e, dD)
-            a4 = self._rates(sig + a3[0], phi + a3[1], dv, e, dD)
-            on = (k < m)[:, None]
-            sig = np.where(on, sig + (a1[0] + 2 * a2[0] + 2 * a3[0] + a4[0]) / 6.0, sig)
-            phi = np.where(on, phi + (a1[1] + 2 * a2[1] + 2 * a3[1] + a4[1]) / 6.0, phi)
-        return sig, phi
 
     def substeps(self, eps, state) -> np.ndarray:
         """Sub-steps per point of the step from ``state`` to ``eps``, ``ceil(|de|/h)``."""
@@ -362,14 +338,10 @@ class Anisotropic:
         pert = np.eye(4) * _STRAIN_TO_TENSOR * _STEP
         if self.dim == 2:
             pert[:, 2] = 0.0
-        dec = (de[:, None, :] + 1j * pert[None]).reshape(4 * n, 4)
-        sc, fc = self._integrate(
-            np.repeat(sig, 4, axis=0).astype(complex),
-            np.repeat(phi, 4, axis=0).astype(complex),
-            dec,
-            np.repeat(m, 4),
-        )
-        sc, fc = sc.reshape(n, 4, 4), fc.reshape(n, 4, 4)
+        sc = np.empty((n, 4, 4), dtype=complex)
+        fc = np.empty((n, 4, 4), dtype=complex)
+        c = np.ascontiguousarray
+        _integrate(c(de), c(sig), c(phi), m, self._parameters(), self.dim, pert, sc, fc)
         if self.dim == 2:
             sc[..., 2] = sc[..., :2].mean(axis=-1)
         sigma = -sc[:, 0, :].real
@@ -513,3 +485,76 @@ def _pressure_shift(card, d, k1_over_k2, kc_over_k2, dphi):
     if not 0.0 < phi < math.pi / 2:
         raise CardError(f"{what}: friction_angle = {phi!r} rad gives no c cot(phi)")
     return float(c / math.tan(phi))
+
+
+# ---------------------------------------------------------------------- the kernel
+@numba.njit(cache=True)
+def _rate(sig, phi, dv, e, dD, prm, dim, out_s, out_f):
+    """Increments of stress and structure (compression positive, tensor components) of one
+    RK4 stage for the sub-step increment ``(dv, e, dD)``; complex for the complex step."""
+    K0, nK, p_ref, s_max, beta_s, G0, nG, c_A, p_c, beta_F, A_max, mode = prm
+    ndiag = 3 if dim == 3 else 2
+    p = (sig[0] + sig[1] + (sig[2] if dim == 3 else 0.0)) / dim
+    ps = p + p_c
+    for k in range(4):
+        out_f[k] = beta_F * (A_max * e[k] - dD * phi[k])
+        out_s[k] = 0.0
+    if ps.real <= 0.0:  # loss of confinement: no stiffness
+        return
+    x = ps / p_ref
+    K = K0 * x**nK if nK != 0.0 else K0 + 0j
+    if mode == 0.0:
+        H = beta_s * s_max * dim * ps
+    else:
+        H = 2.0 * G0 * x**nG if nG != 0.0 else 2.0 * G0 + 0j
+    pe = phi[0] * e[0] + phi[1] * e[1] + phi[2] * e[2] + 2.0 * phi[3] * e[3]
+    dp = K * (dv + c_A * dim / (dim - 1.0) * pe)
+    sat = dD / (dim * ps * s_max)
+    for k in (0, 1, 2, 3):
+        if k == 2 and dim == 2:
+            continue
+        diag = k < ndiag
+        S = sig[k] - p if diag else sig[k]
+        out_s[k] = (dp if diag else 0.0) + c_A * K * dv * phi[k] + H * (e[k] - sat * S)
+
+
+@numba.njit(cache=True)
+def _integrate(de, sig0, phi0, m, prm, dim, pert, out_s, out_f):
+    """RK4 in ``m[i]`` equal sub-steps of the tensor increment ``de[i] + i pert[q]`` for
+    the four complex copies ``q`` of each point; results in ``out_s``, ``out_f`` (n, 4, 4)."""
+    kap = math.sqrt(dim / (dim - 1.0))
+    y = np.empty(4, np.complex128)
+    f = np.empty(4, np.complex128)
+    ty = np.empty(4, np.complex128)
+    tf = np.empty(4, np.complex128)
+    ks = np.empty((4, 4), np.complex128)
+    kf = np.empty((4, 4), np.complex128)
+    e = np.empty(4, np.complex128)
+    c = (0.0, 0.5, 0.5, 1.0)
+    for i in range(de.shape[0]):
+        for q in range(4):
+            for k in range(4):
+                e[k] = de[i, k] + 1j * pert[q, k]
+            dv = e[0] + e[1] + (e[2] if dim == 3 else 0.0)
+            for k in range(3 if dim == 3 else 2):
+                e[k] -= dv / dim
+            ee = e[0] * e[0] + e[1] * e[1] + e[2] * e[2] + 2.0 * e[3] * e[3]
+            # |e| = sqrt(e : e) is analytic for the complex step; at e = 0 its terms drop
+            dD = kap * np.sqrt(ee) / m[i] if ee.real > 0.0 else 0.0 + 0j
+            dv = dv / m[i]
+            for k in range(4):
+                e[k] = e[k] / m[i]
+                y[k] = sig0[i, k]
+                f[k] = phi0[i, k]
+            for _ in range(m[i]):
+                for st in range(4):
+                    for k in range(4):
+                        ty[k] = y[k] + c[st] * ks[st - 1, k] if st else y[k]
+                        tf[k] = f[k] + c[st] * kf[st - 1, k] if st else f[k]
+                    _rate(ty, tf, dv, e, dD, prm, dim, ks[st], kf[st])
+                for k in range(4):
+                    y[k] += (ks[0, k] + 2.0 * ks[1, k] + 2.0 * ks[2, k] + ks[3, k]) / 6.0
+                    f[k] += (kf[0, k] + 2.0 * kf[1, k] + 2.0 * kf[2, k] + kf[3, k]) / 6.0
+            for k in range(4):
+                out_s[i, q, k] = y[k]
+                out_f[i, q, k] = f[k]
