@@ -191,6 +191,42 @@ def test_saturation_at_constant_pressure_follows_the_exponential_laws(dim, shear
     assert s_law[-1] > 0.99 * m.s_max and a_law[-1] > 0.98 * m.A_max
 
 
+def test_structure_rotates_to_a_new_strain_direction():
+    """After saturating along x, a shear along xy: for a fixed strain-rate direction N the
+    structure law is linear, Phi = (A_max/kappa) N + (Phi_0 - (A_max/kappa) N) exp(-beta_F
+    e_D) (tensor closed form), so its principal axis turns from x toward 45 degrees."""
+    for dim in (2, 3):
+        m = model(dim)
+        phi0 = eigen_structure(dim, 0.25)
+        st = m.initial_state(1, -P0 * np.array([1, 1, 1, 0.0]), structure=phi0)
+        gam = np.linspace(0, 0.05, 26)[1:]
+        path = np.zeros((gam.size, 4))
+        path[:, 3] = -gam  # tension-positive Voigt: a compression-positive shear gam
+        phi = run(m, path, st)[1:, 0, STATE_SLICES["structure"]]
+        N = np.array([0, 0, 0, 1 / math.sqrt(2)])  # unit deviator of the xy shear
+        e_D = m.kappa * gam / 2 * math.sqrt(2)
+        target = m.A_max / m.kappa * N
+        law = target + (phi0 - target) * np.exp(-m.beta_F * e_D)[:, None]
+        np.testing.assert_allclose(phi, law, atol=1e-10)
+        angle = 0.5 * math.atan2(2 * phi[-1, 3], phi[-1, 0] - phi[-1, 1])
+        assert math.radians(40) < angle < math.radians(45)
+
+
+def test_cohesion_shift_and_loss_of_confinement():
+    """With p_c = c cot(phi) a stress-free point is stiff (K(p_c), H(p_c)); where
+    p + p_c <= 0 the rates vanish: the stress stays and the tangent is zero."""
+    m = model(2, pressure_shift=0.5 * P0)
+    st = m.initial_state(1)
+    sig, _, _ = m.update(np.array([[-1e-4, -1e-4, 0, 0]]), st)
+    assert sig[0, 0] == pytest.approx(-m.bulk_modulus * 2e-4, rel=1e-12)  # n_K = 0
+    _, D, _ = m.update(np.zeros((1, 4)), st)  # predictor tangent at p* = p_c
+    assert D[0, 3, 3] == pytest.approx(m.beta_s * m.s_max * 2 * 0.5 * P0 / 2, rel=1e-12)
+    st = m.initial_state(1, sigma0=P0 * np.array([0.6, 0.6, 0.6, 0.0]))  # p* = -0.1 P0
+    sig, D, _ = m.update(np.array([[-1e-4, 2e-4, 0, 1e-4]]), st)
+    np.testing.assert_array_equal(sig, st[:, STATE_SLICES["sigma"]])
+    assert not D.any()
+
+
 # ------------------------------------------------------------------ reversal and tangent
 def fd_tangent(m, eps, state, h=1e-7):
     D = np.zeros((eps.shape[0], 4, 4))
