@@ -281,6 +281,8 @@ def test_tangent_matches_finite_differences_at_general_states():
         st = m.initial_state(5, sig0, structure=0.1 * rng.standard_normal((5, 4)))
         eps = 2e-3 * rng.standard_normal((5, 4))
         check_tangent(m, eps, st)
+        D = m.update(eps, st)[1]
+        assert not m.tangent_symmetric and np.abs(D - D.swapaxes(1, 2)).max() > 1e-3 * P0
 
 
 # ------------------------------------------------------------------ sub-stepping order

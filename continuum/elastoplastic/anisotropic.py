@@ -41,8 +41,9 @@ Integration at a material point: the strain increment of a step is applied linea
 global error of order 4 in the sub-step), ``|de| = sqrt(de : de)`` of the tensor increment.
 The tangent ``D = d sigma/d eps`` is the exact derivative of that algorithm (complex-step
 differentiation of the whole update in a Numba kernel, Squire and Trapp 1998: no
-cancellation, exact to round-off), for a zero increment (a step's predictor) the hypoelastic tangent without the
-``|e|`` terms, whose derivative at ``e = 0`` does not exist. Where ``p* <= 0`` (loss of
+cancellation, exact to round-off), for a zero increment (a step's predictor) the
+hypoelastic tangent without the ``|e|`` terms, whose derivative at ``e = 0`` does not exist.
+It is not symmetric. Where ``p* <= 0`` (loss of
 confinement) the rates vanish: the point keeps its stress and has no stiffness, as the scalar
 model.
 
@@ -127,6 +128,7 @@ class Anisotropic:
     max_substep_strain: float = 2e-4
 
     nstate = 12  # last strain (4), last stress (4), structure tensor (4): STATE_SLICES
+    tangent_symmetric = False  # D is not symmetric: solve with a non-symmetric method
 
     def __post_init__(self):
         if self.dim not in (2, 3):
