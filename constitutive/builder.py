@@ -67,6 +67,18 @@ PARAMETERS: dict[str, tuple[str, str, str]] = {
         "solid volume (2D: area) fraction of the initial state; bulk density = "
         "solid_fraction x particle_density",
     ),
+    "peak_volumetric_strain": (
+        "1",
+        "1",
+        "volumetric strain tr(eps) (compression positive) at the peak of the stress ratio of "
+        "the reference tests, from their start",
+    ),
+    "critical_volumetric_strain": (
+        "1",
+        "1",
+        "volumetric strain tr(eps) (compression positive) at the critical state of the "
+        "reference tests, from their start: negative for a dilating (dense) sample",
+    ),
     # auxiliary parameters of pressure- and state-dependent laws
     "reference_pressure": ("N/m", "Pa", "reference pressure p0 of the moduli power laws"),
     "bulk_modulus_exponent": ("1", "1", "n in K = K(p0) (p/p0)^n"),

@@ -357,6 +357,30 @@ def _strength(A, ds, pk, cs, ref, dims, validity, seeds):
             validity=validity,
             quality=_mean_quality(s, "dilatancy angle"),
         )
+        _volumetric_strains(A, ds, pk, ref, validity, seeds)
+
+
+def _volumetric_strains(A, ds, pk, ref, validity, seeds):
+    """The card's ``peak_volumetric_strain`` (e_V at the peak of the stress ratio) and
+    ``critical_volumetric_strain`` (steady mean of e_V over the tests' last part)."""
+    eV = ds["volumetric_strain"]
+    idx = pk["index"]
+    at_peak = eV.isel(time=idx.clip(0)).where(idx >= 0)
+    steady, _ = ex.steady_state(eV)
+    for name, da, how in (
+        ("peak_volumetric_strain", at_peak, "e_V at the peak of the stress ratio"),
+        ("critical_volumetric_strain", steady, "steady e_V, last part of the tests"),
+    ):
+        m, s = _point_mean(da.drop_vars("time", errors="ignore"), ref)
+        if np.isfinite(float(m)):
+            A.card.add(
+                name,
+                m,
+                s,
+                model=how + seeds,
+                validity=validity,
+                quality=_mean_quality(s, name.replace("_", " ")),
+            )
 
 
 def _micro(ds, name):

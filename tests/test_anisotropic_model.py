@@ -72,16 +72,18 @@ def signed_eigen(dim, states):
 @pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize("deviatoric", ["shear_modulus", "beta_s"])
 def test_reduces_to_the_scalar_incremental_model(dim, deviatoric):
-    """Eigen-system, fixed axis, monotonic e_D (de_D >= 0), fixed structure (beta_F = 0):
-    the tensorial model is the scalar one with E = K0, A = c_A K0 Phi_D, B = H (2 G0, or
+    """Eigen-system, fixed axis, monotonic e_D (de_D >= 0), fixed structure (beta_F = 0),
+    the lecture's saturation of the stress (saturation="stress"): the tensorial model is
+    the scalar one with E = K0, A = c_A K0 Phi_D, B = H (2 G0, or
     beta_s s_max d p0 with n = 1), both integrated by RK4 with the same sub-steps: equal to
     round-off, compacting and dilating, from an anisotropic stress."""
     a0 = 0.2
+    lecture = dict(deviatoric=deviatoric, beta_F=0.0, saturation="stress")
     if deviatoric == "shear_modulus":
-        m = model(dim, deviatoric=deviatoric, bulk_exponent=0.5, shear_exponent=0.5, beta_F=0.0)
+        m = model(dim, bulk_exponent=0.5, shear_exponent=0.5, **lecture)
         B, n = 2 * m.shear_modulus, 0.5
     else:
-        m = model(dim, deviatoric=deviatoric, bulk_exponent=1.0, beta_F=0.0)
+        m = model(dim, bulk_exponent=1.0, **lecture)
         B, n = m.beta_s * m.s_max * dim * P0, 1.0
     A = m.coupling * m.bulk_modulus * a0
     t = np.linspace(0, 1, 41)
@@ -141,10 +143,12 @@ def test_rotating_the_strain_path_rotates_the_response(dim):
 @pytest.mark.parametrize("dim", [2, 3])
 def test_isotropic_structure_has_no_coupling(dim):
     """Predictor tangent at an isotropic stress: a deviatoric strain changes the pressure
-    by K c_A kappa^2 Phi : e and a volumetric one the deviator by c_A K Phi de_v; both are
-    zero for an isotropic structure (Phi = 0), and an isotropic compression then stays
-    isotropic."""
-    m = model(dim)
+    by K c_A kappa^2 Phi : e and a volumetric one the deviator by c_A K Phi de_v (the
+    lecture's saturation="stress"; with saturation="ratio" by (S/p*) dp, zero at an isotropic
+    stress); both are zero for an isotropic structure (Phi = 0), and an isotropic compression
+    then stays isotropic."""
+    m = model(dim, saturation="stress")
+    ratio = dataclasses.replace(m, saturation="ratio")
     I = np.array([1.0, 1.0, 1.0 if dim == 3 else 0.0, 0.0])
     dev = np.array([-1.0, 1.0, 0.0, 0.0])  # tension-positive Voigt: compression along x
     vol = -I / dim
@@ -159,6 +163,10 @@ def test_isotropic_structure_has_no_coupling(dim):
         dsig = -(D[0] @ vol)
         dS = (dsig - dsig[:dim].sum() / dim * I) * (I + [0, 0, 0, 1])  # 2D: zz is passive
         np.testing.assert_allclose(dS, m.coupling * m.bulk_modulus * phi, atol=1e-6)
+        _, D, _ = ratio.update(np.zeros((1, 4)), st)
+        dsig = -(D[0] @ vol)
+        dS = (dsig - dsig[:dim].sum() / dim * I) * (I + [0, 0, 0, 1])
+        np.testing.assert_allclose(dS, 0.0, atol=1e-6)
     st = m.initial_state(1, -P0 * np.array([1, 1, 1, 0.0]))
     out = run(m, np.linspace(0, 1, 5)[1:, None] * (-3e-3 * I / dim), st)[-1, 0]
     inv = m.invariants(out)
@@ -367,3 +375,85 @@ def test_friction_map_sets_s_max():
         Anisotropic.from_card(c, mu_r=0.1)
     with pytest.raises(CardError, match="'phi_0'"):
         Anisotropic.from_card(card(2), mu=0.5)
+
+
+# ------------------------------------------------------------ biaxial: saturation, critical state
+def biaxial(m, e_D, p0=P0):
+    """Biaxial test (2D) or triaxial (3D) in the eigen-system: e_D = e_x - e_y (compression
+    positive) driven, the lateral stress(es) held at p0 by Newton iterations on the tangent.
+    Returns e_V and the states."""
+    dim = m.dim
+    st = m.initial_state(1, -p0 * np.array([1.0, 1.0, 1.0, 0.0]))
+    eps, e_V, out = np.zeros((1, 4)), [0.0], [st]
+    lat = [1] if dim == 2 else [1, 2]
+    for target in e_D[1:]:
+        for _ in range(30):
+            sig, D, new = m.update(eps, st)
+            r = np.r_[sig[0, lat] + p0, eps[0, 1] - eps[0, 0] - target]
+            if np.all(np.abs(r) < [1e-10 * p0] * len(lat) + [1e-15]):
+                break
+            J = np.zeros((len(r), len(r)))
+            J[: len(lat)] = D[0][np.ix_(lat, [0, *lat])]
+            J[-1, :2] = [-1.0, 1.0]
+            x = np.linalg.solve(J, r)
+            eps[0, [0, *lat]] -= x
+            if dim == 3:
+                eps[0, 2] = eps[0, 1]
+        st = new
+        e_V.append(-eps[0, :dim].sum())
+        out.append(st)
+    return np.array(e_V), np.concatenate(out)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_ratio_saturates_at_s_max_under_constant_lateral_stress(dim):
+    """With saturation="ratio" and H = beta_s s_max d p*, d(S/(d p*)) = beta_s (s_max e -
+    de_D S/(d p*)): along a fixed direction s_D = s_max (1 - exp(-beta_s e_D)) on any volume
+    path, here a biaxial/triaxial test at constant lateral stress, coupling and dilation
+    included (the lecture's saturation="stress" stays below s_max there)."""
+    e_D = np.linspace(0, 0.12, 61)
+    m = model(dim, coupling=0.8, bulk_exponent=0.5)
+    e_V, st = biaxial(m, e_D)
+    s = m.invariants(st)["deviatoric_stress_fraction"]
+    np.testing.assert_allclose(s, m.s_max * (1 - np.exp(-m.beta_s * e_D)), atol=1e-7)
+    assert e_V[-1] < -1e-3  # it dilated: the coupling acted
+    e_V, st = biaxial(dataclasses.replace(m, saturation="stress"), e_D)
+    assert m.invariants(st[-1])["deviatoric_stress_fraction"][0] < 0.97 * m.s_max
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_critical_state_constant_volume_and_residual_ratio(dim):
+    """Critical state: the reserve psi = psi_0 + e_V is used up by the dilation, and at
+    psi = 0 the coupling vanishes and the bound is s_c: at large e_D the volume is constant
+    at e_V = -psi_0 and s_D = s_c; the peak reaches s_max to within the reserve used before
+    it (e_V reaches -psi_0 up to the elastic dilation of the pressure drop after psi = 0,
+    below (p_peak - p_end)/K); the tangent is the finite-difference one past the peak."""
+    m = model(dim, s_critical=0.25, reserve=0.012, reserve_peak=0.004, coupling=0.6)
+    e_D = np.linspace(0, 0.6, 301)
+    e_V, st = biaxial(m, e_D)
+    inv = m.invariants(st)
+    s, p = inv["deviatoric_stress_fraction"], inv["pressure"]
+    elastic = (p.max() - p[-1]) / m.bulk_modulus
+    assert 0 < -m.reserve - e_V[-1] < elastic
+    assert abs(e_V[-1] - e_V[-20]) < 1e-9  # constant volume
+    assert s[-1] == pytest.approx(m.s_critical, abs=1e-9)
+    assert 0.95 * m.s_max < s.max() < m.s_max  # the peak
+    k = int(np.searchsorted(e_D, 0.15))
+    check_tangent(m, st[k + 1, STATE_SLICES["eps"]][None] * 1.0005, st[k][None])
+    # without a critical state the same model keeps dilating at the peak ratio
+    e_V0, st0 = biaxial(dataclasses.replace(m, s_critical=math.nan), e_D)
+    assert e_V0[-1] < 3 * e_V[-1]
+    assert m.invariants(st0[-1])["deviatoric_stress_fraction"][0] > 0.99 * m.s_max
+
+
+def test_from_card_reads_the_critical_state():
+    """s_c = s_max g(phi_c)/g(phi) (2D g = sin), psi_0 = -critical_volumetric_strain,
+    psi_p = peak - critical volumetric strain; off without the entries; refused by name."""
+    cs = dict(friction_angle=0.5, friction_angle_critical=0.4)
+    cs.update(critical_volumetric_strain=-0.016, peak_volumetric_strain=-0.011)
+    m = Anisotropic.from_card(card(2, **cs))
+    assert m.s_critical == pytest.approx(0.3 * math.sin(0.4) / math.sin(0.5), rel=1e-14)
+    assert (m.reserve, m.reserve_peak) == pytest.approx((0.016, 0.005), rel=1e-12)
+    assert not Anisotropic.from_card(card(2)).critical_state
+    with pytest.raises(CardError, match="critical_volumetric_strain"):
+        Anisotropic.from_card(card(2, friction_angle_critical=0.4), critical_state=True)

@@ -20,15 +20,30 @@ axisymmetric) eigen-system, where the contract-2 variables are measured. With
 dimensionless, ``Phi_D`` is the card's fabric anisotropy ``2 (F1 - F_d)/tr F``)::
 
     p* = p + p_c                                   (p_c = c cot(phi): the cohesion shift)
-    dp   = K(p*) (de_v + c_A kappa^2 Phi : e)
-    dS   = c_A K(p*) Phi de_v + H(p*) (e - de_D S/(d p* s_max))
+    dp   = K(p*) (de_v + c_A xi kappa^2 Phi : e)
+    dS   = (S/p*) dp + H(p*) (e - de_D S/(d p* s_b))           (saturation="ratio")
+         = c_A xi K(p*) Phi de_v + H(p*) (e - de_D S/(d p* s_b))  (saturation="stress")
     dPhi = beta_F (A_max e - de_D Phi)
+    psi  = psi_0 + tr(eps)                          (the dilatant reserve)
+    xi   = min(1, max(0, psi/psi_p)),  s_b = s_c + (s_max - s_c) xi
+
+The critical state (``s_critical`` = ``s_c`` given): the reserve ``psi`` is the volumetric
+strain still to dilate before the critical state (a state parameter of the density,
+``psi_0 = -e_V`` at the critical state of the card's tests); it is used up by the
+dilation, and once it falls below its value at the peak, ``psi_p``, the bound ``s_b`` of
+the stress fraction falls from ``s_max`` to ``s_c`` and the coupling (the dilatancy)
+vanishes with it: at ``psi = 0``, ``s_D = s_c`` at constant volume. Without ``s_c``,
+``xi = 1``. With ``saturation="ratio"`` (the default) the stress *ratio* ``S/(d p*)``
+saturates, ``d(S/(d p*)) = (H/(d p*)) (e - de_D S/(d p* s_b))``, so that along a fixed
+direction ``ds_D/de_D = beta_s (s_b - s_D)`` on any volume path (constant lateral stress
+with dilation included); ``"stress"`` is the lecture's scalar model below.
 
 ``K(p*) = K0 (p*/p0)^n_K``; ``H`` is the deviatoric loading modulus, by default
-``H = beta_s s_max d p*`` (then ``s_D = S_D/(d p*)`` approaches ``s_max`` at the card's rate
+``H = beta_s s_b d p*`` (then ``s_D = S_D/(d p*)`` approaches ``s_b`` at the card's rate
 ``beta_s`` at constant pressure, exactly), or with ``deviatoric="shear_modulus"`` the
-lecture's ``B = 2G``, ``H = 2 G0 (p*/p0)^n_G``. In the eigen-system, for ``de_D >= 0`` and a
-fixed structure (``beta_F = 0``), these are the scalar model's
+lecture's ``B = 2G``, ``H = 2 G0 (p*/p0)^n_G``. In the eigen-system, for ``de_D >= 0``, a
+fixed structure (``beta_F = 0``), ``saturation="stress"`` and no critical state, these are
+the scalar model's
 ``d sigma_V = f (E de_V + A de_D)``, ``d sigma_D = f (A de_V + B (1 - s_D/s_max) de_D)`` with
 ``E = K0``, ``B = H``, ``A = c_A K0 Phi_D``; the structure approaches ``A_max`` along the
 strain-rate direction at rate ``beta_F`` (``dPhi_D/de_D = beta_F (A_max - Phi_D)``), rotates
@@ -110,6 +125,17 @@ class Anisotropic:
         Which deviatoric loading modulus ``H``.
     max_substep_strain : float
         Largest tensor norm of the strain increment of one RK4 sub-step.
+    s_critical : float
+        ``s_c``, the critical-state stress fraction, ``0 < s_c < s_max``; NaN (default): no
+        critical state.
+    reserve, reserve_peak : float
+        ``psi_0`` (the dilatant reserve at zero strain: minus the volumetric strain,
+        compression positive, at the critical state) and ``psi_p > 0`` (the reserve at the
+        peak); used with ``s_critical``.
+    saturation : {"ratio", "stress"}
+        What the saturation term bounds: the stress ratio ``S/(d p*)`` (default) or, as the
+        lecture's scalar model, the stress ``S`` (which then saturates below ``s_max`` when
+        the coupling dilates at constant lateral stress).
     """
 
     dim: int
@@ -126,6 +152,10 @@ class Anisotropic:
     pressure_shift: float = 0.0
     deviatoric: str = "beta_s"
     max_substep_strain: float = 2e-4
+    s_critical: float = math.nan
+    reserve: float = math.nan
+    reserve_peak: float = math.nan
+    saturation: str = "ratio"
 
     nstate = 12  # last strain (4), last stress (4), structure tensor (4): STATE_SLICES
     tangent_symmetric = False  # D is not symmetric: solve with a non-symmetric method
@@ -135,6 +165,8 @@ class Anisotropic:
             raise CardError(f"dim must be 2 or 3, got {self.dim!r}")
         if self.deviatoric not in ("beta_s", "shear_modulus"):
             raise ValueError(f"deviatoric = {self.deviatoric!r}: use 'beta_s' or 'shear_modulus'")
+        if self.saturation not in ("ratio", "stress"):
+            raise ValueError(f"saturation = {self.saturation!r}: use 'ratio' or 'stress'")
         checks = {
             "bulk_modulus": self.bulk_modulus > 0,
             "s_max": 0 < self.s_max < 1,
@@ -144,6 +176,10 @@ class Anisotropic:
             "pressure_shift": self.pressure_shift >= 0,
             "max_substep_strain": self.max_substep_strain > 0,
         }
+        if self.critical_state:
+            checks["s_critical"] = 0 < self.s_critical < self.s_max
+            checks["reserve"] = math.isfinite(self.reserve)
+            checks["reserve_peak"] = self.reserve_peak > 0
         if self.deviatoric == "beta_s":
             checks["beta_s"] = self.beta_s > 0
         else:
@@ -168,6 +204,8 @@ class Anisotropic:
         kc_over_k2: float | None = None,
         deviatoric: str = "beta_s",
         max_substep_strain: float = 2e-4,
+        critical_state: bool | None = None,
+        saturation: str = "ratio",
     ) -> Anisotropic:
         """The model of a card; a missing entry is refused by name (:class:`CardError`).
 
@@ -179,7 +217,9 @@ class Anisotropic:
         then required if one is not 0), ``anisotropy_coupling`` (else
         ``sin(dilatancy_angle)/A_max``, else ``(d - 1)/2``, the affine normal-contact
         estimate), ``cohesion`` with ``friction_angle`` (default no cohesion), ``c0`` (with
-        ``k1_over_k2``, ``kc_over_k2``).
+        ``k1_over_k2``, ``kc_over_k2``); for the critical state ``friction_angle_critical``,
+        ``critical_volumetric_strain`` and ``peak_volumetric_strain`` (with
+        ``friction_angle``, if the card has it, for the ratio ``s_c/s_max``).
 
         Parameters
         ----------
@@ -202,6 +242,12 @@ class Anisotropic:
             The deviatoric loading modulus (see the module docstring).
         max_substep_strain : float
             Sub-step bound of the integration.
+        critical_state : bool, optional
+            True: read the critical state (its entries are refused by name when missing);
+            False: none (the stress fraction saturates at ``s_max`` and the dilatancy does
+            not stop); default: True when the card has its three entries.
+        saturation : {"ratio", "stress"}
+            What the saturation term bounds (see the module docstring).
         """
         d = _card_dimension(card, dimension)
         what = "the anisotropic model"
@@ -230,6 +276,21 @@ class Anisotropic:
         p_c = _pressure_shift(card, d, k1_over_k2, kc_over_k2, dphi)
         kw.update(bulk_exponent=nK, shear_exponent=nG, reference_pressure=p0, coupling=c_A)
         kw.update(pressure_shift=p_c, deviatoric=deviatoric, max_substep_strain=max_substep_strain)
+        kw.update(saturation=saturation)
+        cs = ("friction_angle_critical", "critical_volumetric_strain", "peak_volumetric_strain")
+        if critical_state is None:
+            critical_state = all(k in card for k in cs)
+        if critical_state:
+            c = card.require(*cs, model=what + " (critical state)")
+            g_c = failure_fraction(c["friction_angle_critical"] + dphi, d)
+            g_p = (
+                failure_fraction(card["friction_angle"] + dphi, d)
+                if "friction_angle" in card
+                else 0
+            )
+            s_c = s_max * g_c / g_p if g_p else g_c
+            kw.update(s_critical=float(s_c), reserve=-c["critical_volumetric_strain"])
+            kw["reserve_peak"] = c["peak_volumetric_strain"] - c["critical_volumetric_strain"]
         return cls(d, K0, s_max, v["beta_F"], v["A_max"], **kw)
 
     def initial_state(self, n: int, sigma0=None, structure=None) -> np.ndarray:
@@ -294,8 +355,22 @@ class Anisotropic:
                 self.beta_F,
                 self.A_max,
                 0.0 if self.deviatoric == "beta_s" else 1.0,
+                self.s_critical if self.critical_state else -1.0,
+                self.reserve_peak if self.critical_state else 1.0,
+                1.0 if self.saturation == "ratio" else 0.0,
             ]
         )
+
+    @property
+    def critical_state(self) -> bool:
+        """Whether the model has a critical state (``s_critical`` given)."""
+        return math.isfinite(self.s_critical)
+
+    def dilatant_reserve(self, state) -> np.ndarray:
+        """``psi = psi_0 + tr eps`` (compression positive) of states (n, nstate): the
+        volumetric strain still to dilate before the critical state (NaN without one)."""
+        eps = np.atleast_2d(state)[:, STATE_SLICES["eps"]]
+        return self.reserve - eps[:, : self.dim].sum(axis=1)
 
     def substeps(self, eps, state) -> np.ndarray:
         """Sub-steps per point of the step from ``state`` to ``eps``, ``ceil(|de|/h)``."""
@@ -343,7 +418,9 @@ class Anisotropic:
         sc = np.empty((n, 4, 4), dtype=complex)
         fc = np.empty((n, 4, 4), dtype=complex)
         c = np.ascontiguousarray
-        _integrate(c(de), c(sig), c(phi), m, self._parameters(), self.dim, pert, sc, fc)
+        psi = self.dilatant_reserve(state) if self.critical_state else np.zeros(n)
+        prm = self._parameters()
+        _integrate(c(de), c(sig), c(phi), c(psi), m, prm, self.dim, pert, sc, fc)
         if self.dim == 2:
             sc[..., 2] = sc[..., :2].mean(axis=-1)
         sigma = -sc[:, 0, :].real
@@ -491,10 +568,11 @@ def _pressure_shift(card, d, k1_over_k2, kc_over_k2, dphi):
 
 # ---------------------------------------------------------------------- the kernel
 @numba.njit(cache=True)
-def _rate(sig, phi, dv, e, dD, prm, dim, out_s, out_f):
+def _rate(sig, phi, psi, dv, e, dD, prm, dim, out_s, out_f):
     """Increments of stress and structure (compression positive, tensor components) of one
-    RK4 stage for the sub-step increment ``(dv, e, dD)``; complex for the complex step."""
-    K0, nK, p_ref, s_max, beta_s, G0, nG, c_A, p_c, beta_F, A_max, mode = prm
+    RK4 stage for the sub-step increment ``(dv, e, dD)`` at the dilatant reserve ``psi``;
+    complex for the complex step."""
+    K0, nK, p_ref, s_max, beta_s, G0, nG, c_A, p_c, beta_F, A_max, mode, s_c, psi_p, ratio = prm
     ndiag = 3 if dim == 3 else 2
     p = (sig[0] + sig[1] + (sig[2] if dim == 3 else 0.0)) / dim
     ps = p + p_c
@@ -505,25 +583,41 @@ def _rate(sig, phi, dv, e, dD, prm, dim, out_s, out_f):
         return
     x = ps / p_ref
     K = K0 * x**nK if nK != 0.0 else K0 + 0j
+    s_b = s_max + 0j  # the bound of the stress fraction
+    fd = 1.0 + 0j  # the factor of the coupling
+    if s_c >= 0.0:  # critical state: the reserve fraction xi sets the bound and the coupling
+        if psi.real >= psi_p:
+            xi = 1.0 + 0j
+        elif psi.real <= 0.0:
+            xi = 0.0 + 0j
+        else:
+            xi = psi / psi_p
+        s_b = s_c + (s_max - s_c) * xi
+        fd = xi
     if mode == 0.0:
-        H = beta_s * s_max * dim * ps
+        H = beta_s * s_b * dim * ps
     else:
         H = 2.0 * G0 * x**nG if nG != 0.0 else 2.0 * G0 + 0j
     pe = phi[0] * e[0] + phi[1] * e[1] + phi[2] * e[2] + 2.0 * phi[3] * e[3]
-    dp = K * (dv + c_A * dim / (dim - 1.0) * pe)
-    sat = dD / (dim * ps * s_max)
+    dp = K * (dv + c_A * fd * dim / (dim - 1.0) * pe)
+    sat = dD / (dim * ps * s_b)
     for k in (0, 1, 2, 3):
         if k == 2 and dim == 2:
             continue
         diag = k < ndiag
         S = sig[k] - p if diag else sig[k]
-        out_s[k] = (dp if diag else 0.0) + c_A * K * dv * phi[k] + H * (e[k] - sat * S)
+        if ratio == 1.0:  # d(S/p*) saturates: S/p* dp instead of the coupling c_A K Phi dv
+            vol = S / ps * dp
+        else:
+            vol = c_A * fd * K * dv * phi[k]
+        out_s[k] = (dp if diag else 0.0) + vol + H * (e[k] - sat * S)
 
 
 @numba.njit(cache=True)
-def _integrate(de, sig0, phi0, m, prm, dim, pert, out_s, out_f):
+def _integrate(de, sig0, phi0, psi0, m, prm, dim, pert, out_s, out_f):
     """RK4 in ``m[i]`` equal sub-steps of the tensor increment ``de[i] + i pert[q]`` for
-    the four complex copies ``q`` of each point; results in ``out_s``, ``out_f`` (n, 4, 4)."""
+    the four complex copies ``q`` of each point, from the dilatant reserve ``psi0[i]``;
+    results in ``out_s``, ``out_f`` (n, 4, 4)."""
     kap = math.sqrt(dim / (dim - 1.0))
     y = np.empty(4, np.complex128)
     f = np.empty(4, np.complex128)
@@ -548,12 +642,14 @@ def _integrate(de, sig0, phi0, m, prm, dim, pert, out_s, out_f):
                 e[k] = e[k] / m[i]
                 y[k] = sig0[i, k]
                 f[k] = phi0[i, k]
+            w = psi0[i] + 0j  # the reserve grows with compaction: d psi = de_v
             for _ in range(m[i]):
                 for st in range(4):
                     for k in range(4):
                         ty[k] = y[k] + c[st] * ks[st - 1, k] if st else y[k]
                         tf[k] = f[k] + c[st] * kf[st - 1, k] if st else f[k]
-                    _rate(ty, tf, dv, e, dD, prm, dim, ks[st], kf[st])
+                    _rate(ty, tf, w + c[st] * dv, dv, e, dD, prm, dim, ks[st], kf[st])
+                w += dv
                 for k in range(4):
                     y[k] += (ks[0, k] + 2.0 * ks[1, k] + 2.0 * ks[2, k] + ks[3, k]) / 6.0
                     f[k] += (kf[0, k] + 2.0 * kf[1, k] + 2.0 * kf[2, k] + kf[3, k]) / 6.0
