@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from constitutive.card import CardError, MaterialCard
+from continuum.elastoplastic.anisotropic import Anisotropic
 
 #: the columns of the state of :class:`LinearElastic`, :class:`DruckerPrager` and
 #: :class:`MohrCoulomb`: plastic strain (Voigt, engineering shear, tension positive), the
@@ -599,12 +600,6 @@ def model_from_card(
     if key not in MODELS:
         raise ValueError(f"model = {model!r}: use one of {list(MODELS)}")
     if key == "anisotropic":
-        try:
-            from continuum.elastoplastic.anisotropic import Anisotropic
-        except ImportError as e:
-            raise ValueError(
-                f"model = 'anisotropic': continuum.elastoplastic.anisotropic is not available ({e})"
-            ) from None
         return Anisotropic.from_card(card, **options)
     if options:
         raise TypeError(f"model {model!r} takes no options {sorted(options)}")

@@ -336,17 +336,8 @@ def build_model(card, name: str, dim: int):
         card = plane_strain_card(card)
     if key == "drucker-prager":
         return model_from_card(card, key, match="plane_strain" if dim == 2 else "outer")
-    if key == "anisotropic":
-        import inspect
-
-        from continuum.elastoplastic.material import model_from_card as build
-
-        try:
-            from continuum.elastoplastic.anisotropic import Anisotropic
-        except ImportError:
-            return build(card, key)  # raises the clear error of model_from_card
-        takes_dim = "dim" in inspect.signature(Anisotropic.from_card).parameters
-        return build(card, key, **({"dim": dim} if takes_dim else {}))
+    if key == "anisotropic":  # a 2D card is a 2D model (its own plane, not plane strain)
+        return model_from_card(card, key, dimension=dim)
     return model_from_card(card, key)
 
 
