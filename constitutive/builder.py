@@ -67,18 +67,53 @@ PARAMETERS: dict[str, tuple[str, str, str]] = {
         "solid volume (2D: area) fraction of the initial state; bulk density = "
         "solid_fraction x particle_density",
     ),
-    "peak_volumetric_strain": (
-        "1",
-        "1",
-        "volumetric strain tr(eps) (compression positive) at the peak of the stress ratio of "
-        "the reference tests, from their start",
-    ),
-    "critical_volumetric_strain": (
-        "1",
-        "1",
-        "volumetric strain tr(eps) (compression positive) at the critical state of the "
-        "reference tests, from their start: negative for a dilating (dense) sample",
-    ),
+    **{
+        f"{w}_volumetric_strain": (
+            "1",
+            "1",
+            f"volumetric strain tr(eps) (compression positive) "
+            f"at the {at} of the reference tests, from their start{tail}",
+        )
+        for w, at, tail in (
+            ("peak", "peak of the stress ratio", ""),
+            ("critical", "critical state", ": negative for a dilating (dense) sample"),
+        )
+    },
+    # the incremental model d sigma_V = f (E de_V + A de_D), d sigma_D = f (A de_V + B
+    # (1 - s_D/s_max) de_D), f = (sigma_V/p_ref)^n (constitutive.incremental)
+    **{
+        f"incremental_{q}": (("N/m", "Pa") if stress else ("1", "1"))
+        + (f"incremental model: {desc}",)
+        for q, stress, desc in (
+            ("E", True, "volumetric modulus E at p_ref"),
+            (
+                "A",
+                True,
+                "coupling A at p_ref (A > 0: dilation under shear, e_V compression positive)",
+            ),
+            ("B", True, "deviatoric modulus B at p_ref"),
+            ("s_max", False, "saturation s_max of B (1 - s_D/s_max)"),
+            ("exponent", False, "pressure exponent n of f"),
+            (
+                "reference_pressure",
+                True,
+                "p_ref of f (mean initial pressure of its training tests)",
+            ),
+        )
+    },
+    # the friction-angle map phi(mu, mu_r) = phi_0 + (phi_inf + dphi_r (1 - exp(-mu_r/mu_rc))
+    # - phi_0) (1 - exp(-mu/mu_c)) of the peak (and, suffix _critical, the critical state)
+    **{
+        name + sfx: (u, u, f"friction-angle map{what}: {desc}")
+        for sfx, what in (("", " (peak)"), ("_critical", " (critical state)"))
+        for name, u, desc in (
+            ("phi_0", "rad", "friction angle of frictionless particles, phi(mu = 0)"),
+            ("phi_inf", "rad", "saturation of phi for mu >> mu_c without rolling resistance"),
+            ("mu_c", "1", "contact friction scale of the saturation"),
+            ("dphi_r", "rad", "growth of the saturation with rolling resistance"),
+            ("mu_rc", "1", "rolling-resistance scale of that growth"),
+        )
+    },
     # auxiliary parameters of pressure- and state-dependent laws
     "reference_pressure": ("N/m", "Pa", "reference pressure p0 of the moduli power laws"),
     "bulk_modulus_exponent": ("1", "1", "n in K = K(p0) (p/p0)^n"),

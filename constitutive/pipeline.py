@@ -318,6 +318,10 @@ def _strength(A, ds, pk, cs, ref, dims, validity, seeds):
                         mu.values, phi_b.values, s.broadcast_like(phi_b).values, name=label
                     )
                 A.fits[key] = f
+                sfx = "_critical" if key == "friction_map_critical" else ""
+                for q in ("phi_0", "phi_inf", "mu_c", "dphi_r", "mu_rc"):
+                    if q in f.params:
+                        card.add_fit(q + sfx, f, q, validity={**validity, "mu": _range(ds["mu"])})
             except FitError as e:
                 A.notes.append(f"{label}: {e}")
     # card: friction angles at the reference point (Mohr-Coulomb already gave the peak one)
@@ -614,6 +618,18 @@ def _incremental(A, ds, ref, dims):
     A.extra_plots["incremental"] = [held]
     A.metrics["incremental_heldout_relative_rms_error"] = relative_error(held, f.predict(held))
     A.metrics["incremental_heldout_pressure"] = float(held.sigma_V[0])
+    # its card entries, when the fit judges them all valid (an invalid one would block the
+    # card, and the continuum models do not need them: the anisotropic model reads them only
+    # when asked to, Anisotropic.from_card(moduli="incremental"))
+    names = {"p_ref": "reference_pressure", "n": "exponent"}
+    names.update({q: q for q in ("E", "A", "B", "s_max") if q in f.params})
+    bad = {q: sorted(f.assess(q)["flags"]) for q in names if not f.assess(q)["valid"]}
+    if bad:
+        A.notes.append(f"incremental model: E, A, B not written to the card, flagged {bad}")
+        return
+    pv = {PRESSURE: _range(xr.DataArray([t.sigma_V[0] for t in train]))}
+    for q, name in names.items():
+        A.card.add_fit(f"incremental_{name}", f, q, validity=pv)
 
 
 def _mu_of_I(A, ds, cs, ref, validity):

@@ -457,3 +457,58 @@ def test_from_card_reads_the_critical_state():
     assert not Anisotropic.from_card(card(2)).critical_state
     with pytest.raises(CardError, match="critical_volumetric_strain"):
         Anisotropic.from_card(card(2, friction_angle_critical=0.4), critical_state=True)
+
+
+def test_from_card_reads_the_incremental_model():
+    """moduli="incremental": K0 = E, H = B (p*/p_ref)^n (G0 = B/2), c_A = A/(E A_max),
+    s_max from incremental_s_max; refused by name without the entries."""
+    inc = dict(incremental_E=3e6, incremental_A=1.5e5, incremental_B=2.4e6)
+    inc.update(incremental_exponent=0.6, incremental_reference_pressure=1e4)
+    inc.update(incremental_s_max=0.4)
+    m = Anisotropic.from_card(card(2, **inc), moduli="incremental")
+    assert (m.bulk_modulus, m.shear_modulus, m.deviatoric) == (3e6, 1.2e6, "shear_modulus")
+    assert (m.bulk_exponent, m.shear_exponent, m.reference_pressure) == (0.6, 0.6, 1e4)
+    assert m.coupling == pytest.approx(1.5e5 / (3e6 * 0.3), rel=1e-14) and m.s_max == 0.4
+    with pytest.raises(CardError, match="incremental_E"):
+        Anisotropic.from_card(card(2), moduli="incremental")
+
+
+def test_fitted_card_predicts_the_synthetic_biaxial_test():
+    """End to end: the card fitted to a synthetic campaign (known laws) carries the
+    friction-angle maps (within 5 % of the synthetic material's coefficients) and the
+    critical state; predicting the biaxial test at mu = 0.3, p = 1e4, the model with the
+    critical state follows the data past the peak (rms/range of e_V 0.065 and of s_D 0.046
+    measured with 150 samples; the bounds 0.15 and 0.08 are regression guards), the model
+    without it (the first round) does not (e_V 0.63, s_D 0.12)."""
+    from constitutive import pipeline, synthetic
+
+    ds = synthetic.biaxial_campaign(
+        {"mu": [0.0, 0.1, 0.3, 1.0], "confining_pressure": [5e3, 1e4, 2e4]},
+        seeds=(0, 1),
+        n_time=150,
+    )
+    c = pipeline.analyse(ds, at={"mu": 0.3}, incremental=False).card.build()
+    true = synthetic.SyntheticMaterial()
+    for name, ref in (("phi_0", true.phi_0), ("phi_inf", true.phi_inf), ("mu_c", true.mu_c)):
+        assert c[name] == pytest.approx(ref, rel=0.05)
+    crit = (("phi_0", true.phi_cs_0), ("phi_inf", true.phi_cs_inf), ("mu_c", true.mu_c_cs))
+    for name, ref in crit:
+        assert c[name + "_critical"] == pytest.approx(ref, rel=0.05)
+    t = ds.sel(mu=0.3, confining_pressure=1e4).isel(seed=0)
+    e_D = t["deviatoric_strain"].values
+    data_eV = t["volumetric_strain"].values
+    data_s = (t["deviatoric_stress"] / (2 * t["pressure"])).values
+    errors = []
+    for kw in ({}, dict(critical_state=False, saturation="stress")):
+        m = Anisotropic.from_card(c, **kw)
+        e_V, st = biaxial(m, e_D - e_D[0], p0=1e4)
+        s = m.invariants(st)["deviatoric_stress_fraction"]
+        errors.append(
+            [
+                np.sqrt(np.mean((y - d) ** 2)) / np.ptp(d)
+                for y, d in ((e_V, data_eV - data_eV[0]), (s, data_s))
+            ]
+        )
+    print("rms/range (e_V, s_D) with and without the critical state:", errors)
+    assert errors[0][0] < 0.15 and errors[0][1] < 0.08, errors
+    assert errors[1][0] > 0.4, errors

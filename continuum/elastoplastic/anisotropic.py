@@ -206,6 +206,7 @@ class Anisotropic:
         max_substep_strain: float = 2e-4,
         critical_state: bool | None = None,
         saturation: str = "ratio",
+        moduli: str = "card",
     ) -> Anisotropic:
         """The model of a card; a missing entry is refused by name (:class:`CardError`).
 
@@ -248,12 +249,26 @@ class Anisotropic:
             not stop); default: True when the card has its three entries.
         saturation : {"ratio", "stress"}
             What the saturation term bounds (see the module docstring).
+        moduli : {"card", "incremental"}
+            ``"card"``: the moduli as above. ``"incremental"``: those of the card's fitted
+            incremental model (entries ``incremental_E``, ``incremental_B``,
+            ``incremental_exponent``, ``incremental_reference_pressure``, ``incremental_A``,
+            optional ``incremental_s_max``): ``K0 = E``, ``H = B (p*/p_ref)^n``
+            (``deviatoric="shear_modulus"`` with ``G0 = B/2``, ``n_K = n_G = n``), ``s_max``
+            from ``incremental_s_max`` if given, and ``c_A = A/(E A_max)`` (``A = c_A K0
+            Phi_D`` with the structure at ``A_max``) unless the card has
+            ``anisotropy_coupling``.
         """
         d = _card_dimension(card, dimension)
         what = "the anisotropic model"
+        shared = (mu, mu_r, k1_over_k2, kc_over_k2, critical_state)
+        kw = dict(max_substep_strain=max_substep_strain, saturation=saturation)
+        if moduli == "incremental":
+            return cls._from_incremental(card, d, shared, kw)
+        if moduli != "card":
+            raise ValueError(f"moduli = {moduli!r}: use 'card' or 'incremental'")
         K0 = _modulus(card, d, "bulk_modulus", what)
         v = card.require("s_max", "beta_F", "A_max", model=what)
-        kw = {}
         if deviatoric == "beta_s":
             kw["beta_s"] = card.require("beta_s", model=what + " (deviatoric='beta_s')")["beta_s"]
         elif deviatoric == "shear_modulus":
@@ -270,28 +285,33 @@ class Anisotropic:
                 "reference_pressure"
             ]
         c_A = _coupling(card, d, v["A_max"])
-        s_max, dphi = v["s_max"], 0.0
-        if mu is not None or mu_r is not None:
-            s_max, dphi = _friction_map_scaling(card, d, s_max, mu, mu_r)
-        p_c = _pressure_shift(card, d, k1_over_k2, kc_over_k2, dphi)
         kw.update(bulk_exponent=nK, shear_exponent=nG, reference_pressure=p0, coupling=c_A)
-        kw.update(pressure_shift=p_c, deviatoric=deviatoric, max_substep_strain=max_substep_strain)
-        kw.update(saturation=saturation)
-        cs = ("friction_angle_critical", "critical_volumetric_strain", "peak_volumetric_strain")
-        if critical_state is None:
-            critical_state = all(k in card for k in cs)
-        if critical_state:
-            c = card.require(*cs, model=what + " (critical state)")
-            g_c = failure_fraction(c["friction_angle_critical"] + dphi, d)
-            g_p = (
-                failure_fraction(card["friction_angle"] + dphi, d)
-                if "friction_angle" in card
-                else 0
-            )
-            s_c = s_max * g_c / g_p if g_p else g_c
-            kw.update(s_critical=float(s_c), reserve=-c["critical_volumetric_strain"])
-            kw["reserve_peak"] = c["peak_volumetric_strain"] - c["critical_volumetric_strain"]
-        return cls(d, K0, s_max, v["beta_F"], v["A_max"], **kw)
+        kw.update(deviatoric=deviatoric, **_strength_and_state(card, d, v["s_max"], *shared))
+        return cls(d, K0, kw.pop("s_max"), v["beta_F"], v["A_max"], **kw)
+
+    @classmethod
+    def _from_incremental(cls, card, d, shared, kw):
+        """``from_card(moduli="incremental")``: see there."""
+        what = "the anisotropic model (moduli='incremental')"
+        names = ("E", "A", "B", "exponent", "reference_pressure")
+        v = card.require(*(f"incremental_{q}" for q in names), model=what)
+        v = {q: v[f"incremental_{q}"] for q in names}
+        v.update(card.require("beta_F", "A_max", model=what))
+        if "incremental_s_max" in card:
+            s_max = card["incremental_s_max"]
+        else:
+            s_max = card.require("s_max", model=what + " (or incremental_s_max)")["s_max"]
+        if "anisotropy_coupling" in card:
+            c_A = card["anisotropy_coupling"]
+        elif v["A_max"] > 0:
+            c_A = v["A"] / (v["E"] * v["A_max"])
+        else:
+            raise CardError(f"{what}: c_A = A/(E A_max) needs A_max > 0")
+        kw.update(shear_modulus=v["B"] / 2.0, deviatoric="shear_modulus", coupling=c_A)
+        kw.update(bulk_exponent=v["exponent"], shear_exponent=v["exponent"])
+        kw.update(reference_pressure=v["reference_pressure"])
+        kw.update(_strength_and_state(card, d, s_max, *shared))
+        return cls(d, v["E"], kw.pop("s_max"), v["beta_F"], v["A_max"], **kw)
 
     def initial_state(self, n: int, sigma0=None, structure=None) -> np.ndarray:
         """State of ``n`` points at zero strain.
@@ -545,6 +565,27 @@ def _friction_map_scaling(card, d, s_max, mu, mu_r):
     if not 0.0 < s < 1.0:
         raise CardError(f"friction-angle map gives s_max = {s!r} at mu = {mu}, mu_r = {mu_r}")
     return float(s), p_new - p_ref
+
+
+def _strength_and_state(card, d, s_max, mu, mu_r, k1_over_k2, kc_over_k2, critical_state):
+    """``s_max`` (friction-map scaled), ``pressure_shift`` and the critical state's
+    ``s_critical``, ``reserve``, ``reserve_peak`` of a card (see ``from_card``)."""
+    dphi = 0.0
+    if mu is not None or mu_r is not None:
+        s_max, dphi = _friction_map_scaling(card, d, s_max, mu, mu_r)
+    out = dict(s_max=s_max, pressure_shift=_pressure_shift(card, d, k1_over_k2, kc_over_k2, dphi))
+    cs = ("friction_angle_critical", "critical_volumetric_strain", "peak_volumetric_strain")
+    if critical_state is None:
+        critical_state = all(k in card for k in cs)
+    if critical_state:
+        c = card.require(*cs, model="the anisotropic model's critical state")
+        g_c = failure_fraction(c["friction_angle_critical"] + dphi, d)
+        s_c = g_c  # without a peak angle: the critical fraction itself
+        if "friction_angle" in card:  # else relative to the peak, as s_max is to its angle
+            s_c = s_max * g_c / failure_fraction(card["friction_angle"] + dphi, d)
+        out.update(s_critical=float(s_c), reserve=-c["critical_volumetric_strain"])
+        out["reserve_peak"] = c["peak_volumetric_strain"] - c["critical_volumetric_strain"]
+    return out
 
 
 def _pressure_shift(card, d, k1_over_k2, kc_over_k2, dphi):
