@@ -461,7 +461,8 @@ def test_from_card_reads_the_critical_state():
 
 def test_from_card_reads_the_incremental_model():
     """moduli="incremental": K0 = E, H = B (p*/p_ref)^n (G0 = B/2), c_A = A/(E A_max),
-    s_max from incremental_s_max; refused by name without the entries."""
+    s_max from incremental_s_max (and s_c relative to it); refused by name without the
+    entries."""
     inc = dict(incremental_E=3e6, incremental_A=1.5e5, incremental_B=2.4e6)
     inc.update(incremental_exponent=0.6, incremental_reference_pressure=1e4)
     inc.update(incremental_s_max=0.4)
@@ -469,6 +470,10 @@ def test_from_card_reads_the_incremental_model():
     assert (m.bulk_modulus, m.shear_modulus, m.deviatoric) == (3e6, 1.2e6, "shear_modulus")
     assert (m.bulk_exponent, m.shear_exponent, m.reference_pressure) == (0.6, 0.6, 1e4)
     assert m.coupling == pytest.approx(1.5e5 / (3e6 * 0.3), rel=1e-14) and m.s_max == 0.4
+    cs = dict(friction_angle=0.5, friction_angle_critical=0.4)
+    cs.update(critical_volumetric_strain=-0.016, peak_volumetric_strain=-0.011)
+    m = Anisotropic.from_card(card(2, **inc, **cs), moduli="incremental")
+    assert m.s_critical == pytest.approx(0.4 * math.sin(0.4) / math.sin(0.5), rel=1e-14)
     with pytest.raises(CardError, match="incremental_E"):
         Anisotropic.from_card(card(2), moduli="incremental")
 
