@@ -262,3 +262,21 @@ def test_cli_predict_then_compare_writes_the_files(tmp_path, capsys):
     assert (tmp_path / "cmp" / "compare.png").stat().st_size > 0
     assert main(["predict", str(card), str(toml), "--model", "nonsense"]) == 2
     assert "--model 'nonsense'" in capsys.readouterr().err
+
+
+def test_anisotropic_biaxial_follows_the_cards_anisotropy_laws_in_closed_form():
+    """Along the biaxial protocol (lateral stress held, fixed axes) the anisotropic model's
+    stress fraction and structure follow the card's laws exactly: s_D = s_max (1 - exp(-beta_s
+    e_D)) (its ratio saturation) and the written fabric anisotropy A_max (1 - exp(-beta_F e_D)),
+    the fabric a trace-1 tensor (docs/constitutive.md, "The anisotropic model")."""
+    c = card2d(beta_s=30.0, beta_F=20.0, A_max=0.3)
+    ds = predict(c, cfg2d(type="biaxial", strain=0.05), "anisotropic")
+    validate(ds, "timeseries")
+    e_D = ds["deviatoric_strain"].values
+    np.testing.assert_allclose(
+        ds["deviatoric_stress_fraction"].values, 0.4 * (1 - np.exp(-30.0 * e_D)), atol=1e-9
+    )
+    np.testing.assert_allclose(ds["anisotropy"].values, 0.3 * (1 - np.exp(-20.0 * e_D)), atol=1e-9)
+    np.testing.assert_allclose(np.trace(ds["fabric"].values, axis1=1, axis2=2), 1.0, rtol=1e-12)
+    assert "anisotropy" not in json.loads(ds.attrs["not_predicted"])
+    np.testing.assert_allclose(ds["stress"].values[:, 0, 0], P0, rtol=1e-10)

@@ -476,6 +476,24 @@ class Anisotropic:
             "anisotropy": self.kappa * np.sqrt(_ddot(phi, phi)),
         }
 
+    def internal_variables(self, state) -> dict[str, np.ndarray]:
+        """The structure of states (n, nstate) as contract 2 names a fabric, for the writers.
+
+        ``anisotropy`` (n,): ``Phi_D = kappa |Phi|``; ``fabric`` (n, d, d): the trace-1 tensor
+        ``I/d + Phi/2``, whose anisotropy ``2 (F1 - F_d)/tr F`` is ``Phi_D`` (in the
+        model's axes, dimensionless).
+        """
+        state = np.atleast_2d(state)
+        phi = state[:, STATE_SLICES["structure"]]
+        d = self.dim
+        F = np.zeros((phi.shape[0], d, d))
+        F[:, 0, 0], F[:, 1, 1] = phi[:, 0], phi[:, 1]
+        F[:, 0, 1] = F[:, 1, 0] = phi[:, 3]
+        if d == 3:
+            F[:, 2, 2] = phi[:, 2]
+        F = 0.5 * F + np.eye(d) / d
+        return {"anisotropy": self.kappa * np.sqrt(_ddot(phi, phi)), "fabric": F}
+
 
 # ---------------------------------------------------------------------- card readers
 def _card_dimension(card: MaterialCard, dimension: int | None) -> int:
