@@ -42,3 +42,26 @@ def load_script():
         return loaded[relative_path]
 
     return load
+
+
+#: test files that take minutes (CI durations on 2 cores), longest first. With ``-n 2 --dist
+#: loadfile`` a file is a unit of work handed out in collection order; collected
+#: alphabetically, the 11-minute walled-box file started last and ran alone at the end. Handed
+#: out longest first, the long files overlap and the short ones fill in after them.
+LONG_FILES = (
+    "test_protocols_walled.py",
+    "test_dem_golden.py",
+    "test_protocols.py",
+    "test_demo.py",
+    "test_benchmarks_smoke.py",
+    "test_dem_friction.py",
+    "test_integration.py",
+    "test_contracts.py",
+    "test_dem_input.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Collect the long files first (in the order of :data:`LONG_FILES`), the rest as found."""
+    rank = {name: k for k, name in enumerate(LONG_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FILES)))
