@@ -24,14 +24,9 @@ Usage: ``python benchmarks/bench_continuum_ep.py [--quick] [--max-dofs N] [--aga
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
-import os
-import subprocess
 import sys
-import tarfile
-import tempfile
 import time
 from pathlib import Path
 
@@ -43,6 +38,9 @@ import numpy as np  # noqa: E402
 import skfem as fe  # noqa: E402
 from skfem.models.elasticity import linear_elasticity  # noqa: E402
 from tqdm import tqdm  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _against import against, report_against, write_csv  # noqa: E402
 
 from constitutive.card import MaterialCard, Parameter  # noqa: E402
 from continuum.elastoplastic import Discretisation, Loading, isotropic_stiffness  # noqa: E402
@@ -215,71 +213,6 @@ def measure(quick):
         out[f"{key}: solve (s)"] = time.process_time() - t0
         out[f"{key}: Newton iterations"] = sol.result.newton_iterations
     return out
-
-
-def export_revision(rev, dest, packages=("continuum", "constitutive")):
-    """Write the ``packages`` of git revision ``rev`` of this checkout under ``dest``."""
-    root = Path(__file__).resolve().parents[1]
-    arch = subprocess.run(
-        ["git", "-C", str(root), "archive", "--format=tar", rev, *packages],
-        check=True,
-        capture_output=True,
-    ).stdout
-    with tempfile.TemporaryFile() as f:
-        f.write(arch)
-        f.seek(0)
-        with tarfile.open(fileobj=f) as tar:
-            tar.extractall(dest, filter="data")
-
-
-def against(script, rev, reps, extra=()):
-    """Run ``script --measure`` for git revision ``rev`` and for this checkout, each in its
-    own process (``PYTHONPATH`` = that code), interleaved ``reps`` times.
-
-    Returns ``{name: (old median, new median)}``; iteration counts must agree run by run.
-    """
-    root = Path(__file__).resolve().parents[1]
-    runs = {"old": [], "new": []}
-    with tempfile.TemporaryDirectory(prefix="bench-against-") as old:
-        export_revision(rev, old)
-        for _ in tqdm(range(reps), desc=f"{rev} vs checkout"):
-            for side, path in (("old", old), ("new", str(root))):
-                env = dict(os.environ, PYTHONPATH=path)
-                res = subprocess.run(
-                    [sys.executable, str(script), "--measure", *extra],
-                    env=env,
-                    check=True,
-                    capture_output=True,
-                    text=True,
-                    cwd=path,
-                )
-                runs[side].append(json.loads(res.stdout.strip().splitlines()[-1]))
-    return {
-        k: (
-            float(np.median([r[k] for r in runs["old"]])),
-            float(np.median([r[k] for r in runs["new"]])),
-        )
-        for k in runs["new"][0]
-    }
-
-
-def report_against(table, rev, path):
-    """Print ``{name: (old, new)}`` side by side (with old/new) and write it as CSV."""
-    print(f"\n{'':<48} {rev[:12]:>12} {'checkout':>12} {'old/new':>8}")
-    rows = []
-    for k, (o, n) in table.items():
-        ratio = o / n if n else float("nan")
-        print(f"{k:<48} {o:>12.4g} {n:>12.4g} {ratio:>8.2f}")
-        rows.append({"quantity": k, "old": o, "new": n, "old_over_new": ratio, "old_rev": rev})
-    write_csv(rows, path)
-
-
-def write_csv(rows, path):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
 
 
 def main(argv=None):

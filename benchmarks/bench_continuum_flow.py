@@ -36,6 +36,9 @@ import numpy as np  # noqa: E402
 import skfem as fem  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _against import against, report_against  # noqa: E402
+
 from constitutive.card import MaterialCard, Parameter  # noqa: E402
 from continuum.flow import MuI, fenistein_centre, solve  # noqa: E402
 from continuum.flow.solvers import NonlocalSystem  # noqa: E402
@@ -184,10 +187,9 @@ def main(argv=None) -> int:
         return 0
     out.mkdir(parents=True, exist_ok=True)
     if args.against:
-        ep = _ep_bench()
         extra = ["--quick"] if args.quick else []
-        table = ep.against(Path(__file__).resolve(), args.against, args.reps, extra)
-        ep.report_against(table, args.against, out / "continuum_flow_against.csv")
+        table = against(Path(__file__).resolve(), args.against, args.reps, extra)
+        report_against(table, args.against, out / "continuum_flow_against.csv")
         return 0
     c = card()
     if args.quick:

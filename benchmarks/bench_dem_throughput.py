@@ -12,16 +12,22 @@
    (``ru_maxrss`` minus that of a 1000-particle run).
 3. ``jit``: start-up time of a subprocess with a cold kernel cache (fresh
    ``MICROMACRO_KERNEL_CACHE``) and with a warm one (same folder again).
+4. ``--against REV`` (only this part): the engine of git revision ``REV`` (its ``dem`` and
+   ``contracts``) against this checkout's, in one run on one machine: the compare scenes,
+   frictional and frictionless, one thread, ns per particle-step in CPU time, ``--repeats``
+   rounds alternating one process per side (``benchmarks/_against.py``); medians and minima
+   per side, and new/old. This is the before/after figure a kernel change is asked for.
 
 Usage::
 
     python benchmarks/bench_dem_throughput.py                 # everything (~8 min)
     python benchmarks/bench_dem_throughput.py --parts compare --seconds 10
     python benchmarks/bench_dem_throughput.py --quick         # toy sizes, seconds (smoke test)
+    python benchmarks/bench_dem_throughput.py --against main --repeats 5   # before/after
 
 Writes ``benchmarks/results/dem_throughput.csv``, ``dem_scaling.csv``, ``dem_jit.csv``,
 ``dem_scaling.png`` and the printed tables as ``dem_throughput.txt``, ``dem_scaling.txt``,
-``dem_jit.txt``.
+``dem_jit.txt`` (``--against``: ``dem_against.csv|txt``).
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _lammps_scenes as S  # noqa: E402
+from _against import against  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 HERE = Path(__file__).resolve()
@@ -64,23 +71,30 @@ def _log(lines: list[str], text: str = "") -> None:
 
 # ------------------------------------------------------------------------ ours
 def time_ours(
-    pk: dict, p: S.Params, seconds: float, warmup: int, contact="frictional", threads: int = 1
+    pk: dict,
+    p: S.Params,
+    seconds: float,
+    warmup: int,
+    contact="frictional",
+    threads: int = 1,
+    clock=time.perf_counter,
 ) -> dict:
-    """One timed run of our engine from packing ``pk``: warm-up, then >= ``seconds``."""
+    """One timed run of our engine from packing ``pk``: warm-up, then >= ``seconds`` of
+    ``clock`` (wall time by default; ``time.process_time`` for CPU time)."""
     from dem.simulation import Simulation
 
     sim = Simulation(S.dem_scene(pk, p, contact), dt=p.dt(pk["radius"]), threads=threads)
     sim.set_velocity_gradient(_shear(p.dim, p.shear_rate))
     sim.run(warmup)  # compiles / primes: the list build and first touches of the arrays
-    t0 = time.perf_counter()
+    t0 = clock()
     sim.run(warmup)  # the step count is estimated from a second warm-up, without those
-    t_w = max(time.perf_counter() - t0, 1e-9)
+    t_w = max(clock() - t0, 1e-9)
     steps = max(int(math.ceil(seconds * warmup / t_w)), 2)
     b0 = sim.list_builds
     with S.LoadMeter() as lm:
-        t0 = time.perf_counter()
+        t0 = clock()
         sim.run(steps)
-        t = time.perf_counter() - t0
+        t = clock() - t0
     n = sim.N
     return {
         "seconds": t,
@@ -93,6 +107,78 @@ def time_ours(
         "pressure": float(np.trace(sim.stress()) / p.dim),
         "shear_stress": float(sim.stress()[0, 1]),
     }
+
+
+# ------------------------------------------------------------------------ before/after
+AGAINST_CONTACTS = ("frictional", "frictionless")
+
+
+def measure_ours(args) -> dict:
+    """Child of ``--against``: ns per particle-step (CPU time, one thread) of the engine on
+    ``PYTHONPATH``, on the compare scenes (packings from the parent's cache)."""
+    out = {}
+    for dim in args.dims_t:
+        p = S.params(dim, args.n)
+        pk = S.build_packing(p, progress=False, relax=args.relax, fast=args.quick)
+        for contact in AGAINST_CONTACTS:
+            r = time_ours(pk, p, args.seconds, args.warmup, contact, clock=time.process_time)
+            out[f"{dim}D {contact} N={p.n} ns/p-step"] = 1e9 / r["rate"]
+    return out
+
+
+def part_against(args, lines, rows):
+    """The engine of git revision ``args.against`` against this checkout's, in one run: the
+    compare scenes (frictional and frictionless, one thread, CPU time), ``args.repeats``
+    alternating rounds of one process per side; medians and minima per side."""
+    for dim in args.dims_t:  # both sides start from the same cached packings
+        S.build_packing(
+            S.params(dim, args.n), progress=not args.quick, relax=args.relax, fast=args.quick
+        )
+    extra = [
+        "--dims",
+        args.dims,
+        "--n",
+        str(args.n),
+        "--seconds",
+        str(args.seconds),
+        "--warmup",
+        str(args.warmup),
+        "--relax",
+        str(args.relax),
+    ]
+    extra += ["--quick"] if args.quick else []
+    table = against(HERE, args.against, args.repeats, extra, packages=("dem", "contracts"))
+    runs = table.pop("_runs")
+    _log(
+        lines,
+        f"\n== engine at {args.against} (old) against this checkout (new), "
+        f"{args.repeats} alternating rounds, CPU time",
+    )
+    _log(
+        lines,
+        f"{'scene':<36}{'old median':>12}{'new median':>12}{'old min':>10}"
+        f"{'new min':>10}{'new/old med':>13}{'new/old min':>13}",
+    )
+    for k, (o, n) in table.items():
+        lo = min(r[k] for r in runs["old"])
+        ln = min(r[k] for r in runs["new"])
+        _log(
+            lines,
+            f"{k:<36}{o:>12.1f}{n:>12.1f}{lo:>10.1f}{ln:>10.1f}{n / o:>13.3f}{ln / lo:>13.3f}",
+        )
+        rows.append(
+            {
+                "scene": k,
+                "old_rev": args.against,
+                "old_median": round(o, 2),
+                "new_median": round(n, 2),
+                "old_min": round(lo, 2),
+                "new_min": round(ln, 2),
+                "new_over_old_median": round(n / o, 4),
+                "new_over_old_min": round(ln / lo, 4),
+                "rounds": args.repeats,
+            }
+        )
 
 
 # ------------------------------------------------------------------------ LAMMPS
@@ -460,8 +546,17 @@ def main(argv=None) -> int:
     ap.add_argument("--reps", type=int, nargs="+", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--idle", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--fast", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--against",
+        metavar="REV",
+        help="only the engine at git revision REV against this checkout (ns/p-step, CPU time)",
+    )
+    ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     args.dims_t = tuple(int(d) for d in args.dims.split(","))
+    if args.measure:  # child process of --against: one JSON line
+        print(json.dumps(measure_ours(args)))
+        return 0
     if args.worker:
         reps = args.reps or (1,) * args.worker
         r = worker(
@@ -482,7 +577,10 @@ def main(argv=None) -> int:
         f"DEM throughput benchmark; {os.cpu_count()} CPUs, load average at start "
         f"{os.getloadavg()[0]:.2f}; quick={args.quick}; {S.engine_version()}"
     )
+    if args.against:
+        parts = {"against"}
     todo = (
+        ("against", part_against, "dem_against"),
         ("compare", part_compare, "dem_throughput"),
         ("scaling", part_scaling, "dem_scaling"),
         ("jit", part_jit, "dem_jit"),
