@@ -137,6 +137,14 @@ def _add_torque(tq, i, x, y, z):
 
 
 @njit(cache=True, inline="always")
+def _spin(w, i):
+    """The angular velocity of particle i as three scalars [rad/s] (in 2D ``(0, 0, w_z)``)."""
+    if DIM == 3:
+        return w[i, 0], w[i, 1], w[i, 2]
+    return 0.0, 0.0, w[i, 0]
+
+
+@njit(cache=True, inline="always")
 def _record(rec_f, rec_d, c, delta, fx, fy, fz):
     """Record entry ``c`` of a contact list: the force on i [N] and the overlap [m]."""
     rec_d[c] = delta

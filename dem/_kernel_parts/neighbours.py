@@ -25,6 +25,7 @@ from dem._kernel import (
     TORSION,
     WALL_OVERFLOW,
     WALLS,
+    _entries,
     _min_image,
 )
 
@@ -126,17 +127,7 @@ def build_neighbors(s, H, radius, level, level_cut, skin, reach, old, new):
 
     cap = nbr.shape[0]
     npair = 0
-    h00 = H[0, 0]
-    h01 = H[0, 1]
-    h10 = H[1, 0]
-    h11 = H[1, 1]
-    h02 = h12 = h20 = h21 = h22 = 0.0
-    if DIM == 3:
-        h02 = H[0, 2]
-        h12 = H[1, 2]
-        h20 = H[2, 0]
-        h21 = H[2, 1]
-        h22 = H[2, 2]
+    h00, h01, h02, h10, h11, h12, h20, h21, h22 = _entries(H, True)
     row = np.empty(256, np.int64)
     ci = np.empty(3, np.int64)
     old_n = old_start[N] if old_start.shape[0] == N + 1 else 0
@@ -262,6 +253,18 @@ def build_wall_list(s, H, radius, wall_n, wall_p, skin, reach, old, new):
     return m
 
 
+@njit(cache=True, inline="always")
+def _counted(n, info, slot, overflow):
+    """Store a list's length ``n`` in ``info[slot]``; a negative ``n`` (``-needed``) is an
+    overflow: the length needed is stored and the status set to ``overflow``. True if listed."""
+    if n < 0:
+        info[slot] = -n
+        info[I_STATUS] = overflow
+        return False
+    info[slot] = n
+    return True
+
+
 @njit(cache=True)
 def _rebuild(buf, s, H, radius, walls, lists, reach, info):
     """Rebuild the pair (and wall) lists from buffer ``buf`` of ``lists`` (a
@@ -278,11 +281,8 @@ def _rebuild(buf, s, H, radius, walls, lists, reach, info):
         lists.pairs[buf],
         lists.pairs[1 - buf],
     )
-    if npair < 0:
-        info[I_PAIRS] = -npair
-        info[I_STATUS] = NL_OVERFLOW
+    if not _counted(npair, info, I_PAIRS, NL_OVERFLOW):
         return False
-    info[I_PAIRS] = npair
     if WALLS:
         nwl = build_wall_list(
             s,
@@ -295,11 +295,8 @@ def _rebuild(buf, s, H, radius, walls, lists, reach, info):
             lists.walls[buf],
             lists.walls[1 - buf],
         )
-        if nwl < 0:
-            info[I_WALL_PAIRS] = -nwl
-            info[I_STATUS] = WALL_OVERFLOW
+        if not _counted(nwl, info, I_WALL_PAIRS, WALL_OVERFLOW):
             return False
-        info[I_WALL_PAIRS] = nwl
         for wv in range(walls.position.shape[0]):
             lists.wall_ref[wv] = walls.position[wv]
     N = s.shape[0]

@@ -26,6 +26,7 @@ from dem._kernel import (
     _entries,
     _min_image,
     _record,
+    _spin,
 )
 from dem._kernel_parts.contact import (
     _contact,
@@ -79,13 +80,7 @@ def _rows(lo, hi, p, f, tq, H, L, pairs, prm, dt, band, en, sig, rec, vir, rec_f
         dvi0 = dv[i, 0]
         dvi1 = dv[i, 1]
         dvi2 = dv[i, 2] if DIM == 3 else 0.0
-        wix = wiy = wiz = 0.0
-        if DIM == 3:
-            wix = w[i, 0]
-            wiy = w[i, 1]
-            wiz = w[i, 2]
-        else:
-            wiz = w[i, 0]
+        wix, wiy, wiz = _spin(w, i)
         for c in range(start[i], start[i + 1]):
             j = nbr[c]
             d0 = _min_image(s[j, 0] - si0, PX)
@@ -124,13 +119,7 @@ def _rows(lo, hi, p, f, tq, H, L, pairs, prm, dt, band, en, sig, rec, vir, rec_f
                 vrx -= l00 * lx + l01 * ly + l02 * lz
                 vry -= l10 * lx + l11 * ly + l12 * lz
                 vrz -= l20 * lx + l21 * ly + l22 * lz
-            wjx = wjy = wjz = 0.0
-            if DIM == 3:
-                wjx = w[j, 0]
-                wjy = w[j, 1]
-                wjz = w[j, 2]
-            else:
-                wjz = w[j, 0]
+            wjx, wjy, wjz = _spin(w, j)
             fx = fy = fz = 0.0
             dvn = (
                 (dvi0 - dv[j, 0]) * nx
@@ -268,6 +257,18 @@ def forces(p, cell, pairs, prm, dt, band, out, rec, vir):
     )
 
 
+@njit(cache=True, fastmath=_FM, inline="always")
+def _fold(x, xb, i, n, T):
+    """Add the other threads' buffers ``xb[1:T, i, :n]`` into row i of ``x``, in thread
+    order, clearing each buffer as it is read."""
+    for a in range(n):
+        acc = x[i, a]
+        for t in range(1, T):
+            acc += xb[t, i, a]
+            xb[t, i, a] = 0.0
+        x[i, a] = acc
+
+
 @njit(cache=True, fastmath=_FM, parallel=True)
 def forces_threaded(p, cell, pairs, prm, dt, band, out, rec, vir):
     """:func:`forces` on ``T = fb.shape[0]`` threads (``fb, tb, sb, eb, ob = out.threads``):
@@ -317,18 +318,8 @@ def forces_threaded(p, cell, pairs, prm, dt, band, out, rec, vir):
         )
     # the other threads' buffers added per particle, each cleared for the next call as it is read
     for i in prange(N):
-        for a in range(DIM):
-            acc = f[i, a]
-            for t in range(1, T):
-                acc += fb[t, i, a]
-                fb[t, i, a] = 0.0
-            f[i, a] = acc
-        for a in range(ROT):
-            acc = tq[i, a]
-            for t in range(1, T):
-                acc += tb[t, i, a]
-                tb[t, i, a] = 0.0
-            tq[i, a] = acc
+        _fold(f, fb, i, DIM, T)
+        _fold(tq, tb, i, ROT, T)
     maxov = 0.0
     sig = cell.sig
     for a in range(DIM):

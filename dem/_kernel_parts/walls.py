@@ -16,6 +16,7 @@ from dem._kernel import (
     _add_torque,
     _entries,
     _record,
+    _spin,
 )
 from dem._kernel_parts.contact import (
     _contact,
@@ -82,13 +83,7 @@ def _walls(p, cell, walls, wl, prm, dt, band, out, rec):
                     vrx += l00 * xi + l01 * yi + l02 * zi
                     vry += l10 * xi + l11 * yi + l12 * zi
                     vrz += l20 * xi + l21 * yi + l22 * zi
-                wix = wiy = wiz = 0.0
-                if DIM == 3:
-                    wix = w[i, 0]
-                    wiy = w[i, 1]
-                    wiz = w[i, 2]
-                else:
-                    wiz = w[i, 0]
+                wix, wiy, wiz = _spin(w, i)
                 fx = fy = fz = 0.0
                 dvn = dv[i, 0] * nx + dv[i, 1] * ny + (dv[i, 2] * nz if DIM == 3 else 0.0)
                 if delta > 0.0:
