@@ -90,7 +90,8 @@ def time_ours(
     sim.run(warmup)  # the step count is estimated from a second warm-up, without those
     t_w = max(clock() - t0, 1e-9)
     steps = max(int(math.ceil(seconds * warmup / t_w)), 2)
-    b0 = sim.list_builds
+    builds = lambda: getattr(sim, "list_builds", -1)  # noqa: E731 (absent before 0.1's layout)
+    b0 = builds()
     with S.LoadMeter() as lm:
         t0 = clock()
         sim.run(steps)
@@ -101,7 +102,7 @@ def time_ours(
         "steps": steps,
         "atoms": n,
         "rate": n * steps / t,
-        "builds": sim.list_builds - b0,
+        "builds": builds() - b0,
         "others": lm.others,
         "loadavg": lm.loadavg,
         "pressure": float(np.trace(sim.stress()) / p.dim),
