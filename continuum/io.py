@@ -32,6 +32,35 @@ def _tensor_from_voigt(v):
     return t
 
 
+def internal_variables(model, state) -> dict[str, np.ndarray]:
+    """The internal variables ``model`` names for the writers, per material point.
+
+    ``model.internal_variables(state)`` where the model has it (the plasticity models:
+    ``plastic_strain``, ``equivalent_plastic_strain``); for the anisotropic rate model
+    (:class:`~continuum.elastoplastic.anisotropic.Anisotropic`, which keeps the structure
+    tensor ``Phi`` and no plastic strain) ``fabric`` (n, 4), the trace-1 tensor ``I/d +
+    Phi/2`` in tensor components ``[xx, yy, zz, xy]`` (compression-positive sense: largest
+    along the direction of most contacts; ``zz`` = 0 for a 2D card), and ``anisotropy``
+    (n,) ``Phi_D``; else nothing.
+    """
+    names = getattr(model, "internal_variables", None)
+    if names is not None:
+        return names(state)
+    try:
+        from continuum.elastoplastic.anisotropic import STATE_SLICES, Anisotropic
+    except ImportError:  # pragma: no cover - the module ships with the package
+        return {}
+    if not isinstance(model, Anisotropic):
+        return {}
+    d = model.dim
+    eye = np.array([1.0, 1.0, 1.0 if d == 3 else 0.0, 0.0])
+    phi = np.atleast_2d(state)[:, STATE_SLICES["structure"]]
+    return {
+        "fabric": eye / d + 0.5 * phi,
+        "anisotropy": model.invariants(state)["anisotropy"],
+    }
+
+
 def field_dataset(result, *, problem: str, config: dict, card=None, curves=None) -> xr.Dataset:
     """The last converged state of an elasto-plastic :class:`~continuum.elastoplastic.Result`.
 
@@ -55,17 +84,15 @@ def field_dataset(result, *, problem: str, config: dict, card=None, curves=None)
         (element, i, j) as element averages (compression positive),
         ``equivalent_plastic_strain`` (element), the load curves over ``step``, and the
         node/element coordinates and connectivity. ``plastic_strain`` and
-        ``equivalent_plastic_strain`` are written when the model names them
-        (``result.model.internal_variables(state)``, as the models of
-        :mod:`continuum.elastoplastic.material` do).
+        ``equivalent_plastic_strain`` (or ``fabric`` (element, i, j) and ``anisotropy``
+        (element)) are written when the model names them (:func:`internal_variables`).
     """
     disc, st = result.disc, result.state
     mesh = disc.mesh
     axi = disc.axisymmetric
     u = disc.vertex_displacement(st.u)
     sig = -_tensor_from_voigt(disc.element_average(st.sig))
-    names = getattr(result.model, "internal_variables", None)
-    iv = names(st.state) if names is not None else {}
+    iv = internal_variables(result.model, st.state)
     centroid = mesh.p[:, mesh.t].mean(axis=1)
     ds = xr.Dataset(
         coords={
@@ -103,6 +130,21 @@ def field_dataset(result, *, problem: str, config: dict, card=None, curves=None)
                 "units": "1",
                 "long_name": "plastic strain, element average, positive in compression",
             },
+        )
+    if "fabric" in iv:
+        ds["fabric"] = (
+            ("element", "i", "j"),
+            _tensor_from_voigt(disc.element_average(iv["fabric"])),
+            {
+                "units": "1",
+                "long_name": "fabric tensor I/d + Phi/2 (trace 1), element average",
+            },
+        )
+    if "anisotropy" in iv:
+        ds["anisotropy"] = (
+            ("element",),
+            disc.element_average(iv["anisotropy"]),
+            {"units": "1", "long_name": "fabric anisotropy Phi_D, element average"},
         )
     if "equivalent_plastic_strain" in iv:
         ds["equivalent_plastic_strain"] = (
@@ -231,7 +273,8 @@ def to_meshio(ds: xr.Dataset):
         along +x, +y); cell data ``stress_xx, stress_yy, stress_zz, stress_xy`` (Pa,
         element averages, **positive in compression**; in axisymmetry xx = rr, yy = zz,
         zz = theta theta), ``plastic_strain_xx ... _xy`` (1, compression positive, tensor
-        shear) and ``equivalent_plastic_strain`` (1). Split-bottom cell: points (r, z, 0)
+        shear) and ``equivalent_plastic_strain`` (1), or for the anisotropic model
+        ``fabric_xx ... _xy`` and ``anisotropy`` (1). Split-bottom cell: points (r, z, 0)
         at the mesh vertices, triangles; point data ``angular_velocity`` (rad/s),
         ``velocity`` (m/s, the azimuthal u_theta as the vector (0, 0, u_theta)),
         ``shear_rate`` (1/s), ``pressure`` (Pa, compression positive),
@@ -252,14 +295,15 @@ def to_meshio(ds: xr.Dataset):
         pts = np.column_stack([f64(ds["x_node"]), f64(ds["y_node"]), np.zeros(n)])
         disp = np.column_stack([f64(ds["displacement"]), np.zeros(n)])
         cell_data = {}
-        for name in ("stress", "plastic_strain"):
-            if name not in ds:  # a model that keeps no plastic strain
+        for name in ("stress", "plastic_strain", "fabric"):
+            if name not in ds:  # a model that keeps no plastic strain (or no fabric)
                 continue
             t = f64(ds[name])
             for a, b, lab in ((0, 0, "xx"), (1, 1, "yy"), (2, 2, "zz"), (0, 1, "xy")):
                 cell_data[f"{name}_{lab}"] = [np.ascontiguousarray(t[:, a, b])]
-        if "equivalent_plastic_strain" in ds:
-            cell_data["equivalent_plastic_strain"] = [f64(ds["equivalent_plastic_strain"])]
+        for name in ("equivalent_plastic_strain", "anisotropy"):
+            if name in ds:
+                cell_data[name] = [f64(ds[name])]
         return meshio.Mesh(
             pts,
             [("triangle", np.asarray(ds["triangles"].values, dtype=np.int64))],

@@ -25,7 +25,7 @@ import numpy as np
 import skfem as fe
 import xarray as xr
 
-from constitutive.card import MaterialCard
+from constitutive.card import CardError, MaterialCard
 from continuum.elastoplastic.fem import (
     Discretisation,
     Loading,
@@ -35,6 +35,7 @@ from continuum.elastoplastic.fem import (
     solve,
 )
 from continuum.elastoplastic.material import (
+    DruckerPrager,
     MohrCoulomb,
     elastic_moduli,
     model_from_card,
@@ -61,8 +62,13 @@ def prandtl_nc(phi: float) -> float:
     """
     if phi == 0:
         return 2.0 + math.pi
-    nq = math.exp(math.pi * math.tan(phi)) * math.tan(math.pi / 4 + phi / 2) ** 2
-    return (nq - 1.0) / math.tan(phi)
+    return (prandtl_nq(phi) - 1.0) / math.tan(phi)
+
+
+def prandtl_nq(phi: float) -> float:
+    """Prandtl-Reissner surcharge factor N_q = exp(pi tan phi) tan^2(pi/4 + phi/2) (1 at
+    phi = 0): the limit pressure of a weightless layer is c N_c + q N_q."""
+    return math.exp(math.pi * math.tan(phi)) * math.tan(math.pi / 4 + phi / 2) ** 2
 
 
 def _control(control):
@@ -96,6 +102,35 @@ def _voigt_initial_stress(initial_stress):
             f"initial_stress = {initial_stress!r}: need 4 finite values [xx, yy, zz, xy] (Pa)"
         )
     return -s
+
+
+def _prandtl_strength(card, model):
+    """c, phi, psi of the card for the Prandtl reference; NaN for a model that is not a
+    strength model when the card has none of them."""
+    name = model if isinstance(model, str) else "the Prandtl reference"
+    plastic = isinstance(model, str) and model.lower().replace("_", "-") in (
+        "mohr-coulomb",
+        "drucker-prager",
+    )
+    try:
+        return strength_from_card(card, name)
+    except CardError:
+        if plastic:
+            raise
+        return {"c": math.nan, "phi": math.nan, "psi": math.nan}
+
+
+def _require_stiffness(disc, mat, state, problem, fix):
+    """Refuse a start without stiffness (a pressure-dependent model at zero stress) by
+    name instead of a singular first tangent."""
+    q = state.state if state is not None else mat.initial_state(disc.nqp)
+    eps = np.zeros((disc.nqp, 4)) if state is None else disc.strain(state.u)
+    _, D, _ = mat.update(eps, q)
+    if not np.any(np.abs(D) > 0):
+        raise ValueError(
+            f"{problem}: model {type(mat).__name__} has no stiffness in the initial state "
+            f"(zero stress and no cohesion): {fix}"
+        )
 
 
 def graded(a: float, b: float, h_a: float, h_b: float) -> np.ndarray:
@@ -356,6 +391,9 @@ def footing(
     control: StepControl | dict | None = None,
     config: dict | None = None,
     progress: bool = False,
+    surcharge: float = 0.0,
+    weight: bool = False,
+    k0: float | None = None,
 ) -> Solution:
     """Rigid strip footing pushed into a weightless cohesive-frictional layer.
 
@@ -378,16 +416,31 @@ def footing(
         The run stops at the limit load once the normalised slope of the load curve,
         (dq / q) / (ds / width), has fallen below ``plateau`` on two successive steps
         (0 disables this and runs to ``settlement``).
+    surcharge : float
+        Pressure ``q`` on the free surface beside the footing (Pa, compression positive),
+        also the vertical initial stress at the surface.
+    weight : bool
+        Give the layer its weight ``gamma = rho g`` (the card's bulk density, g = 9.81
+        m/s^2) as a body force from the start.
+    k0 : float, optional
+        Ratio of horizontal (and out-of-plane) to vertical initial stress; default
+        ``1 - sin(phi)`` (Jaky) from the card's ``friction_angle``, else 1. With a
+        surcharge or the weight the layer starts from the geostatic stress
+        ``s_yy = q + gamma |y|``, ``s_xx = s_zz = k0 s_yy`` (compression positive),
+        balanced by the surcharge traction, the body force and the supports; a
+        pressure-dependent model (no stiffness at zero stress, as the anisotropic one
+        without cohesion) needs it.
 
     Returns
     -------
     Solution
         Curves ``settlement`` (m, downward positive) and ``pressure`` (Pa, mean footing
-        pressure, compression positive); attrs ``limit_pressure`` (last step),
-        ``prandtl_pressure`` = c N_c and ``bearing_ratio`` = q / c.
+        pressure, compression positive; ``q`` at zero settlement); attrs
+        ``limit_pressure`` (last step), ``prandtl_pressure`` = c N_c + q N_q (NaN when the
+        card has no c, phi, psi) and ``bearing_ratio`` = q / c.
     """
     mat = _build_model(card, model, match)
-    st = strength_from_card(card, model if isinstance(model, str) else "the Prandtl reference")
+    st = _prandtl_strength(card, model)
     mesh = footing_mesh(width, h_edge, h_far, extent)
     disc = Discretisation(mesh, order)
     b = width / 2.0
@@ -403,9 +456,30 @@ def footing(
     ]
     if rough:
         fixed.append(disc.dofs_where(under, 0))
-    load = Loading(np.concatenate(fixed), driven=foot_y, driven_values=-settlement * width)
+    q0 = float(surcharge)
+    if not (math.isfinite(q0) and q0 >= 0):
+        raise ValueError(f"surcharge = {surcharge!r} Pa must be >= 0")
+    gamma = card.bulk_density(model="footing self-weight") * 9.81 if weight else 0.0
+    if k0 is None:
+        k0 = 1.0 - math.sin(card["friction_angle"]) if "friction_angle" in card else 1.0
+    f_const = None
+    st0 = None
+    if q0 > 0 or gamma > 0:
+        beside = mesh.facets_satisfying(lambda x: (np.abs(x[1]) < tol) & (x[0] > b - tol))
+        f_const = disc.traction(beside, lambda x, y: np.stack([0 * x, -q0 + 0 * x]))
+        f_const = f_const + disc.body_force((0.0, -gamma))
+        depth = -disc.xq[1].reshape(-1)  # (nqp,) in the order of disc.strain
+        s_v = q0 + gamma * depth
+        sig0 = -np.stack([k0 * s_v, s_v, k0 * s_v, 0 * s_v], axis=1)
+        st0 = State.initial(disc, mat, sig0)
+    _require_stiffness(disc, mat, st0, "footing", "give a surcharge or weight=True")
+    load = Loading(
+        np.concatenate(fixed), driven=foot_y, driven_values=-settlement * width, f_const=f_const
+    )
     ctl = _control(control)
-    q_of = lambda s, f: -f[foot_y].sum() / b
+    # the footing's reaction: internal force less the surcharge on the edge node
+    f_foot = 0.0 if f_const is None else f_const[foot_y].sum()
+    q_of = lambda s, f: -(f[foot_y].sum() - f_foot) / b
 
     def at_plateau(hist):
         if plateau <= 0 or len(hist) < 4:
@@ -419,7 +493,15 @@ def footing(
         return None
 
     res = solve(
-        disc, mat, load, 1.0, ctl, monitors={"pressure": q_of}, progress=progress, stop=at_plateau
+        disc,
+        mat,
+        load,
+        1.0,
+        ctl,
+        monitors={"pressure": q_of},
+        state=st0,
+        progress=progress,
+        stop=at_plateau,
     )
     q = np.array([h["pressure"] for h in res.history])
     s = np.array([h["lam"] for h in res.history]) * settlement * width
@@ -436,11 +518,15 @@ def footing(
         },
     )
     nc = prandtl_nc(st["phi"])
+    nq = prandtl_nq(st["phi"])
     ds.attrs.update(
         {
             "limit_pressure": float(q[-1]),
             "limit_pressure_units": "Pa",
-            "prandtl_pressure": float(st["c"] * nc),
+            "prandtl_pressure": float(st["c"] * nc + q0 * nq),
+            "surcharge": q0,
+            "unit_weight": gamma,
+            "k0": float(k0),
             "prandtl_nc": nc,
             "bearing_ratio": float(q[-1] / st["c"]) if st["c"] > 0 else float("nan"),
             "footing": "rough" if rough else "smooth",
@@ -652,7 +738,10 @@ def die(
 
     Axisymmetric (r, z); the punch drives the top face down by ``compaction * height``,
     then (``unload``) back until the axial stress vanishes. Drucker-Prager (``match``
-    'outer': triaxial-compression fit of Mohr-Coulomb) with linear cohesion hardening.
+    'outer': triaxial-compression fit of Mohr-Coulomb) with linear cohesion hardening, or
+    any model with the state interface; a rate model without elastic moduli (the
+    anisotropic one) unloads to the punch pressure of the filled die instead, and needs
+    the fill prestress ``initial_stress`` when it has no stiffness at zero stress.
 
     Parameters
     ----------
@@ -669,7 +758,8 @@ def die(
         Curves ``axial_strain`` (compression positive), ``axial_stress`` (punch pressure,
         Pa, compression positive), ``radial_stress`` (die-wall pressure, Pa) and
         ``density`` (kg/m^3, bulk, from the card's ``bulk_density()`` when the card has
-        ``solid_fraction`` and ``particle_density``, small strain).
+        ``solid_fraction`` and ``particle_density``, small strain); attr
+        ``wall_stress_ratio``, radial over axial stress at the full compaction.
     """
     mat = _build_model(card, model, match, hardening)
     mesh = fe.MeshTri.init_tensor(np.linspace(0, radius, nr + 1), np.linspace(0, height, nz + 1))
@@ -691,16 +781,30 @@ def die(
     ctl = _control(control)
     load = Loading(np.concatenate([wall, bottom]), driven=top, driven_values=-compaction * height)
     st0 = State.initial(disc, mat, _voigt_initial_stress(initial_stress))
+    _require_stiffness(disc, mat, st0, "die", "give an initial_stress (the fill prestress)")
     res = solve(disc, mat, load, 1.0, ctl, monitors=mons, state=st0)
     hist = list(res.history)
     if unload and res.converged:
-        # unload elastically-plastically until the punch force vanishes: the
-        # unloading slope is elastic, so stop at the strain where the axial stress is zero
         s0 = res.state
-        M = 4.0 / 3.0 * mat.G + mat.K if hasattr(mat, "G") else None
-        back = mon_axial(s0, disc.internal_force(s0.sig)) / M / compaction if M else 0.0
         st1 = State(s0.u, s0.state, s0.sig, 1.0)
-        res2 = solve(disc, mat, load, 1.0 - 0.999 * back, ctl, monitors=mons, state=st1)
+        if hasattr(mat, "G"):
+            # unload elastically-plastically until the punch force vanishes: the
+            # unloading slope is elastic, so stop at the strain where the axial stress is 0
+            M = 4.0 / 3.0 * mat.G + mat.K
+            back = mon_axial(s0, disc.internal_force(s0.sig)) / M / compaction
+            res2 = solve(disc, mat, load, 1.0 - 0.999 * back, ctl, monitors=mons, state=st1)
+        else:
+            # a rate model (no elastic moduli; without cohesion no stiffness at zero
+            # stress): unload back to the punch pressure of the filled die, past the fill
+            # height if the residual stress needs it (spring-back, at most -compaction)
+            fill = hist[0]["axial_stress"]
+
+            def at_fill(h):
+                if h[-1]["axial_stress"] <= fill:
+                    return "unloaded to the punch pressure of the filled die"
+                return None
+
+            res2 = solve(disc, mat, load, -1.0, ctl, monitors=mons, state=st1, stop=at_fill)
         hist += res2.history[1:]
         res = Result(
             disc,
@@ -734,10 +838,19 @@ def die(
     from continuum.io import field_dataset
 
     ds = field_dataset(res, problem="die", config=config or {}, card=card, curves=curves)
-    ds.attrs["limits"] = (
-        "Drucker-Prager cone with linear cohesion hardening, no cap: plastic compaction is "
-        "only the dilatancy-controlled volumetric flow; frictionless walls give a "
-        "homogeneous state; small strain"
+    if isinstance(mat, DruckerPrager):
+        ds.attrs["limits"] = (
+            "Drucker-Prager cone with linear cohesion hardening, no cap: plastic compaction "
+            "is only the dilatancy-controlled volumetric flow; frictionless walls give a "
+            "homogeneous state; small strain"
+        )
+    else:
+        ds.attrs["limits"] = (
+            f"{type(mat).__name__} model; frictionless walls give a homogeneous state; small strain"
+        )
+    full = int(np.argmax(ea))
+    ds.attrs["wall_stress_ratio"] = float(
+        curves["radial_stress"][0][full] / curves["axial_stress"][0][full]
     )
     return Solution(res, ds)
 

@@ -1,0 +1,148 @@
+"""The anisotropic rate model in the continuum's problems: the homogeneous element against
+the material-point driver, the die's wall-stress ratio against its closed form, the footing's
+hypoelastic limit and mesh convergence, the structure fields and ``micromacro solve``."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from constitutive.builder import CardBuilder
+from continuum import cli
+from continuum.elastoplastic import problems as P
+from continuum.elastoplastic.anisotropic import Anisotropic
+
+P0 = 1e5  # confinement / surcharge / fill prestress (Pa)
+
+
+def card(**extra):
+    """A 3D (Pa) card with the anisotropic model's entries (no cohesion)."""
+    b = CardBuilder("t", dim=3)
+    vals = dict(bulk_modulus=2e7, shear_modulus=1.5e7, s_max=0.3, beta_s=60.0, beta_F=40.0)
+    vals.update(A_max=0.3)
+    vals.update(extra)
+    for k, v in vals.items():
+        b.add(k, v, **({"units": "1", "description": k} if k == "anisotropy_coupling" else {}))
+    b.micro.update(mu=0.3)
+    return b.build()
+
+
+def test_homogeneous_element_equals_the_material_point_driver():
+    # one square of two P1 triangles: the state is uniform, so the FEM's load steps are
+    # the material point's increments and the stresses agree to the Newton tolerance
+    sol = P.biaxial(
+        card(),
+        model="anisotropic",
+        initial_stress=True,
+        confining_pressure=P0,
+        axial_strain=0.02,
+        cells=1,
+    )
+    assert sol.converged
+    ds = sol.dataset
+    sig, _ = P.material_point(
+        sol.result.model, P.biaxial_path(sol), sigma0=-P0 * np.array([1.0, 1.0, 1.0, 0.0])
+    )
+    assert np.abs(-sig[:, 1] - ds.axial_stress.values[1:]).max() < 1e-8 * P0 * 3
+    assert np.abs(-sig[:, 2] - ds.out_of_plane_stress.values[1:]).max() < 1e-8 * P0 * 3
+    assert np.abs(ds.lateral_stress.values - P0).max() < 1e-8 * P0
+    # the structure grew along the axial direction (compression-positive fabric yy > xx)
+    f = ds.fabric.values
+    assert np.allclose(np.trace(f, axis1=1, axis2=2), 1.0, atol=1e-12)
+    assert np.all(f[:, 1, 1] > f[:, 0, 0])
+    assert ds.anisotropy.values.min() > 0.2
+
+
+def test_zero_stress_without_cohesion_is_refused_by_name():
+    with pytest.raises(ValueError, match="no stiffness"):
+        P.die(card(), model="anisotropic", nr=1, nz=1, order=1)
+
+
+def test_die_wall_stress_ratio_follows_the_saturation_closed_form():
+    # frictionless die, isotropic fill prestress: the uniaxial strain eps has e_D = eps and
+    # a fixed direction, so the stress fraction s_D = (s_a - s_r)/(s_a + 2 s_r) follows
+    # s_max (1 - exp(-beta_s eps)) exactly (saturation of the ratio, any volume path), and
+    # the wall-stress ratio s_r/s_a = (1 - s_D)/(1 + 2 s_D) tends to (1-s_max)/(1+2 s_max)
+    c = card()
+    sol = P.die(
+        c,
+        model="anisotropic",
+        initial_stress=[P0, P0, P0, 0.0],
+        compaction=0.1,
+        nr=1,
+        nz=1,
+        order=1,
+    )
+    assert sol.converged
+    ds = sol.dataset
+    load = ds.axial_strain.values[: int(np.argmax(ds.axial_strain.values)) + 1]
+    s_D = 0.3 * (1.0 - np.exp(-60.0 * load))
+    ratio = ds.radial_stress.values[: load.size] / ds.axial_stress.values[: load.size]
+    # the rms sub-step error of RK4 (2e-4 strain) is far below 1e-6
+    assert np.abs(ratio - (1 - s_D) / (1 + 2 * s_D)).max() < 1e-6
+    assert ds.attrs["wall_stress_ratio"] == pytest.approx((1 - s_D[-1]) / (1 + 2 * s_D[-1]))
+    # unloading ends at the fill's punch pressure with a residual wall pressure above it
+    assert ds.axial_stress.values[-1] <= P0
+    assert ds.radial_stress.values[-1] > P0
+
+
+def footing(c, model, settlement, h_edge=0.25, **kw):
+    return P.footing(
+        c,
+        model=model,
+        settlement=settlement,
+        h_edge=h_edge,
+        h_far=1.0,
+        extent=(3.0, 2.0),
+        plateau=0,
+        **kw,
+    )
+
+
+def test_footing_isotropic_structure_reduces_to_the_hypoelastic_solution():
+    # A_max = 0 and no coupling keep the structure isotropic; with the deviatoric modulus
+    # 2 G0 and n_K = 0 the model is hypoelastic with (K0, G0) plus the saturation term,
+    # of the order of the strain; from the isotropic surcharge stress the footing's extra
+    # pressure then equals the linear-elastic one up to a difference linear in the load
+    c = card(A_max=0.0, anisotropy_coupling=0.0)
+    m = Anisotropic.from_card(c, deviatoric="shear_modulus")
+    err = []
+    for s in (1e-4, 5e-5):
+        an = footing(c, m, s, surcharge=P0, k0=1.0)
+        el = footing(c, "elastic", s)
+        q_an = an.dataset.pressure.values[-1] - P0
+        q_el = el.dataset.pressure.values[-1]
+        err.append(q_an / q_el - 1.0)
+    assert abs(err[0]) < 0.02
+    assert err[1] / err[0] == pytest.approx(0.5, abs=0.05)  # -> 0: the hypoelastic limit
+
+
+def test_footing_load_converges_under_mesh_refinement():
+    # pressure at a settlement of 1 % of the width, edge element 0.25, 0.125, 0.0625 m:
+    # the differences fall by about 2.8 (observed order ~1.5; the footing edge is singular)
+    q = [
+        footing(card(), "anisotropic", 0.01, h, surcharge=P0).dataset.pressure.values[-1]
+        for h in (0.25, 0.125, 0.0625)
+    ]
+    d1, d2 = q[0] - q[1], q[1] - q[2]
+    order = math.log2(d1 / d2)
+    assert 1.0 < order < 2.5
+    assert abs(d2) < 0.01 * q[2]
+
+
+def test_solve_cli_takes_the_anisotropic_model(tmp_path):
+    c = card()
+    c.save(tmp_path / "card.json")
+    (tmp_path / "die.toml").write_text(
+        '[problem]\ntype = "die"\ncard = "card.json"\nmodel = "anisotropic"\n'
+        "initial_stress = [1e5, 1e5, 1e5, 0.0]\nnr = 1\nnz = 1\norder = 1\n"
+        'compaction = 0.02\n[output]\nformats = ["netcdf"]\n'
+    )
+    assert cli.main([str(tmp_path / "die.toml")]) == 0
+    import xarray as xr
+
+    with xr.open_dataset(tmp_path / "die.nc") as ds:
+        assert "fabric" in ds and "anisotropy" in ds
+        assert 0.44 < ds.attrs["wall_stress_ratio"] < 1.0
