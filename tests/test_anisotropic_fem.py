@@ -146,3 +146,36 @@ def test_solve_cli_takes_the_anisotropic_model(tmp_path):
     with xr.open_dataset(tmp_path / "die.nc") as ds:
         assert "fabric" in ds and "anisotropy" in ds
         assert 0.44 < ds.attrs["wall_stress_ratio"] < 1.0
+
+
+def test_slope_factor_of_safety_exceeds_the_mohr_coulomb_one():
+    # strength reduction of s_max as atan(tan(phi)/F) with phi of the triaxial-compression
+    # match s_max = 2 sin(phi)/(3 - sin(phi)); the card's Mohr-Coulomb entries carry the
+    # same phi (23.0 deg) and c. The model's bound kappa |dev sigma| <= s_max d p* is a
+    # circular cone through the triaxial-compression corners of Mohr-Coulomb, so it is
+    # stronger at the plane-strain Lode angles and its factor of safety is larger than
+    # Bishop's (and than the finite-element Mohr-Coulomb one, 1.78 on a 12 x 4 mesh)
+    phi = math.asin(3 * 0.3 / 2.3)
+    c = card(
+        cohesion=1e4,
+        friction_angle=phi,
+        dilatancy_angle=0.0,
+        solid_fraction=0.6,
+        particle_density=2650.0,
+    )
+    sol = P.slope(
+        c,
+        model="anisotropic",
+        nx=8,
+        ny=3,
+        fos_range=(1.8, 2.6),
+        fos_tol=0.2,
+        control=dict(initial_step=0.5, max_step=0.5, min_step=0.1, max_iter=10, max_substeps=100),
+    )
+    ds = sol.dataset
+    fos, bishop = ds.attrs["factor_of_safety"], ds.attrs["bishop_factor_of_safety"]
+    assert fos > bishop
+    # regression guard of the measured value (2.1 here; 2.16 on 12 x 4 with the default
+    # step control): the cone's plane-strain excess over Mohr-Coulomb is not 60 %
+    assert fos < 1.6 * bishop
+    assert "fabric" in ds and float(ds.anisotropy.max()) > 0

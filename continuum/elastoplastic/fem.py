@@ -228,7 +228,11 @@ class StepControl:
     The step is cut by ``cut`` when Newton fails (no convergence in ``max_iter``
     iterations or a non-finite residual) and grown by ``grow`` (up to ``max_step``) after
     a step that converged in at most ``easy_iter`` iterations. Below ``min_step`` the run
-    stops and reports the failure with the last converged state kept.
+    stops and reports the failure with the last converged state kept. A rate model that
+    sub-steps its increment (``model.substeps(eps, state)``, the anisotropic one) is not
+    asked for an iterate that needs more than ``max_substeps`` sub-steps at a point (a
+    diverging Newton iterate would cost millions): the iterate counts as failed and the
+    step is cut.
     """
 
     initial_step: float = 0.1
@@ -240,6 +244,7 @@ class StepControl:
     max_iter: int = 30
     tol: float = 1e-9
     line_search: int = 8
+    max_substeps: int = 2000
 
     def __post_init__(self):
         for k in ("initial_step", "max_step", "min_step", "tol"):
@@ -281,6 +286,24 @@ def _lu_solve(A, b):
     return x
 
 
+def _guarded_update(model, max_substeps):
+    """``model.update``, refusing (FloatingPointError) a strain that needs more than
+    ``max_substeps`` sub-steps at a point when the model sub-steps (``substeps``)."""
+    count = getattr(model, "substeps", None)
+    if count is None:
+        return model.update
+
+    def update(eps, state):
+        m = int(np.max(count(eps, state), initial=0))
+        if m > max_substeps:
+            raise FloatingPointError(
+                f"strain increment needs {m} sub-steps > max_substeps = {max_substeps}"
+            )
+        return model.update(eps, state)
+
+    return update
+
+
 def _newton(disc, model, load, state, lam, ctl, free):
     """One load step from ``state`` to ``lam``. Returns (State, iterations, residual) or
     raises FloatingPointError.
@@ -291,13 +314,14 @@ def _newton(disc, model, load, state, lam, ctl, free):
     elements next to the driven boundary).
     """
     f_ext = load.f_ext(disc.N, lam)
+    update = _guarded_update(model, ctl.max_substeps)
     u = state.u.copy()
     target = np.zeros(disc.N)
     target[load.driven] = load.driven_offset + lam * load.driven_values
     cons = np.union1d(load.fixed, load.driven)
     du_c = np.zeros(disc.N)
     du_c[cons] = target[cons] - u[cons]
-    sig0, D0, _ = model.update(disc.strain(u), state.state)
+    sig0, D0, _ = update(disc.strain(u), state.state)
     K0 = disc.stiffness(D0)
     r0 = disc.internal_force(sig0) - f_ext + K0 @ du_c
     u[cons] = target[cons]
@@ -307,7 +331,7 @@ def _newton(disc, model, load, state, lam, ctl, free):
 
     def evaluate(u):
         eps = disc.strain(u)
-        sig, D, q = model.update(eps, state.state)
+        sig, D, q = update(eps, state.state)
         R = disc.internal_force(sig) - f_ext
         return sig, D, q, R
 

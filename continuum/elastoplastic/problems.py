@@ -133,6 +133,32 @@ def _require_stiffness(disc, mat, state, problem, fix):
         )
 
 
+def _rate_model_reduction(model):
+    """``F -> model`` with its friction reduced to ``atan(tan(phi)/F)`` for a model whose
+    strength is the stress fraction ``s_max`` (and ``s_critical``) of the anisotropic rate
+    model, or None. ``s = g(phi)`` with ``g = sin(phi)`` in 2D and ``2 sin(phi)/(3 -
+    sin(phi))`` in triaxial compression; the cohesion shift ``p_c = c cot(phi)`` is
+    unchanged by the reduction of c and tan(phi) by the same F; the coupling is kept."""
+    if not all(hasattr(model, k) for k in ("s_max", "dim", "pressure_shift")):
+        return None
+    import dataclasses
+
+    from continuum.elastoplastic.anisotropic import failure_fraction
+
+    def reduced_fraction(g, F):
+        sin = g if model.dim == 2 else 3.0 * g / (2.0 + g)
+        phi = math.atan(math.tan(math.asin(sin)) / F)
+        return float(failure_fraction(phi, model.dim))
+
+    def reduced(F):
+        kw = {"s_max": reduced_fraction(model.s_max, F)}
+        if model.critical_state:
+            kw["s_critical"] = reduced_fraction(model.s_critical, F)
+        return dataclasses.replace(model, **kw)
+
+    return reduced
+
+
 def graded(a: float, b: float, h_a: float, h_b: float) -> np.ndarray:
     """Node coordinates from ``a`` to ``b`` whose spacing varies geometrically from
     ``h_a`` at ``a`` to about ``h_b`` at ``b`` (m)."""
@@ -652,7 +678,8 @@ def slope(
         base = MohrCoulomb(K, G, st["c"], st["phi"], st["psi"])
     else:
         base = _build_model(card, model)
-    if not hasattr(base, "reduced"):
+    reduce = getattr(base, "reduced", None) or _rate_model_reduction(base)
+    if reduce is None:
         raise TypeError(
             f"slope: model {type(base).__name__} has no reduced(F) for the strength reduction"
         )
@@ -668,14 +695,37 @@ def slope(
         ]
     )
     load = Loading(fixed, f_ref=disc.body_force((0.0, -gamma)))
+    rate = not hasattr(base, "reduced")
     ctl = (
         _control(control)
         if control is not None
-        else StepControl(initial_step=0.25, max_step=0.5, min_step=0.02, max_iter=40)
+        else StepControl(
+            initial_step=0.25,
+            max_step=0.5,
+            min_step=0.02,
+            max_iter=15 if rate else 40,
+            max_substeps=200,
+        )
     )
 
+    st0 = None
+    f_g = disc.body_force((0.0, -gamma))
+    if rate:
+        # a rate model has no stiffness at zero stress: start from a tenth of the elastic
+        # gravity stress of the card's moduli (balanced by a tenth of the weight), load
+        # the rest; points in tension there are given none
+        from continuum.elastoplastic.fem import solve_linear
+        from continuum.elastoplastic.material import isotropic_stiffness
+
+        u_e, _ = solve_linear(disc, isotropic_stiffness(K, G), Loading(fixed, f_ref=f_g))
+        sig_e = 0.1 * (isotropic_stiffness(K, G) @ disc.strain(u_e).T).T
+        load = Loading(fixed, f_const=0.1 * f_g, f_ref=0.9 * f_g)
+        st0 = sig_e
+
     def trial(F):
-        return solve(disc, base.reduced(F), load, 1.0, ctl)
+        m = reduce(F)
+        state = None if st0 is None else State.initial(disc, m, st0)
+        return solve(disc, m, load, 1.0, ctl, state=state)
 
     lo, hi = fos_range
     trials = []
