@@ -14,6 +14,11 @@ Problems
 - :func:`slope` : factor of safety of a slope by strength reduction, with Bishop's
   simplified method of slices for comparison.
 - :func:`die` : axisymmetric uniaxial compaction in a rigid die (tableting).
+
+Each takes ``model="anisotropic"`` (the card's rate model,
+:mod:`continuum.elastoplastic.anisotropic`) from an initial stress: the confinement
+(``biaxial(initial_stress=True)``), the surcharge and weight with ``k0`` (``footing``),
+the fill prestress (``die``), a tenth of the elastic gravity stress (``slope``).
 """
 
 from __future__ import annotations
@@ -246,7 +251,8 @@ def biaxial(
         A name of :func:`model_from_card` or a model object with the state interface.
     initial_stress : bool
         Start from the isotropic confining stress ``-p (1, 1, 1, 0)`` as the material's
-        initial stress (balanced by the confining tractions) instead of phase 1.
+        initial stress (balanced by the confining tractions) instead of phase 1; needed by
+        a model without stiffness at zero stress (the anisotropic one without cohesion).
     confining_pressure : float
         Lateral pressure (Pa, compression positive), > 0.
     axial_strain : float
@@ -662,7 +668,11 @@ def slope(
         name of :func:`model_from_card`, or a model object with the state interface; it
         must have ``reduced(F)``, the model with its strength reduced by F (as
         :class:`~continuum.elastoplastic.material.DruckerPrager` and
-        :class:`~continuum.elastoplastic.material.MohrCoulomb` do).
+        :class:`~continuum.elastoplastic.material.MohrCoulomb` do), or be the anisotropic
+        rate model (``"anisotropic"``): its ``s_max`` (and ``s_critical``) are reduced
+        through ``phi_F = atan(tan(phi)/F)`` of its failure fraction, and it starts from a
+        tenth of the elastic gravity stress of the card's moduli (it has no stiffness at
+        zero stress), the other nine tenths of the weight loaded in steps.
 
     Returns
     -------
