@@ -179,3 +179,42 @@ def test_slope_factor_of_safety_exceeds_the_mohr_coulomb_one():
     # step control): the cone's plane-strain excess over Mohr-Coulomb is not 60 %
     assert fos < 1.6 * bishop
     assert "fabric" in ds and float(ds.anisotropy.max()) > 0
+
+
+def test_gmres_amg_solves_the_non_symmetric_tangent():
+    # the assembled tangent of the model at a general state (random structure and strain
+    # increment) on a 2726-DOF P2 footing mesh is not symmetric (|K - K^T| / |K| = 0.14);
+    # AMG-preconditioned GMRES agrees with SuperLU to its tolerance, CG is refused
+    from continuum.elastoplastic.fem import Discretisation, linear_solve, rigid_body_modes
+
+    m = Anisotropic.from_card(card())
+    disc = Discretisation(P.footing_mesh(1.0, 0.05, 0.3, (3.0, 2.0)), 2)
+    n = disc.nqp
+    rng = np.random.default_rng(0)
+    st = m.initial_state(n, -P0 * np.array([1, 1, 1, 0.0]), structure=rng.normal(size=(n, 4)) * 0.1)
+    _, D, _ = m.update(np.array([0, -1e-3, 0, 0]) + rng.normal(size=(n, 4)) * 3e-4, st)
+    K = disc.stiffness(D)
+    assert abs(K - K.T).max() > 0.1 * abs(K).max()
+    fixed = [disc.dofs_where(lambda x, y: y < -2 + 1e-9, c) for c in (0, 1)]
+    fixed.append(disc.dofs_where(lambda x, y: (x < 1e-9) | (x > 3 - 1e-9), 0))
+    free = np.setdiff1d(np.arange(disc.N), np.concatenate(fixed))
+    A, b = K[free][:, free], rng.normal(size=free.size)
+    x1, _ = linear_solve(A, b, "direct")
+    x2, info = linear_solve(
+        A, b, "gmres", rtol=1e-10, symmetric=False, near_nullspace=rigid_body_modes(disc, free)
+    )
+    assert info["method"] == "gmres"
+    assert np.linalg.norm(A @ x2 - b) <= 1e-10 * np.linalg.norm(b) * 1.01
+    assert np.abs(x1 - x2).max() < 1e-8 * np.abs(x1).max()
+    with pytest.raises(ValueError, match="symmetric"):
+        linear_solve(A, b, "amg", symmetric=False)
+
+
+def test_newton_with_gmres_equals_newton_with_lu():
+    c = card()
+    q = []
+    for lin in ("direct", "gmres"):
+        sol = footing(c, "anisotropic", 0.005, 0.25, surcharge=P0, control={"linear": lin})
+        assert sol.converged
+        q.append(sol.dataset.pressure.values)
+    assert np.allclose(q[0], q[1], rtol=1e-8, atol=0)

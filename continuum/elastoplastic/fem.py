@@ -232,7 +232,10 @@ class StepControl:
     sub-steps its increment (``model.substeps(eps, state)``, the anisotropic one) is not
     asked for an iterate that needs more than ``max_substeps`` sub-steps at a point (a
     diverging Newton iterate would cost millions): the iterate counts as failed and the
-    step is cut.
+    step is cut. ``linear`` is the method of :func:`linear_solve` for Newton's systems
+    (default ``"direct"``, SuperLU, which takes the non-symmetric tangents as they are); a
+    model's tangent counts as symmetric only when it says ``tangent_symmetric = True``, so
+    ``"auto"`` and ``"gmres"`` solve the others with AMG-preconditioned GMRES.
     """
 
     initial_step: float = 0.1
@@ -245,6 +248,7 @@ class StepControl:
     tol: float = 1e-9
     line_search: int = 8
     max_substeps: int = 2000
+    linear: str = "direct"
 
     def __post_init__(self):
         for k in ("initial_step", "max_step", "min_step", "tol"):
@@ -252,6 +256,10 @@ class StepControl:
                 raise ValueError(f"step control {k} = {getattr(self, k)!r} must be > 0")
         if not 0 < self.cut < 1 or self.grow < 1:
             raise ValueError("step control needs 0 < cut < 1 and grow >= 1")
+        if self.linear not in LINEAR_METHODS:
+            raise ValueError(
+                f"step control linear = {self.linear!r}: use one of {list(LINEAR_METHODS)}"
+            )
 
 
 @dataclass
@@ -315,6 +323,14 @@ def _newton(disc, model, load, state, lam, ctl, free):
     """
     f_ext = load.f_ext(disc.N, lam)
     update = _guarded_update(model, ctl.max_substeps)
+    sym = bool(getattr(model, "tangent_symmetric", False))
+
+    def lin(A, b):
+        if ctl.linear == "direct":
+            return _lu_solve(A, b)
+        rbm = rigid_body_modes(disc, free) if ctl.linear in ("auto", "amg", "gmres") else None
+        return linear_solve(A, b, ctl.linear, symmetric=sym, near_nullspace=rbm, rtol=1e-12)[0]
+
     u = state.u.copy()
     target = np.zeros(disc.N)
     target[load.driven] = load.driven_offset + lam * load.driven_values
@@ -325,7 +341,7 @@ def _newton(disc, model, load, state, lam, ctl, free):
     K0 = disc.stiffness(D0)
     r0 = disc.internal_force(sig0) - f_ext + K0 @ du_c
     u[cons] = target[cons]
-    du = _lu_solve(K0[free][:, free], -r0[free])
+    du = lin(K0[free][:, free], -r0[free])
     if np.all(np.isfinite(du)):
         u[free] += du
 
@@ -345,7 +361,7 @@ def _newton(disc, model, load, state, lam, ctl, free):
             return State(u, q, sig, lam), it - 1, rn / ref
         K = disc.stiffness(D)
         Kff = K[free][:, free]
-        du = _lu_solve(Kff, -R[free])
+        du = lin(Kff, -R[free])
         if not np.all(np.isfinite(du)):
             raise FloatingPointError("singular tangent")
         # backtracking line search on the residual norm
@@ -476,7 +492,7 @@ def solve(
 #: about 1e5 unknowns, AMG-CG beyond (its cost grows linearly, SuperLU's fill as N^1.5).
 AUTO_DIRECT_MAX = 150_000
 
-LINEAR_METHODS = ("auto", "direct", "amg", "cg")
+LINEAR_METHODS = ("auto", "direct", "amg", "cg", "gmres")
 
 
 def rigid_body_modes(disc: Discretisation, dofs: np.ndarray | None = None) -> np.ndarray:
@@ -521,14 +537,16 @@ def linear_solve(
     ----------
     A : scipy.sparse matrix, (n, n)
     b : ndarray, (n,)
-    method : {"auto", "direct", "amg", "cg"}
+    method : {"auto", "direct", "amg", "cg", "gmres"}
         ``"direct"``: SuperLU (minimum-degree ordering on A^T + A). ``"amg"``: conjugate
         gradients preconditioned by one V-cycle of pyamg's smoothed aggregation
         (symmetric Gauss-Seidel smoothing, energy-minimising prolongation, the
         ``near_nullspace`` as aggregation candidates); needs A symmetric positive
         definite. ``"cg"``: conjugate gradients with a Jacobi (diagonal) preconditioner.
-        ``"auto"``: direct up to :data:`AUTO_DIRECT_MAX` unknowns or when A is not
-        ``symmetric``, AMG beyond.
+        ``"gmres"``: restarted GMRES (restart 50) preconditioned by one V-cycle of
+        smoothed aggregation built for a non-symmetric matrix, for the non-symmetric
+        tangents of a rate model. ``"auto"``: direct up to :data:`AUTO_DIRECT_MAX`
+        unknowns, beyond AMG-CG when A is ``symmetric`` and AMG-GMRES when it is not.
     rtol : float
         Relative residual ``|b - A x| / |b|`` at which the iterative methods stop.
     symmetric : bool
@@ -553,7 +571,7 @@ def linear_solve(
     ValueError
         An unknown method, or an iterative method on a matrix said not to be symmetric.
     SolverFailure
-        CG did not reach ``rtol`` within ``maxiter`` iterations.
+        CG (or GMRES) did not reach ``rtol`` within ``maxiter`` iterations.
     FloatingPointError
         SuperLU found the matrix singular.
     """
@@ -561,7 +579,7 @@ def linear_solve(
         raise ValueError(f"linear solver method = {method!r}: use one of {list(LINEAR_METHODS)}")
     n = A.shape[0]
     if method == "auto":
-        method = "direct" if (n <= AUTO_DIRECT_MAX or not symmetric) else "amg"
+        method = "direct" if n <= AUTO_DIRECT_MAX else ("amg" if symmetric else "gmres")
     if method in ("amg", "cg") and not symmetric:
         raise ValueError(f"linear solver method = {method!r} needs a symmetric matrix")
     t0 = time.perf_counter()
@@ -572,7 +590,21 @@ def linear_solve(
         info["solve_s"] = time.perf_counter() - t0
         return x, info
     A = sp.csr_matrix(A)
-    if method == "amg":
+    if method == "gmres":
+        import pyamg
+
+        ml = pyamg.smoothed_aggregation_solver(
+            A,
+            B=near_nullspace,
+            symmetry="nonsymmetric",
+            strength=("evolution", {"k": 2, "proj_type": "D_A", "symmetrize_measure": False}),
+            smooth=("energy", {"krylov": "gmres", "maxiter": 2}),
+            max_coarse=500,
+            coarse_solver="splu",
+        )
+        M = ml.aspreconditioner(cycle="V")
+        maxiter = 200 if maxiter is None else maxiter
+    elif method == "amg":
         import pyamg
 
         ml = pyamg.smoothed_aggregation_solver(
@@ -599,7 +631,8 @@ def linear_solve(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=maxiter, desc=f"{method} CG, {n} unknowns", unit="it", leave=False)
+        what = "GMRES" if method == "gmres" else "CG"
+        bar = tqdm(total=maxiter, desc=f"{method} {what}, {n} unknowns", unit="it", leave=False)
 
     def cb(_):
         count[0] += 1
@@ -607,7 +640,11 @@ def linear_solve(
             bar.update(1)
 
     try:
-        x, code = spla.cg(A, b, rtol=rtol, M=M, maxiter=maxiter, callback=cb)
+        if method == "gmres":  # restarted GMRES(50), the residual norm per inner step
+            kw = {"restart": 50, "callback_type": "pr_norm"}
+            x, code = spla.gmres(A, b, rtol=rtol, M=M, maxiter=maxiter, callback=cb, **kw)
+        else:
+            x, code = spla.cg(A, b, rtol=rtol, M=M, maxiter=maxiter, callback=cb)
     finally:
         if bar is not None:
             bar.close()
@@ -615,7 +652,8 @@ def linear_solve(
     info["solve_s"] = time.perf_counter() - t1
     if code != 0:
         raise SolverFailure(
-            f"{method} (CG) did not reach rtol = {rtol:g} in {count[0]} iterations (info={code})"
+            f"{method} ({'GMRES' if method == 'gmres' else 'CG'}) did not reach rtol = "
+            f"{rtol:g} in {count[0]} iterations (info={code})"
         )
     return x, info
 
@@ -632,10 +670,10 @@ def solve_linear(disc, D, load: Loading, lam=1.0, method="auto", rtol=1e-10, pro
         Supports, prescribed displacements (m) and forces (N, or N/m in plane strain).
     lam : float
         Load factor.
-    method : {"auto", "direct", "amg", "cg"}
+    method : {"auto", "direct", "amg", "cg", "gmres"}
         Linear solver, see :func:`linear_solve`; ``"auto"`` takes SuperLU up to
         :data:`AUTO_DIRECT_MAX` unknowns and AMG-preconditioned CG (rigid-body modes as
-        near null space) above.
+        near null space) above, AMG-GMRES for a non-symmetric ``D``.
     rtol : float
         Relative residual of the iterative methods.
     progress : bool
@@ -667,7 +705,7 @@ def solve_linear(disc, D, load: Loading, lam=1.0, method="auto", rtol=1e-10, pro
         method,
         rtol=rtol,
         symmetric=sym,
-        near_nullspace=rigid_body_modes(disc, free) if method in ("auto", "amg") else None,
+        near_nullspace=rigid_body_modes(disc, free) if method in ("auto", "amg", "gmres") else None,
         progress=progress,
     )
     u[free] = x
