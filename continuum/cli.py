@@ -3,8 +3,11 @@
 The TOML file has a ``[problem]`` table with ``type`` (``biaxial``, ``footing``,
 ``slope``, ``die``; ``inclined_plane`` and ``split_bottom`` go to :mod:`continuum.flow`)
 and the problem's parameters (the keyword arguments of the driver in
-:mod:`continuum.elastoplastic.problems`), an optional ``[solver]`` table (the fields of
-:class:`~continuum.elastoplastic.StepControl`; for the flow problems the keys of
+:mod:`continuum.elastoplastic.problems`, e.g. ``model = "anisotropic"`` for the card's
+anisotropic rate model with its initial stress: ``initial_stress`` of the die and the
+biaxial test, ``surcharge``, ``weight`` and ``k0`` of the footing), an optional
+``[solver]`` table (the fields of :class:`~continuum.elastoplastic.StepControl`, e.g.
+``linear = "gmres"``; for the flow problems the keys of
 :data:`continuum.flow.problems.SCHEMA`, which also reads ``[model]`` and ``[mesh]``) and
 optionally ``card = "path.json"`` (relative to the TOML file) in ``[problem]``; ``--card``
 overrides it.

@@ -218,3 +218,17 @@ def test_newton_with_gmres_equals_newton_with_lu():
         assert sol.converged
         q.append(sol.dataset.pressure.values)
     assert np.allclose(q[0], q[1], rtol=1e-8, atol=0)
+
+
+def test_footing_geostatic_stress_is_balanced():
+    # linear elasticity from the K0 geostatic stress of the weight and the surcharge: if
+    # the initial stress balances the body force, the surcharge traction and the supports,
+    # it moves nothing, and the footing pressure is q plus the weightless elastic one
+    c = card(solid_fraction=0.6, particle_density=2650.0)
+    geo = footing(c, "elastic", 1e-3, surcharge=P0, weight=True, k0=0.5)
+    bare = footing(c, "elastic", 1e-3)
+    assert geo.dataset.pressure.values[0] == pytest.approx(P0, rel=1e-12)
+    assert geo.dataset.pressure.values[-1] - P0 == pytest.approx(
+        bare.dataset.pressure.values[-1], rel=1e-9
+    )
+    assert geo.dataset.attrs["unit_weight"] == pytest.approx(0.6 * 2650.0 * 9.81)
