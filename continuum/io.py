@@ -33,32 +33,12 @@ def _tensor_from_voigt(v):
 
 
 def internal_variables(model, state) -> dict[str, np.ndarray]:
-    """The internal variables ``model`` names for the writers, per material point.
-
+    """The internal variables ``model`` names for the writers, per material point:
     ``model.internal_variables(state)`` where the model has it (the plasticity models:
-    ``plastic_strain``, ``equivalent_plastic_strain``); for the anisotropic rate model
-    (:class:`~continuum.elastoplastic.anisotropic.Anisotropic`, which keeps the structure
-    tensor ``Phi`` and no plastic strain) ``fabric`` (n, 4), the trace-1 tensor ``I/d +
-    Phi/2`` in tensor components ``[xx, yy, zz, xy]`` (compression-positive sense: largest
-    along the direction of most contacts; ``zz`` = 0 for a 2D card), and ``anisotropy``
-    (n,) ``Phi_D``; else nothing.
-    """
+    ``plastic_strain``, ``equivalent_plastic_strain``; the anisotropic rate model:
+    ``fabric`` in Voigt order and ``anisotropy``), else nothing."""
     names = getattr(model, "internal_variables", None)
-    if names is not None:
-        return names(state)
-    try:
-        from continuum.elastoplastic.anisotropic import STATE_SLICES, Anisotropic
-    except ImportError:  # pragma: no cover - the module ships with the package
-        return {}
-    if not isinstance(model, Anisotropic):
-        return {}
-    d = model.dim
-    eye = np.array([1.0, 1.0, 1.0 if d == 3 else 0.0, 0.0])
-    phi = np.atleast_2d(state)[:, STATE_SLICES["structure"]]
-    return {
-        "fabric": eye / d + 0.5 * phi,
-        "anisotropy": model.invariants(state)["anisotropy"],
-    }
+    return names(state) if names is not None else {}
 
 
 def field_dataset(result, *, problem: str, config: dict, card=None, curves=None) -> xr.Dataset:

@@ -477,22 +477,20 @@ class Anisotropic:
         }
 
     def internal_variables(self, state) -> dict[str, np.ndarray]:
-        """The structure of states (n, nstate) as contract 2 names a fabric, for the writers.
+        """The structure of states (n, nstate) as a fabric, for the writers.
 
-        ``anisotropy`` (n,): ``Phi_D = kappa |Phi|``; ``fabric`` (n, d, d): the trace-1 tensor
-        ``I/d + Phi/2``, whose anisotropy ``2 (F1 - F_d)/tr F`` is ``Phi_D`` (in the
-        model's axes, dimensionless).
+        ``fabric`` (n, 4): the trace-1 tensor ``I/d + Phi/2`` in the Voigt order of the
+        solver ``[xx, yy, zz, xy]`` (tensor components; ``zz`` = 0 for a 2D card), largest
+        along the direction of most contacts, whose anisotropy ``2 (F1 - F_d)/tr F`` is
+        ``Phi_D``; ``anisotropy`` (n,): ``Phi_D = kappa |Phi|`` (dimensionless).
         """
         state = np.atleast_2d(state)
+        eye = np.array([1.0, 1.0, 1.0 if self.dim == 3 else 0.0, 0.0])
         phi = state[:, STATE_SLICES["structure"]]
-        d = self.dim
-        F = np.zeros((phi.shape[0], d, d))
-        F[:, 0, 0], F[:, 1, 1] = phi[:, 0], phi[:, 1]
-        F[:, 0, 1] = F[:, 1, 0] = phi[:, 3]
-        if d == 3:
-            F[:, 2, 2] = phi[:, 2]
-        F = 0.5 * F + np.eye(d) / d
-        return {"anisotropy": self.kappa * np.sqrt(_ddot(phi, phi)), "fabric": F}
+        return {
+            "fabric": eye / self.dim + 0.5 * phi,
+            "anisotropy": self.kappa * np.sqrt(_ddot(phi, phi)),
+        }
 
 
 # ---------------------------------------------------------------------- card readers

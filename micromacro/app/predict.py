@@ -468,9 +468,15 @@ def predict(card, cfg, model: str = "drucker-prager") -> xr.Dataset:
     }
     named = getattr(mat, "internal_variables", None)
     iv = named(states) if named is not None else {}
-    for name in ("fabric", "anisotropy"):
-        if name in iv:
-            values[name] = np.asarray(iv[name], dtype=float)
+    if "fabric" in iv:  # Voigt [xx, yy, zz, xy] tensor components -> (n, d, d)
+        fv = np.asarray(iv["fabric"], dtype=float)
+        F = np.zeros((fv.shape[0], d, d))
+        for a in range(d):
+            F[:, a, a] = fv[:, a]
+        F[:, 0, 1] = F[:, 1, 0] = fv[:, 3]
+        values["fabric"] = F
+    if "anisotropy" in iv:
+        values["anisotropy"] = np.asarray(iv["anisotropy"], dtype=float)
     missing = [k for k in NOT_PREDICTED if k not in values]
     for name in missing:
         shape = (n, d, d) if TIMESERIES[name].dims_for(d) == ("time", "i", "j") else (n,)
