@@ -26,7 +26,14 @@ SWEEP_RENAMES = {
     "pressure": "confining_pressure",
     "inertial_number": "imposed_inertial_number",
     "volume_fraction": "target_volume_fraction",
+    "strain": "target_strain",
 }
+
+
+#: full width in e_D of the smoothing window of :func:`axial_peak_state`: adhesive samples fail
+#: brittly, within a few 1e-3 of e_D after the peak, which the stress ratio's 0.01 would smooth
+#: away (``dem.protocols.preloaded`` uses the same value for its ``axial_stress_peak``)
+AXIAL_PEAK_STRAIN_WINDOW = 0.004
 
 
 class DataError(ValueError):
@@ -249,6 +256,20 @@ def at_index(da: xr.DataArray, idx: xr.DataArray, dim: str = TIME) -> xr.DataArr
     return out.where(idx >= 0).drop_vars(dim, errors="ignore")
 
 
+def _smoothed(a, eD, w, window):
+    """``a`` smoothed along ``time`` over ``w`` of ``eD`` (:func:`smooth_in_strain`)."""
+    a, e = xr.broadcast(a, eD)
+    return xr.apply_ufunc(
+        lambda e_, y_: np.vectorize(
+            lambda p, q: smooth_in_strain(p, q, w, window), signature="(n),(n)->(n)"
+        )(e_, y_),
+        e,
+        a,
+        input_core_dims=[[TIME], [TIME]],
+        output_core_dims=[[TIME]],
+    )
+
+
 def peak_state(ds: xr.Dataset, window: int = 5, strain_window: float = PEAK_STRAIN_WINDOW):
     """State at the peak of the stress ratio ``(s1 - s3)/(s1 + s3)`` against ``e_D``.
 
@@ -291,22 +312,10 @@ def peak_state(ds: xr.Dataset, window: int = 5, strain_window: float = PEAK_STRA
         eD, w = xr.DataArray(np.arange(ds.sizes[TIME], dtype=float), dims=TIME), float(window)
     val, idx, kind = _peaks(r, eD, w, window)
 
-    def smoothed(a):
-        a, e = xr.broadcast(a, eD)
-        return xr.apply_ufunc(
-            lambda e_, y_: np.vectorize(
-                lambda p, q: smooth_in_strain(p, q, w, window), signature="(n),(n)->(n)"
-            )(e_, y_),
-            e,
-            a,
-            input_core_dims=[[TIME], [TIME]],
-            output_core_dims=[[TIME]],
-        )
-
     out = xr.Dataset(
         {
-            "major": at_index(smoothed(s1), idx),
-            "minor": at_index(smoothed(s3), idx),
+            "major": at_index(_smoothed(s1, eD, w, window), idx),
+            "minor": at_index(_smoothed(s3, eD, w, window), idx),
             "friction_angle": np.arcsin(val.clip(-1, 1)),
             "index": idx,
             "kind": kind,
@@ -316,6 +325,75 @@ def peak_state(ds: xr.Dataset, window: int = 5, strain_window: float = PEAK_STRA
     if "deviatoric_strain" in ds:
         out["deviatoric_strain"] = at_index(ds["deviatoric_strain"], idx)
     out.attrs["peak_strain_window"] = float(w)
+    return out
+
+
+def _last_finite(a):
+    a = a[np.isfinite(a)]
+    return a[-1] if a.size else np.nan
+
+
+def axial_peak_state(
+    ds: xr.Dataset, window: int = 5, strain_window: float = AXIAL_PEAK_STRAIN_WINDOW
+):
+    """Peak state of tests with the lateral stresses held constant, compression or extension.
+
+    The peak is that of the axial stress ``sigma_a`` (the last axis) against ``e_D``: its
+    maximum in a compression test, its minimum in an extension test (tension is negative), by
+    the rule of :func:`peak_of_curve` on ``+-sigma_a``. At a constant lateral stress this is the
+    peak of the deviator ``|sigma_a - sigma_l|``, the state where the largest Mohr circle
+    touches the failure envelope; unlike the stress ratio of :func:`peak_state` it is defined
+    in net tension (``s1 + s3 <= 0``), so a direct tension test gives its tensile strength. A
+    test is an extension test when its final axial strain is negative (contract 2: strain
+    positive in compression).
+
+    Parameters
+    ----------
+    ds : Dataset (contract 2)
+        ``stress`` (i, j), ``strain`` (i, j) and ``deviatoric_strain``; stress positive in
+        compression (Pa; N/m in 2D).
+    window : int
+        Fewest samples in a smoothing window (>= 1).
+    strain_window : float
+        Full width of the smoothing window in deviatoric strain (default
+        :data:`AXIAL_PEAK_STRAIN_WINDOW`).
+
+    Returns
+    -------
+    Dataset
+        ``major`` and ``minor`` (principal stresses at the peak: the axial and the mean lateral
+        stress, both smoothed as the peak is, the larger one major), ``axial`` and
+        ``lateral`` (stress units), ``index``, ``kind`` and ``extension`` (bool) per test.
+    """
+    require(ds, ["stress", "strain", "deviatoric_strain"], purpose="the axial peak")
+    d = dimension(ds)
+    ax = ds["stress"].isel(i=d - 1, j=d - 1, drop=True)
+    lat = sum(ds["stress"].isel(i=k, j=k, drop=True) for k in range(d - 1)) / (d - 1)
+    e_ax = ds["strain"].isel(i=d - 1, j=d - 1, drop=True)
+    last = xr.apply_ufunc(
+        lambda a: np.vectorize(_last_finite, signature="(n)->()")(a),
+        e_ax,
+        input_core_dims=[[TIME]],
+    )
+    sign = xr.where(last < 0, -1.0, 1.0)
+    eD = ds["deviatoric_strain"]
+    val, idx, kind = _peaks(sign * ax, eD, strain_window, window)
+    a = sign * val
+    lv = at_index(_smoothed(lat, eD, strain_window, window), idx)
+    out = xr.Dataset(
+        {
+            "major": xr.where(a >= lv, a, lv).where(idx >= 0),
+            "minor": xr.where(a >= lv, lv, a).where(idx >= 0),
+            "axial": a,
+            "lateral": lv,
+            "index": idx,
+            "kind": kind,
+            "extension": last < 0,
+        }
+    )
+    units = ds["stress"].attrs.get("units", "")
+    for v, ln in (("axial", "axial stress at the peak"), ("lateral", "lateral stress there")):
+        out[v].attrs = {"units": units, "long_name": ln}
     return out
 
 

@@ -76,6 +76,19 @@ def mohr_coulomb_major(minor, cohesion, friction_angle):
     return 2.0 * cohesion * np.cos(friction_angle) / (1.0 - s) + minor * (1.0 + s) / (1.0 - s)
 
 
+def mohr_coulomb_tensile_strength(cohesion, friction_angle):
+    """Uniaxial tensile strength of the Mohr-Coulomb envelope (no tension cut-off).
+
+    The Mohr circle through ``s1 = 0`` and ``s3 = -T`` touches ``tau = c + sigma tan(phi)``
+    for ``T = 2 c cos(phi) / (1 + sin(phi))`` (:func:`mohr_coulomb_major` with ``s1 = 0``
+    solved for ``s3``). Returned positive (a tensile stress, of the units of ``c``); measured
+    tensile strengths of granular solids are usually below it (the envelope curves
+    towards tension).
+    """
+    s = np.sin(friction_angle)
+    return 2.0 * np.asarray(cohesion, dtype=float) * np.cos(friction_angle) / (1.0 + s)
+
+
 def cohesion_law(k1_over_k2, kc_over_k2, c0):
     """Macroscopic cohesion of the adhesive elasto-plastic contact law.
 

@@ -51,6 +51,8 @@ from constitutive.fitting import FitError, FitResult
 from constitutive.incremental import StrainPathTest, fit_incremental, relative_error
 
 PRESSURE = "confining_pressure"
+#: the sweep dim of a preloaded campaign's axial strain (> 0 compression, < 0 extension)
+STRAIN = "target_strain"
 SEED = "seed"
 #: the incremental model is fitted on each test up to this fraction of its strain at peak
 HARDENING_FRACTION = 0.8
@@ -159,6 +161,9 @@ def analyse(
         validity["volume_fraction"] = _range(ds["volume_fraction"])
     if "inertial_number" in ds:
         validity["inertial_number"] = _range(cs["inertial_number"])
+    if "preparation_pressure" in ds.attrs:  # preloaded tests: the adhesion's history
+        pp = float(ds.attrs["preparation_pressure"])
+        validity["preparation_pressure"] = [pp, pp]
     seeds = f" ({ds.sizes[SEED]} realisations per point)" if SEED in ds.dims else ""
 
     if shear:
@@ -223,15 +228,23 @@ def _significance_of_cohesion(f: FitResult) -> tuple[float, dict]:
 def _strength(A, ds, pk, cs, ref, dims, validity, seeds):
     card = A.card
     mc_table = None
+    # preloaded tests (prepared at one pressure, tested at lower ones, in compression and in
+    # extension, dem.protocols.preloaded): the peak of the axial stress, defined in tension
+    # too, and one envelope through the compression and extension tests of a point
+    preloaded = str(ds.attrs.get("protocol", "")) == "preloaded"
+    envelope = [PRESSURE] + [d for d in (STRAIN,) if preloaded and d in ds.dims]
+    mc_pk = pk
+    if preloaded:
+        mc_pk = A.tables["axial_peak"] = ex.axial_peak_state(ds)
     if PRESSURE in ds.dims and ds.sizes[PRESSURE] >= 2:
-        others = [d for d in dims if d != PRESSURE]
+        others = [d for d in dims if d not in envelope]
         shape = tuple(ds.sizes[d] for d in others)
         cols = ["cohesion", "cohesion_stderr", "friction_angle", "friction_angle_stderr"]
         vals = np.full((*shape, 4), np.nan)
         ref_fit = None
         for idx in np.ndindex(*shape):
             sel = dict(zip(others, idx, strict=True))
-            p = pk.isel(sel)
+            p = mc_pk.isel(sel)
             try:
                 f = fits.fit_mohr_coulomb(p["minor"].values.ravel(), p["major"].values.ravel())
             except FitError as e:
@@ -285,6 +298,8 @@ def _strength(A, ds, pk, cs, ref, dims, validity, seeds):
                     )
                 except FitError as e:
                     A.notes.append(f"cohesion law: {e}")
+        elif ref_fit is not None and preloaded:
+            _c0_of_one_point(A, ds, ref_fit, validity)
     else:
         A.notes.append(
             f"no Mohr-Coulomb fit: needs a '{PRESSURE}' (or 'pressure') sweep dim with >= 2 values"
@@ -357,6 +372,33 @@ def _strength(A, ds, pk, cs, ref, dims, validity, seeds):
             validity=validity,
             quality=_mean_quality(s, "dilatancy angle"),
         )
+
+
+def _c0_of_one_point(A, ds, f, validity):
+    """``c0`` of the cohesion law from the Mohr-Coulomb cohesion of one adhesive point:
+    ``c0 = c (1 + k2/kc)/(1 - k1/k2)`` with its standard error (no fit: one point gives no
+    test of the law). Skipped when the point has no adhesion or its cohesion is not
+    significantly positive."""
+    k1, kc = _micro(ds, "k1_over_k2"), _micro(ds, "kc_over_k2")
+    if k1 is None or kc is None:
+        return
+    shape = float(laws.cohesion_law(k1, kc, 1.0))
+    c, sc = f.params["cohesion"], f.error("cohesion")
+    if not shape > 0:
+        A.notes.append(f"cohesion law: k1/k2 = {k1:g}, kc/k2 = {kc:g} has no adhesion: no c0")
+        return
+    if sc is None or not c > 2 * sc:
+        A.notes.append(f"cohesion law: c = {c:.4g} +- {sc} is not significantly > 0: no c0")
+        return
+    A.card.add(
+        "c0",
+        c / shape,
+        sc / shape,
+        model=f"c0 = c / ((1 - k1/k2)/(1 + k2/kc)) at one point (k1/k2 = {k1:g}, kc/k2 = "
+        f"{kc:g}): the law inverted, not fitted",
+        validity={"k1_over_k2": [k1, k1], "kc_over_k2": [kc, kc], **validity},
+        quality=quality(),
+    )
 
 
 def _micro(ds, name):

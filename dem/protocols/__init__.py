@@ -28,6 +28,7 @@ from dem.protocols.config import (
 )
 from dem.protocols.cyclic import Cyclic
 from dem.protocols.drivers import Driver, run_protocol, summarise, write_dataset
+from dem.protocols.preloaded import Preloaded
 from dem.protocols.prepare import Prepare
 from dem.protocols.simple_shear import SimpleShear
 from dem.protocols.strain_paths import Biaxial, Deviatoric, Isobaric, Isotropic, Uniaxial
@@ -45,6 +46,7 @@ _ORDER = (  # the order of the built-in types in TYPES (and so in the error mess
     "simple_shear",
     "cyclic",
     "tension",
+    "preloaded",
     "walled_biaxial",
 )
 
@@ -74,6 +76,7 @@ __all__ = [
     "Driver",
     "Isobaric",
     "Isotropic",
+    "Preloaded",
     "Prepare",
     "Protocol",
     "ProtocolError",

@@ -117,12 +117,14 @@ class Servo:
     ``target_eff = target + b``, ``db/dt = (target - sigma_aa) / tau_i``, which removes the lag
     (``tau_i`` = 5 servo response times: slower than the inner loop, so the loops do not fight).
     ``targets(sim)`` gives the wanted stresses of ``axes`` (e.g. the isobaric condition).
+    The integral is held within ``+-bias_limit`` (anti-windup; default ``+-|target|``).
     """
 
-    def __init__(self, sim, axes, targets, gain, max_rate, tau_i):
+    def __init__(self, sim, axes, targets, gain, max_rate, tau_i, bias_limit=None):
         self.axes = list(axes)
         self.targets = targets
         self.gain, self.max_rate, self.tau_i = gain, max_rate, tau_i
+        self.bias_limit = bias_limit
         self.bias = np.zeros(sim.dim)
         self.t = sim.time
         self.apply(sim, update=False)
@@ -134,9 +136,9 @@ class Servo:
         self.t = sim.time
         for k, a in enumerate(self.axes):
             if update:
-                # anti-windup: the integral stays within +-|target|
+                # anti-windup: the integral stays within +-|target| (or +-bias_limit)
                 b = self.bias[a] + (want[k] - sig[a, a]) * dt / self.tau_i
-                lim = abs(want[k])
+                lim = abs(want[k]) if self.bias_limit is None else self.bias_limit
                 self.bias[a] = min(max(b, -lim), lim)
             sim.set_stress_control(a, want[k] + self.bias[a], self.gain, self.max_rate)
 
@@ -261,11 +263,12 @@ class Driver:
             self._compress_to_pressure(sim, rec)
         return sim, rec
 
-    def servo(self, sim, axes, targets):
-        """A :class:`Servo` on ``axes`` with this protocol's gains."""
+    def servo(self, sim, axes, targets, bias_limit=None):
+        """A :class:`Servo` on ``axes`` with this protocol's gains (``bias_limit``: its
+        anti-windup bound, default the target's magnitude)."""
         g = self.gain(sim)
         tau_i = 5.0 * self.prot.servo_tau * sim.t_c
-        return Servo(sim, axes, targets, g, self.max_rate(), tau_i)
+        return Servo(sim, axes, targets, g, self.max_rate(), tau_i, bias_limit)
 
     def _compress_to_pressure(self, sim, rec):
         """Strain-controlled compression at the preparation rate until the pressure reaches

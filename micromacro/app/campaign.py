@@ -58,6 +58,7 @@ SWEEP_DIM_NAMES = {
     "pressure": "confining_pressure",
     "inertial_number": "imposed_inertial_number",
     "volume_fraction": "target_volume_fraction",
+    "strain": "target_strain",
 }
 
 
