@@ -8,7 +8,11 @@ dims / variables               fits
 ``confining_pressure`` (>=2)   Mohr-Coulomb (c, phi) per point of the other dims; moduli
                                power laws K(p), G(p); incremental model (one pressure held
                                out)
-``k1_over_k2``/``kc_over_k2``  cohesion law c0, on the Mohr-Coulomb cohesions
+``k1_over_k2``/``kc_over_k2``  cohesion law c0, on the Mohr-Coulomb cohesions (one adhesive
+                               point of a preloaded campaign: c0 of the law at that point)
+attr ``protocol = preloaded``  one envelope through the compression and extension peaks
+                               (``target_strain``) of each point, at the axial-stress peak
+                               (:func:`constitutive.extract.axial_peak_state`)
 ``mu`` (>=3), ``mu_r``         friction-angle map (peak and critical state)
 ``imposed_inertial_number``    mu(I) from the steady states (also when the attr
                                ``protocol`` contains "shear")

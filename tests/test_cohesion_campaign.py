@@ -115,16 +115,24 @@ def test_preparation_below_test_pressure_is_refused_before_work():
 # ----------------------------------------------------------------------------- on the DEM
 P_PREP, P_LOW, P_HIGH = 100.0, 10.0, 40.0
 ADHESIVE = {"k1_over_k2": 0.5, "kc_over_k2": 1.0}
-SMALL = {"type": "preloaded", "dimension": 2, "N": 64, "mu": 0.5, "phi_f": 0.0, "seed": 3}
+SMALL = {
+    "type": "preloaded",
+    "dimension": 2,
+    "N": 64,
+    "mu": 0.5,
+    "phi_f": 0.0,
+    "seed": 3,
+    "relax_ratio": 1e-3,  # a quicker preparation; the sign check does not need more
+}
 
 
 def _preloaded_runs(law):
     """Compression and extension at two tested pressures, all prepared at P_PREP."""
     runs = []
     for p in (P_LOW, P_HIGH):
-        for strain in (0.03, -0.012):
+        for strain in (0.02, -0.01):
             cfg = {**SMALL, **law, "preparation_pressure": P_PREP, "pressure": p}
-            runs.append(run_protocol({**cfg, "strain": strain, "outputs": 60}))
+            runs.append(run_protocol({**cfg, "strain": strain, "outputs": 40}))
     return runs
 
 
