@@ -107,6 +107,7 @@ def stage_inputs(cfg: dict) -> dict[str, dict]:
     base = dict(cfg["protocol"])
     camp = cfg["campaign"]
     coh = dict(cfg["cohesive"])
+    coh_sweep = {"pressure": coh.pop("pressure"), "strain": coh.pop("strain")}
     friction = {
         "campaign": {
             "name": "friction",
@@ -121,9 +122,9 @@ def stage_inputs(cfg: dict) -> dict[str, dict]:
             "name": "cohesive",
             "repetitions": camp["repetitions"],
             "seed": camp["seed"],
-            "sweep": {"pressure": cfg["friction"]["pressure"]},
+            "sweep": coh_sweep,
         },
-        "protocol": {**base, **coh},
+        "protocol": {**base, "type": "preloaded", **coh},
     }
     st = dict(cfg["state"])
     every = st.pop("trajectory_every")
@@ -382,6 +383,24 @@ def footing_card(card, cfg: dict):
     return card.with_parameters(**new), notes
 
 
+#: the demo's footing is pushed at least this many times ``c N_c(phi) / E`` (in widths B): with
+#: the fitted cohesion the limit pressure is a larger fraction of E than with the former nominal
+#: c = 0.1 p, and at the configured 0.1 B the load curve had not levelled off (quick demo:
+#: c = 72.8 N/m, phi = 38.3 deg, E = 6.96e4 N/m, q/c = 57.7 below N_c = 63.5); the full demo's
+#: former run reached its plateau at 0.1 B with c N_c/E = 0.03
+SETTLEMENT_OVER_YIELD = 3.5
+
+
+def limit_settlement(card) -> float:
+    """Settlement [footing widths] the demo's footing needs to reach its limit load:
+    :data:`SETTLEMENT_OVER_YIELD` x ``c N_c(phi) / E`` of ``card`` (``E`` its
+    ``youngs_modulus``, ``N_c`` Prandtl's factor)."""
+    from continuum.elastoplastic.problems import prandtl_nc
+
+    q = card["cohesion"] * prandtl_nc(card["friction_angle"])
+    return SETTLEMENT_OVER_YIELD * q / card["youngs_modulus"]
+
+
 def stage_continuum(out: Path, cfg: dict) -> StageRecord:
     """``micromacro solve footing.toml --card footing-card.json --out continuum``."""
     import xarray as xr
@@ -397,6 +416,15 @@ def stage_continuum(out: Path, cfg: dict) -> StageRecord:
     fcard, notes = footing_card(card, cfg)
     fcard.save(out / "footing-card.json")
     f = {k: v for k, v in cfg["footing"].items() if k != "nominal_cohesion"}
+    s_min = limit_settlement(fcard)
+    if s_min > f["settlement"]:
+        notes.append(
+            f"settlement {f['settlement']:g} B raised to {s_min:.3g} B = "
+            f"{SETTLEMENT_OVER_YIELD:g} c N_c/E: the limit load of an elastic-plastic layer is "
+            "reached at a settlement that grows with c/E (below it the load curve has not "
+            "levelled off)"
+        )
+        f["settlement"] = float(f"{s_min:.3g}")
     write_toml(
         out / "footing.toml",
         {"problem": {"type": "footing", "card": "footing-card.json", **f}},
@@ -421,6 +449,9 @@ def stage_continuum(out: Path, cfg: dict) -> StageRecord:
             "limit_pressure": float(a["limit_pressure"]),
             "status": str(a.get("status", "")),
             "cohesion": fcard["cohesion"],
+            "cohesion_fitted": card["cohesion"],
+            "cohesion_fitted_stderr": card.parameters["cohesion"].stderr,
+            "nominal_cohesion_used": fcard.parameters["cohesion"].source == "micromacro demo",
             "friction_angle": fcard["friction_angle"],
             "notes": notes,
         }

@@ -43,6 +43,27 @@ def _given_axes(ax, n, what):
     return axs[0].figure, axs
 
 
+def _one_axes(ax, figsize, what):
+    """``(fig, axes, made_here)``: a new figure of one Axes, or the one Axes given as ``ax``."""
+    if ax is None:
+        fig, a = _plt().subplots(figsize=figsize)
+        return fig, a, True
+    fig, (a,) = _given_axes(ax, 1, what)
+    return fig, a, False
+
+
+def _residual_axes(ax, figsize, what):
+    """``(fig, (data, residuals), made_here)``: a new figure of a data Axes over a residual
+    Axes sharing x, or the two Axes given as ``ax``."""
+    if ax is None:
+        fig, axs = _plt().subplots(
+            2, 1, figsize=figsize, sharex=True, gridspec_kw={"height_ratios": [3, 1]}
+        )
+        return fig, tuple(axs), True
+    fig, axs = _given_axes(ax, 2, what)
+    return fig, tuple(axs), False
+
+
 def _done(fig, path, made_here):
     """Write ``path`` if given (closing a figure made here); return the figure."""
     if made_here:
@@ -92,9 +113,11 @@ def plot_stress_strain(friction, cohesive, path=None, *, ax=None):
             lab = f"mu = {mu:g}" if b == 0 else None
             axs[0].plot(e, t["deviatoric_stress_fraction"], label=lab, **kw)
             axs[1].plot(e, t["volumetric_strain"], **kw)
+    if "target_strain" in cohesive.dims:  # preloaded tests: the compression ones here
+        cohesive = cohesive.sel(target_strain=cohesive["target_strain"].max())
     for b, p in enumerate(cohesive["confining_pressure"].values):
         t = cohesive.sel(confining_pressure=p).isel(seed=0)
-        lab = "cohesive (mu = 0.5)" if b == 0 else None
+        lab = "cohesive, preloaded (mu = 0.5)" if b == 0 else None
         kw = dict(color="k", ls=styles[b % 4], lw=1.0)
         axs[0].plot(_axial(t), t["deviatoric_stress_fraction"], label=lab, **kw)
         axs[1].plot(_axial(t), t["volumetric_strain"], **kw)
@@ -184,15 +207,153 @@ def plot_friction(mc, fit, path=None, cohesive_phi=None, *, ax=None):
     ``path``: write a PNG there; ``ax``: two Axes to draw on (map, residuals), default a
     new figure. Returns the :class:`matplotlib.figure.Figure`.
     """
-    plt = _plt()
-    made = ax is None
-    if made:
-        fig, (a, axr) = plt.subplots(
-            2, 1, figsize=(5.5, 5), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
-        )
-    else:
-        fig, (a, axr) = _given_axes(ax, 2, "plot_friction")
+    fig, (a, axr), made = _residual_axes(ax, (5.5, 5), "plot_friction")
     _plot_friction_map(a, axr, mc, fit, cohesive_phi)
+    return _done(fig, path, made)
+
+
+def cohesion_envelope(cohesive_nc):
+    """Re-fit the Mohr-Coulomb envelope of the cohesive campaign (the fit of
+    ``micromacro fit``); returns ``(peaks, fit)``: the axial peak states
+    (:func:`constitutive.extract.axial_peak_state`) and the Mohr-Coulomb
+    :class:`~constitutive.fitting.FitResult` at the reference point (None if not fitted)."""
+    import xarray as xr
+
+    from constitutive import pipeline
+
+    with xr.open_dataset(cohesive_nc) as ds:
+        a = pipeline.analyse(ds.load(), source=Path(cohesive_nc).name, incremental=False)
+    pk = a.tables.get("axial_peak", a.tables.get("peak"))
+    return pk, a.fits.get("mohr_coulomb")
+
+
+def plot_cohesion_envelope(peaks, fit, path=None, *, ax=None):
+    """The DEM peak states of the cohesive campaign in the s-t plane (``s = (s1 + s3)/2``,
+    ``t = (s1 - s3)/2``; compression tests as circles, extension / tension tests as
+    triangles) with the fitted Mohr-Coulomb envelope ``t = c cos(phi) + s sin(phi)`` and its
+    uniaxial tensile strength.
+
+    ``path``: write a PNG there; ``ax``: an Axes to draw on, default a new figure. Returns
+    the :class:`matplotlib.figure.Figure`.
+    """
+    from constitutive import laws
+
+    fig, a, made = _one_axes(ax, (5.5, 4.2), "plot_cohesion_envelope")
+    s1, s3 = peaks["major"].values.ravel(), peaks["minor"].values.ravel()
+    ext = peaks["extension"].values.ravel() if "extension" in peaks else np.zeros_like(s1, bool)
+    s, t = 0.5 * (s1 + s3), 0.5 * (s1 - s3)
+    a.plot(s[~ext], t[~ext], "o", color="C0", label="DEM peaks, compression")
+    if ext.any():
+        a.plot(s[ext], t[ext], "^", color="C3", label="DEM peaks, extension / tension")
+    if fit is not None:
+        c, phi = fit.params["cohesion"], fit.params["friction_angle"]
+        sc = fit.stderr.get("cohesion") or 0.0
+        T = float(laws.mohr_coulomb_tensile_strength(c, phi))
+        lo = min(float(np.nanmin(s)), -T / 2) * 1.1 if np.isfinite(s).any() else -T
+        x = np.linspace(min(lo, 0.0), float(np.nanmax(s)) * 1.05, 100)
+        a.plot(
+            x,
+            c * math.cos(phi) + x * math.sin(phi),
+            color="C1",
+            label=f"Mohr-Coulomb: c = {c:.3g} +- {sc:.2g}, phi = {math.degrees(phi):.1f} deg",
+        )
+        a.plot([-T / 2], [T / 2], "kx", ms=8, label=f"its uniaxial tension T = {T:.3g}")
+    a.axvline(0, color="grey", lw=0.6)
+    a.axhline(0, color="grey", lw=0.6)
+    a.set(
+        xlabel="s = (s1 + s3)/2",
+        ylabel="t = (s1 - s3)/2",
+        title="peak envelope of the preloaded adhesive samples",
+    )
+    a.legend(fontsize=7, loc="upper left")
+    return _done(fig, path, made)
+
+
+def cohesion_law_table(mc, fit) -> list[str]:
+    """Markdown rows: the Mohr-Coulomb cohesion of every point of an adhesive-law sweep (``mc``,
+    the ``mohr_coulomb`` table of :func:`constitutive.pipeline.analyse` with dims
+    ``k1_over_k2`` and ``kc_over_k2``) against the law ``c0 (1 - k1/k2)/(1 + k2/kc)`` of
+    ``fit``, with the residual in units of the point's standard error."""
+    from constitutive import laws
+
+    t = mc.stack(point=["k1_over_k2", "kc_over_k2"])
+    c0 = fit.params["c0"]
+    L = [
+        "| k1/k2 | kc/k2 | DEM c [N/m] | stderr | phi [deg] | law c [N/m] | (DEM - law)/stderr |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for k in range(t.sizes["point"]):
+        r = t.isel(point=k)
+        k1, kc = float(r["k1_over_k2"]), float(r["kc_over_k2"])
+        c, sc = float(r["cohesion"]), float(r["cohesion_stderr"])
+        law = float(laws.cohesion_law(k1, kc, c0))
+        L.append(
+            f"| {k1:g} | {kc:g} | {c:.3g} | {sc:.2g} | "
+            f"{math.degrees(float(r['friction_angle'])):.1f} | {law:.3g} | {(c - law) / sc:+.1f} |"
+        )
+    return L
+
+
+def plot_cohesion_law(mc, fit, path=None, *, ax=None):
+    """The DEM cohesions of an adhesive-law sweep against the law's shape
+    ``(1 - k1/k2)/(1 + k2/kc)`` (the law is the line ``c = c0 x``), and the residuals in units
+    of each point's standard error. ``mc`` and ``fit`` as :func:`cohesion_law_table`.
+
+    ``path``: write a PNG there; ``ax``: two Axes (data, residuals), default a new figure.
+    Returns the :class:`matplotlib.figure.Figure`.
+    """
+    from constitutive import laws
+
+    fig, (a, axr), made = _residual_axes(ax, (5.5, 5.5), "plot_cohesion_law")
+    k1s = mc["k1_over_k2"].values
+    c0 = fit.params["c0"]
+    top = 0.0
+    for n, k1 in enumerate(k1s):
+        r = mc.sel(k1_over_k2=k1)
+        kc = r["kc_over_k2"].values
+        x = laws.cohesion_law(k1, kc, 1.0)
+        c, sc = r["cohesion"].values, r["cohesion_stderr"].values
+        a.errorbar(x, c, yerr=sc, fmt="os^dv"[n % 5], color=f"C{n}", label=f"DEM, k1/k2 = {k1:g}")
+        axr.plot(x, (c - c0 * x) / sc, "os^dv"[n % 5], color=f"C{n}")
+        top = max(top, float(np.nanmax(x)))
+    x = np.linspace(0.0, 1.1 * top, 20)
+    se = fit.stderr.get("c0") or 0.0
+    a.plot(x, c0 * x, "k-", label=f"c = c0 (1 - k1/k2)/(1 + k2/kc), c0 = {c0:.3g} +- {se:.2g}")
+    a.set(ylabel="Mohr-Coulomb cohesion c", title="cohesion against the adhesive contact law")
+    a.legend(fontsize=7, loc="upper left")
+    for y in (-2, 0, 2):
+        axr.axhline(y, color="grey", lw=0.6, ls="-" if y == 0 else ":")
+    axr.set(xlabel="(1 - k1/k2) / (1 + k2/kc)", ylabel="(DEM - law)/stderr")
+    return _done(fig, path, made)
+
+
+def plot_footing_capacity(ds, cohesion, stderr=None, nominal=None, path=None, *, ax=None):
+    """The footing's limit pressure ``q_ult = (q_ult/c) c`` against the cohesion ``c``.
+
+    On a weightless Mohr-Coulomb layer the collapse load is proportional to ``c`` at fixed
+    ``phi`` (``q_ult/c`` from the finite-element solution ``ds``, Prandtl's ``N_c``): ``c = 0``
+    carries nothing. Marks the card's fitted ``cohesion`` (with ``stderr``) and, when the
+    footing ran on it, the ``nominal`` one. ``path``: write a PNG there; ``ax``: an Axes,
+    default a new figure. Returns the :class:`matplotlib.figure.Figure`.
+    """
+    fig, a, made = _one_axes(ax, (5.5, 4), "plot_footing_capacity")
+    ratio, nc = float(ds.attrs["bearing_ratio"]), float(ds.attrs["prandtl_nc"])
+    top = 2.0 * max(cohesion, nominal or 0.0, 1e-12)
+    c = np.linspace(0.0, top, 50)
+    a.plot(c, ratio * c, color="C0", label=f"finite elements, q_ult/c = {ratio:.2f}")
+    a.plot(c, nc * c, "k--", lw=0.8, label=f"Prandtl N_c = {nc:.2f}")
+    a.errorbar(
+        [cohesion],
+        [ratio * cohesion],
+        xerr=[stderr or 0.0],
+        fmt="o",
+        color="C3",
+        label="fitted DEM cohesion",
+    )
+    if nominal is not None:
+        a.plot([nominal], [ratio * nominal], "s", color="grey", label="nominal cohesion used")
+    a.set(xlabel="cohesion c", ylabel="limit pressure q_ult", title="footing capacity against c")
+    a.legend(fontsize=8, loc="upper left")
     return _done(fig, path, made)
 
 
@@ -213,12 +374,7 @@ def plot_footing(ds, path=None, *, ax=None):
     ``path``: write a PNG there; ``ax``: an Axes to draw on, default a new figure. Returns
     the :class:`matplotlib.figure.Figure`.
     """
-    plt = _plt()
-    made = ax is None
-    if made:
-        fig, a = plt.subplots(figsize=(5.5, 4))
-    else:
-        fig, (a,) = _given_axes(ax, 1, "plot_footing")
+    fig, a, made = _one_axes(ax, (5.5, 4), "plot_footing")
     _plot_footing(a, ds)
     return _done(fig, path, made)
 
@@ -326,8 +482,11 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
             f"axial strain {p['strain']}, inertial number {p['inertial_number']}): the friction "
             f"sweep mu = {cfg['friction']['mu']} x confining pressure "
             f"{cfg['friction']['pressure']} N/m (`friction.toml`), and a cohesive point "
-            f"(Luding law, {cfg['cohesive']}) at the same pressures (`cohesive.toml`), "
-            f"{cfg['campaign']['repetitions']} seed(s) per point. One run "
+            f"(Luding law, {cfg['cohesive']}; `cohesive.toml`): protocol `preloaded`, every "
+            "sample prepared at the one preparation pressure, unloaded to its tested "
+            "confining pressure and compressed (strain > 0) or extended (strain < 0: a "
+            "tension test at the lowest pressure), so that all its peaks share one adhesion "
+            f"and one envelope; {cfg['campaign']['repetitions']} seed(s) per point. One run "
             f"({cfg['state']}) was repeated with a trajectory (`state.toml`).",
             "",
             f"Campaign wall times: friction {r.data.get('friction_seconds', 0):.1f} s "
@@ -427,6 +586,7 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
                 ]
         except Exception as e:  # noqa: BLE001
             L += [f"(friction-map figure not drawn: {e})", ""]
+        L += _cohesion_section(out, figs)
         pngs = sorted((out / "fit").glob("*.png"))
         if pngs:
             L += ["Fit plots: " + ", ".join(f"[{p.name}](fit/{p.name})" for p in pngs), ""]
@@ -450,11 +610,37 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
         if d.get("notes"):
             L += ["How `footing-card.json` differs from `fit/card.json`:", ""]
             L += [f"- {n}" for n in d["notes"]] + [""]
+        if "cohesion_fitted" in d:
+            L += [
+                "The cohesion is "
+                + (
+                    "a nominal one: the fitted DEM cohesion "
+                    f"{d['cohesion_fitted']:.4g} +- {d['cohesion_fitted_stderr'] or 0:.2g} "
+                    "is not significantly > 0."
+                    if d.get("nominal_cohesion_used")
+                    else "the fitted DEM cohesion "
+                    f"{d['cohesion_fitted']:.4g} +- {d['cohesion_fitted_stderr'] or 0:.2g} "
+                    "(significantly > 0; no nominal value)."
+                )
+                + " A weightless layer's limit load is proportional to c at fixed phi, "
+                f"q_ult = {d['bearing_ratio']:.3f} c = **{d['limit_pressure']:.4g}** N/m here; "
+                "without cohesion (c = 0) the same footing carries nothing.",
+                "",
+            ]
         try:
             with xr.open_dataset(out / "continuum" / "footing.nc") as ds:
                 footing = ds.load()
             plot_footing(footing, figs / "footing.png")
             L += ["![footing](figures/footing.png)", ""]
+            if "cohesion_fitted" in d:
+                plot_footing_capacity(
+                    footing,
+                    d["cohesion_fitted"],
+                    d["cohesion_fitted_stderr"],
+                    d["cohesion"] if d.get("nominal_cohesion_used") else None,
+                    figs / "footing_capacity.png",
+                )
+                L += ["![footing capacity](figures/footing_capacity.png)", ""]
         except Exception as e:  # noqa: BLE001
             L += [f"(footing figure not drawn: {e})", ""]
         L += _files_and_commands(r)
@@ -479,6 +665,54 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(L) + "\n")
     return path
+
+
+def _cohesion_section(out: Path, figs: Path) -> list[str]:
+    """The cohesive campaign's envelope (figure) and its peaks (table) for the report."""
+    from constitutive import laws
+
+    if not (out / "cohesive.nc").is_file():
+        return []
+    try:
+        pk, f = cohesion_envelope(out / "cohesive.nc")
+        plot_cohesion_envelope(pk, f, figs / "cohesion_envelope.png")
+    except Exception as e:  # noqa: BLE001 - a figure that cannot be drawn is reported
+        return [f"(cohesion envelope not drawn: {e})", ""]
+    L = ["![cohesion envelope](figures/cohesion_envelope.png)", ""]
+    if "axial" in pk:
+        L += [
+            "| tested pressure [N/m] | axial strain | lateral s at peak | axial s at peak |",
+            "|---|---|---|---|",
+        ]
+        t = pk.isel(seed=0) if "seed" in pk.dims else pk
+        t = t.transpose(*[d for d in ("confining_pressure", "target_strain") if d in t.dims])
+        for idx in np.ndindex(*t["axial"].shape):
+            sel = dict(zip(t["axial"].dims, idx, strict=True))
+            r = t.isel(sel)
+            st = float(r["target_strain"]) if "target_strain" in r.coords else float("nan")
+            L.append(
+                f"| {float(r['confining_pressure']):g} | {st:g} | {float(r['lateral']):.4g} | "
+                f"{float(r['axial']):.4g} |"
+            )
+        L.append("")
+    if f is not None:
+        c, sc = f.params["cohesion"], f.stderr.get("cohesion") or float("nan")
+        phi = f.params["friction_angle"]
+        T = float(laws.mohr_coulomb_tensile_strength(c, phi))
+        tens = pk["axial"].where(pk["extension"]).min() if "axial" in pk else None
+        L += [
+            f"Mohr-Coulomb through all peaks: c = **{c:.4g} +- {sc:.2g}** N/m "
+            f"({'significantly > 0' if c > 2 * sc else 'not significantly > 0'}), phi = "
+            f"{math.degrees(phi):.2f} deg; its uniaxial tensile strength "
+            f"2c cos(phi)/(1 + sin(phi)) = {T:.3g} N/m"
+            + (
+                f", the most tensile DEM peak {float(tens):.3g} N/m."
+                if tens is not None and np.isfinite(float(tens))
+                else "."
+            ),
+            "",
+        ]
+    return L
 
 
 def _files_and_commands(r) -> list[str]:
