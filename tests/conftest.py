@@ -58,6 +58,9 @@ LONG_FILES = (
     "test_integration.py",
     "test_contracts.py",
     "test_dem_input.py",
+    "test_cohesion_campaign.py",
+    "test_predict.py",
+    "test_anisotropic_fem.py",
 )
 
 
