@@ -1,0 +1,339 @@
+"""Held-out predictions (issue 13): fit a card on one family of DEM tests, predict tests that
+were not used in the fit with the continuum models, and measure the error against the DEM.
+
+    python benchmarks/bench_heldout.py [--quick] [--n N] [--seeds K] [--out DIR]
+
+1. **Fit.** A campaign (:class:`micromacro.app.campaign.Campaign`, its runs executed one after
+   the other with :func:`~micromacro.app.campaign.execute_run` and stacked with
+   :func:`~micromacro.app.campaign.collect`, no cluster) of 2D biaxial tests on a grid of
+   three contact frictions ``mu`` and three confining pressures ``p``, ``K`` seeds each,
+   fitted with :func:`constitutive.pipeline.analyse` at the reference point (middle ``mu``,
+   middle ``p``): the card.
+2. **Predict.** Held-out tests at the reference ``mu``, each run with the DEM
+   (:func:`dem.protocols.run_protocol`) and predicted with
+   :func:`micromacro.app.predict.predict` for the models ``anisotropic``,
+   ``drucker-prager`` and ``mohr-coulomb``:
+
+   * ``biaxial_p``: biaxial at a confining pressure between two fitted ones;
+   * ``simple_shear``: monotonic simple shear at constant normal stress;
+   * ``undrained_cyclic``: constant-volume (``deviatoric``) loading with strain reversals
+     along ``path`` (the protocols have no constant-volume cyclic *shear*: the cyclic shear
+     holds the normal stress, simple shear at constant volume is monotonic);
+   * ``cyclic_shear``: cyclic simple shear ``gamma = A sin(w t)`` at constant normal stress;
+   * ``cyclic_biaxial``: cyclic axial loading, the lateral stress held;
+   * ``oedometric``: uniaxial (oedometric) loading and unloading along ``path``.
+
+3. **Report.** Per held-out test and model the rms error of p, of the deviatoric stress
+   ``s1 - s2``, of the stress anisotropy ``s_D`` and of the fabric anisotropy, each over the
+   DEM's range (:func:`micromacro.app.predict.compare`), averaged over the seeds:
+   ``heldout[_quick].csv`` (every seed), ``heldout[_quick].md`` (the table, the goal beside
+   it, the CPU model and the command) and ``heldout[_quick].png`` (bar chart, the 10 % goal
+   as a line). The goal of the issue: the anisotropic model within 10 % over the whole path,
+   reversals included, and better than Drucker-Prager and Mohr-Coulomb.
+
+Budget: the cost is about proportional to N times the strain travelled. ``--quick`` (N = 100,
+short strains) took 3.5 min under a load of 4-6 on 2 cores (kernels warm); ``--n 150`` with
+the default strains, see docs/validation.md; the default N = 300 is about twice that.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from constitutive import extract, pipeline  # noqa: E402
+from dem.protocols import parse, run_protocol  # noqa: E402
+from micromacro.app.campaign import Campaign, collect, execute_run  # noqa: E402
+from micromacro.app.predict import COMPARED, PredictError, compare, predict  # noqa: E402
+
+OUT = Path(__file__).resolve().parent / "results"
+MODELS = ("anisotropic", "drucker-prager", "mohr-coulomb")
+GOAL = 0.10  # the issue's goal: rms / range of the anisotropic model below 10 %
+FRICTIONS = (0.1, 0.3, 0.5)
+
+
+def cpu_model() -> str:
+    """The CPU model name (``/proc/cpuinfo``; else :func:`platform.processor`)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    return platform.processor() or "unknown"
+
+
+def sizes(quick: bool, n: int | None) -> dict:
+    """The run sizes: particles, pressures (N/m), strains and the held-out protocols."""
+    s = dict(
+        N=100 if quick else 300,
+        inertial_number=3e-3,
+        outputs=40 if quick else 80,
+        pressures=(50.0, 100.0, 200.0),
+        p_heldout=70.0,
+        fit_strain=0.04 if quick else 0.10,
+        shear_strain=0.05 if quick else 0.15,
+        cyclic_path=(0.01, 0.002, 0.01) if quick else (0.02, 0.005, 0.02, 0.005),
+        amplitude=0.01 if quick else 0.02,
+        cycles=1.5 if quick else 2.0,
+        oedometric_path=(0.003, 0.001) if quick else (0.005, 0.001, 0.005),
+    )
+    if n is not None:
+        s["N"] = int(n)
+    return s
+
+
+def heldout_tests(s: dict) -> dict:
+    """The held-out protocols as flat ``run_protocol`` configs (without N, mu, seed)."""
+    base = dict(inertial_number=s["inertial_number"], outputs=s["outputs"])
+    p = s["pressures"][1]
+    return {
+        "biaxial_p": dict(base, type="biaxial", strain=s["fit_strain"], pressure=s["p_heldout"]),
+        "simple_shear": dict(base, type="simple_shear", strain=s["shear_strain"], pressure=p),
+        "undrained_cyclic": dict(base, type="deviatoric", path=list(s["cyclic_path"]), pressure=p),
+        "cyclic_shear": dict(
+            base,
+            type="cyclic",
+            mode="shear",
+            amplitude=s["amplitude"],
+            cycles=s["cycles"],
+            pressure=p,
+        ),
+        "cyclic_biaxial": dict(
+            base,
+            type="cyclic",
+            mode="axial",
+            amplitude=s["amplitude"] / 2,
+            cycles=s["cycles"],
+            pressure=p,
+        ),
+        "oedometric": dict(base, type="uniaxial", path=list(s["oedometric_path"]), pressure=p),
+    }
+
+
+def fit(s: dict, seeds: int, work: Path):
+    """Run the fitting campaign (serially) and fit it; ``(card, campaign dataset, seconds)``."""
+    camp = Campaign(
+        name="heldout_fit",
+        protocol=dict(
+            type="biaxial",
+            dimension=2,
+            N=s["N"],
+            strain=s["fit_strain"],
+            inertial_number=s["inertial_number"],
+            outputs=s["outputs"],
+        ),
+        sweep={"mu": list(FRICTIONS), "pressure": list(s["pressures"])},
+        repetitions=seeds,
+        retries=0,
+    )
+    runs_dir = work / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    for run in tqdm(camp.runs(), desc="fit campaign (DEM biaxial)", unit="run"):
+        if (runs_dir / f"{run['id']}.nc").exists():  # a kept --work folder: done before
+            continue
+        rec = execute_run(camp.task, camp.protocol, run, str(runs_dir), camp.retries)
+        if rec["status"] != "ok":
+            raise RuntimeError(f"fit run {run['params']} seed {run['seed']}: {rec['error']}")
+    # the campaign's positional record dim read as time (as micromacro fit reads a campaign)
+    ds = extract.prepare(collect(camp, work))
+    ref = {"mu": FRICTIONS[1], "confining_pressure": s["pressures"][1]}
+    card = pipeline.analyse(ds, source="heldout_fit", at=ref).card.build()
+    return card, ds, time.perf_counter() - t0
+
+
+def run_heldout(card, s: dict, seeds: int):
+    """DEM and model series of every held-out test; rows of the CSV and the curves."""
+    rows, series = [], {}
+    tests = heldout_tests(s)
+    jobs = [(name, seed) for name in tests for seed in range(seeds)]
+    for name, seed in tqdm(jobs, desc="held-out tests (DEM + models)", unit="test"):
+        flat = dict(tests[name], N=s["N"], mu=FRICTIONS[1], seed=seed, dimension=2)
+        cfg = parse(flat)
+        t0 = time.perf_counter()
+        dem = run_protocol(cfg)
+        t_dem = time.perf_counter() - t0
+        series[name, seed] = {"DEM": dem}
+        for model in MODELS:
+            row = dict(test=name, protocol=cfg.protocol.type, seed=seed, model=model)
+            row["dem_seconds"] = round(t_dem, 2)
+            t0 = time.perf_counter()
+            try:
+                pred = predict(card, cfg, model)
+                res = compare(dem, pred)
+            except PredictError as e:  # recorded: a model that cannot follow the test
+                row["error"] = str(e)[:200]
+                rows.append(row)
+                continue
+            row["model_seconds"] = round(time.perf_counter() - t0, 2)
+            row["axis"] = res["axis"]
+            row["samples"] = res["samples"]
+            for var, _ in COMPARED:
+                row[var] = res["errors"].get(var, float("nan"))
+            series[name, seed][model] = (res, pred)
+            rows.append(row)
+    return rows, series
+
+
+def summary(rows, tests) -> list[dict]:
+    """Seed means per (test, model), and whether the anisotropic model meets the goal."""
+    out = []
+    for name in tests:
+        means = {}
+        for model in MODELS:
+            sel = [r for r in rows if r["test"] == name and r["model"] == model and "axis" in r]
+            m = {v: float(np.nanmean([r[v] for r in sel])) if sel else np.nan for v, _ in COMPARED}
+            means[model] = m
+            out.append(dict(test=name, model=model, **m))
+        a = means["anisotropic"]
+        stress = ("pressure", "deviatoric_stress", "anisotropy")
+        finite = [a[v] for v in stress if np.isfinite(a[v])]
+        worst_a = max(finite) if len(finite) == len(stress) else np.inf  # all three needed
+        better = all(
+            a[v] < means[o][v]
+            for o in MODELS[1:]
+            for v in ("pressure", "deviatoric_stress")
+            if np.isfinite(means[o][v])
+        )
+        out[-3]["meets_10pct"] = bool(worst_a < GOAL)
+        out[-3]["better_than_dp_mc"] = bool(better)
+    return out
+
+
+def fmt(x) -> str:
+    return "-" if not np.isfinite(x) else f"{100 * x:.1f}"
+
+
+def write_outputs(out: Path, tag: str, rows, summ, s, seeds, card, secs, command) -> None:
+    keys = [
+        "test",
+        "protocol",
+        "seed",
+        "model",
+        "axis",
+        "samples",
+        *[v for v, _ in COMPARED],
+        "dem_seconds",
+        "model_seconds",
+        "error",
+    ]
+    with open(out / f"heldout{tag}.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.5g}" if isinstance(v, float) else v) for k, v in r.items()})
+    lines = [
+        f"Held-out predictions, 2D, N = {s['N']}, I = {s['inertial_number']:g}, "
+        f"{seeds} seed(s); fitted on biaxial tests at mu = {list(FRICTIONS)} x "
+        f"p = {list(s['pressures'])} N/m to {s['fit_strain']:g} axial strain; held out at "
+        f"mu = {FRICTIONS[1]}.",
+        "",
+        f"`{command}` on {cpu_model()} ({os.cpu_count()} logical cores, 1-min load "
+        f"{os.getloadavg()[0]:.1f} at the end); fit {secs['fit']:.0f} s, held-out "
+        f"{secs['heldout']:.0f} s.",
+        "",
+        f"Goal (issue 13): anisotropic within {100 * GOAL:.0f} % (rms / DEM range) of p, "
+        "deviatoric stress and fabric anisotropy over the whole path including reversals, "
+        "and better than Drucker-Prager and Mohr-Coulomb.",
+        "",
+        "| test | model | p % | q % | s_D % | fabric anis. % | goal met |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in summ:
+        goal = ""
+        if r["model"] == "anisotropic":
+            goal = ("yes" if r["meets_10pct"] else "no") + (
+                ", better than DP/MC" if r["better_than_dp_mc"] else ", not better than DP/MC"
+            )
+        lines.append(
+            f"| {r['test']} | {r['model']} | {fmt(r['pressure'])} | "
+            f"{fmt(r['deviatoric_stress'])} | {fmt(r['deviatoric_stress_fraction'])} | "
+            f"{fmt(r['anisotropy'])} | {goal} |"
+        )
+    failed = [r for r in rows if "error" in r]
+    for r in failed:
+        lines.append(f"\n{r['test']} / {r['model']} seed {r['seed']}: {r['error']}")
+    lines += ["", "Card entries used:", ""] + [f"    {x}" for x in pipeline.card_table(card)]
+    (out / f"heldout{tag}.md").write_text("\n".join(lines) + "\n")
+
+    tests = list(dict.fromkeys(r["test"] for r in summ))
+    fig, axs = plt.subplots(1, 3, figsize=(15, 4.5), sharey=True)
+    width = 0.8 / len(MODELS)
+    x = np.arange(len(tests))
+    for ax, var, lab in zip(
+        axs,
+        ("pressure", "deviatoric_stress", "anisotropy"),
+        ("p", "deviatoric stress", "fabric anisotropy"),
+        strict=True,
+    ):
+        for k, model in enumerate(MODELS):
+            y = [
+                next(r[var] for r in summ if r["test"] == t and r["model"] == model) for t in tests
+            ]
+            ax.bar(x + (k - 1) * width, 100 * np.asarray(y), width, label=model)
+        ax.axhline(100 * GOAL, color="k", ls="--", lw=1, label="goal 10 %")
+        ax.set_xticks(x, tests, rotation=30, ha="right")
+        ax.set_title(f"rms error of {lab} / DEM range")
+    axs[0].set_ylabel("%")
+    axs[0].set_yscale("log")
+    axs[0].legend()
+    fig.suptitle(f"held-out predictions, 2D, N = {s['N']}, {cpu_model()}")
+    fig.tight_layout()
+    fig.savefig(out / f"heldout{tag}.png", dpi=100)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="tiny sizes (smoke run)")
+    ap.add_argument("--n", type=int, default=None, help="particles (default 300; quick 100)")
+    ap.add_argument("--seeds", type=int, default=1, help="seeds of every test")
+    ap.add_argument("--out", default=str(OUT), help="output folder")
+    ap.add_argument(
+        "--work", default=None, help="keep the fit campaign's runs here (reused when present)"
+    )
+    args = ap.parse_args(argv)
+    s = sizes(args.quick, args.n)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tag = "_quick" if args.quick else ""
+    # the command that reproduces the numbers (--out and --work only say where files go)
+    command = "python benchmarks/bench_heldout.py" + "".join(
+        f" {flag}"
+        for flag, on in (
+            ("--quick", args.quick),
+            (f"--n {args.n}", args.n is not None),
+            (f"--seeds {args.seeds}", args.seeds != 1),
+        )
+        if on
+    )
+    secs = {}
+    if args.work:
+        card, _, secs["fit"] = fit(s, args.seeds, Path(args.work))
+    else:
+        with tempfile.TemporaryDirectory(prefix="heldout_fit") as work:
+            card, _, secs["fit"] = fit(s, args.seeds, Path(work))
+    t0 = time.perf_counter()
+    rows, _ = run_heldout(card, s, args.seeds)
+    secs["heldout"] = time.perf_counter() - t0
+    summ = summary(rows, heldout_tests(s))
+    write_outputs(out, tag, rows, summ, s, args.seeds, card, secs, command)
+    print((out / f"heldout{tag}.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
