@@ -44,6 +44,7 @@ import os
 import platform
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -195,7 +196,12 @@ def summary(rows, tests) -> list[dict]:
         means = {}
         for model in MODELS:
             sel = [r for r in rows if r["test"] == name and r["model"] == model and "axis" in r]
-            m = {v: float(np.nanmean([r[v] for r in sel])) if sel else np.nan for v, _ in COMPARED}
+            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # a model without fabric: NaN
+                m = {
+                    v: float(np.nanmean([r[v] for r in sel])) if sel else np.nan
+                    for v, _ in COMPARED
+                }
             means[model] = m
             out.append(dict(test=name, model=model, **m))
         a = means["anisotropic"]
