@@ -31,9 +31,8 @@ were not used in the fit with the continuum models, and measure the error agains
    as a line). The goal of the issue: the anisotropic model within 10 % over the whole path,
    reversals included, and better than Drucker-Prager and Mohr-Coulomb.
 
-Budget: the cost is about proportional to N times the strain travelled. ``--quick`` (N = 100,
-short strains) took 3.5 min under a load of 4-6 on 2 cores (kernels warm); ``--n 150`` with
-the default strains, see docs/validation.md; the default N = 300 is about twice that.
+Budget, measured under a load of 3-6 on 2 shared cores with warm kernels: ``--quick``
+(N = 100, short strains) 3.5 min, ``--n 150`` 7 min, the default (N = 300) 11.5 min.
 """
 
 from __future__ import annotations
