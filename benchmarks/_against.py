@@ -70,11 +70,16 @@ def against(script, rev, reps, extra=(), packages=("continuum", "constitutive"),
                 res = subprocess.run(
                     [sys.executable, str(script), "--measure", *extra],
                     env=env,
-                    check=True,
                     capture_output=True,
                     text=True,
                     cwd=path,
                 )
+                if res.returncode != 0:  # say why: the child's own error, not only its code
+                    tail = "\n".join(res.stderr.strip().splitlines()[-15:])
+                    raise RuntimeError(
+                        f"the {side} side ({rev if side == 'old' else 'checkout'}) failed "
+                        f"with exit code {res.returncode}:\n{tail}"
+                    )
                 runs[side].append(json.loads(res.stdout.strip().splitlines()[-1]))
     table = {
         k: (
