@@ -285,15 +285,18 @@ def biaxial(
     f_top = disc.traction(top_f, lambda x, y: np.stack([0 * x, -p + 0 * x]))
     ctl = _control(control)
     fixed = np.concatenate([left, bottom])
-    area = L * L
+    right = disc.dofs_where(lambda x, y: x > L - tol, 0)
 
     def avg(k, of="sig"):
         return lambda st, f: float(disc.element_average(getattr(st, of)[:, k]).mean())
 
-    mons = {"sxx": avg(0), "syy": avg(1), "szz": avg(2), "exx": lambda st, f: 0.0}
-    mons["exx"] = lambda st, f: float(st.u[disc.dofs_where(lambda x, y: x > L - tol, 0)].mean() / L)
-    mons["eyy"] = lambda st, f: float(st.u[top].mean() / L)
-    del area
+    mons = {
+        "sxx": avg(0),
+        "syy": avg(1),
+        "szz": avg(2),
+        "exx": lambda st, f: float(st.u[right].mean() / L),
+        "eyy": lambda st, f: float(st.u[top].mean() / L),
+    }
     if initial_stress:
         st0 = State.initial(disc, mat, np.array([-p, -p, -p, 0.0]), lam=1.0)
         r1 = solve(
