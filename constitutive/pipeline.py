@@ -140,8 +140,8 @@ def analyse(
         The dataset lacks what every analysis needs (``time``, and ``stress`` or
         ``pressure`` + ``deviatoric_stress``), naming what is missing.
     """
+    ds = ex.prepare(ds)  # a campaign's stacked ``record`` dim becomes ``time`` here
     ex.require(ds, dims=["time"], purpose="any fit")
-    ds = ex.prepare(ds)
     if "stress" not in ds.data_vars and not {"pressure", "deviatoric_stress"} <= set(ds.data_vars):
         ex.require(ds, ["stress"], purpose="any fit (or 'pressure' and 'deviatoric_stress' in 2D)")
     dim = ex.dimension(ds)
