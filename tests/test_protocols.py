@@ -6,8 +6,16 @@ import math
 import numpy as np
 import pytest
 
-from dem.protocols import Driver, ProtocolError, parse, run_protocol
+from dem.protocols import Driver, ProtocolError, parse, run_protocol, shared_preparations
 from dem.timeseries import anisotropy, fabric_tensor, hencky_strain, rattlers
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_preparation_per_sample():
+    """The tests of this file on the same scene start from one preparation (bit for bit what
+    each would prepare itself: tests/test_protocols_registry.py)."""
+    with shared_preparations():
+        yield
 
 
 # ----------------------------------------------------------------------------- validation

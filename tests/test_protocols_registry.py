@@ -10,7 +10,7 @@ import pytest
 import xarray as xr
 
 import dem.protocols as protocols
-from dem.protocols import TYPES, Driver, ProtocolError, parse, summarise
+from dem.protocols import TYPES, Driver, ProtocolError, parse, run_protocol, summarise
 from dem.protocols.config import Protocol
 from dem.protocols.drivers import DRIVERS, register
 from dem.protocols.strain_paths import BiaxialDriver
@@ -114,3 +114,31 @@ def test_no_isinstance_on_protocol_types():
             if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "isinstance":
                 used = {n.id for n in ast.walk(node.args[1]) if isinstance(n, ast.Name)}
                 assert not used & names, f"{path.name}:{node.lineno}: isinstance on {used}"
+
+
+def test_shared_preparation_gives_the_separate_runs_bit_for_bit(monkeypatch):
+    """A periodic biaxial test and the walled box on one shared preparation equal the two
+    runs that each prepared the sample, bit for bit, and the second run did not compress."""
+    from dem.protocols import drivers, shared_preparations
+
+    base = {"N": 60, "seed": 3, "strain": 0.01, "outputs": 4, "inertial_number": 1e-3}
+    alone = [run_protocol({**base, "type": t}) for t in ("biaxial", "walled_biaxial")]
+    calls = []
+    real = drivers.Driver._compress_to_pressure
+    monkeypatch.setattr(
+        drivers.Driver,
+        "_compress_to_pressure",
+        lambda self, sim, rec: (calls.append(type(self).__name__), real(self, sim, rec))[1],
+    )
+    with shared_preparations():
+        shared = [run_protocol({**base, "type": t}) for t in ("biaxial", "walled_biaxial")]
+        with pytest.raises(RuntimeError, match="do not nest"):
+            with shared_preparations():
+                pass
+    # biaxial: the gas at mu = 0, then with friction; the box: none of the periodic ones
+    assert calls == ["BiaxialDriver", "BiaxialDriver"]
+    assert drivers._SHARED is None
+    for a, b in zip(alone, shared, strict=True):
+        for k in a.data_vars:
+            np.testing.assert_array_equal(a[k].values, b[k].values, err_msg=k)
+        assert a.attrs["preparation_steps"] == b.attrs["preparation_steps"]

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dem.protocols import run_protocol
+from dem.protocols import run_protocol, shared_preparations
 
 N, STRAIN, SEEDS = 800, 0.08, (0, 1, 2)
 
@@ -37,8 +37,9 @@ def pairs():
     out = []
     for seed in SEEDS:
         base = {"N": N, "seed": seed, "strain": STRAIN, "inertial_number": 1e-3, "outputs": 40}
-        per = run_protocol({**base, "type": "biaxial"})
-        wal = run_protocol({**base, "type": "walled_biaxial"})
+        with shared_preparations():  # the box is cut from the periodic sample's compression
+            per = run_protocol({**base, "type": "biaxial"})
+            wal = run_protocol({**base, "type": "walled_biaxial"})
         out.append((per, wal))
     return out
 

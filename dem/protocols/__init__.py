@@ -27,7 +27,13 @@ from dem.protocols.config import (
     parse,
 )
 from dem.protocols.cyclic import Cyclic
-from dem.protocols.drivers import Driver, run_protocol, summarise, write_dataset
+from dem.protocols.drivers import (
+    Driver,
+    run_protocol,
+    shared_preparations,
+    summarise,
+    write_dataset,
+)
 from dem.protocols.preloaded import Preloaded
 from dem.protocols.prepare import Prepare
 from dem.protocols.simple_shear import SimpleShear
@@ -89,6 +95,7 @@ __all__ = [
     "load",
     "parse",
     "run_protocol",
+    "shared_preparations",
     "summarise",
     "write_dataset",
 ]

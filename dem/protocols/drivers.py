@@ -59,6 +59,53 @@ def register(cls):
     return cls
 
 
+_SHARED: dict | None = None
+"""Preparations kept by :func:`shared_preparations` (``None``: none are kept)."""
+_PREPARED_INFO = ("prepared_volume_fraction", "prepared_pressure", "preparation_steps")
+
+
+class _Prepared:
+    """The state of a prepared periodic sample that a new scene is built from
+    (:func:`build.rebuild`, :func:`build.walled_box_scene`): positions, velocities, spins,
+    the cell, the scene, the clock. A copy, so every test built from it starts from the
+    same numbers."""
+
+    def __init__(self, sim):  # noqa: D107
+        for k in ("dim", "dt", "time", "t_c", "scene"):
+            setattr(self, k, getattr(sim, k))
+        for k in ("positions", "radius", "mass", "v", "w", "L", "H", "origin"):
+            setattr(self, k, np.array(getattr(sim, k), copy=True))
+
+
+@contextmanager
+def shared_preparations():
+    """Within this block, tests on the same sample share its preparation.
+
+    The first protocol run in the block that prepares a periodic sample keeps it (the gas
+    compressed to the scene pressure, at mu = 0 with ``friction_off_while_compressing``);
+    every later run with the same scene, servo time and rate limit starts from a copy, as if
+    it had prepared the sample itself: the periodic biaxial, cyclic and shear tests (which
+    switch friction on after the compression) and the walled box (cut from it). The results
+    are bit for bit those of separate runs (``tests/test_protocols_registry.py``). Runs that
+    record the preparation or write a trajectory prepare their own sample. Kept in memory
+    (a few arrays of N rows) until the block ends; blocks do not nest.
+
+    Example
+    -------
+    >>> with shared_preparations():  # doctest: +SKIP
+    ...     per = run_protocol({"type": "biaxial", "N": 800, "seed": 1})
+    ...     box = run_protocol({"type": "walled_biaxial", "N": 800, "seed": 1})
+    """
+    global _SHARED
+    if _SHARED is not None:
+        raise RuntimeError("shared_preparations() blocks do not nest")
+    _SHARED = {}
+    try:
+        yield
+    finally:
+        _SHARED = None
+
+
 class _Sampler(TrajectoryWriter):
     """Hands the engine's recording points to a Recorder (and, every ``traj_every`` samples,
     to a real trajectory writer). Passed as ``output`` to ``Simulation.run``, it makes the
@@ -245,13 +292,29 @@ class Driver:
         """
         spec = self.spec
         mu0 = 0.0 if spec.friction_off_while_compressing else None
-        sim = Simulation(build.gas_scene(spec, mu=mu0))
-        self._open_traj(sim)
-        rec = Recorder(sim, density=spec.density) if rec_prep else None
-        if rec is not None:
-            rec.observe(sim)
-        self._compress_to_pressure(sim, rec)
-        if friction and spec.friction_off_while_compressing and spec.mu > 0:
+        rebuilt = spec.friction_off_while_compressing and spec.mu > 0
+        # a shared sample only where the caller or this method builds a new scene from it
+        # (the friction switch, the walled box): it is the state those read, not a Simulation
+        key = None
+        if _SHARED is not None and not rec_prep and not self.prot.trajectory:
+            if rebuilt or not friction:
+                key = (repr(spec), self.prot.servo_tau, self.max_rate())
+        if key is not None and key in _SHARED:
+            sim, info = _SHARED[key]
+            self.info.update(info)
+            rec = None
+        else:
+            sim = Simulation(build.gas_scene(spec, mu=mu0))
+            self._open_traj(sim)
+            rec = Recorder(sim, density=spec.density) if rec_prep else None
+            if rec is not None:
+                rec.observe(sim)
+            self._compress_to_pressure(sim, rec)
+            if key is not None:
+                _SHARED[key] = (_Prepared(sim), {k: self.info[k] for k in _PREPARED_INFO})
+        if not friction:
+            return sim, rec
+        if rebuilt:
             sim2 = Simulation(build.rebuild(sim, contact=build.contact_law(spec)), dt=sim.dt)
             sim2.time = sim.time
             if rec is not None:
