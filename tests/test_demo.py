@@ -3,8 +3,10 @@ names every stage, and each stage's command re-runs from the files of the stage 
 
 The quick demo runs the same stages as the full one on smaller samples (100 disks, 5 % axial
 strain); the physics checked here holds at that size: the coarse-grained stress integrates
-to the DEM's virial (an identity), and the footing's limit load approaches Prandtl's from above
-(finite-element limit analysis on a finite mesh).
+to the DEM's virial (an identity), the footing's limit load approaches Prandtl's from above
+(finite-element limit analysis on a finite mesh), the predictions of the held-out test start
+from the prepared isotropic stress and, while elastic, rise at the plane-strain biaxial modulus
+of the card.
 """
 
 from __future__ import annotations
@@ -19,7 +21,9 @@ import pytest
 import xarray as xr
 
 from constitutive.card import MaterialCard
+from contracts import validate
 from micromacro.app.cli import main as cli
+from micromacro.app.demo import CRITICAL_STATE
 from micromacro.trajectory import read_trajectory, validate_trajectory
 
 
@@ -114,16 +118,27 @@ def test_footing_limit_load_against_prandtl(demo):
 
 def test_report_names_every_stage_and_its_command(demo):
     text = (demo / "report.md").read_text()
-    for heading in ("Element tests", "Coarse-graining", "material card", "footing"):
+    for heading in ("Element tests", "Coarse-graining", "material card", "Held-out", "footing"):
         assert heading in text
     for cmd in (
         "micromacro campaign friction.toml",
         "micromacro cg ",
         "micromacro fit ",
+        "micromacro run heldout.toml --out heldout",
+        "micromacro predict predict-card.json heldout.toml --model anisotropic",
+        "micromacro compare heldout/timeseries.nc predict/anisotropic/timeseries.nc",
         "micromacro solve footing.toml",
+        "micromacro solve footing-anisotropic.toml",
     ):
         assert cmd in text
-    for png in ("stress_strain.png", "cg_fields.png", "friction_map.png", "footing.png"):
+    for png in (
+        "stress_strain.png",
+        "cg_fields.png",
+        "friction_map.png",
+        "heldout.png",
+        "footing.png",
+        "footing_models.png",
+    ):
         assert (demo / "figures" / png).is_file() and f"figures/{png}" in text
 
 
@@ -140,18 +155,139 @@ def test_refit_of_the_demo_campaigns_reproduces_the_card(demo):
 
 
 def test_stage_commands_rerun_from_the_files(demo):
-    # the campaign resumes: every run is there, nothing is re-run
+    # the campaign resumes: every run is there, nothing is re-run (the footing's command is
+    # re-run by the continuum stage of test_from_predict_reruns_from_the_fit_files)
     runs = sorted((demo / "friction" / "runs").glob("*.nc"))
     before = [p.stat().st_mtime_ns for p in runs]
     assert _in(demo, ["campaign", "friction.toml", "--out", "friction", "--no-progress"]) == 0
     assert [p.stat().st_mtime_ns for p in runs] == before
-    # the footing from its TOML and the card
-    assert _in(demo, ["solve", "footing.toml", "--card", "footing-card.json", "--out", "re"]) == 0
+
+
+MODELS = ("anisotropic", "drucker-prager", "mohr-coulomb")
+
+
+def _series(demo):
+    dem = xr.load_dataset(demo / "heldout" / "timeseries.nc")
+    return dem, {m: xr.load_dataset(demo / "predict" / m / "timeseries.nc") for m in MODELS}
+
+
+def test_heldout_series_are_contract_2_and_start_from_the_prepared_stress(demo):
+    import tomllib
+
+    h = tomllib.loads((demo / "heldout.toml").read_text())
+    p = h["scene"]["pressure"]
+    fitted = json.loads((demo / "demo-config.json").read_text())["cohesive"]["pressure"]
+    assert min(fitted) < p < max(fitted) and p not in fitted  # held out: between, not fitted
+    dem, preds = _series(demo)
+    validate(dem, "timeseries")
+    assert dem.attrs["protocol"] == "biaxial" and float(dem.attrs["scene_kc_over_k2"]) > 0
+    # the DEM's prepared sample is at the scene pressure up to its servo (measured 0.2 %;
+    # a regression guard on the preparation)
+    assert abs(float(dem["pressure"][0]) / p - 1) < 0.02
+    for m, ds in preds.items():
+        validate(ds, "timeseries")
+        assert ds.attrs["model"] == m and ds.attrs["protocol"] == "biaxial"
+        # predict starts from the isotropic stress p I at zero strain, exactly
+        np.testing.assert_allclose(ds["stress"].values[0], p * np.eye(2), rtol=0, atol=1e-12 * p)
+        np.testing.assert_array_equal(ds["strain"].values[0], np.zeros((2, 2)))
+        assert abs(float(ds["deviatoric_stress_fraction"][0])) < 1e-12
+        # the laterals are held at p all along (stress control of the biaxial test)
+        np.testing.assert_allclose(ds["stress"].values[:, 0, 0], p, rtol=1e-9)
+    assert float(preds["anisotropic"]["anisotropy"][0]) == 0.0  # isotropic initial structure
+    assert np.isnan(preds["drucker-prager"]["anisotropy"]).all()  # no fabric: not predicted
+
+
+def test_perfectly_plastic_predictions_start_at_the_plane_strain_biaxial_modulus(demo):
+    # the first strain increment is elastic for both (far from the yield stress): with the
+    # laterals held, d s_yy / d e_yy = 4 K2 G / (K2 + G), the 2D card's Young's modulus
+    # (predict's plane-strain equivalent K3 = K2 - G/3 has exactly this response)
+    card = MaterialCard.load(demo / "predict-card.json")
+    K, G = card["bulk_modulus"], card["shear_modulus"]
+    _, preds = _series(demo)
+    for m in ("drucker-prager", "mohr-coulomb"):
+        ds = preds[m]
+        ds_yy = float(ds["stress"][1, 1, 1] - ds["stress"][0, 1, 1])
+        e_yy = float(ds["strain"][1, 1, 1])
+        assert e_yy > 0
+        assert ds_yy / e_yy == pytest.approx(4 * K * G / (K + G), rel=1e-9), m
+
+
+def test_compare_table_has_finite_errors_for_every_model(demo):
+    dem, preds = _series(demo)
+    text = (demo / "report.md").read_text()
+    x = dem["strain"].values[:, 1, 1]
+    for m, ds in preds.items():
+        res = json.loads((demo / "predict" / m / "compare.json").read_text())
+        err = res["normalised_rms_error"]
+        want = ("pressure", "deviatoric_stress", "deviatoric_stress_fraction")
+        want += ("anisotropy",) if m == "anisotropic" else ()
+        assert set(want) <= set(err) and all(math.isfinite(err[v]) and err[v] > 0 for v in want)
+        # the pressure error again from the two files: the prediction interpolated on the
+        # DEM's axial strains within the prediction's (the DEM overshoots the target strain
+        # by a step), rms over the DEM's range there
+        xm = ds["strain"].values[:, 1, 1]
+        ok = x <= xm.max() * (1 + 1e-12)
+        a = dem["pressure"].values[ok]
+        b = np.interp(x[ok], xm, ds["pressure"].values)
+        rms = np.sqrt(np.mean((b - a) ** 2)) / (a.max() - a.min())
+        assert err["pressure"] == pytest.approx(rms, rel=1e-9), m
+        assert (
+            f"| {m} | {100 * err['pressure']:.1f} | {100 * err['deviatoric_stress']:.1f} |" in text
+        )
+
+
+def test_anisotropic_footing_beside_mohr_coulomb(demo):
+    import tomllib
+
+    a = tomllib.loads((demo / "footing-anisotropic.toml").read_text())["problem"]
+    b = tomllib.loads((demo / "footing.toml").read_text())["problem"]
+    assert a["model"] == "anisotropic" and "model" not in b
+    assert a["card"] == b["card"] and a["settlement"] == b["settlement"]
+    card = MaterialCard.load(demo / "footing-card.json")
+    assert not any(k in card for k in CRITICAL_STATE)  # the quick card's are invalid
     with (
-        xr.open_dataset(demo / "re" / "footing.nc") as a,
-        xr.open_dataset(demo / "continuum" / "footing.nc") as b,
+        xr.open_dataset(demo / "continuum" / "footing-anisotropic.nc") as an,
+        xr.open_dataset(demo / "continuum" / "footing.nc") as mc,
     ):
-        assert a.attrs["bearing_ratio"] == pytest.approx(b.attrs["bearing_ratio"], rel=1e-9)
+        q_lim = float(an.attrs["limit_pressure"])
+        assert math.isfinite(q_lim) and q_lim > 0
+        assert an.attrs["status"] in ("converged", "failed")  # failed: the last converged step
+        for ds in (an, mc):  # weightless, no surcharge: no pressure at zero settlement
+            assert float(ds["settlement"][0]) == 0.0
+            assert abs(float(ds["pressure"][0])) < 1e-12 * q_lim
+        # monotone loading: where the Mohr-Coulomb curve rises, so does the anisotropic one
+        assert np.all(np.diff(mc["pressure"].values) >= 0)
+        assert np.all(np.diff(an["pressure"].values) > 0)
+        assert float(an["settlement"][-1]) <= a["settlement"] * 1.000001
+    text = (demo / "report.md").read_text()
+    assert f"| anisotropic | {q_lim:.4g} |" in text
+
+
+def test_from_predict_reruns_from_the_fit_files(demo):
+    # the stages after fit again, from fit/card.json: the card is not rewritten, the held-out
+    # DEM run (same seed) and its predictions are reproduced, and so are both footings
+    card = demo / "fit" / "card.json"
+    before = card.stat().st_mtime_ns
+    old = {m: json.loads((demo / "predict" / m / "compare.json").read_text()) for m in MODELS}
+    with xr.open_dataset(demo / "heldout" / "timeseries.nc") as ds:
+        dem_old = ds["stress"].values.copy()
+    foot = {}
+    for n in ("footing", "footing-anisotropic"):
+        with xr.open_dataset(demo / "continuum" / f"{n}.nc") as ds:
+            foot[n] = float(ds.attrs["limit_pressure"])
+    argv = ["demo", "--out", str(demo), "--quick", "--no-progress", "--from", "predict"]
+    assert cli(argv) == 0
+    assert card.stat().st_mtime_ns == before
+    with xr.open_dataset(demo / "heldout" / "timeseries.nc") as ds:
+        np.testing.assert_array_equal(ds["stress"].values, dem_old)
+    for m in MODELS:
+        new = json.loads((demo / "predict" / m / "compare.json").read_text())
+        assert new["normalised_rms_error"] == pytest.approx(old[m]["normalised_rms_error"])
+    for n, q in foot.items():
+        with xr.open_dataset(demo / "continuum" / f"{n}.nc") as ds:
+            assert float(ds.attrs["limit_pressure"]) == pytest.approx(q, rel=1e-9), n
+    stages = json.loads((demo / "demo-stages.json").read_text())
+    assert list(stages) == ["dem", "cg", "fit", "predict", "continuum"]
 
 
 def test_bad_option_and_missing_stage_input_are_clear(tmp_path, capsys):

@@ -16,11 +16,19 @@ Stages (each reads only the files of the stage before, so each can be re-run alo
    ``fields.nc``), by ``micromacro cg``.
 3. ``fit``: the micro-macro laws fitted into a material card (contract 4, ``fit/card.json``,
    fit PNGs, ``fit/report.md``), by ``micromacro fit``.
-4. ``continuum``: a rough strip footing on the card's material (``continuum/footing.nc``), by
-   ``micromacro solve``; its limit load against Prandtl.
+4. ``predict``: a held-out DEM test, in neither campaign (a biaxial test of the cohesive
+   point's contact law at a pressure between the fitted ones, ``heldout.toml`` ->
+   ``heldout/timeseries.nc``, by ``micromacro run``), predicted by the card's anisotropic,
+   Drucker-Prager and Mohr-Coulomb models (``predict/MODEL/timeseries.nc``, by
+   ``micromacro predict``) and compared with it sample by sample
+   (``predict/MODEL/compare.json``, by ``micromacro compare``).
+5. ``continuum``: a rough strip footing on the card's material (``continuum/footing.nc``), by
+   ``micromacro solve``, its limit load against Prandtl; and the same footing with the
+   anisotropic model (``continuum/footing-anisotropic.nc``).
 
 Then ``report.md`` and ``figures/*.png`` in the output folder (:mod:`micromacro.app.report`).
-The stage inputs (``state.toml``, ``friction.toml``, ``cohesive.toml``, ``footing.toml``) are
+The stage inputs (``state.toml``, ``friction.toml``, ``cohesive.toml``, ``heldout.toml``,
+``footing.toml``, ``footing-anisotropic.toml``) are
 written there from the embedded defaults (``micromacro/app/data/demo.toml``). A stage that fails
 stops the demo with a message; the files of the stages before it are kept, and
 ``--from STAGE`` continues from them.
@@ -38,7 +46,10 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-STAGES = ("dem", "cg", "fit", "continuum", "report")
+STAGES = ("dem", "cg", "fit", "predict", "continuum", "report")
+
+#: the card entries of the anisotropic model's critical state (docs/constitutive.md)
+CRITICAL_STATE = ("friction_angle_critical", "critical_volumetric_strain", "peak_volumetric_strain")
 
 
 class DemoError(RuntimeError):
@@ -329,6 +340,102 @@ def stage_fit(out: Path, cfg: dict) -> StageRecord:
     return rec
 
 
+def without_critical_state(card):
+    """``(card, notes)``: ``card`` without the anisotropic model's critical-state entries
+    (:data:`CRITICAL_STATE`) when one of them is flagged invalid or the critical friction
+    angle is not below the peak one (the model needs ``0 < s_c < s_max``); else ``card``.
+
+    Without them the anisotropic model has no critical state (no softening); the other
+    models do not read them.
+    """
+    from constitutive.card import MaterialCard
+
+    if not all(k in card for k in CRITICAL_STATE):
+        return card, []
+    why = [f"{k} is flagged invalid" for k in CRITICAL_STATE if k in card.invalid()]
+    if "friction_angle" in card and card["friction_angle_critical"] >= card["friction_angle"]:
+        why.append(
+            f"the critical friction angle {math.degrees(card['friction_angle_critical']):.1f} "
+            f"deg is not below the peak one {math.degrees(card['friction_angle']):.1f} deg"
+        )
+    if not why:
+        return card, []
+    kept = {k: p for k, p in card.parameters.items() if k not in CRITICAL_STATE}
+    note = (
+        f"the critical-state entries ({', '.join(CRITICAL_STATE)}) are left out, so the "
+        f"anisotropic model has no critical state (it does not soften): {'; '.join(why)}"
+    )
+    return MaterialCard(kept, dict(card.micro), dict(card.provenance), card.name), [note]
+
+
+def heldout_input(cfg: dict) -> dict:
+    """The TOML document of the held-out DEM test (``heldout.toml``): ``[heldout]`` of the
+    configuration on the cohesive point's contact law, at the campaigns' size and seed."""
+    h = {k: v for k, v in cfg["heldout"].items() if k not in ("models", "pressure")}
+    law = {k: cfg["cohesive"][k] for k in ("mu", "k1_over_k2", "kc_over_k2", "phi_f")}
+    scene = {
+        "dimension": cfg["protocol"]["dimension"],
+        "N": cfg["protocol"]["N"],
+        **law,
+        "pressure": cfg["heldout"]["pressure"],
+        "seed": cfg["campaign"]["seed"],
+    }
+    return {"protocol": h, "scene": scene}
+
+
+def stage_predict(out: Path, cfg: dict) -> StageRecord:
+    """The held-out DEM test (``micromacro run heldout.toml --out heldout``), its prediction
+    by each model of ``[heldout] models`` (``micromacro predict predict-card.json heldout.toml
+    --model M --out predict/M``) and the comparison (``micromacro compare``)."""
+    from constitutive.card import MaterialCard
+    from dem.protocols import load as load_protocol
+    from dem.protocols import run_protocol
+    from micromacro.app import predict as predict_cli
+
+    rec = StageRecord("predict")
+    card_path = out / "fit" / "card.json"
+    if not card_path.is_file():
+        raise DemoError(f"{card_path} is missing: run the 'fit' stage first")
+    pcard, notes = without_critical_state(MaterialCard.load(card_path))
+    pcard.save(out / "predict-card.json")
+    write_toml(
+        out / "heldout.toml",
+        heldout_input(cfg),
+        "written by `micromacro demo`: micromacro run heldout.toml --out heldout",
+    )
+    t0 = time.perf_counter()
+    run_protocol(load_protocol(out / "heldout.toml"), str(out / "heldout"))
+    rec.data["dem_seconds"] = time.perf_counter() - t0
+    rec.commands = ["micromacro run heldout.toml --out heldout"]
+    rec.files = ["heldout.toml", "heldout/timeseries.nc", "predict-card.json"]
+    errors = {}
+    for m in cfg["heldout"]["models"]:
+        t0 = time.perf_counter()
+        args = ["predict-card.json", "heldout.toml", "--model", m, "--out", f"predict/{m}"]
+        if _in_dir(out, predict_cli.main, args) != 0:
+            raise DemoError(f"micromacro predict --model {m} exited with an error")
+        cmp = ["heldout/timeseries.nc", f"predict/{m}/timeseries.nc", "--out", f"predict/{m}"]
+        if _in_dir(out, predict_cli.compare_main, cmp) != 0:
+            raise DemoError(f"micromacro compare of {m} exited with an error")
+        rec.data[f"{m}_seconds"] = time.perf_counter() - t0
+        rec.commands += [
+            "micromacro predict " + " ".join(args),
+            "micromacro compare " + " ".join(cmp),
+        ]
+        rec.files += [f"predict/{m}/{f}" for f in ("timeseries.nc", "compare.json", "compare.png")]
+        summary = json.loads((out / "predict" / m / "compare.json").read_text())
+        errors[m] = summary["normalised_rms_error"]
+    rec.data.update(errors=errors, notes=notes)
+    q = ", ".join(
+        f"{m} {100 * e.get('deviatoric_stress', math.nan):.0f} %" for m, e in errors.items()
+    )
+    rec.summary = (
+        f"held-out {cfg['heldout']['type']} at p = {cfg['heldout']['pressure']:g} N/m: "
+        f"rms error of q / DEM range {q}"
+    )
+    return rec
+
+
 def footing_card(card, cfg: dict):
     """The card the footing runs on, and the notes on how it differs from ``card``.
 
@@ -336,7 +443,9 @@ def footing_card(card, cfg: dict):
     angle is set to the friction angle. A weightless layer without cohesion carries no load:
     when the card's cohesion is not significantly positive (value <= 2 standard errors) a
     nominal cohesion (``footing.nominal_cohesion`` x the card's reference pressure) is used.
-    The ratio q/c it is compared through does not depend on the value of c.
+    The ratio q/c it is compared through does not depend on the value of c. The anisotropic
+    footing runs on the same card, without its critical state when
+    :func:`without_critical_state` leaves it out.
     """
     from constitutive.card import Parameter
 
@@ -362,6 +471,8 @@ def footing_card(card, cfg: dict):
             f"replaced by the friction angle {math.degrees(phi.value):.1f} deg (associated "
             "flow, as Prandtl's solution assumes)"
         )
+    card, cs_notes = without_critical_state(card)  # the anisotropic footing reads the card
+    notes += cs_notes
     if not (c.value > 0 and c.value > 2 * (c.stderr or 0)):
         pref = card.parameters.get("reference_pressure")
         p = pref.value if pref is not None else max(cfg["friction"]["pressure"])
@@ -441,6 +552,32 @@ def stage_continuum(out: Path, cfg: dict) -> StageRecord:
         "continuum/footing.nc",
         "continuum/footing.vtu",
     ]
+    # the same footing (card, settlement) with the anisotropic model, on its own mesh sizes
+    fa = {**f, **cfg.get("footing_anisotropic", {}), "model": "anisotropic"}
+    write_toml(
+        out / "footing-anisotropic.toml",
+        {"problem": {"type": "footing", "card": "footing-card.json", **fa}},
+        "written by `micromacro demo`: micromacro solve footing-anisotropic.toml --out continuum",
+    )
+    t0 = time.perf_counter()
+    args_a = ["footing-anisotropic.toml", "--card", "footing-card.json", "--out", "continuum"]
+    code = _in_dir(out, solve_cli.main, args_a)
+    if code not in (0, 3):  # 3: Newton failed after converged steps, which are written
+        raise DemoError(f"micromacro solve footing-anisotropic.toml exited with {code}")
+    rec.commands.append("micromacro solve " + " ".join(args_a))
+    rec.files += ["footing-anisotropic.toml", "continuum/footing-anisotropic.nc"]
+    with xr.open_dataset(out / "continuum" / "footing-anisotropic.nc") as ds:
+        a = ds.attrs
+        anis = {
+            "limit_pressure": float(a["limit_pressure"]),
+            "bearing_ratio": float(a["bearing_ratio"]),
+            "status": str(a.get("status", "")),
+            "message": str(a.get("message", "")),
+            "settlement_reached": float(ds["settlement"].values[-1]),
+            "h_edge": fa["h_edge"],
+            "h_far": fa["h_far"],
+            "seconds": time.perf_counter() - t0,
+        }
     with xr.open_dataset(out / "continuum" / "footing.nc") as ds:
         a = ds.attrs
         rec.data = {
@@ -454,12 +591,14 @@ def stage_continuum(out: Path, cfg: dict) -> StageRecord:
             "nominal_cohesion_used": fcard.parameters["cohesion"].source == "micromacro demo",
             "friction_angle": fcard["friction_angle"],
             "notes": notes,
+            "anisotropic": anis,
         }
     r = rec.data
     rec.summary = (
         f"rough footing, phi = {math.degrees(r['friction_angle']):.1f} deg: q_ult/c = "
         f"{r['bearing_ratio']:.2f} vs Prandtl N_c = {r['prandtl_nc']:.2f} "
-        f"({100 * (r['bearing_ratio'] / r['prandtl_nc'] - 1):+.1f} %)"
+        f"({100 * (r['bearing_ratio'] / r['prandtl_nc'] - 1):+.1f} %); anisotropic "
+        f"{anis['bearing_ratio']:.2f} ({anis['status']})"
     )
     return rec
 
@@ -507,6 +646,7 @@ def run_demo(
         "dem": lambda: stage_dem(out, cfg, workers, progress),
         "cg": lambda: stage_cg(out, cfg, progress),
         "fit": lambda: stage_fit(out, cfg),
+        "predict": lambda: stage_predict(out, cfg),
         "continuum": lambda: stage_continuum(out, cfg),
     }
     old = _load_records(out)
@@ -561,7 +701,8 @@ def _parser() -> argparse.ArgumentParser:
         prog="micromacro demo",
         description="Run the main job on embedded defaults: a 2D campaign of biaxial tests "
         "over contact friction with a cohesive point, coarse-graining of one state, the fits "
-        "into a material card and a strip footing with that card; write every file and a "
+        "into a material card, a held-out DEM test predicted by the card's models and a strip "
+        "footing with that card (Mohr-Coulomb and anisotropic); write every file and a "
         "report (report.md) into one folder.",
     )
     p.add_argument("--out", default="micromacro-demo", help="output folder (default %(default)s)")

@@ -52,6 +52,16 @@ def _one_axes(ax, figsize, what):
     return fig, a, False
 
 
+def _row_axes(ax, n, figsize, what):
+    """``(fig, axes, made_here)``: a new figure of ``n`` Axes in a row, or the ``n`` Axes
+    given as ``ax``."""
+    if ax is None:
+        fig, axs = _plt().subplots(1, n, figsize=figsize)
+        return fig, list(axs), True
+    fig, axs = _given_axes(ax, n, what)
+    return fig, axs, False
+
+
 def _residual_axes(ax, figsize, what):
     """``(fig, (data, residuals), made_here)``: a new figure of a data Axes over a residual
     Axes sharing x, or the two Axes given as ``ax``."""
@@ -96,11 +106,7 @@ def plot_stress_strain(friction, cohesive, path=None, *, ax=None):
     default a new figure. Returns the :class:`matplotlib.figure.Figure`.
     """
     plt = _plt()
-    made = ax is None
-    if made:
-        fig, axs = plt.subplots(1, 2, figsize=(11, 4.2))
-    else:
-        fig, axs = _given_axes(ax, 2, "plot_stress_strain")
+    fig, axs, made = _row_axes(ax, 2, (11, 4.2), "plot_stress_strain")
     cmap = plt.get_cmap("viridis")
     pressures = friction["confining_pressure"].values
     styles = ["-", "--", ":", "-."]
@@ -140,7 +146,6 @@ def plot_cg_fields(fields, path=None, *, ax=None):
     ``path``: write a PNG there; ``ax``: three Axes to draw on, default a new figure.
     Returns the :class:`matplotlib.figure.Figure`.
     """
-    plt = _plt()
     f = fields.isel(time=-1) if "time" in fields.dims else fields
     sig = f["stress"]
     p = 0.5 * (sig.sel(i="x", j="x") + sig.sel(i="y", j="y"))
@@ -149,11 +154,7 @@ def plot_cg_fields(fields, path=None, *, ax=None):
         (p, "pressure tr(sigma)/2", sig.attrs.get("units", "")),
         (sig.sel(i="y", j="y"), "sigma_yy (axial)", sig.attrs.get("units", "")),
     ]
-    made = ax is None
-    if made:
-        fig, axs = plt.subplots(1, 3, figsize=(13, 4))
-    else:
-        fig, axs = _given_axes(ax, 3, "plot_cg_fields")
+    fig, axs, made = _row_axes(ax, 3, (13, 4), "plot_cg_fields")
     for a, (da, title, units) in zip(axs, maps, strict=True):
         da = da.transpose("y", "x")
         x, y = f["x"].values * 1e3, f["y"].values * 1e3
@@ -379,6 +380,60 @@ def plot_footing(ds, path=None, *, ax=None):
     return _done(fig, path, made)
 
 
+def plot_footing_models(footings, path=None, *, ax=None):
+    """Load-settlement curves of the same footing with several models on one Axes:
+    pressure over cohesion against settlement over width, with Prandtl's N_c.
+
+    ``footings``: ``{label: footing dataset}`` (``micromacro solve``, the same card);
+    ``path``: write a PNG there; ``ax``: an Axes to draw on, default a new figure. Returns
+    the :class:`matplotlib.figure.Figure`.
+    """
+    fig, a, made = _one_axes(ax, (5.5, 4), "plot_footing_models")
+    nc = None
+    for k, (label, ds) in enumerate(footings.items()):
+        c = float(ds.attrs["prandtl_pressure"]) / float(ds.attrs["prandtl_nc"])
+        nc = float(ds.attrs["prandtl_nc"])
+        lab = f"{label} ({ds.attrs.get('status', '')})"
+        a.plot(
+            ds["settlement"].values, ds["pressure"].values / c, "os^"[k % 3] + "-", ms=3, label=lab
+        )
+    if nc is not None:
+        a.axhline(nc, color="k", ls="--", label="Prandtl N_c(phi)")
+    a.set(xlabel="settlement / footing width", ylabel="footing pressure q / c")
+    a.set_title("strip footing: Mohr-Coulomb and the anisotropic model")
+    a.legend(fontsize=8, loc="lower right")
+    return _done(fig, path, made)
+
+
+#: the quantities of the held-out figure: contract-2 variable, axis label
+HELDOUT_PANELS = (
+    ("pressure", "p = tr(sigma)/d"),
+    ("deviatoric_stress", "q = s1 - s2"),
+    ("deviatoric_stress_fraction", "s_D = q / tr(sigma)"),
+    ("anisotropy", "fabric anisotropy"),
+)
+
+
+def plot_heldout(dem, models, path=None, *, ax=None):
+    """The held-out DEM test against the models' predictions: p, q, s_D and the fabric
+    anisotropy against the axial (last-axis) strain, compression positive.
+
+    ``dem``: the DEM contract-2 series; ``models``: ``{name: predicted series}``
+    (``micromacro predict``); a model without fabric leaves its panel out. ``path``: write
+    a PNG there; ``ax``: four Axes, default a new figure. Returns the
+    :class:`matplotlib.figure.Figure`.
+    """
+    fig, axs, made = _row_axes(ax, 4, (15, 3.8), "plot_heldout")
+    for a, (var, lab) in zip(axs, HELDOUT_PANELS, strict=True):
+        a.plot(_axial(dem), dem[var], "k-", lw=1.8, label="DEM (held out)")
+        for k, (name, ds) in enumerate(models.items()):
+            if np.isfinite(ds[var].values).any():
+                a.plot(_axial(ds), ds[var], ls="--", color=f"C{k}", label=name)
+        a.set(xlabel="axial strain", ylabel=lab)
+    axs[0].legend(fontsize=8)
+    return _done(fig, path, made)
+
+
 def plot_headline(mc, fit, footing, path=None, cohesive_phi=None, *, ax=None):
     """The demo's headline: the friction-angle map with its fit, and the footing's load
     curve against Prandtl.
@@ -592,10 +647,12 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
             L += ["Fit plots: " + ", ".join(f"[{p.name}](fit/{p.name})" for p in pngs), ""]
         L += _fmt_card(card_path) + [""]
         L += _files_and_commands(r)
+    if "predict" in done:
+        L += _predict_section(out, figs, done["predict"], cfg)
     if "continuum" in done:
         r = done["continuum"]
         d = r.data
-        L += ["## 4. Continuum: strip footing with the card", ""]
+        L += ["## 5. Continuum: strip footing with the card", ""]
         L += [
             f"Rigid rough strip footing on a weightless Mohr-Coulomb layer (P2 triangles, "
             f"h = {cfg['footing']['h_edge']} B at the footing edge), with the card's E, nu, "
@@ -643,6 +700,8 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
                 L += ["![footing capacity](figures/footing_capacity.png)", ""]
         except Exception as e:  # noqa: BLE001
             L += [f"(footing figure not drawn: {e})", ""]
+        if "anisotropic" in d:
+            L += _footing_models(out, figs, d)
         L += _files_and_commands(r)
     if mc is not None:
         try:
@@ -654,7 +713,7 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
         "## Re-running",
         "",
         "All stages again: `micromacro demo --out DIR` (add `--from STAGE` to start at "
-        "`dem`, `cg`, `fit`, `continuum` or `report` with the files already there). "
+        "`dem`, `cg`, `fit`, `predict`, `continuum` or `report` with the files already there). "
         "Stage by stage, from this folder:",
         "",
         "```bash",
@@ -665,6 +724,126 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(L) + "\n")
     return path
+
+
+def _fmt_pct(x) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{100 * x:.1f}"
+
+
+def _predict_section(out: Path, figs: Path, r, cfg: dict) -> list[str]:
+    """The held-out prediction: what was run, the error table (from ``compare.json``) and the
+    figure (from the time series)."""
+    import xarray as xr
+
+    h = cfg["heldout"]
+    co = cfg["cohesive"]
+    L = ["## 4. Held-out prediction: DEM against the card's models", ""]
+    L += [
+        f"One DEM test that is in neither fitted campaign (`heldout.toml`): a {h['type']} "
+        f"test of the cohesive point's contact law (mu = {co['mu']}, k1/k2 = "
+        f"{co['k1_over_k2']}, kc/k2 = {co['kc_over_k2']}) at the confining pressure "
+        f"{h['pressure']:g} N/m, between the fitted ones {co['pressure']}, prepared at that "
+        f"pressure (the fitted tests were preloaded at {co['preparation_pressure']:g} N/m and "
+        f"unloaded), {cfg['protocol']['N']} disks, axial strain {h['strain']}, inertial "
+        f"number {h['inertial_number']} (DEM {r.data.get('dem_seconds', math.nan):.1f} s). "
+        "`micromacro predict` integrates each model of the card (`predict-card.json`) along "
+        "the same control, from the isotropic stress of the scene pressure at zero strain; "
+        "`micromacro compare` interpolates the prediction on the DEM's samples. The table is "
+        "the rms difference over the whole path, divided by the DEM's range of the quantity "
+        "(Drucker-Prager and Mohr-Coulomb have no fabric).",
+        "",
+        "| model | p % | q % | s_D % | fabric anisotropy % | model s |",
+        "|---|---|---|---|---|---|",
+    ]
+    errs = r.data.get("errors", {})
+    for m, e in errs.items():
+        L.append(
+            f"| {m} | {_fmt_pct(e.get('pressure'))} | {_fmt_pct(e.get('deviatoric_stress'))} | "
+            f"{_fmt_pct(e.get('deviatoric_stress_fraction'))} | "
+            f"{_fmt_pct(e.get('anisotropy'))} | {r.data.get(f'{m}_seconds', math.nan):.1f} |"
+        )
+    L.append("")
+    q = {m: e.get("deviatoric_stress", math.nan) for m, e in errs.items()}
+    if q:
+        best = min(q, key=lambda m: q[m] if np.isfinite(q[m]) else math.inf)
+        a = q.get("anisotropic", math.nan)
+        L += [
+            f"Read honestly: the smallest error in q is {best}'s ({_fmt_pct(q[best])} %); the "
+            f"anisotropic model's is {_fmt_pct(a)} %, "
+            + ("within" if a < 0.10 else "not within")
+            + " the issue's goal of 10 %. These are one small sample and one seed; the "
+            "held-out benchmark (`benchmarks/bench_heldout.py`, docs/validation.md) found the "
+            "anisotropic model missing the 10 % goal on all six held-out tests at N = 300, "
+            "and worse than Drucker-Prager and Mohr-Coulomb in q on every one (41-74 % "
+            "against 24-59 %).",
+            "",
+        ]
+    for n in r.data.get("notes", []):
+        L += [f"`predict-card.json` is `fit/card.json` except: {n}.", ""]
+    try:
+        with xr.open_dataset(out / "heldout" / "timeseries.nc") as dem:
+            dem = dem.load()
+        preds = {}
+        for m in errs:
+            with xr.open_dataset(out / "predict" / m / "timeseries.nc") as ds:
+                preds[m] = ds.load()
+        plot_heldout(dem, preds, figs / "heldout.png")
+        L += ["![held-out prediction](figures/heldout.png)", ""]
+    except Exception as e:  # noqa: BLE001 - a figure that cannot be drawn is reported
+        L += [f"(held-out figure not drawn: {e})", ""]
+    return L + _files_and_commands(r)
+
+
+def _footing_models(out: Path, figs: Path, d: dict) -> list[str]:
+    """The anisotropic footing beside the Mohr-Coulomb one: table and one plot."""
+    import xarray as xr
+
+    a = d["anisotropic"]
+    L = [
+        "The same footing (card `footing-card.json`, settlement) with the anisotropic model "
+        f"(`footing-anisotropic.toml`), on a coarser mesh (h = {a['h_edge']} B at the edge, "
+        f"{a['h_far']} B far away: the rate model costs about ten times more per point; "
+        f"{a['seconds']:.1f} s). The rate model has no yield surface: its 'limit pressure' "
+        "is the pressure at the last converged settlement. How much of the difference "
+        "below comes from its strength bound `kappa |dev sigma| <= s_max d p*` (not "
+        "Mohr-Coulomb's surface), its volume-shear coupling, its rate form or the coarser "
+        "mesh is not measured here.",
+        "",
+        "| model | limit pressure [N/m] | q_ult / c | settlement reached [B] | last slope "
+        "(dq/q)/(ds/B) | status |",
+        "|---|---|---|---|---|---|",
+    ]
+    with (
+        xr.open_dataset(out / "continuum" / "footing.nc") as mc,
+        xr.open_dataset(out / "continuum" / "footing-anisotropic.nc") as an,
+    ):
+        mc, an = mc.load(), an.load()
+    slopes = {}
+    for label, ds in (("Mohr-Coulomb", mc), ("anisotropic", an)):
+        q, s = ds["pressure"].values, ds["settlement"].values  # width B = 1 m
+        slopes[label] = (q[-1] - q[-2]) / q[-1] / (s[-1] - s[-2]) if q.size > 2 else math.nan
+        L.append(
+            f"| {label} | {float(ds.attrs['limit_pressure']):.4g} | "
+            f"{float(ds.attrs['bearing_ratio']):.2f} | {float(s[-1]):.3g} | "
+            f"{slopes[label]:.3g} | {ds.attrs.get('status', '')} |"
+        )
+    L.append("")
+    if slopes["anisotropic"] > 0.1:
+        L += [
+            "The anisotropic footing's load is still rising at the end of the settlement "
+            f"(last normalised slope {slopes['anisotropic']:.2g}, against "
+            f"{slopes['Mohr-Coulomb']:.2g} for Mohr-Coulomb): its number is the pressure at "
+            "that settlement, not a collapse load.",
+            "",
+        ]
+    if a["status"] != "converged":
+        L += [f"Anisotropic footing: {a['message']}", ""]
+    try:
+        plot_footing_models({"Mohr-Coulomb": mc, "anisotropic": an}, figs / "footing_models.png")
+        L += ["![footing: both models](figures/footing_models.png)", ""]
+    except Exception as e:  # noqa: BLE001
+        L += [f"(footing comparison not drawn: {e})", ""]
+    return L
 
 
 def _cohesion_section(out: Path, figs: Path) -> list[str]:
