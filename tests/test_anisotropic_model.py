@@ -348,13 +348,30 @@ def test_from_card_reads_and_refuses_by_name():
         Anisotropic.from_card(bad)
     with pytest.raises(CardError, match="'reference_pressure'"):
         Anisotropic.from_card(card(2, bulk_modulus_exponent=0.5))
-    # cohesion: c cot(phi), or the cohesion law at other contact-law ratios
+    # cohesion: c cot(phi), or the cohesion law at other contact-law ratios; the card's s_max
+    # (the DEM's peak fraction of the stress) becomes the bound of the shifted fraction that
+    # gives the same peak stress at the reference pressure: s* d (p_ref + p_c) = s_max d p_ref
     m = Anisotropic.from_card(card(2, cohesion=100.0, friction_angle=math.pi / 4))
-    assert m.pressure_shift == pytest.approx(100.0)
+    assert m.s_max == 0.3  # no pressure of s_max on the card: read as the shifted bound
     m = Anisotropic.from_card(
-        card(2, c0=300.0, cohesion=1.0, friction_angle=math.pi / 4), k1_over_k2=0.5, kc_over_k2=1
+        card(2, cohesion=100.0, friction_angle=math.pi / 4, reference_pressure=300.0)
+    )
+    assert m.pressure_shift == pytest.approx(100.0)
+    assert m.s_max * (300.0 + 100.0) == pytest.approx(0.3 * 300.0, rel=1e-14)
+    m = Anisotropic.from_card(
+        card(2, c0=300.0, cohesion=1.0, friction_angle=math.pi / 4, reference_pressure=300.0),
+        k1_over_k2=0.5,
+        kc_over_k2=1,
     )
     assert m.pressure_shift == pytest.approx(300 * 0.5 * 0.5)
+    assert m.s_max == pytest.approx(0.3 * 300.0 / (300.0 + 75.0), rel=1e-14)
+    # with the reference test's lateral stress sigma_c in micro: at its peak p = sigma_c/(1 -
+    # s_max), and the model's peak there, s* d (p + p_c), is the measured q = s_max d p
+    c = card(2, cohesion=100.0, friction_angle=math.pi / 4, reference_pressure=300.0)
+    c = type(c)(c.parameters, {**c.micro, "confining_pressure": 70.0})
+    m = Anisotropic.from_card(c)
+    p_peak = 70.0 / (1 - 0.3)
+    assert m.s_max * (p_peak + 100.0) == pytest.approx(0.3 * p_peak, rel=1e-14)
     with pytest.raises(CardError, match="'c0'"):
         Anisotropic.from_card(card(2), k1_over_k2=0.5, kc_over_k2=1.0)
 

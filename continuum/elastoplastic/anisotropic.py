@@ -589,7 +589,11 @@ def _strength_and_state(card, d, s_max, mu, mu_r, k1_over_k2, kc_over_k2, critic
     dphi = 0.0
     if mu is not None or mu_r is not None:
         s_max, dphi = _friction_map_scaling(card, d, s_max, mu, mu_r)
-    out = dict(s_max=s_max, pressure_shift=_pressure_shift(card, d, k1_over_k2, kc_over_k2, dphi))
+    p_c = _pressure_shift(card, d, k1_over_k2, kc_over_k2, dphi)
+    shift = 1.0
+    if p_c > 0.0:
+        shift = _shifted_fraction_factor(card, s_max, p_c)
+    out = dict(s_max=s_max * shift, pressure_shift=p_c)
     cs = ("friction_angle_critical", "critical_volumetric_strain", "peak_volumetric_strain")
     if critical_state is None:
         critical_state = all(k in card for k in cs)
@@ -598,10 +602,29 @@ def _strength_and_state(card, d, s_max, mu, mu_r, k1_over_k2, kc_over_k2, critic
         g_c = failure_fraction(c["friction_angle_critical"] + dphi, d)
         s_c = g_c  # without a peak angle: the critical fraction itself
         if "friction_angle" in card:  # else relative to the peak, as s_max is to its angle
-            s_c = s_max * g_c / failure_fraction(card["friction_angle"] + dphi, d)
+            s_c = out["s_max"] * g_c / failure_fraction(card["friction_angle"] + dphi, d)
         out.update(s_critical=float(s_c), reserve=-c["critical_volumetric_strain"])
         out["reserve_peak"] = c["peak_volumetric_strain"] - c["critical_volumetric_strain"]
     return out
+
+
+def _shifted_fraction_factor(card, s_max, p_c):
+    """``s*/s_max``: the card's ``s_max`` is the DEM's peak fraction of the stress itself,
+    ``q/(d p)``; the model bounds the fraction of the shifted stress, ``q/(d (p + p_c))``.
+    Bounding the latter by ``s_max`` counts the cohesion twice (it is in the measured peak
+    already). The two give the same peak stress where ``s_max`` was measured when
+    ``s* = s_max p_s/(p_s + p_c)``, with ``p_s`` the mean stress at that peak: for the
+    card's reference test (``micro["confining_pressure"]``, the lateral stress sigma_c of a
+    biaxial or triaxial test) ``p_s = sigma_c/(1 - s_max)`` (2D and 3D: sigma_1 = sigma_c
+    (1 + (d - 1) s)/(1 - s)); without it the card's ``reference_pressure``. A card with
+    neither (a hand-written one) is read as giving the shifted bound itself (factor 1)."""
+    if "confining_pressure" in card.micro:
+        p_s = float(card.micro["confining_pressure"]) / (1.0 - s_max)
+    elif "reference_pressure" in card:
+        p_s = card["reference_pressure"]
+    else:
+        return 1.0
+    return p_s / (p_s + p_c)
 
 
 def _pressure_shift(card, d, k1_over_k2, kc_over_k2, dphi):
