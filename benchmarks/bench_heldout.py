@@ -75,6 +75,12 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+def command_line(script: str, flags) -> str:
+    """``python benchmarks/<script>`` and every ``flag`` of ``flags`` (``(flag, on)`` pairs)
+    that is on: the command that reproduces a result."""
+    return f"python benchmarks/{script}" + "".join(f" {flag}" for flag, on in flags if on)
+
+
 def sizes(quick: bool, n: int | None) -> dict:
     """The run sizes: particles, pressures (N/m), strains and the held-out protocols."""
     s = dict(
@@ -123,9 +129,10 @@ def heldout_tests(s: dict) -> dict:
     }
 
 
-def fit(s: dict, seeds: int, work: Path):
-    """Run the fitting campaign (serially) and fit it; ``(card, campaign dataset, seconds)``."""
-    camp = Campaign(
+def fit_campaign(s: dict, seeds: int, first_seed: int = 0) -> Campaign:
+    """The fitting campaign: biaxial tests on ``FRICTIONS`` x ``s["pressures"]``, ``seeds``
+    seeds from ``first_seed`` (a run's id depends only on its parameters and seed)."""
+    return Campaign(
         name="heldout_fit",
         protocol=dict(
             type="biaxial",
@@ -137,17 +144,30 @@ def fit(s: dict, seeds: int, work: Path):
         ),
         sweep={"mu": list(FRICTIONS), "pressure": list(s["pressures"])},
         repetitions=seeds,
+        seed=first_seed,
         retries=0,
     )
+
+
+def fit(s: dict, seeds: int, work: Path, costs: dict | None = None, first_seed: int = 0):
+    """Run the fitting campaign (serially) and fit it; ``(card, campaign dataset, seconds)``.
+
+    ``costs``, when given, receives ``{run id: {"cpu_s", "wall_s"}}`` of every run executed
+    here (process CPU and wall seconds); runs found in ``work`` are reused and not timed.
+    """
+    camp = fit_campaign(s, seeds, first_seed)
     runs_dir = work / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     for run in tqdm(camp.runs(), desc="fit campaign (DEM biaxial)", unit="run"):
         if (runs_dir / f"{run['id']}.nc").exists():  # a kept --work folder: done before
             continue
+        c0 = time.process_time()
         rec = execute_run(camp.task, camp.protocol, run, str(runs_dir), camp.retries)
         if rec["status"] != "ok":
             raise RuntimeError(f"fit run {run['params']} seed {run['seed']}: {rec['error']}")
+        if costs is not None:
+            costs[run["id"]] = {"cpu_s": time.process_time() - c0, "wall_s": rec["seconds"]}
     # the campaign's positional record dim read as time (as micromacro fit reads a campaign)
     ds = extract.prepare(collect(camp, work))
     ref = {"mu": FRICTIONS[1], "confining_pressure": s["pressures"][1]}
@@ -155,17 +175,24 @@ def fit(s: dict, seeds: int, work: Path):
     return card, ds, time.perf_counter() - t0
 
 
-def run_heldout(card, s: dict, seeds: int):
-    """DEM and model series of every held-out test; rows of the CSV and the curves."""
+def run_heldout(card, s: dict, seeds: int, dem_cache: dict | None = None):
+    """DEM and model series of every held-out test; rows of the CSV and the curves.
+
+    ``dem_cache``, when given, keeps the DEM runs by ``(test, seed)`` and is read first, so
+    that several cards can be held against the same DEM tests (``dem_seconds`` is then the
+    time of the run that filled it).
+    """
     rows, series = [], {}
+    dem_cache = {} if dem_cache is None else dem_cache
     tests = heldout_tests(s)
     jobs = [(name, seed) for name in tests for seed in range(seeds)]
     for name, seed in tqdm(jobs, desc="held-out tests (DEM + models)", unit="test"):
         flat = dict(tests[name], N=s["N"], mu=FRICTIONS[1], seed=seed, dimension=2)
         cfg = parse(flat)
-        t0 = time.perf_counter()
-        dem = run_protocol(cfg)
-        t_dem = time.perf_counter() - t0
+        if (name, seed) not in dem_cache:
+            t0 = time.perf_counter()
+            dem_cache[name, seed] = (run_protocol(cfg), time.perf_counter() - t0)
+        dem, t_dem = dem_cache[name, seed]
         series[name, seed] = {"DEM": dem}
         for model in MODELS:
             row = dict(test=name, protocol=cfg.protocol.type, seed=seed, model=model)
@@ -316,14 +343,13 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     tag = "_quick" if args.quick else ""
     # the command that reproduces the numbers (--out and --work only say where files go)
-    command = "python benchmarks/bench_heldout.py" + "".join(
-        f" {flag}"
-        for flag, on in (
+    command = command_line(
+        "bench_heldout.py",
+        (
             ("--quick", args.quick),
             (f"--n {args.n}", args.n is not None),
             (f"--seeds {args.seeds}", args.seeds != 1),
-        )
-        if on
+        ),
     )
     secs = {}
     if args.work:
