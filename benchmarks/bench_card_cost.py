@@ -35,7 +35,8 @@ is taken relative to the middle confining pressure (100 N/m), not to the referen
 
 Outputs (``card_cost[_quick].*`` in ``--out``): the CSV (a row appended as each point
 finishes: a killed run keeps its data, and a rerun skips the points already in it), the
-per-test held-out errors (``card_cost[_quick]_heldout.csv``), the markdown table with the CPU
+per-test held-out errors (``card_cost[_quick]_heldout.csv``), the commands that added rows
+(``card_cost[_quick]_commands.txt``), the markdown table with the CPU
 model and the command (``.md``) and the chart (``.png``): the parameter errors and the
 held-out errors against CPU seconds (log axes, one marker per ``N``, one line per seed
 count), and both against ``I``. ``--plot-only`` rebuilds the table and the chart from the
@@ -53,9 +54,11 @@ import json
 import os
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import bench_heldout as hb  # noqa: E402
@@ -87,7 +90,7 @@ def columns() -> list[str]:
     for p in (*PARAMS, *MAP):
         cols += [p, p + "_stderr"]
     cols += [f"{SHORT[m]}_{v}" for m in MODELS for v in VARS.values()]
-    return cols + ["heldout_cpu_s", "load"]
+    return cols + ["heldout_cpu_s", "load", "notes"]
 
 
 def campaign_cost(s: dict, seeds: int, first_seed: int, runs_dir: Path, costs: dict) -> dict:
@@ -140,10 +143,13 @@ def read(path: Path) -> list[dict]:
     if not path.exists():
         return []
     with open(path) as f:
-        return [
-            {k: float(v) if v != "" else float("nan") for k, v in r.items()}
-            for r in csv.DictReader(f)
-        ]
+        return [{k: _num(k, v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def _num(key: str, v: str | None):
+    if key == "notes":
+        return v or ""
+    return float(v) if v not in ("", None) else float("nan")
 
 
 def reference(rows: list[dict]) -> dict | None:
@@ -185,11 +191,14 @@ def report(out: Path, tag: str, command: str, p_mid: float) -> None:
     if ref is None:
         return
     spread = single_seed_spread(rows, ref)
+    log = out / f"card_cost{tag}_commands.txt"  # every command that added rows
+    commands = list(dict.fromkeys(log.read_text().splitlines())) if log.exists() else [command]
     lines = [
         "What a card costs: the fitting campaign of bench_heldout (2D biaxial, mu = "
         f"{list(hb.FRICTIONS)} x 3 pressures, K seeds) against its card and its held-out errors.",
         "",
-        f"`{command}` on {hb.cpu_model()} ({os.cpu_count()} logical cores).",
+        f"{' and '.join(f'`{c}`' for c in commands)} on {hb.cpu_model()} "
+        f"({os.cpu_count()} logical cores).",
         "",
         f"Reference: N = {ref['N']:.0f}, {ref['seeds']:.0f} seed(s), I = "
         f"{ref['inertial_number']:g}: phi = {np.degrees(ref['friction_angle']):.2f} +- "
@@ -213,6 +222,12 @@ def report(out: Path, tag: str, command: str, p_mid: float) -> None:
             )
             + " |"
         )
+    for r in rows:
+        if r.get("notes"):
+            lines.append(
+                f"\nN = {r['N']:.0f}, I = {r['inertial_number']:g}, {r['seeds']:.0f} seed(s) "
+                f"from {r['first_seed']:.0f}: {r['notes']}"
+            )
     (out / f"card_cost{tag}.md").write_text("\n".join(lines) + "\n")
     chart(out / f"card_cost{tag}.png", rows, ref, p_mid)
 
@@ -271,6 +286,9 @@ def chart(path: Path, rows: list[dict], ref: dict, p_mid: float) -> None:
     for ax in axs:
         ax.set_xscale("log")
         ax.set_yscale("log")
+    for ax in axs[1:2]:  # plain percentages, not powers of ten
+        ax.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+        ax.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
     axs[0].legend(fontsize=7)
     axs[1].legend(fontsize=7)
     axs[2].legend(fontsize=7)
@@ -278,8 +296,10 @@ def chart(path: Path, rows: list[dict], ref: dict, p_mid: float) -> None:
         f"what a card costs (reference N = {ref['N']:.0f}, {ref['seeds']:.0f} seed(s), "
         f"I = {i_ref:g}); {hb.cpu_model()}"
     )
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    with warnings.catch_warnings():  # a grid of the reference alone has no positive error
+        warnings.filterwarnings("ignore", "Data has no positive values")
+        fig.tight_layout()
+        fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
@@ -295,6 +315,9 @@ def run_point(s, k, first, work, costs, cache, csv_path, hcsv_path, cols) -> Non
     summ = hb.summary(hrows, hb.heldout_tests(s))
     row.update(heldout_row(summ))
     row["load"] = os.getloadavg()[0]
+    # a model that refused the card or could not follow a test: its first message, per model
+    notes = {r["model"]: f"{r['model']} ({r['test']}): {r['error']}" for r in hrows if "error" in r}
+    row["notes"] = "; ".join(dict.fromkeys(notes.values()))
     append(csv_path, row, cols)
     hcols = [*KEYS, "test", "model", *[v for v, _ in COMPARED]]
     for r in summ:
@@ -341,6 +364,8 @@ def main(argv=None) -> int:
         columns(),
     )
     done = {tuple(r[k] for k in KEYS) for r in read(csv_path)}
+    with open(out / f"card_cost{tag}_commands.txt", "a") as f:
+        f.write(command + "\n")
     points = [
         (i, n, k, first)
         for i in inert

@@ -54,6 +54,7 @@ import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from constitutive import extract, pipeline  # noqa: E402
+from constitutive.card import CardError  # noqa: E402
 from dem.protocols import parse, run_protocol  # noqa: E402
 from micromacro.app.campaign import Campaign, collect, execute_run  # noqa: E402
 from micromacro.app.predict import COMPARED, PredictError, compare, predict  # noqa: E402
@@ -201,7 +202,8 @@ def run_heldout(card, s: dict, seeds: int, dem_cache: dict | None = None):
             try:
                 pred = predict(card, cfg, model)
                 res = compare(dem, pred)
-            except PredictError as e:  # recorded: a model that cannot follow the test
+            except (PredictError, CardError) as e:  # recorded: a model that cannot follow
+                # the test, or that refuses the card (a fitted entry out of its range)
                 row["error"] = str(e)[:200]
                 rows.append(row)
                 continue
