@@ -42,8 +42,12 @@ held-out errors against CPU seconds (log axes, one marker per ``N``, one line pe
 count), and both against ``I``. ``--plot-only`` rebuilds the table and the chart from the
 CSV.
 
-Budget, measured under a load of 2-3 on 2 shared cores with warm kernels: see
-docs/validation.md, "What a card costs".
+Budget, measured under a load of 1.5-6 on 2 shared cores with warm kernels (process CPU
+of the 9 runs of one seed): N = 100 70-75 s, N = 200 110-130 s, N = 400 270-320 s; the
+held-out DEM tests and predictions of the first card of an ``(N, I)`` 60-100 s more at
+N = 100-200 and 190 s at N = 400, each further card 15-25 s of predictions; ``--quick``
+about 3 min. The grid ``--n 100,200,400 --seeds 1,2`` and one I = 1e-3 point took 40 min
+of wall time. Results and what they say: docs/validation.md, "What a card costs".
 """
 
 from __future__ import annotations
@@ -54,7 +58,6 @@ import json
 import os
 import tempfile
 import time
-import warnings
 from pathlib import Path
 
 import matplotlib
@@ -249,7 +252,7 @@ def chart(path: Path, rows: list[dict], ref: dict, p_mid: float) -> None:
             key=lambda r: r["cpu_s"],
         )
         for j, p in enumerate(PARAMS):
-            e = [errors(r, ref, p_mid)[p] for r in sel]
+            e = [errors(r, ref, p_mid)[p] or np.nan for r in sel]  # the reference: 0, unplotted
             x = [r["cpu_s"] for r in sel]
             axs[0].plot(x, e, styles[k], color=colors[j], label=p if k == ks[0] else None)
             for xi, ei, r in zip(x, e, sel, strict=True):
@@ -285,7 +288,9 @@ def chart(path: Path, rows: list[dict], ref: dict, p_mid: float) -> None:
     axs[1].set_ylabel("%")
     for ax in axs:
         ax.set_xscale("log")
-        ax.set_yscale("log")
+        y = np.concatenate([np.asarray(ln.get_ydata(), float) for ln in ax.get_lines()] or [[]])
+        if np.any(np.isfinite(y) & (y > 0)):  # a grid of the reference alone has no error
+            ax.set_yscale("log")
     for ax in axs[1:2]:  # plain percentages, not powers of ten
         ax.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
         ax.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
@@ -296,10 +301,8 @@ def chart(path: Path, rows: list[dict], ref: dict, p_mid: float) -> None:
         f"what a card costs (reference N = {ref['N']:.0f}, {ref['seeds']:.0f} seed(s), "
         f"I = {i_ref:g}); {hb.cpu_model()}"
     )
-    with warnings.catch_warnings():  # a grid of the reference alone has no positive error
-        warnings.filterwarnings("ignore", "Data has no positive values")
-        fig.tight_layout()
-        fig.savefig(path, dpi=100)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
@@ -316,8 +319,13 @@ def run_point(s, k, first, work, costs, cache, csv_path, hcsv_path, cols) -> Non
     row.update(heldout_row(summ))
     row["load"] = os.getloadavg()[0]
     # a model that refused the card or could not follow a test: its first message, per model
-    notes = {r["model"]: f"{r['model']} ({r['test']}): {r['error']}" for r in hrows if "error" in r}
-    row["notes"] = "; ".join(dict.fromkeys(notes.values()))
+    failed = [r for r in hrows if "error" in r]
+    row["notes"] = "; ".join(
+        f"{m}, {sum(r['model'] == m for r in failed)} of {len(summ) // len(hb.MODELS)} tests "
+        f"({first['test']}: {first['error']})"
+        for m in dict.fromkeys(r["model"] for r in failed)
+        for first in [next(r for r in failed if r["model"] == m)]
+    )
     append(csv_path, row, cols)
     hcols = [*KEYS, "test", "model", *[v for v, _ in COMPARED]]
     for r in summ:
