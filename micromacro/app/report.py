@@ -773,9 +773,10 @@ def _predict_section(out: Path, figs: Path, r, cfg: dict) -> list[str]:
             + ("within" if a < 0.10 else "not within")
             + " the issue's goal of 10 %. These are one small sample and one seed; the "
             "held-out benchmark (`benchmarks/bench_heldout.py`, docs/validation.md) found the "
-            "anisotropic model missing the 10 % goal on all six held-out tests at N = 300, "
-            "and worse than Drucker-Prager and Mohr-Coulomb in q on every one (41-74 % "
-            "against 24-59 %).",
+            "anisotropic model missing the 10 % goal on all six held-out tests at N = 300; "
+            "in q it is better than Drucker-Prager and Mohr-Coulomb on four of them (14-41 % "
+            "against 24-59 %) and worse in the oedometric and the constant-volume cyclic "
+            "test.",
             "",
         ]
     for n in r.data.get("notes", []):
