@@ -21,9 +21,9 @@ import pytest
 import xarray as xr
 
 from constitutive.card import MaterialCard
+from continuum.elastoplastic.anisotropic import CRITICAL_STATE_ENTRIES as CRITICAL_STATE
 from contracts import validate
 from micromacro.app.cli import main as cli
-from micromacro.app.demo import CRITICAL_STATE
 from micromacro.trajectory import read_trajectory, validate_trajectory
 
 

@@ -548,6 +548,14 @@ def _coupling(card, d, A_max):
     return (d - 1) / 2.0
 
 
+#: the card entries of the model's critical state (read together, or not at all)
+CRITICAL_STATE_ENTRIES = (
+    "friction_angle_critical",
+    "critical_volumetric_strain",
+    "peak_volumetric_strain",
+)
+
+
 def failure_fraction(phi, dim: int):
     """Deviatoric stress fraction ``(s1 - s_d)/tr sigma`` at cohesionless Mohr-Coulomb
     failure: ``sin(phi)`` in 2D, ``2 sin(phi)/(3 - sin(phi))`` in triaxial compression (3D).
@@ -594,11 +602,10 @@ def _strength_and_state(card, d, s_max, mu, mu_r, k1_over_k2, kc_over_k2, critic
     if p_c > 0.0:
         shift = _shifted_fraction_factor(card, s_max, p_c)
     out = dict(s_max=s_max * shift, pressure_shift=p_c)
-    cs = ("friction_angle_critical", "critical_volumetric_strain", "peak_volumetric_strain")
     if critical_state is None:
-        critical_state = all(k in card for k in cs)
+        critical_state = all(k in card for k in CRITICAL_STATE_ENTRIES)
     if critical_state:
-        c = card.require(*cs, model="the anisotropic model's critical state")
+        c = card.require(*CRITICAL_STATE_ENTRIES, model="the anisotropic model's critical state")
         g_c = failure_fraction(c["friction_angle_critical"] + dphi, d)
         s_c = g_c  # without a peak angle: the critical fraction itself
         if "friction_angle" in card:  # else relative to the peak, as s_max is to its angle

@@ -71,7 +71,7 @@ class _Prepared:
     same numbers."""
 
     def __init__(self, sim):  # noqa: D107
-        for k in ("dim", "dt", "time", "t_c", "scene"):
+        for k in ("dim", "dt", "time", "scene"):
             setattr(self, k, getattr(sim, k))
         for k in ("positions", "radius", "mass", "v", "w", "L", "H", "origin"):
             setattr(self, k, np.array(getattr(sim, k), copy=True))

@@ -48,9 +48,6 @@ from pathlib import Path
 
 STAGES = ("dem", "cg", "fit", "predict", "continuum", "report")
 
-#: the card entries of the anisotropic model's critical state (docs/constitutive.md)
-CRITICAL_STATE = ("friction_angle_critical", "critical_volumetric_strain", "peak_volumetric_strain")
-
 
 class DemoError(RuntimeError):
     """A stage of the demo failed; the message says which and why."""
@@ -342,13 +339,15 @@ def stage_fit(out: Path, cfg: dict) -> StageRecord:
 
 def without_critical_state(card):
     """``(card, notes)``: ``card`` without the anisotropic model's critical-state entries
-    (:data:`CRITICAL_STATE`) when one of them is flagged invalid or the critical friction
-    angle is not below the peak one (the model needs ``0 < s_c < s_max``); else ``card``.
+    (``CRITICAL_STATE_ENTRIES`` of :mod:`continuum.elastoplastic.anisotropic`) when one of
+    them is flagged invalid or the critical friction angle is not below the peak one (the
+    model needs ``0 < s_c < s_max``); else ``card``.
 
     Without them the anisotropic model has no critical state (no softening); the other
     models do not read them.
     """
     from constitutive.card import MaterialCard
+    from continuum.elastoplastic.anisotropic import CRITICAL_STATE_ENTRIES as CRITICAL_STATE
 
     if not all(k in card for k in CRITICAL_STATE):
         return card, []

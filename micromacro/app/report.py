@@ -772,11 +772,8 @@ def _predict_section(out: Path, figs: Path, r, cfg: dict) -> list[str]:
             f"anisotropic model's is {_fmt_pct(a)} %, "
             + ("within" if a < 0.10 else "not within")
             + " the issue's goal of 10 %. These are one small sample and one seed; the "
-            "held-out benchmark (`benchmarks/bench_heldout.py`, docs/validation.md) found the "
-            "anisotropic model missing the 10 % goal on all six held-out tests at N = 300; "
-            "in q it is better than Drucker-Prager and Mohr-Coulomb on four of them (14-41 % "
-            "against 24-59 %) and worse in the oedometric and the constant-volume cyclic "
-            "test.",
+            "held-out benchmark (`benchmarks/bench_heldout.py`; its measured table is in "
+            'docs/validation.md, "Held-out predictions") predicts six tests at N = 300.',
             "",
         ]
     for n in r.data.get("notes", []):
