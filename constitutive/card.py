@@ -64,6 +64,7 @@ BLOCKING = {
     "reduced_chi_square": "residuals too large for the data's stated noise",
     "degenerate": "built from degenerate fits",
     "did_not_converge": "the fit did not converge",
+    "inconsistent": "contradicts another entry of the card (the reason names it)",
 }
 #: quality flags that inform but do not invalidate
 INFORMATIVE = {

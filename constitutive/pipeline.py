@@ -35,10 +35,14 @@ standard error of its bound) and is flagged ``degenerate`` when all of them are.
 Mohr-Coulomb cohesion that is not significantly positive (``c <= 2 stderr``) is stored as
 ``max(c, 0)`` with its standard error and the flag ``consistent_with_zero`` (or
 ``negative_clipped`` when it is significantly negative, a sign of a curved envelope).
+Critical-state entries that contradict the peak (a critical friction angle not below the
+peak one, no dilation from the peak to the critical state) are flagged ``inconsistent``
+(:func:`flag_critical_state`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -189,7 +193,52 @@ def analyse(
             validity=validity,
             quality=_mean_quality(s, "solid fraction"),
         )
+    flag_critical_state(card)
     return A
+
+
+def flag_critical_state(card: CardBuilder) -> dict[str, str]:
+    """Flag ``inconsistent`` (a blocking flag: the entry is invalid) the critical-state
+    entries of ``card`` that contradict its peak; returns ``{entry: why}``.
+
+    * ``friction_angle_critical`` not below ``friction_angle``: a critical state at or above
+      the peak; the anisotropic model's critical stress fraction ``s_c = s_max
+      g(phi_c)/g(phi)`` would not be below ``s_max`` (``continuum.elastoplastic.
+      anisotropic``). A cohesive material can give this: its peak angle is the
+      Mohr-Coulomb one (with ``c``), its critical angle the cohesionless reading of the
+      steady stress ratio.
+    * ``critical_volumetric_strain`` not below ``peak_volumetric_strain`` (compression
+      positive): no dilation from the peak to the critical state, so no dilatant reserve at
+      the peak (``psi_p = e_V,peak - e_V,crit`` must be > 0).
+
+    The entries keep their values and other flags; the model reads a card without its
+    critical state when they are invalid (``Anisotropic.from_card``).
+    """
+    p = card.parameters
+    why = {}
+    if "friction_angle_critical" in p and "friction_angle" in p:
+        phi_c, phi = p["friction_angle_critical"].value, p["friction_angle"].value
+        if not phi_c < phi:
+            why["friction_angle_critical"] = (
+                f"the critical friction angle {np.degrees(phi_c):.2f} deg is not below the "
+                f"peak friction_angle {np.degrees(phi):.2f} deg: no critical state below the "
+                "peak (the anisotropic model needs s_c < s_max)"
+            )
+    if "critical_volumetric_strain" in p and "peak_volumetric_strain" in p:
+        e_c, e_p = p["critical_volumetric_strain"].value, p["peak_volumetric_strain"].value
+        if not e_p - e_c > 0:
+            why["critical_volumetric_strain"] = (
+                f"the critical volumetric strain {e_c:.4g} is not below the "
+                f"peak_volumetric_strain {e_p:.4g} (compression positive): no dilation from "
+                "the peak to the critical state (the anisotropic model's reserve at the peak "
+                "must be > 0)"
+            )
+    for k, w in why.items():
+        q = dict(p[k].quality)
+        flags = {**q.pop("flags", {}), "inconsistent": w}
+        q.pop("valid", None)
+        p[k] = dataclasses.replace(p[k], quality=quality(flags, **q))
+    return why
 
 
 def _point_mean(da, ref, keep=()):
@@ -746,6 +795,7 @@ def write(
         {"source": a.source, "reference_point": a.reference, "attrs": a.attrs} for a in analyses
     ]
     card.provenance["dropped_rows"] = dropped_rows(analyses)
+    flag_critical_state(card)  # again: the merged entries may come from different datasets
     built = card.build()
     bad = built.invalid()
     path = out / "card.json"

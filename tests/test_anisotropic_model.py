@@ -476,6 +476,52 @@ def test_from_card_reads_the_critical_state():
         Anisotropic.from_card(card(2, friction_angle_critical=0.4), critical_state=True)
 
 
+def test_from_card_leaves_out_an_invalid_or_inconsistent_critical_state():
+    """Auto mode (critical_state=None) reads the critical state only when its entries are
+    present, valid and in the model's range, and says in ``notes`` why it left it out;
+    critical_state=True refuses such a card naming the entry. Synthetic cards, no DEM."""
+    from constitutive import pipeline
+
+    good = dict(friction_angle=0.5, friction_angle_critical=0.4)
+    good.update(critical_volumetric_strain=-0.016, peak_volumetric_strain=-0.011)
+    m = Anisotropic.from_card(card(2, **good))
+    assert m.critical_state and m.notes == ()
+    cases = {  # the card entries -> the entry named and the words of the reason
+        "above the peak": (dict(good, friction_angle_critical=0.55), "friction_angle_critical"),
+        "no dilation": (
+            dict(good, critical_volumetric_strain=-0.009),
+            "critical_volumetric_strain",
+        ),
+    }
+    for what, (entries, name) in cases.items():
+        c = card(2, **entries)  # hand-written: not flagged, refused by the model's range
+        m = Anisotropic.from_card(c)
+        assert not m.critical_state, what
+        assert len(m.notes) == 1 and m.notes[0].startswith("no critical state: " + name), what
+        with pytest.raises(CardError, match=name):
+            Anisotropic.from_card(c, critical_state=True)
+        # as the pipeline writes it: flagged inconsistent, left out with the flag's reason
+        b = CardBuilder("t", dim=2)
+        b.parameters.update(c.parameters)
+        why = pipeline.flag_critical_state(b)
+        flagged = b.build()
+        assert list(flagged.invalid()) == [name], what
+        m = Anisotropic.from_card(flagged)
+        assert not m.critical_state and list(why.values())[0] in m.notes[0], what
+        with pytest.raises(CardError, match="critical_state=True"):
+            Anisotropic.from_card(flagged, critical_state=True)
+    # an entry flagged invalid for another reason (one realisation: no standard error)
+    b = CardBuilder("t", dim=2)
+    b.parameters.update(card(2, **good).parameters)
+    b.add("peak_volumetric_strain", -0.011, None, quality={"flags": {"no_stderr": "one run"}})
+    m = Anisotropic.from_card(b.build())
+    assert not m.critical_state and "peak_volumetric_strain: one run" in m.notes[0]
+    # missing entries: said too; the model is the same as with critical_state=False
+    m = Anisotropic.from_card(card(2, friction_angle_critical=0.4))
+    assert "lacks critical_volumetric_strain, peak_volumetric_strain" in m.notes[0]
+    assert m == Anisotropic.from_card(card(2), critical_state=False)
+
+
 def test_from_card_reads_the_incremental_model():
     """moduli="incremental": K0 = E, H = B (p*/p_ref)^n (G0 = B/2), c_A = A/(E A_max),
     s_max from incremental_s_max (and s_c relative to it); refused by name without the

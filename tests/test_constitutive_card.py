@@ -171,3 +171,53 @@ def test_quality_flags_make_an_entry_invalid():
     assert ok.valid and zero.valid and not bad.valid
     assert card.invalid() == {"mu_2": {"no_stderr": "mu(I): no stderr"}}
     assert MaterialCard.from_dict(card.to_dict()) == card
+
+
+def test_critical_state_above_the_peak_is_flagged_invalid_with_its_reason(tmp_path):
+    """A fit can give a critical friction angle at or above the peak one (a cohesive
+    material: the peak angle is the Mohr-Coulomb one, the critical one the cohesionless
+    reading), or no dilation from the peak to the critical state: the pipeline flags those
+    entries ``inconsistent`` (blocking), with the reason, and leaves consistent ones alone;
+    the card is refused by ``write`` unless ``allow_invalid``."""
+    from constitutive import pipeline
+
+    b = CardBuilder("t", dim=2)
+    b.add("friction_angle", 0.50, 0.01, quality={"valid": True, "flags": {}})
+    b.add("friction_angle_critical", 0.55, 0.01, quality={"valid": True, "flags": {}})
+    b.add("peak_volumetric_strain", -0.010, 0.001)
+    b.add("critical_volumetric_strain", -0.008, 0.001)
+    why = pipeline.flag_critical_state(b)
+    assert set(why) == {"friction_angle_critical", "critical_volumetric_strain"}
+    card = b.build()
+    assert set(card.invalid()) == set(why)
+    assert (
+        "31.51 deg is not below the peak friction_angle 28.65 deg" in why["friction_angle_critical"]
+    )
+    assert card.invalid()["friction_angle_critical"] == {
+        "inconsistent": why["friction_angle_critical"]
+    }
+    assert "peak_volumetric_strain -0.01" in why["critical_volumetric_strain"]
+    assert card.parameters["friction_angle_critical"].value == 0.55  # the value is kept
+    a = pipeline.Analysis(source="t.nc", dim=2, reference={}, card=b)
+    with pytest.raises(CardError, match="friction_angle_critical: the critical friction"):
+        pipeline.write([a], tmp_path / "fit")
+    assert not (tmp_path / "fit" / "card.json").exists()
+    written = MaterialCard.load(pipeline.write([a], tmp_path / "fit", allow_invalid=True))
+    assert set(written.invalid()) == set(why)
+    # consistent entries: no flag; equal angles (no peak above the critical state): flagged
+    ok = CardBuilder("t", dim=2)
+    ok.add("friction_angle", 0.50, 0.01)
+    ok.add("friction_angle_critical", 0.45, 0.01)
+    ok.add("peak_volumetric_strain", -0.010, 0.001)
+    ok.add("critical_volumetric_strain", -0.015, 0.001)
+    assert pipeline.flag_critical_state(ok) == {} and ok.build().invalid() == {}
+    ok.add("friction_angle_critical", 0.50, 0.01)
+    assert list(pipeline.flag_critical_state(ok)) == ["friction_angle_critical"]
+    # an earlier flag is kept beside the new one
+    b2 = CardBuilder("t", dim=2)
+    b2.add("friction_angle", 0.5, 0.01)
+    b2.add(
+        "friction_angle_critical", 0.6, None, quality={"valid": False, "flags": {"no_stderr": "x"}}
+    )
+    pipeline.flag_critical_state(b2)
+    assert set(b2.build().invalid()["friction_angle_critical"]) == {"no_stderr", "inconsistent"}

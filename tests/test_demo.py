@@ -21,7 +21,7 @@ import pytest
 import xarray as xr
 
 from constitutive.card import MaterialCard
-from continuum.elastoplastic.anisotropic import CRITICAL_STATE_ENTRIES as CRITICAL_STATE
+from continuum.elastoplastic.anisotropic import CRITICAL_STATE_ENTRIES, Anisotropic
 from contracts import validate
 from micromacro.app.cli import main as cli
 from micromacro.trajectory import read_trajectory, validate_trajectory
@@ -125,7 +125,7 @@ def test_report_names_every_stage_and_its_command(demo):
         "micromacro cg ",
         "micromacro fit ",
         "micromacro run heldout.toml --out heldout",
-        "micromacro predict predict-card.json heldout.toml --model anisotropic",
+        "micromacro predict fit/card.json heldout.toml --model anisotropic",
         "micromacro compare heldout/timeseries.nc predict/anisotropic/timeseries.nc",
         "micromacro solve footing.toml",
         "micromacro solve footing-anisotropic.toml",
@@ -201,7 +201,7 @@ def test_perfectly_plastic_predictions_start_at_the_plane_strain_biaxial_modulus
     # the first strain increment is elastic for both (far from the yield stress): with the
     # laterals held, d s_yy / d e_yy = 4 K2 G / (K2 + G), the 2D card's Young's modulus
     # (predict's plane-strain equivalent K3 = K2 - G/3 has exactly this response)
-    card = MaterialCard.load(demo / "predict-card.json")
+    card = MaterialCard.load(demo / "fit" / "card.json")
     K, G = card["bulk_modulus"], card["shear_modulus"]
     _, preds = _series(demo)
     for m in ("drucker-prager", "mohr-coulomb"):
@@ -243,8 +243,14 @@ def test_anisotropic_footing_beside_mohr_coulomb(demo):
     b = tomllib.loads((demo / "footing.toml").read_text())["problem"]
     assert a["model"] == "anisotropic" and "model" not in b
     assert a["card"] == b["card"] and a["settlement"] == b["settlement"]
+    # the card's critical state is read by the anisotropic model only when its entries are
+    # valid; else the model says why it left it out, and so does the report
     card = MaterialCard.load(demo / "footing-card.json")
-    assert not any(k in card for k in CRITICAL_STATE)  # the quick card's are invalid
+    model = Anisotropic.from_card(card)
+    valid = all(k in card and k not in card.invalid() for k in CRITICAL_STATE_ENTRIES)
+    assert model.critical_state == valid or model.notes
+    for n in model.notes:
+        assert f"anisotropic model: {n}" in (demo / "report.md").read_text()
     with (
         xr.open_dataset(demo / "continuum" / "footing-anisotropic.nc") as an,
         xr.open_dataset(demo / "continuum" / "footing.nc") as mc,

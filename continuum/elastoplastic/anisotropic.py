@@ -72,7 +72,7 @@ components (``yz = zx = 0``): plane strain, axisymmetry (x radius, zz hoop), the
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -136,6 +136,10 @@ class Anisotropic:
         What the saturation term bounds: the stress ratio ``S/(d p*)`` (default) or, as the
         lecture's scalar model, the stress ``S`` (which then saturates below ``s_max`` when
         the coupling dilates at constant lateral stress).
+    notes : tuple of str
+        What :meth:`from_card` left out and why (e.g. ``"no critical state: ..."`` when the
+        card's critical-state entries are missing, flagged invalid or out of range); not a
+        parameter of the model (ignored in comparisons).
     """
 
     dim: int
@@ -156,6 +160,7 @@ class Anisotropic:
     reserve: float = math.nan
     reserve_peak: float = math.nan
     saturation: str = "ratio"
+    notes: tuple[str, ...] = field(default=(), compare=False)
 
     nstate = 12  # last strain (4), last stress (4), structure tensor (4): STATE_SLICES
     tangent_symmetric = False  # D is not symmetric: solve with a non-symmetric method
@@ -244,9 +249,13 @@ class Anisotropic:
         max_substep_strain : float
             Sub-step bound of the integration.
         critical_state : bool, optional
-            True: read the critical state (its entries are refused by name when missing);
+            True: read the critical state (an entry that is missing, flagged invalid
+            (:meth:`~constitutive.card.MaterialCard.invalid`) or out of the model's range,
+            ``0 < s_c < s_max`` and ``psi_p > 0``, is a :class:`CardError` naming it);
             False: none (the stress fraction saturates at ``s_max`` and the dilatancy does
-            not stop); default: True when the card has its three entries.
+            not stop); default (None): the critical state when the card has its three
+            entries, valid and in range, else none, with the reason in the model's
+            ``notes``.
         saturation : {"ratio", "stress"}
             What the saturation term bounds (see the module docstring).
         moduli : {"card", "incremental"}
@@ -602,17 +611,51 @@ def _strength_and_state(card, d, s_max, mu, mu_r, k1_over_k2, kc_over_k2, critic
     if p_c > 0.0:
         shift = _shifted_fraction_factor(card, s_max, p_c)
     out = dict(s_max=s_max * shift, pressure_shift=p_c)
-    if critical_state is None:
-        critical_state = all(k in card for k in CRITICAL_STATE_ENTRIES)
-    if critical_state:
-        c = card.require(*CRITICAL_STATE_ENTRIES, model="the anisotropic model's critical state")
-        g_c = failure_fraction(c["friction_angle_critical"] + dphi, d)
-        s_c = g_c  # without a peak angle: the critical fraction itself
-        if "friction_angle" in card:  # else relative to the peak, as s_max is to its angle
-            s_c = out["s_max"] * g_c / failure_fraction(card["friction_angle"] + dphi, d)
-        out.update(s_critical=float(s_c), reserve=-c["critical_volumetric_strain"])
-        out["reserve_peak"] = c["peak_volumetric_strain"] - c["critical_volumetric_strain"]
+    if critical_state is False:
+        return out
+    state, why = _critical_state(card, d, out["s_max"], dphi, required=bool(critical_state))
+    if state:
+        out.update(state)
+    else:
+        out["notes"] = (f"no critical state: {why}",)
     return out
+
+
+def _critical_state(card, d, s_max, dphi, required):
+    """``({s_critical, reserve, reserve_peak}, '')`` of the card, or ``({}, why)`` when its
+    entries are missing, flagged invalid or out of the model's range (``0 < s_c < s_max``,
+    ``psi_p > 0``); ``required``: a :class:`CardError` naming the entry instead."""
+    what = "the anisotropic model's critical state"
+    missing = [k for k in CRITICAL_STATE_ENTRIES if k not in card]
+    if missing:
+        if required:
+            card.require(*CRITICAL_STATE_ENTRIES, model=what)
+        return {}, f"the card lacks {', '.join(missing)}"
+    bad = {k: f for k, f in card.invalid().items() if k in CRITICAL_STATE_ENTRIES}
+    c = card.require(*CRITICAL_STATE_ENTRIES, model=what)
+    g_c = failure_fraction(c["friction_angle_critical"] + dphi, d)
+    s_c = g_c  # without a peak angle: the critical fraction itself
+    if "friction_angle" in card:  # else relative to the peak, as s_max is to its angle
+        s_c = s_max * g_c / failure_fraction(card["friction_angle"] + dphi, d)
+    psi_p = c["peak_volumetric_strain"] - c["critical_volumetric_strain"]
+    if not 0.0 < s_c < s_max:
+        bad.setdefault("friction_angle_critical", {})["range"] = (
+            f"it gives the critical stress fraction s_c = {s_c:.4g}, not in (0, s_max = "
+            f"{s_max:.4g})"
+            + (" (the critical friction angle is not below the peak one)" if s_c >= s_max else "")
+        )
+    if not psi_p > 0.0:
+        bad.setdefault("critical_volumetric_strain", {})["range"] = (
+            f"the reserve at the peak, peak_volumetric_strain - critical_volumetric_strain = "
+            f"{psi_p:.4g}, is not > 0 (no dilation from the peak to the critical state)"
+        )
+    if bad:
+        why = "; ".join(f"{k}: {'; '.join(f.values())}" for k, f in bad.items())
+        if required:
+            raise CardError(f"material card {card.name!r}: {what} (critical_state=True): {why}")
+        return {}, why
+    state = dict(s_critical=float(s_c), reserve=-c["critical_volumetric_strain"])
+    return {**state, "reserve_peak": psi_p}, ""
 
 
 def _shifted_fraction_factor(card, s_max, p_c):

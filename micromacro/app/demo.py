@@ -337,36 +337,6 @@ def stage_fit(out: Path, cfg: dict) -> StageRecord:
     return rec
 
 
-def without_critical_state(card):
-    """``(card, notes)``: ``card`` without the anisotropic model's critical-state entries
-    (``CRITICAL_STATE_ENTRIES`` of :mod:`continuum.elastoplastic.anisotropic`) when one of
-    them is flagged invalid or the critical friction angle is not below the peak one (the
-    model needs ``0 < s_c < s_max``); else ``card``.
-
-    Without them the anisotropic model has no critical state (no softening); the other
-    models do not read them.
-    """
-    from constitutive.card import MaterialCard
-    from continuum.elastoplastic.anisotropic import CRITICAL_STATE_ENTRIES as CRITICAL_STATE
-
-    if not all(k in card for k in CRITICAL_STATE):
-        return card, []
-    why = [f"{k} is flagged invalid" for k in CRITICAL_STATE if k in card.invalid()]
-    if "friction_angle" in card and card["friction_angle_critical"] >= card["friction_angle"]:
-        why.append(
-            f"the critical friction angle {math.degrees(card['friction_angle_critical']):.1f} "
-            f"deg is not below the peak one {math.degrees(card['friction_angle']):.1f} deg"
-        )
-    if not why:
-        return card, []
-    kept = {k: p for k, p in card.parameters.items() if k not in CRITICAL_STATE}
-    note = (
-        f"the critical-state entries ({', '.join(CRITICAL_STATE)}) are left out, so the "
-        f"anisotropic model has no critical state (it does not soften): {'; '.join(why)}"
-    )
-    return MaterialCard(kept, dict(card.micro), dict(card.provenance), card.name), [note]
-
-
 def heldout_input(cfg: dict) -> dict:
     """The TOML document of the held-out DEM test (``heldout.toml``): ``[heldout]`` of the
     configuration on the cohesive point's contact law, at the campaigns' size and seed."""
@@ -384,9 +354,12 @@ def heldout_input(cfg: dict) -> dict:
 
 def stage_predict(out: Path, cfg: dict) -> StageRecord:
     """The held-out DEM test (``micromacro run heldout.toml --out heldout``), its prediction
-    by each model of ``[heldout] models`` (``micromacro predict predict-card.json heldout.toml
-    --model M --out predict/M``) and the comparison (``micromacro compare``)."""
-    from constitutive.card import MaterialCard
+    by each model of ``[heldout] models`` (``micromacro predict fit/card.json heldout.toml
+    --model M --out predict/M``) and the comparison (``micromacro compare``). What a model
+    left out of the card (the attr ``model_notes`` of its prediction: the anisotropic
+    model's critical state when its entries are invalid) goes into the notes."""
+    import xarray as xr
+
     from dem.protocols import load as load_protocol
     from dem.protocols import run_protocol
     from micromacro.app import predict as predict_cli
@@ -395,8 +368,6 @@ def stage_predict(out: Path, cfg: dict) -> StageRecord:
     card_path = out / "fit" / "card.json"
     if not card_path.is_file():
         raise DemoError(f"{card_path} is missing: run the 'fit' stage first")
-    pcard, notes = without_critical_state(MaterialCard.load(card_path))
-    pcard.save(out / "predict-card.json")
     write_toml(
         out / "heldout.toml",
         heldout_input(cfg),
@@ -406,11 +377,11 @@ def stage_predict(out: Path, cfg: dict) -> StageRecord:
     run_protocol(load_protocol(out / "heldout.toml"), str(out / "heldout"))
     rec.data["dem_seconds"] = time.perf_counter() - t0
     rec.commands = ["micromacro run heldout.toml --out heldout"]
-    rec.files = ["heldout.toml", "heldout/timeseries.nc", "predict-card.json"]
-    errors = {}
+    rec.files = ["heldout.toml", "heldout/timeseries.nc"]
+    errors, notes = {}, []
     for m in cfg["heldout"]["models"]:
         t0 = time.perf_counter()
-        args = ["predict-card.json", "heldout.toml", "--model", m, "--out", f"predict/{m}"]
+        args = ["fit/card.json", "heldout.toml", "--model", m, "--out", f"predict/{m}"]
         if _in_dir(out, predict_cli.main, args) != 0:
             raise DemoError(f"micromacro predict --model {m} exited with an error")
         cmp = ["heldout/timeseries.nc", f"predict/{m}/timeseries.nc", "--out", f"predict/{m}"]
@@ -424,6 +395,8 @@ def stage_predict(out: Path, cfg: dict) -> StageRecord:
         rec.files += [f"predict/{m}/{f}" for f in ("timeseries.nc", "compare.json", "compare.png")]
         summary = json.loads((out / "predict" / m / "compare.json").read_text())
         errors[m] = summary["normalised_rms_error"]
+        with xr.open_dataset(out / "predict" / m / "timeseries.nc") as ds:
+            notes += [f"{m}: {n}" for n in json.loads(ds.attrs.get("model_notes", "[]"))]
     rec.data.update(errors=errors, notes=notes)
     q = ", ".join(
         f"{m} {100 * e.get('deviatoric_stress', math.nan):.0f} %" for m, e in errors.items()
@@ -443,8 +416,8 @@ def footing_card(card, cfg: dict):
     when the card's cohesion is not significantly positive (value <= 2 standard errors) a
     nominal cohesion (``footing.nominal_cohesion`` x the card's reference pressure) is used.
     The ratio q/c it is compared through does not depend on the value of c. The anisotropic
-    footing runs on the same card, without its critical state when
-    :func:`without_critical_state` leaves it out.
+    footing runs on the same card (the model leaves out what the card does not give it
+    validly, and says so: :func:`anisotropic_notes`).
     """
     from constitutive.card import Parameter
 
@@ -470,8 +443,6 @@ def footing_card(card, cfg: dict):
             f"replaced by the friction angle {math.degrees(phi.value):.1f} deg (associated "
             "flow, as Prandtl's solution assumes)"
         )
-    card, cs_notes = without_critical_state(card)  # the anisotropic footing reads the card
-    notes += cs_notes
     if not (c.value > 0 and c.value > 2 * (c.stderr or 0)):
         pref = card.parameters.get("reference_pressure")
         p = pref.value if pref is not None else max(cfg["friction"]["pressure"])
@@ -491,6 +462,15 @@ def footing_card(card, cfg: dict):
             "of c for a weightless layer)"
         )
     return card.with_parameters(**new), notes
+
+
+def anisotropic_notes(card) -> list[str]:
+    """What the anisotropic model of ``card`` leaves out of it and why
+    (``Anisotropic.from_card(card).notes``, e.g. its critical state when the entries are
+    flagged invalid)."""
+    from continuum.elastoplastic.anisotropic import Anisotropic
+
+    return [f"anisotropic model: {n}" for n in Anisotropic.from_card(card).notes]
 
 
 #: the demo's footing is pushed at least this many times ``c N_c(phi) / E`` (in widths B): with
@@ -524,6 +504,7 @@ def stage_continuum(out: Path, cfg: dict) -> StageRecord:
         raise DemoError(f"{card_path} is missing: run the 'fit' stage first")
     card = MaterialCard.load(card_path)
     fcard, notes = footing_card(card, cfg)
+    notes += anisotropic_notes(fcard)
     fcard.save(out / "footing-card.json")
     f = {k: v for k, v in cfg["footing"].items() if k != "nominal_cohesion"}
     s_min = limit_settlement(fcard)

@@ -517,6 +517,7 @@ def predict(card, cfg, model: str = "drucker-prager") -> xr.Dataset:
         "model": key,
         "model_class": type(mat).__name__,
         "model_parameters": json.dumps(_model_parameters(mat), default=str),
+        "model_notes": json.dumps(list(getattr(mat, "notes", ()))),
         "not_predicted": json.dumps(missing),
         "prediction_note": (
             "one material point along the protocol's control; initial state: isotropic "

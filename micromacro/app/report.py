@@ -665,7 +665,11 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
             "",
         ]
         if d.get("notes"):
-            L += ["How `footing-card.json` differs from `fit/card.json`:", ""]
+            L += [
+                "How `footing-card.json` differs from `fit/card.json`, and what the models "
+                "leave out of it:",
+                "",
+            ]
             L += [f"- {n}" for n in d["notes"]] + [""]
         if "cohesion_fitted" in d:
             L += [
@@ -746,7 +750,7 @@ def _predict_section(out: Path, figs: Path, r, cfg: dict) -> list[str]:
         f"pressure (the fitted tests were preloaded at {co['preparation_pressure']:g} N/m and "
         f"unloaded), {cfg['protocol']['N']} disks, axial strain {h['strain']}, inertial "
         f"number {h['inertial_number']} (DEM {r.data.get('dem_seconds', math.nan):.1f} s). "
-        "`micromacro predict` integrates each model of the card (`predict-card.json`) along "
+        "`micromacro predict` integrates each model of the card (`fit/card.json`) along "
         "the same control, from the isotropic stress of the scene pressure at zero strain; "
         "`micromacro compare` interpolates the prediction on the DEM's samples. The table is "
         "the rms difference over the whole path, divided by the DEM's range of the quantity "
@@ -777,7 +781,7 @@ def _predict_section(out: Path, figs: Path, r, cfg: dict) -> list[str]:
             "",
         ]
     for n in r.data.get("notes", []):
-        L += [f"`predict-card.json` is `fit/card.json` except: {n}.", ""]
+        L += [f"What a model left out of the card: {n}.", ""]
     try:
         with xr.open_dataset(out / "heldout" / "timeseries.nc") as dem:
             dem = dem.load()
