@@ -181,6 +181,76 @@ def test_triaxial_3d_reaches_the_mohr_coulomb_strength():
     np.testing.assert_allclose(ds_i["stress"].values[:, 0, 0], ds_i["stress"].values[:, 1, 1])
 
 
+@pytest.mark.parametrize("model", ["drucker-prager", "mohr-coulomb"])
+def test_preloaded_extension_unloads_then_reaches_the_mohr_coulomb_extension_peak(model):
+    """``preloaded``: prepared at 4 p, unloaded isotropically under stress control to p (not
+    written), then extended with the laterals held at p. The series starts at the unloaded
+    state (p I, zero strain), rises elastically with the plane-strain biaxial modulus and
+    ends at the closed-form peak of extension: the lateral stress p is the major principal
+    stress, the axial one the minor, ``s3 = (p (1 - sin phi) - 2 c cos phi)/(1 + sin phi)``
+    (plane-strain Mohr-Coulomb; Drucker-Prager matched in plane strain with associated
+    flow has the same collapse)."""
+    c = 20.0
+    card = card2d(cohesion=c, dilatancy_angle=PHI)
+    cfg = cfg2d(type="preloaded", preparation_pressure=4 * P0, strain=-0.03)
+    ds = predict(card, cfg, model)
+    validate(ds, "timeseries")
+    sig, e = ds["stress"].values, ds["strain"].values
+    np.testing.assert_allclose(sig[:, 0, 0], P0, rtol=1e-10)  # the laterals held at p
+    np.testing.assert_allclose(sig[0], P0 * np.eye(2), rtol=1e-10)  # unloaded to p I
+    np.testing.assert_array_equal(e[0], np.zeros((2, 2)))  # strains from the test's start
+    assert e[-1, 1, 1] == pytest.approx(-0.03, rel=1e-12)
+    E2 = 4 * K2 * G2 / (K2 + G2)
+    assert (sig[1, 1, 1] - sig[0, 1, 1]) / e[1, 1, 1] == pytest.approx(E2, rel=1e-9)
+    sf = math.sin(PHI)
+    s3 = (P0 * (1 - sf) - 2 * c * math.cos(PHI)) / (1 + sf)
+    assert s3 < 0.5 * P0  # well below the lateral stress: an extension peak
+    np.testing.assert_allclose(sig[-5:, 1, 1], s3, rtol=1e-6)  # the plateau: the peak
+    assert sig[:, 1, 1].min() == pytest.approx(s3, rel=1e-6)  # never beyond it
+    # the DEM's clock: the preloaded driver's rate is that of the preparation pressure
+    gd = 1e-3 / (1.2e-3 * math.sqrt(2000.0 / (4 * P0)))
+    assert ds["time"].values[-1] == pytest.approx(0.03 / (gd / 2), rel=1e-12)
+    assert "unloaded isotropically" in ds.attrs["prediction_note"]
+    assert "does not say the preparation" in ds.attrs["prediction_note"]
+    with pytest.raises(PredictError, match="preparation_pressure"):
+        predict(card, cfg2d(type="preloaded", preparation_pressure=P0 / 2, strain=0.03), model)
+
+
+def test_preloaded_anisotropic_counts_its_reserve_from_the_start_of_the_test():
+    """The anisotropic model is rebased at the end of the unloading: the test's strains and
+    the dilatant reserve psi = psi_0 + tr(eps) (the card's psi_0 is that of its tests from
+    their start) count from there; the structure stays isotropic under isotropic unloading
+    and the stress is p I."""
+    from continuum.elastoplastic.anisotropic import STATE_SLICES, Anisotropic
+
+    m = Anisotropic(
+        dim=2,
+        bulk_modulus=K2,
+        s_max=0.4,
+        beta_F=40.0,
+        A_max=0.3,
+        beta_s=60.0,
+        s_critical=0.3,
+        reserve=0.01,
+        reserve_peak=0.004,
+    )
+    st = m.initial_state(1, [-4 * P0] * 3 + [0.0])
+    _, _, st = m.update(np.array([[0.01, 0.01, 0.0, 0.0]]), st)  # an unloading strain
+    assert m.dilatant_reserve(st)[0] == pytest.approx(0.01 - 0.02, rel=1e-12)
+    re = m.rebase(st, np.array([[0.01, 0.01, 0.0, 0.0]]))
+    assert m.dilatant_reserve(re)[0] == pytest.approx(0.01, rel=1e-15)
+    np.testing.assert_array_equal(re[:, STATE_SLICES["sigma"]], st[:, STATE_SLICES["sigma"]])
+    # through predict: starts at p I with zero strain and fabric, laterals held
+    card = card2d(beta_s=60.0, beta_F=40.0, A_max=0.3, s_max=0.4)
+    ds = predict(
+        card, cfg2d(type="preloaded", preparation_pressure=4 * P0, strain=0.02), "anisotropic"
+    )
+    np.testing.assert_allclose(ds["stress"].values[0], P0 * np.eye(2), rtol=1e-10)
+    np.testing.assert_array_equal(ds["strain"].values[0], np.zeros((2, 2)))
+    assert float(ds["anisotropy"][0]) == 0.0
+    np.testing.assert_allclose(ds["stress"].values[:, 0, 0], P0, rtol=1e-9)
+
+
 def test_protocols_without_a_material_point_are_refused_by_name():
     with pytest.raises(PredictError, match="walled box"):
         predict(card2d(), cfg2d(type="walled_biaxial"), "mohr-coulomb")

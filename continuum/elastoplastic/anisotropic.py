@@ -401,6 +401,16 @@ class Anisotropic:
         eps = np.atleast_2d(state)[:, STATE_SLICES["eps"]]
         return self.reserve - eps[:, : self.dim].sum(axis=1)
 
+    def rebase(self, state, strain) -> np.ndarray:
+        """States (n, nstate) with the strain origin moved to ``strain`` (n, 4) (Voigt,
+        tension positive): the total strains of later steps count from there, and so does
+        the dilatant reserve ``psi = psi_0 + tr eps``, whose ``psi_0`` the card gives from
+        the start of its tests (``micromacro predict`` rebases at the start of a test that
+        follows an unloading). Stress and structure are unchanged."""
+        st = np.array(state, dtype=float)
+        st[:, STATE_SLICES["eps"]] -= np.asarray(strain, dtype=float)
+        return st
+
     def substeps(self, eps, state) -> np.ndarray:
         """Sub-steps per point of the step from ``state`` to ``eps``, ``ceil(|de|/h)``."""
         de = (np.asarray(eps, dtype=float) - state[:, STATE_SLICES["eps"]]) * _STRAIN_TO_TENSOR

@@ -97,7 +97,9 @@ class PointPath:
     iterations: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
 
 
-def drive(model, steps, sigma0=None, tol: float = 1e-14, max_iter: int = 50) -> PointPath:
+def drive(
+    model, steps, sigma0=None, tol: float = 1e-14, max_iter: int = 50, start=None
+) -> PointPath:
     """Integrate ``model`` at one material point along ``steps``.
 
     Parameters
@@ -106,6 +108,11 @@ def drive(model, steps, sigma0=None, tol: float = 1e-14, max_iter: int = 50) -> 
     steps : sequence of :class:`Step`
     sigma0 : array_like (4,), optional
         Initial stress at zero strain (Pa, tension positive).
+    start : tuple of array_like, optional
+        ``(strain (4,), state (nstate,))`` to continue from instead of zero strain and
+        ``initial_state(1, sigma0)``: the last point of an earlier :class:`PointPath`
+        (``path.strain[-1], path.state[-1]``), so that a path can be driven in parts; the
+        strains of ``steps`` are totals from the same origin.
     tol : float
         Relative tolerance of the stress conditions (relative to the largest stress).
     max_iter : int
@@ -121,8 +128,12 @@ def drive(model, steps, sigma0=None, tol: float = 1e-14, max_iter: int = 50) -> 
         A step whose stress conditions Newton does not meet within ``max_iter`` iterations
         (names the step).
     """
-    eps = np.zeros((1, 4))
-    q = model.initial_state(1, sigma0)
+    if start is None:
+        eps = np.zeros((1, 4))
+        q = model.initial_state(1, sigma0)
+    else:
+        eps = np.asarray(start[0], dtype=float).reshape(1, 4).copy()
+        q = np.asarray(start[1], dtype=float).reshape(1, -1).copy()
     out_e, out_s, out_q, its = [], [], [], []
     for k, step in enumerate(steps):
         free, P, t, t_scale = step.conditions()

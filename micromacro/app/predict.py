@@ -15,6 +15,10 @@ deviatoric          axial ``e_a``, laterals ``-e_a/(d-1)`` (constant volume)
 biaxial             axial ``e_a``; laterals held at the scene pressure p
 isobaric            axial ``e_a``; laterals ``(d p - s_a)/(d-1)`` (pressure held)
 tension             axial ``e_a`` (negative: extension); laterals at ``lateral_pressure``
+preloaded           prepared at ``preparation_pressure``, unloaded isotropically under
+                    stress control to p (not written, as the DEM writes the test only; in
+                    2D ``s_zz`` too, to the prepared state of 2D tests, p on all three
+                    axes), then axial ``e_a`` (extension: negative), laterals held at p
 simple_shear        ``gamma = gd t``, ``e_xx = 0``; ``s_yy = p`` (pressure control) or
                     ``e_yy = 0`` (constant volume)
 cyclic (axial)      ``z(t) = z_f + (z0 - z_f)/2 (1 + cos w t)`` on the axial axis, laterals at p
@@ -24,7 +28,8 @@ cyclic (shear)      ``gamma = amplitude sin(w t)``, ``s_yy = p``
 The axial axis is the last one (y in 2D, z in 3D); 2D is plane strain (``e_zz = 0``). The
 rates are the DEM's (from the target inertial number or ``strain_rate``), so the time axis is
 the DEM's time since the start of the test. The prepared sample is an isotropic stress ``p``
-(the scene pressure) on all three axes at zero strain. ``prepare``, ``walled_biaxial`` and an
+(the scene pressure; ``preloaded``: the preparation pressure) on all three axes at zero
+strain; the strains written are from the start of the test. ``prepare``, ``walled_biaxial`` and an
 isotropic test from the gas have no material-point equivalent and are refused by name.
 """
 
@@ -82,24 +87,57 @@ class Program:
     move together (the two laterals of a 3D test, equal by symmetry); Voigt ``[xx, yy, zz,
     xy]`` in the model's storage (engineering shear), stresses in Pa (N/m in 2D).
     ``gamma`` (n,) the shear strain of shear tests (None otherwise) and ``servo`` (n,) -> the
-    lateral target of stress-held tests, given the stress (None otherwise).
+    lateral target of stress-held tests, given the stress (None otherwise). ``before``: the
+    controls of a phase before the test that the DEM does not write (the unloading of the
+    ``preloaded`` protocol), whose strain is the origin of the test's strains.
     """
 
-    def __init__(self, times, samples, control, gamma=None, servo=None):
+    def __init__(self, times, samples, control, gamma=None, servo=None, before=()):
         self.times = np.asarray(times, dtype=float)
         self.samples = np.asarray(samples, dtype=bool)
         self.control = control
         self.gamma = gamma
         self.servo = servo
+        #: controls ``(strain, rows, targets)`` run before the test and not written (the
+        #: unloading of a preloaded sample); the test's strains are from their end
+        self.before = list(before)
 
 
 def _rate(cfg) -> float:
     """The DEM's target shear rate ``gamma_dot`` [1/s]: ``strain_rate`` or
-    ``I / (d_mean sqrt(rho / p))`` at the scene pressure."""
+    ``I / (d_mean sqrt(rho / p))`` at the scene pressure (``preloaded``: at the preparation
+    pressure, as its driver)."""
     prot, spec = cfg.protocol, cfg.scene
     if prot.strain_rate is not None:
         return float(prot.strain_rate)
-    return prot.inertial_number / (spec.mean_diameter * math.sqrt(spec.density / spec.pressure))
+    p = preparation_pressure(cfg)
+    return prot.inertial_number / (spec.mean_diameter * math.sqrt(spec.density / p))
+
+
+#: stress-controlled steps of the isotropic unloading of a ``preloaded`` sample
+UNLOADING_STEPS = 50
+
+
+def preparation_pressure(cfg) -> float:
+    """The pressure the sample is prepared at: the ``preloaded`` protocol's
+    ``preparation_pressure`` (default the scene pressure), else the scene pressure [Pa; N/m
+    in 2D].
+
+    Raises
+    ------
+    PredictError
+        A preparation pressure below the scene (tested) pressure, as the DEM driver refuses.
+    """
+    p = float(cfg.scene.pressure)
+    if cfg.protocol.type != "preloaded" or cfg.protocol.preparation_pressure is None:
+        return p
+    p_prep = float(cfg.protocol.preparation_pressure)
+    if p_prep < p:
+        raise PredictError(
+            f"protocol.preparation_pressure = {p_prep!r}: must be >= scene.pressure = {p!r} "
+            "(the sample is unloaded to the tested pressure)"
+        )
+    return p_prep
 
 
 def _path_grid(path, outputs, rate):
@@ -180,6 +218,24 @@ def program(cfg) -> Program:
         rows[0, lat] = 1.0 / (d - 1)
         return rows, np.array([value])
 
+    if typ == "preloaded":  # prepared at p_prep, unloaded isotropically to p, then the test
+        p_prep = preparation_pressure(cfg)
+        t, v, smp = _path_grid(prot.path, prot.outputs, axial_rate)
+        # the mean of the three normal stresses, all three free and moving together: in
+        # 2D the out-of-plane one too, so that the unloaded point is at p on all three axes,
+        # the prepared state of every 2D protocol here (plane strain, e_zz = 0 from then
+        # on); held in plane strain the elastic unloading would leave s_zz > p
+        rows = np.zeros((1, 4))
+        rows[0, :3] = 1.0 / 3.0
+
+        def unload(target):
+            e = strains()
+            e[:3] = nan
+            return e, rows, np.array([target])
+
+        before = [unload(x) for x in np.linspace(p_prep, p, UNLOADING_STEPS + 1)[1:]]
+        servo = lambda sig: np.full(sig.shape[0], p)
+        return Program(t, smp, axial(v, held(p)), servo=servo, before=before)
     if typ in ("uniaxial", "deviatoric", "biaxial", "isobaric", "tension"):
         r = gd / math.sqrt(2.0) if typ == "uniaxial" else axial_rate
         t, v, smp = _path_grid(prot.path, prot.outputs, r)
@@ -414,23 +470,39 @@ def predict(card, cfg, model: str = "drucker-prager") -> xr.Dataset:
     prog = program(cfg)
     mat = build_model(card, key, d)
     p = float(spec.pressure)
-    sigma0 = np.array([-p, -p, -p, 0.0])  # the prepared sample, tension positive
-    steps = []
-    for k in range(1, prog.times.size):
-        e, rows, targets = prog.control(k)
+    p_prep = preparation_pressure(cfg)
+    sigma0 = np.array([-p_prep, -p_prep, -p_prep, 0.0])  # the prepared sample, tension positive
+    e0 = np.zeros(4)  # the strain at the start of the test (tension positive)
+
+    def step(e, rows, targets):
         free = ~np.isfinite(e)
         # the free strains move together (the laterals of a test, by symmetry)
         modes = free[None, :].astype(float) if free.any() and len(targets) == 1 else None
         if modes is not None and free.sum() == 1:
             modes = None
-        # compression positive -> the model's tension positive
-        steps.append(Step(-e, rows=rows, targets=-np.asarray(targets, dtype=float), modes=modes))
+        # compression positive -> the model's tension positive, from the test's origin
+        t = -np.asarray(targets, dtype=float)
+        return Step(e0 - e, rows=rows, targets=t, modes=modes)
+
     try:
-        out = drive(mat, steps, sigma0=sigma0, tol=1e-12)
+        start = None
+        if prog.before:  # not written: the DEM writes the test only
+            pre = drive(mat, [step(*c) for c in prog.before], sigma0=sigma0, tol=1e-12)
+            rebase = getattr(mat, "rebase", None)
+            if rebase is not None:  # the model counts its strains from the test's start
+                start = (e0, rebase(pre.state[-1:], pre.strain[-1:])[0])
+            else:  # a model of strain increments: the test's strains from the offset e0
+                e0 = pre.strain[-1].copy()
+                start = (e0, pre.state[-1])
+        steps = [step(*prog.control(k)) for k in range(1, prog.times.size)]
+        out = drive(mat, steps, sigma0=sigma0, tol=1e-12, start=start)
     except (FloatingPointError, np.linalg.LinAlgError) as e:
         raise PredictError(f"model {key!r} on protocol {prot.type!r}: {e}") from None
-    sig0, _, q0 = mat.update(np.zeros((1, 4)), mat.initial_state(1, sigma0))
-    eps_v = np.vstack([np.zeros((1, 4)), out.strain])[prog.samples]
+    if start is None:
+        sig0, _, q0 = mat.update(np.zeros((1, 4)), mat.initial_state(1, sigma0))
+    else:
+        sig0, q0 = pre.stress[-1:], start[1][None]
+    eps_v = np.vstack([e0[None], out.strain])[prog.samples] - e0
     sig_v = np.vstack([sig0, out.stress])[prog.samples]
     states = np.vstack([q0, out.state])[prog.samples]
     t = prog.times[prog.samples]
@@ -530,6 +602,7 @@ def predict(card, cfg, model: str = "drucker-prager") -> xr.Dataset:
                 if d == 2 and key in ("drucker-prager", "mohr-coulomb")
                 else ""
             )
+            + _preload_note(card, cfg)
         ),
         "integration_steps": int(prog.times.size - 1),
     }
@@ -543,6 +616,32 @@ def predict(card, cfg, model: str = "drucker-prager") -> xr.Dataset:
     ds.attrs.update(summarise(ds, cfg, _rate(cfg)))
     validate(ds, TIMESERIES)
     return ds
+
+
+def _preload_note(card, cfg) -> str:
+    """The prediction note of a ``preloaded`` protocol: what the material point does of
+    the preparation, and whether the card's cohesion was fitted at the same preparation
+    pressure (the adhesion of the DEM's contacts grows with the largest overlap, so a
+    preloaded sample's cohesion depends on it; the models' does not)."""
+    if cfg.protocol.type != "preloaded":
+        return ""
+    p_prep = preparation_pressure(cfg)
+    note = (
+        f"; preloaded: prepared at {p_prep:.6g} (isotropic stress at zero strain), unloaded "
+        f"isotropically under stress control to {float(cfg.scene.pressure):.6g} in "
+        f"{UNLOADING_STEPS} steps (not written), strains from there"
+    )
+    c = card.parameters.get("cohesion")
+    fitted = c.validity.get("preparation_pressure") if c is not None else None
+    if fitted is None:
+        return note + "; the card's cohesion does not say the preparation it was fitted at"
+    if not fitted[0] <= p_prep <= fitted[1]:
+        return note + (
+            f"; the card's cohesion was fitted at preparation pressure {fitted[0]:.6g}, not "
+            f"{p_prep:.6g}: the models' cohesion does not depend on the preparation, the DEM's "
+            "adhesion does"
+        )
+    return note
 
 
 def _model_parameters(mat):
