@@ -27,14 +27,33 @@ from micromacro.app.cli import main as cli
 from micromacro.trajectory import read_trajectory, validate_trajectory
 
 
-@pytest.fixture(scope="module")
-def demo(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo") / "micromacro-demo"
-    code = cli(["demo", "--out", str(out), "--quick", "--no-progress", "--workers", "2"])
+def _demo(out, *stages):
+    argv = ["demo", "--out", str(out), "--quick", "--no-progress", "--workers", "2", *stages]
+    code = cli(argv)
     assert code == 0, (
         (out / "demo-error.txt").read_text() if (out / "demo-error.txt").exists() else ""
     )
-    return out
+
+
+@pytest.fixture(scope="module")
+def parts(tmp_path_factory):
+    """The quick demo in two invocations, each stage once: ``--to fit``, then ``--from
+    predict``, which reads only the files the first part wrote (the card's modification
+    time before and after the second part)."""
+    out = tmp_path_factory.mktemp("demo") / "micromacro-demo"
+    _demo(out, "--to", "fit")
+    card = out / "fit" / "card.json"
+    info = {"out": out, "report_after_fit": (out / "report.md").exists()}
+    info["card_mtime"] = [card.stat().st_mtime_ns]
+    info["stages_after_fit"] = list(json.loads((out / "demo-stages.json").read_text()))
+    _demo(out, "--from", "predict")
+    info["card_mtime"].append(card.stat().st_mtime_ns)
+    return info
+
+
+@pytest.fixture(scope="module")
+def demo(parts):
+    return parts["out"]
 
 
 def _in(path, argv):
@@ -155,8 +174,8 @@ def test_refit_of_the_demo_campaigns_reproduces_the_card(demo):
 
 
 def test_stage_commands_rerun_from_the_files(demo):
-    # the campaign resumes: every run is there, nothing is re-run (the footing's command is
-    # re-run by the continuum stage of test_from_predict_reruns_from_the_fit_files)
+    # the campaign resumes: every run is there, nothing is re-run (the stages after fit ran
+    # from the files of the first part: test_from_predict_runs_from_the_fit_files)
     runs = sorted((demo / "friction" / "runs").glob("*.nc"))
     before = [p.stat().st_mtime_ns for p in runs]
     assert _in(demo, ["campaign", "friction.toml", "--out", "friction", "--no-progress"]) == 0
@@ -269,36 +288,31 @@ def test_anisotropic_footing_beside_mohr_coulomb(demo):
     assert f"| anisotropic | {q_lim:.4g} |" in text
 
 
-def test_from_predict_reruns_from_the_fit_files(demo):
-    # the stages after fit again, from fit/card.json: the card is not rewritten, the held-out
-    # DEM run (same seed) and its predictions are reproduced, and so are both footings
-    card = demo / "fit" / "card.json"
-    before = card.stat().st_mtime_ns
-    old = {m: json.loads((demo / "predict" / m / "compare.json").read_text()) for m in MODELS}
-    with xr.open_dataset(demo / "heldout" / "timeseries.nc") as ds:
-        dem_old = ds["stress"].values.copy()
-    foot = {}
-    for n in ("footing", "footing-anisotropic"):
-        with xr.open_dataset(demo / "continuum" / f"{n}.nc") as ds:
-            foot[n] = float(ds.attrs["limit_pressure"])
-    argv = ["demo", "--out", str(demo), "--quick", "--no-progress", "--from", "predict"]
-    assert cli(argv) == 0
-    assert card.stat().st_mtime_ns == before
-    with xr.open_dataset(demo / "heldout" / "timeseries.nc") as ds:
-        np.testing.assert_array_equal(ds["stress"].values, dem_old)
-    for m in MODELS:
-        new = json.loads((demo / "predict" / m / "compare.json").read_text())
-        assert new["normalised_rms_error"] == pytest.approx(old[m]["normalised_rms_error"])
-    for n, q in foot.items():
-        with xr.open_dataset(demo / "continuum" / f"{n}.nc") as ds:
-            assert float(ds.attrs["limit_pressure"]) == pytest.approx(q, rel=1e-9), n
-    stages = json.loads((demo / "demo-stages.json").read_text())
+def test_from_predict_runs_from_the_fit_files(parts):
+    # the second part (--from predict: predict, continuum, report) ran on the first part's
+    # files (--to fit: dem, cg, fit, and no report): the card was not rewritten, and every
+    # stage's record is there once, in order
+    assert parts["stages_after_fit"] == ["dem", "cg", "fit"]
+    assert not parts["report_after_fit"]
+    before, after = parts["card_mtime"]
+    assert after == before
+    stages = json.loads((parts["out"] / "demo-stages.json").read_text())
     assert list(stages) == ["dem", "cg", "fit", "predict", "continuum"]
 
 
 def test_bad_option_and_missing_stage_input_are_clear(tmp_path, capsys):
     assert cli(["demo", "--workers", "0", "--out", str(tmp_path)]) == 2
     assert "--workers" in capsys.readouterr().err
+    # a stage range that is not one: one line naming it, exit 2, nothing run
+    for argv, words in (
+        (["--from", "fits"], "--from 'fits': must be one of dem, cg, fit"),
+        (["--to", "solve"], "--to 'solve': must be one of"),
+        (["--from", "predict", "--to", "cg"], "--to 'cg' comes before --from 'predict'"),
+    ):
+        assert cli(["demo", "--out", str(tmp_path / "bad"), *argv]) == 2
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == 1, err
+    assert not (tmp_path / "bad").exists()
     # a stage started without the previous stage's files stops with a message naming them
     assert cli(["demo", "--out", str(tmp_path / "empty"), "--from", "cg", "--quick"]) == 1
     err = capsys.readouterr().err

@@ -2,7 +2,7 @@
 
 Usage::
 
-    micromacro demo [--out DIR] [--workers N] [--quick] [--from STAGE]
+    micromacro demo [--out DIR] [--workers N] [--quick] [--from STAGE] [--to STAGE]
 
 Stages (each reads only the files of the stage before, so each can be re-run alone):
 
@@ -31,7 +31,8 @@ The stage inputs (``state.toml``, ``friction.toml``, ``cohesive.toml``, ``heldou
 ``footing.toml``, ``footing-anisotropic.toml``) are
 written there from the embedded defaults (``micromacro/app/data/demo.toml``). A stage that fails
 stops the demo with a message; the files of the stages before it are kept, and
-``--from STAGE`` continues from them.
+``--from STAGE`` continues from them. ``--from A --to B`` runs the stages A to B (in the order
+above, ``report`` last); the report is written only when ``report`` is among them.
 """
 
 from __future__ import annotations
@@ -599,29 +600,50 @@ def _in_dir(path: Path, fn, args):
 
 
 # ------------------------------------------------------------------------------ driver
+def stage_range(start: str = "dem", stop: str = "report") -> list[str]:
+    """The stages ``start`` to ``stop`` of :data:`STAGES`, both included.
+
+    Raises
+    ------
+    DemoError
+        A name that is not a stage, or ``stop`` before ``start`` (one line naming them).
+    """
+    for opt, name in (("--from", start), ("--to", stop)):
+        if name not in STAGES:
+            raise DemoError(f"{opt} {name!r}: must be one of {', '.join(STAGES)}")
+    a, b = STAGES.index(start), STAGES.index(stop)
+    if b < a:
+        raise DemoError(
+            f"--to {stop!r} comes before --from {start!r}: the stages run in the order "
+            + ", ".join(STAGES)
+        )
+    return list(STAGES[a : b + 1])
+
+
 def run_demo(
     out="micromacro-demo",
     workers: int = 2,
     quick: bool = False,
     start: str = "dem",
     progress: bool = True,
+    stop: str = "report",
 ) -> dict:
-    """Run the demo's stages from ``start`` on; returns ``{"records", "failed", "report"}``.
+    """Run the demo's stages ``start`` to ``stop`` (:func:`stage_range`); returns
+    ``{"records", "failed", "report", "seconds", "out"}``.
 
-    A failing stage stops the run (``failed`` = its name and message) after writing the
-    report of the stages done; files of the stages before it are kept.
+    A failing stage stops the run (``failed`` = its name and message); files of the stages
+    before it are kept. The report (``report`` = its path) is written when ``stop`` is
+    ``"report"``, also after a failure (then of the stages done); else ``report`` is None.
     """
     from micromacro.app import report
 
-    if start not in STAGES:
-        raise DemoError(f"--from {start!r}: must be one of {list(STAGES)}")
+    todo = stage_range(start, stop)
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_defaults(quick)
     (out / "demo-config.json").write_text(json.dumps(cfg, indent=1))
     records: list[StageRecord] = []
     failed = None
-    todo = list(STAGES[STAGES.index(start) : -1])
     runners = {
         "dem": lambda: stage_dem(out, cfg, workers, progress),
         "cg": lambda: stage_cg(out, cfg, progress),
@@ -631,7 +653,7 @@ def run_demo(
     }
     old = _load_records(out)
     t_all = time.perf_counter()
-    for name in todo:
+    for name in (n for n in todo if n != "report"):
         t0 = time.perf_counter()
         try:
             r = runners[name]()
@@ -653,9 +675,11 @@ def run_demo(
         old[name] = r
         _bar_print(f"[demo] {name:<9} {r.seconds:6.1f} s  {r.summary}")
     _save_records(out, old)
-    t0 = time.perf_counter()
-    rep = report.write_report(out, [old[n] for n in STAGES[:-1] if n in old], cfg, failed)
-    _bar_print(f"[demo] report    {time.perf_counter() - t0:6.1f} s  {rep}")
+    rep = None
+    if "report" in todo:
+        t0 = time.perf_counter()
+        rep = report.write_report(out, [old[n] for n in STAGES[:-1] if n in old], cfg, failed)
+        _bar_print(f"[demo] report    {time.perf_counter() - t0:6.1f} s  {rep}")
     total = time.perf_counter() - t_all
     return {"records": records, "failed": failed, "report": rep, "seconds": total, "out": out}
 
@@ -692,8 +716,17 @@ def _parser() -> argparse.ArgumentParser:
         "--from",
         dest="start",
         default="dem",
-        choices=STAGES,
-        help="re-run from this stage on, reading the earlier stages' files in --out",
+        metavar="STAGE",
+        help=f"start at this stage ({', '.join(STAGES)}), reading the earlier stages' files "
+        "in --out (default %(default)s)",
+    )
+    p.add_argument(
+        "--to",
+        dest="stop",
+        default="report",
+        metavar="STAGE",
+        help="stop after this stage (default %(default)s: all; the report is written only "
+        "when it is among the stages run)",
     )
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bars")
     p.add_argument(
@@ -719,15 +752,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.workers < 1:
         print(f"micromacro demo: --workers must be >= 1, got {args.workers}", file=sys.stderr)
         return 2
+    try:
+        todo = stage_range(args.start, args.stop)
+    except DemoError as e:
+        print(f"micromacro demo: {e}", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
-    res = run_demo(args.out, args.workers, args.quick, args.start, not args.no_progress)
+    res = run_demo(args.out, args.workers, args.quick, args.start, not args.no_progress, args.stop)
     wall = time.perf_counter() - t0
     if res["failed"]:
         name, msg = res["failed"]
         print(f"micromacro demo: stage {name!r} failed: {msg}", file=sys.stderr)
-        print(f"partial report: {res['report']}", file=sys.stderr)
+        if res["report"]:
+            print(f"partial report: {res['report']}", file=sys.stderr)
         return 1
-    print(f"micromacro demo finished in {wall:.0f} s; report: {res['report']}")
+    done = f"report: {res['report']}" if res["report"] else f"files in {res['out']}"
+    print(f"micromacro demo ({', '.join(todo)}) finished in {wall:.0f} s; {done}")
     return 0
 
 
