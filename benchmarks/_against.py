@@ -8,7 +8,8 @@ script for both sides: only the packages under test differ. Each child prints on
 ``{quantity: value}``; the result is the median per side.
 
 Used by ``bench_continuum_ep.py``, ``bench_continuum_flow.py`` and
-``bench_dem_throughput.py`` (``--against REV``).
+``bench_dem_throughput.py`` (``--against REV``); ``bench_dem_ab.py`` takes
+:func:`export_revision` from here, and the benchmarks' reports :func:`cpu_model`.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import platform
 import subprocess
 import sys
 import tarfile
@@ -26,6 +28,18 @@ import numpy as np
 from tqdm import tqdm
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def cpu_model() -> str:
+    """The CPU model name (``/proc/cpuinfo``; else :func:`platform.processor`), for the
+    benchmarks' reports."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    return platform.processor() or "unknown"
 
 
 def export_revision(rev, dest, packages=("continuum", "constitutive")):

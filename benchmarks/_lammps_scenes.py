@@ -51,19 +51,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dem import scene as dem_scene_module
 from dem.contact_laws import linear_damping_factor
 from dem.packing import random_gas
-from dem.scene import (
-    Contact,
-    Domain,
-    Friction,
-    LinearNormal,
-    LudingNormal,
-    Particles,
-    Resistance,
-    Scene,
-)
-from micromacro.app.peers.lammps import find_lammps, run_lammps
 
 
 # ------------------------------------------------------------------------ parameters
@@ -150,15 +140,22 @@ def default_cache() -> Path:
 
 
 # ------------------------------------------------------------------------ packings
-def dem_scene(pk: dict, p: Params, contact: str = "frictional", **scene_kw) -> Scene:
-    """A :class:`Scene` of packing ``pk`` with one of the benchmark contact laws.
+def dem_scene(pk: dict, p: Params, contact: str = "frictional", scene_module=None, **scene_kw):
+    """A :class:`dem.scene.Scene` of packing ``pk`` with one of the benchmark contact laws.
 
     ``contact``: ``frictionless`` (linear spring-dashpot only), ``frictional`` (the benchmark
     law), ``rolling_torsion`` (frictional + rolling and torsion resistance, mu_r = mu_o = 0.1),
     ``luding`` (Luding's law, k1 = kn, k2max = 5 kn, kc = 0.1 kn, phi_f = 0.05, + friction),
     ``elastic`` (no dashpot, no friction: a conservative scene), ``elastic_frictional`` (no
     dashpot, tangential spring with a huge mu: conservative too).
+
+    ``scene_module``: the module whose scene classes (``Contact``, ``Domain``, ``Friction``,
+    ``LinearNormal``, ``LudingNormal``, ``Particles``, ``Resistance``, ``Scene``) build it
+    (default :mod:`dem.scene`; ``bench_dem_ab.py`` passes an exported revision's).
     """
+    sm = dem_scene_module if scene_module is None else scene_module
+    Contact, Friction, Resistance = sm.Contact, sm.Friction, sm.Resistance
+    LinearNormal, LudingNormal = sm.LinearNormal, sm.LudingNormal
     kn, gn = p.kn, p.gamma_n
     fr = Friction(mu=p.mu, stiffness=p.kt, damping_ratio=p.gamma_t / gn)
     if contact == "frictionless":
@@ -182,17 +179,17 @@ def dem_scene(pk: dict, p: Params, contact: str = "frictional", **scene_kw) -> S
         c = Contact(c.normal, c.friction, c.rolling, None)
     H = np.asarray(pk["H"], float)
     x = pk["origin"] + pk["s"] @ H.T
-    parts = Particles(
+    parts = sm.Particles(
         pk["radius"],
         x,
         mass=pk["mass"],
         velocity=pk.get("v"),
         angular_velocity=pk.get("w"),
     )
-    dom = Domain(lo=tuple(pk["origin"]), cell=tuple(map(tuple, H)))
+    dom = sm.Domain(lo=tuple(pk["origin"]), cell=tuple(map(tuple, H)))
     kw = {"skin": p.skin(pk["radius"])}
     kw.update(scene_kw)
-    return Scene(parts, c, dom, **kw)
+    return sm.Scene(parts, c, dom, **kw)
 
 
 def build_packing(
@@ -420,6 +417,14 @@ def lammps_input(
 _LOOP = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms")
 
 
+def find_lammps() -> str | None:
+    """:func:`micromacro.app.peers.lammps.find_lammps` (imported here, when asked: the
+    LAMMPS helpers are loaded only where LAMMPS is looked for or run)."""
+    from micromacro.app.peers.lammps import find_lammps as find
+
+    return find()
+
+
 def lammps_packages() -> set[str]:
     exe = find_lammps()
     if exe is None:
@@ -436,6 +441,8 @@ def run_lammps_timed(script: str, workdir: Path, cores: int = 1, timeout: float 
     (``-sf omp``) when the OPENMP package is installed, otherwise MPI ranks (``mpirun -np``;
     Debian's 2021/2022 build has no OPENMP package).
     """
+    from micromacro.app.peers.lammps import run_lammps
+
     workdir = Path(workdir)
     mode = "serial"
     if cores == 1:

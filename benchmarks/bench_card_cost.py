@@ -68,6 +68,7 @@ import bench_heldout as hb  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
+from _against import cpu_model  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from micromacro.app.predict import COMPARED  # noqa: E402
@@ -200,7 +201,7 @@ def report(out: Path, tag: str, command: str, p_mid: float) -> None:
         "What a card costs: the fitting campaign of bench_heldout (2D biaxial, mu = "
         f"{list(hb.FRICTIONS)} x 3 pressures, K seeds) against its card and its held-out errors.",
         "",
-        f"{' and '.join(f'`{c}`' for c in commands)} on {hb.cpu_model()} "
+        f"{' and '.join(f'`{c}`' for c in commands)} on {cpu_model()} "
         f"({os.cpu_count()} logical cores).",
         "",
         f"Reference: N = {ref['N']:.0f}, {ref['seeds']:.0f} seed(s), I = "
@@ -299,7 +300,7 @@ def chart(path: Path, rows: list[dict], ref: dict, p_mid: float) -> None:
     axs[2].legend(fontsize=7)
     fig.suptitle(
         f"what a card costs (reference N = {ref['N']:.0f}, {ref['seeds']:.0f} seed(s), "
-        f"I = {i_ref:g}); {hb.cpu_model()}"
+        f"I = {i_ref:g}); {cpu_model()}"
     )
     fig.tight_layout()
     fig.savefig(path, dpi=100)

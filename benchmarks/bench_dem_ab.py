@@ -31,8 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _lammps_scenes as S  # noqa: E402
-from _against import export_revision, write_csv  # noqa: E402
-from bench_heldout import cpu_model  # noqa: E402
+from _against import cpu_model, export_revision, write_csv  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 _IMPORT = re.compile(r"\b(from|import) dem\b")
@@ -52,16 +51,7 @@ def renamed_engine(rev: str, dest: Path) -> str:
 
 def scene_for(pkg: str, pk: dict, p, contact: str):
     """The compare scene built from package ``pkg``'s own scene classes."""
-    sc = importlib.import_module(pkg + ".scene")
-    saved = {k: getattr(S, k) for k in ("Friction", "Contact", "LinearNormal", "Particles")}
-    saved.update(Domain=S.Domain, Scene=S.Scene)
-    try:
-        for k in saved:
-            setattr(S, k, getattr(sc, k))
-        return S.dem_scene(pk, p, contact)
-    finally:
-        for k, v in saved.items():
-            setattr(S, k, v)
+    return S.dem_scene(pk, p, contact, scene_module=importlib.import_module(pkg + ".scene"))
 
 
 def pair_times(old: str, new: str, dim: int, contact: str, rounds: int, steps: int) -> dict:

@@ -40,7 +40,6 @@ from __future__ import annotations
 import argparse
 import csv
 import os
-import platform
 import tempfile
 import time
 import warnings
@@ -51,6 +50,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from _against import cpu_model  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from constitutive import extract, pipeline  # noqa: E402
@@ -63,17 +63,6 @@ OUT = Path(__file__).resolve().parent / "results"
 MODELS = ("anisotropic", "drucker-prager", "mohr-coulomb")
 GOAL = 0.10  # the issue's goal: rms / range of the anisotropic model below 10 %
 FRICTIONS = (0.1, 0.3, 0.5)
-
-
-def cpu_model() -> str:
-    """The CPU model name (``/proc/cpuinfo``; else :func:`platform.processor`)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:  # pragma: no cover - not Linux
-        pass
-    return platform.processor() or "unknown"
 
 
 def command_line(script: str, flags) -> str:

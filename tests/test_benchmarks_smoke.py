@@ -200,3 +200,44 @@ def test_card_cost_report_rebuilds_from_the_measured_rows(tmp_path):
     table = (tmp_path / "card_cost.md").read_text()
     for r in rows:
         assert f"| {r['N']} |" in table
+
+
+def test_plumbing_scene_classes_cpu_model_and_lazy_lammps():
+    """``dem_scene`` builds from the scene module it is given (``bench_dem_ab`` passes an
+    exported revision's; nothing patches ``_lammps_scenes``' globals), ``cpu_model`` lives in
+    ``_against``, and ``_lammps_scenes`` imports the LAMMPS helpers only when LAMMPS is
+    looked for or run; ``bench_dem_ab.py --help`` still works."""
+    import subprocess
+    import types
+
+    import _against
+    import bench_dem_ab
+
+    from dem import scene as dem_scene
+
+    p, pk = _toy_packing(2)
+    names = ("Contact", "Domain", "Friction", "LinearNormal", "LudingNormal")
+    names += ("Particles", "Resistance")
+    fake = types.SimpleNamespace(
+        **{k: getattr(dem_scene, k) for k in names}, Scene=lambda *a, **kw: ("fake", a, kw)
+    )
+    built = S.dem_scene(pk, p, "frictional", scene_module=fake)
+    assert built[0] == "fake" and built[2] == {"skin": p.skin(pk["radius"])}
+    assert isinstance(built[1][1], dem_scene.Contact)
+    assert isinstance(S.dem_scene(pk, p, "frictional"), dem_scene.Scene)
+    assert isinstance(bench_dem_ab.scene_for("dem", pk, p, "frictional"), dem_scene.Scene)
+    assert not hasattr(S, "Scene") and not hasattr(S, "Contact")  # no globals to patch
+    model = _against.cpu_model()
+    assert isinstance(model, str) and model
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists() and "model name" in cpuinfo.read_text():
+        assert model in cpuinfo.read_text()
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1]); import _lammps_scenes; "
+        "assert 'micromacro.app.peers.lammps' not in sys.modules, 'imported eagerly'"
+    )
+    run = lambda *a: subprocess.run([sys.executable, *a], capture_output=True, text=True)
+    res = run("-c", code, str(BENCH))
+    assert res.returncode == 0, res.stderr
+    res = run(str(BENCH / "bench_dem_ab.py"), "--help")
+    assert res.returncode == 0 and "--against" in res.stdout, res.stderr
