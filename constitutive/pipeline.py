@@ -844,26 +844,43 @@ def write(
     return path
 
 
-def card_table(card) -> list[str]:
-    """The card as a markdown table, with each entry's quality (``ok`` or its flags)."""
-    lines = [
-        "## Material card",
-        "",
-        "| parameter | value | stderr | units | quality |",
-        "|---|---|---|---|---|",
-    ]
+def card_table(card, heading: str | None = "## Material card", model: bool = False) -> list[str]:
+    """The card as markdown lines: a table with each entry's quality, then its flags.
+
+    Parameters
+    ----------
+    card : MaterialCard
+    heading : str or None
+        The line above the table (None: no heading).
+    model : bool
+        Add the column ``model`` (the law and data each entry came from).
+
+    Returns
+    -------
+    list of str
+        One row per entry: value (angles also in degrees), standard error, units and the
+        quality: ``ok``, ``input`` (no quality record, an input or exact entry), ``not
+        judged`` (no quality record otherwise) or its flags, ``**INVALID**:`` first when
+        one blocks (:data:`constitutive.card.BLOCKING`); then ``- `name` code: why`` for
+        every flag.
+    """
+    lines = [heading, ""] if heading else []
+    cols = ["parameter", "value", "stderr", "units", "quality"] + (["model"] if model else [])
+    lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     notes = []
     for k, p in card.parameters.items():
         se = "" if p.stderr is None else f"{p.stderr:.3g}"
+        v = f"{p.value:.6g}" + (f" ({np.degrees(p.value):.2f} deg)" if p.units == "rad" else "")
         fl = p.flags
         if not p.quality:
             tag = "input" if "input" in p.model or "exact" in p.model else "not judged"
         elif not fl:
             tag = "ok"
         else:
-            tag = ("INVALID: " if not p.valid else "") + ", ".join(fl)
-            notes += [f"- {k}, {c}: {w}" for c, w in fl.items()]
-        lines.append(f"| {k} | {p.value:.6g} | {se} | {p.units} | {tag} |")
+            tag = ("**INVALID**: " if not p.valid else "") + ", ".join(fl)
+            notes += [f"- `{k}` {c}: {w}" for c, w in fl.items()]
+        row = [k, v, se, p.units, tag] + ([p.model] if model else [])
+        lines.append("| " + " | ".join(row) + " |")
     if notes:
         lines += ["", "Quality flags:", ""] + notes
     return lines

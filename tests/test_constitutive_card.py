@@ -221,3 +221,33 @@ def test_critical_state_above_the_peak_is_flagged_invalid_with_its_reason(tmp_pa
     )
     pipeline.flag_critical_state(b2)
     assert set(b2.build().invalid()["friction_angle_critical"]) == {"no_stderr", "inconsistent"}
+
+
+def test_card_table_one_row_per_entry_with_its_quality():
+    """The one rendering of a card (fit report, demo report, benchmarks): a row per entry,
+    angles also in degrees, the quality tag and every flag with its reason."""
+    from constitutive.pipeline import card_table
+
+    b = CardBuilder("t", dim=2)
+    b.add("friction_angle", 0.5, 0.01, model="mohr-coulomb", quality={"flags": {}})
+    b.add("mu_s", 0.3, None, quality={"flags": {"no_stderr": "one run"}})
+    b.add("cohesion", 0.0, 1.0, quality={"flags": {"consistent_with_zero": "c = -1 +- 1"}})
+    b.add("particle_density", 2000.0, 0.0, model="input (exact)")
+    b.add("s_max", 0.3)
+    card = b.build()
+    lines = card_table(card)
+    assert lines[:3] == ["## Material card", "", "| parameter | value | stderr | units | quality |"]
+    rows = [x for x in lines if x.startswith("| ") and not x.startswith("| parameter")]
+    assert len(rows) == len(card.parameters)
+    assert "| friction_angle | 0.5 (28.65 deg) | 0.01 | rad | ok |" in lines
+    assert "| mu_s | 0.3 |  | 1 | **INVALID**: no_stderr |" in lines
+    assert "| cohesion | 0 | 1 | N/m | consistent_with_zero |" in lines
+    assert "| particle_density | 2000 | 0 | kg/m^2 | input |" in lines
+    assert "| s_max | 0.3 |  | 1 | not judged |" in lines
+    assert (
+        "- `mu_s` no_stderr: one run" in lines
+        and "- `cohesion` consistent_with_zero: c = -1 +- 1" in lines
+    )
+    with_model = card_table(card, heading=None, model=True)
+    assert with_model[0].endswith("| quality | model |")
+    assert "| friction_angle | 0.5 (28.65 deg) | 0.01 | rad | ok | mohr-coulomb |" in with_model

@@ -460,38 +460,21 @@ def plot_headline(mc, fit, footing, path=None, cohesive_phi=None, *, ax=None):
 
 # ------------------------------------------------------------------------------ report
 def _fmt_card(card_path: Path) -> list[str]:
+    """The card's table (:func:`constitutive.pipeline.card_table`, with the model column)
+    and, when it has invalid entries, why the demo wrote it all the same."""
     from constitutive.card import MaterialCard
+    from constitutive.pipeline import card_table
 
     card = MaterialCard.load(card_path)
-    lines = [
-        "| parameter | value | stderr | units | quality | model |",
-        "|---|---|---|---|---|---|",
-    ]
-    notes = []
-    for k, p in card.parameters.items():
-        se = "" if p.stderr is None else f"{p.stderr:.3g}"
-        v = f"{p.value:.5g}"
-        if p.units == "rad":
-            v += f" ({math.degrees(p.value):.2f} deg)"
-        fl = p.flags
-        if not p.quality:
-            tag = "input"
-        elif not fl:
-            tag = "ok"
-        else:
-            tag = ("**INVALID**: " if not p.valid else "") + ", ".join(fl)
-            notes += [f"- `{k}` {c}: {w}" for c, w in fl.items()]
-        lines.append(f"| {k} | {v} | {se} | {p.units} | {tag} | {p.model} |")
+    lines = card_table(card, heading=None, model=True)
     bad = card.invalid()
     if bad:
         lines += [
             "",
             f"**{len(bad)} card entries are invalid** ({', '.join(bad)}): the demo writes the card "
             "with `--allow-invalid` so that the chain runs on; no continuum model of the demo "
-            "reads them unless said below. Why:",
+            "reads them unless said below. Why: the quality flags above.",
         ]
-    if notes:
-        lines += ([""] if not bad else []) + notes
     return lines
 
 
