@@ -648,13 +648,14 @@ def _critical_state(card, d, s_max, dphi, required):
     if "friction_angle" in card:  # else relative to the peak, as s_max is to its angle
         s_c = s_max * g_c / failure_fraction(card["friction_angle"] + dphi, d)
     psi_p = c["peak_volumetric_strain"] - c["critical_volumetric_strain"]
-    if not 0.0 < s_c < s_max:
+    said = {k for k, f in bad.items() if "inconsistent" in f}  # the fit said it already
+    if not 0.0 < s_c < s_max and "friction_angle_critical" not in said:
         bad.setdefault("friction_angle_critical", {})["range"] = (
             f"it gives the critical stress fraction s_c = {s_c:.4g}, not in (0, s_max = "
             f"{s_max:.4g})"
             + (" (the critical friction angle is not below the peak one)" if s_c >= s_max else "")
         )
-    if not psi_p > 0.0:
+    if not psi_p > 0.0 and "critical_volumetric_strain" not in said:
         bad.setdefault("critical_volumetric_strain", {})["range"] = (
             f"the reserve at the peak, peak_volumetric_strain - critical_volumetric_strain = "
             f"{psi_p:.4g}, is not > 0 (no dilation from the peak to the critical state)"
