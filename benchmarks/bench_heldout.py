@@ -1,7 +1,7 @@
 """Held-out predictions (issue 13): fit a card on one family of DEM tests, predict tests that
 were not used in the fit with the continuum models, and measure the error against the DEM.
 
-    python benchmarks/bench_heldout.py [--quick] [--n N] [--seeds K] [--out DIR]
+    python benchmarks/bench_heldout.py [--quick] [--n N] [--seeds K] [--dim 3] [--out DIR]
 
 1. **Fit.** A campaign (:class:`micromacro.app.campaign.Campaign`, its runs executed one after
    the other with :func:`~micromacro.app.campaign.execute_run` and stacked with
@@ -30,6 +30,19 @@ were not used in the fit with the continuum models, and measure the error agains
    it, the CPU model and the command) and ``heldout[_quick].png`` (bar chart, the 10 % goal
    as a line). The goal of the issue: the anisotropic model within 10 % over the whole path,
    reversals included, and better than Drucker-Prager and Mohr-Coulomb.
+
+``--dim 3``: the same in 3D, a campaign of triaxial tests (``biaxial`` in 3D: the two
+lateral stresses held) of monodisperse spheres on ``FRICTIONS`` x p = 5e4, 1e5, 2e5 Pa (the
+2D pressures' multiples of the scene's default), fitted into a 3D card, and one held-out
+triaxial test at p = 7e4 Pa (``triaxial_p``); outputs ``heldout_3d[_quick].*``. A 2D card
+cannot predict a 3D test (``predict`` refuses it): its stresses and moduli are forces per
+unit length (N/m), which no thickness turns into the Pa of a sphere packing; its strength
+(``friction_angle``, ``s_max``, the friction-angle map) and its fabric law (``beta_F``,
+``A_max``, bounded by 1 in 2D and 4/3 in 3D) are those of disks, whose contact network
+(isostatic coordination 4, not 6) differs from spheres'; and 2D tests have no intermediate
+principal stress, so the Lode-angle dependence of a 3D criterion is not measured. A 3D test
+needs a 3D fit, which ``--dim 3`` runs (triaxial compression only: triaxial extension tests
+would be needed for the Lode dependence, and are not in it).
 
 Budget, measured under a load of 3-6 on 2 shared cores with warm kernels: ``--quick``
 (N = 100, short strains) 3.5 min, ``--n 150`` 7 min, the default (N = 300) 11.5 min.
@@ -71,9 +84,12 @@ def command_line(script: str, flags) -> str:
     return f"python benchmarks/{script}" + "".join(f" {flag}" for flag, on in flags if on)
 
 
-def sizes(quick: bool, n: int | None) -> dict:
-    """The run sizes: particles, pressures (N/m), strains and the held-out protocols."""
+def sizes(quick: bool, n: int | None, dim: int = 2) -> dict:
+    """The run sizes: dimension, particles, pressures (N/m in 2D, Pa in 3D), strains and the
+    held-out protocols. 3D: the same multiples of the scene's default pressure (1e-3 k2/d:
+    100 N/m in 2D, 1e5 Pa in 3D), monodisperse spheres (as ``dem.protocols.default_config``)."""
     s = dict(
+        dim=dim,
         N=100 if quick else 300,
         inertial_number=3e-3,
         outputs=40 if quick else 80,
@@ -86,15 +102,36 @@ def sizes(quick: bool, n: int | None) -> dict:
         cycles=1.5 if quick else 2.0,
         oedometric_path=(0.003, 0.001) if quick else (0.005, 0.001, 0.005),
     )
+    if dim == 3:
+        s.update(pressures=(5e4, 1e5, 2e5), p_heldout=7e4, distribution="monodisperse")
     if n is not None:
         s["N"] = int(n)
     return s
 
 
+def _scene(s: dict) -> dict:
+    """The scene keys of the size ``s`` besides N (dimension, size distribution)."""
+    return {
+        "dimension": s["dim"],
+        **({"distribution": s["distribution"]} if "distribution" in s else {}),
+    }
+
+
+def _units(s: dict) -> str:
+    return "N/m" if s["dim"] == 2 else "Pa"
+
+
 def heldout_tests(s: dict) -> dict:
-    """The held-out protocols as flat ``run_protocol`` configs (without N, mu, seed)."""
+    """The held-out protocols as flat ``run_protocol`` configs (without N, mu, seed). 3D:
+    the triaxial test (``biaxial`` in 3D: the two laterals held) at ``p_heldout`` only."""
     base = dict(inertial_number=s["inertial_number"], outputs=s["outputs"])
     p = s["pressures"][1]
+    if s["dim"] == 3:
+        return {
+            "triaxial_p": dict(
+                base, type="biaxial", strain=s["fit_strain"], pressure=s["p_heldout"]
+            )
+        }
     return {
         "biaxial_p": dict(base, type="biaxial", strain=s["fit_strain"], pressure=s["p_heldout"]),
         "simple_shear": dict(base, type="simple_shear", strain=s["shear_strain"], pressure=p),
@@ -120,13 +157,14 @@ def heldout_tests(s: dict) -> dict:
 
 
 def fit_campaign(s: dict, seeds: int, first_seed: int = 0) -> Campaign:
-    """The fitting campaign: biaxial tests on ``FRICTIONS`` x ``s["pressures"]``, ``seeds``
-    seeds from ``first_seed`` (a run's id depends only on its parameters and seed)."""
+    """The fitting campaign: biaxial (3D: triaxial) tests on ``FRICTIONS`` x
+    ``s["pressures"]``, ``seeds`` seeds from ``first_seed`` (a run's id depends only on its
+    parameters and seed)."""
     return Campaign(
         name="heldout_fit",
         protocol=dict(
             type="biaxial",
-            dimension=2,
+            **_scene(s),
             N=s["N"],
             strain=s["fit_strain"],
             inertial_number=s["inertial_number"],
@@ -149,7 +187,8 @@ def fit(s: dict, seeds: int, work: Path, costs: dict | None = None, first_seed: 
     runs_dir = work / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    for run in tqdm(camp.runs(), desc="fit campaign (DEM biaxial)", unit="run"):
+    what = "biaxial" if s["dim"] == 2 else "triaxial"
+    for run in tqdm(camp.runs(), desc=f"fit campaign (DEM {what})", unit="run"):
         if (runs_dir / f"{run['id']}.nc").exists():  # a kept --work folder: done before
             continue
         c0 = time.process_time()
@@ -177,7 +216,7 @@ def run_heldout(card, s: dict, seeds: int, dem_cache: dict | None = None):
     tests = heldout_tests(s)
     jobs = [(name, seed) for name in tests for seed in range(seeds)]
     for name, seed in tqdm(jobs, desc="held-out tests (DEM + models)", unit="test"):
-        flat = dict(tests[name], N=s["N"], mu=FRICTIONS[1], seed=seed, dimension=2)
+        flat = dict(tests[name], N=s["N"], mu=FRICTIONS[1], seed=seed, **_scene(s))
         cfg = parse(flat)
         if (name, seed) not in dem_cache:
             t0 = time.perf_counter()
@@ -225,14 +264,16 @@ def summary(rows, tests) -> list[dict]:
         stress = ("pressure", "deviatoric_stress", "anisotropy")
         finite = [a[v] for v in stress if np.isfinite(a[v])]
         worst_a = max(finite) if len(finite) == len(stress) else np.inf  # all three needed
-        better = all(
-            a[v] < means[o][v]
+        pairs = [
+            (a[v], means[o][v])
             for o in MODELS[1:]
             for v in ("pressure", "deviatoric_stress")
             if np.isfinite(means[o][v])
-        )
+        ]
         out[-3]["meets_10pct"] = bool(worst_a < GOAL)
-        out[-3]["better_than_dp_mc"] = bool(better)
+        # better only where compared: DP/MC may refuse the card (no prediction to beat)
+        out[-3]["compared_with_dp_mc"] = bool(pairs)
+        out[-3]["better_than_dp_mc"] = bool(pairs) and all(x < y for x, y in pairs)
     return out
 
 
@@ -259,14 +300,15 @@ def write_outputs(out: Path, tag: str, rows, summ, s, seeds, card, secs, command
         for r in rows:
             w.writerow({k: (f"{v:.5g}" if isinstance(v, float) else v) for k, v in r.items()})
     lines = [
-        f"Held-out predictions, 2D, N = {s['N']}, I = {s['inertial_number']:g}, "
-        f"{seeds} seed(s); fitted on biaxial tests at mu = {list(FRICTIONS)} x "
-        f"p = {list(s['pressures'])} N/m to {s['fit_strain']:g} axial strain; held out at "
-        f"mu = {FRICTIONS[1]}.",
+        f"Held-out predictions, {s['dim']}D, N = {s['N']}, I = {s['inertial_number']:g}, "
+        f"{seeds} seed(s); fitted on {'biaxial' if s['dim'] == 2 else 'triaxial'} tests at "
+        f"mu = {list(FRICTIONS)} x p = {list(s['pressures'])} {_units(s)} to "
+        f"{s['fit_strain']:g} axial strain; held out at mu = {FRICTIONS[1]}.",
         "",
         f"`{command}` on {cpu_model()} ({os.cpu_count()} logical cores, 1-min load "
-        f"{os.getloadavg()[0]:.1f} at the end); fit {secs['fit']:.0f} s, held-out "
-        f"{secs['heldout']:.0f} s.",
+        f"{os.getloadavg()[0]:.1f} at the end); fit {secs['fit']:.0f} s"
+        + (f" ({secs['reused']} runs reused from --work, not timed)" if secs.get("reused") else "")
+        + f", held-out {secs['heldout']:.0f} s.",
         "",
         f"Goal (issue 13): anisotropic within {100 * GOAL:.0f} % (rms / DEM range) of p, "
         "deviatoric stress and fabric anisotropy over the whole path including reversals, "
@@ -279,7 +321,11 @@ def write_outputs(out: Path, tag: str, rows, summ, s, seeds, card, secs, command
         goal = ""
         if r["model"] == "anisotropic":
             goal = ("yes" if r["meets_10pct"] else "no") + (
-                ", better than DP/MC" if r["better_than_dp_mc"] else ", not better than DP/MC"
+                ", better than DP/MC"
+                if r["better_than_dp_mc"]
+                else ", not better than DP/MC"
+                if r["compared_with_dp_mc"]
+                else ", DP/MC gave no prediction to compare"
             )
         lines.append(
             f"| {r['test']} | {r['model']} | {fmt(r['pressure'])} | "
@@ -313,7 +359,7 @@ def write_outputs(out: Path, tag: str, rows, summ, s, seeds, card, secs, command
     axs[0].set_ylabel("%")
     axs[0].set_yscale("log")
     axs[0].legend()
-    fig.suptitle(f"held-out predictions, 2D, N = {s['N']}, {cpu_model()}")
+    fig.suptitle(f"held-out predictions, {s['dim']}D, N = {s['N']}, {cpu_model()}")
     fig.tight_layout()
     fig.savefig(out / f"heldout{tag}.png", dpi=100)
     plt.close(fig)
@@ -324,15 +370,23 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="tiny sizes (smoke run)")
     ap.add_argument("--n", type=int, default=None, help="particles (default 300; quick 100)")
     ap.add_argument("--seeds", type=int, default=1, help="seeds of every test")
+    ap.add_argument(
+        "--dim",
+        type=int,
+        default=2,
+        choices=(2, 3),
+        help="2: the 2D campaign and six held-out tests (default); 3: a 3D triaxial campaign "
+        "and a 3D triaxial held-out test (a 2D card cannot predict a 3D test)",
+    )
     ap.add_argument("--out", default=str(OUT), help="output folder")
     ap.add_argument(
         "--work", default=None, help="keep the fit campaign's runs here (reused when present)"
     )
     args = ap.parse_args(argv)
-    s = sizes(args.quick, args.n)
+    s = sizes(args.quick, args.n, args.dim)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    tag = "_quick" if args.quick else ""
+    tag = ("_3d" if args.dim == 3 else "") + ("_quick" if args.quick else "")
     # the command that reproduces the numbers (--out and --work only say where files go)
     command = command_line(
         "bench_heldout.py",
@@ -340,14 +394,16 @@ def main(argv=None) -> int:
             ("--quick", args.quick),
             (f"--n {args.n}", args.n is not None),
             (f"--seeds {args.seeds}", args.seeds != 1),
+            ("--dim 3", args.dim == 3),
         ),
     )
-    secs = {}
+    secs, costs = {}, {}
     if args.work:
-        card, _, secs["fit"] = fit(s, args.seeds, Path(args.work))
+        card, _, secs["fit"] = fit(s, args.seeds, Path(args.work), costs)
     else:
         with tempfile.TemporaryDirectory(prefix="heldout_fit") as work:
-            card, _, secs["fit"] = fit(s, args.seeds, Path(work))
+            card, _, secs["fit"] = fit(s, args.seeds, Path(work), costs)
+    secs["reused"] = len(fit_campaign(s, args.seeds).runs()) - len(costs)
     t0 = time.perf_counter()
     rows, _ = run_heldout(card, s, args.seeds)
     secs["heldout"] = time.perf_counter() - t0

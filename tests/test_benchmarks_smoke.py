@@ -241,3 +241,50 @@ def test_plumbing_scene_classes_cpu_model_and_lazy_lammps():
     assert res.returncode == 0, res.stderr
     res = run(str(BENCH / "bench_dem_ab.py"), "--help")
     assert res.returncode == 0 and "--against" in res.stdout, res.stderr
+
+
+def test_heldout_benchmark_3d_configs_are_valid_and_a_2d_card_is_refused():
+    """bench_heldout --dim 3: the fitting campaign's and the held-out triaxial test's inputs
+    are valid 3D protocols (checked before any DEM runs), at the 2D pressures' multiples of
+    the scene's default pressure; a 2D card is refused for the 3D test by predict."""
+    import bench_heldout as hb
+
+    from constitutive.builder import CardBuilder
+    from dem.protocols import parse
+    from micromacro.app.predict import PredictError, predict
+
+    s2, s3 = hb.sizes(True, None), hb.sizes(True, None, 3)
+    d2 = parse({"type": "biaxial", "dimension": 2}).scene.pressure
+    d3 = parse({"type": "biaxial", **hb._scene(s3)}).scene.pressure  # monodisperse spheres
+    assert [p / d3 for p in s3["pressures"]] == pytest.approx([p / d2 for p in s2["pressures"]])
+    runs = hb.fit_campaign(s3, 1).runs()
+    assert len(runs) == 9
+    tests = hb.heldout_tests(s3)
+    assert list(tests) == ["triaxial_p"]
+    flat = dict(tests["triaxial_p"], N=s3["N"], mu=hb.FRICTIONS[1], seed=0, **hb._scene(s3))
+    cfg = parse(flat)
+    assert cfg.scene.dimension == 3 and cfg.protocol.type == "biaxial"
+    assert min(s3["pressures"]) < cfg.scene.pressure < max(s3["pressures"])
+    b = CardBuilder("disks", dim=2)
+    for k, v in dict(bulk_modulus=3e4, shear_modulus=2e4, friction_angle=0.5).items():
+        b.add(k, v, 0.0)
+    b.add("cohesion", 0.0, 0.0)
+    with pytest.raises(PredictError, match="is 2D"):
+        predict(b.build(), cfg, "mohr-coulomb")
+
+
+def test_heldout_summary_claims_better_only_where_compared():
+    """Where Drucker-Prager and Mohr-Coulomb refused the card (no rows with errors), the
+    anisotropic model is not called better than them; where they ran, it is compared."""
+    import bench_heldout as hb
+
+    err = {"pressure": 0.2, "deviatoric_stress": 0.1, "deviatoric_stress_fraction": 0.1}
+    rows = [dict(test="t", model="anisotropic", axis="x", anisotropy=0.1, **err)]
+    rows += [dict(test="t", model=m, error="refused") for m in hb.MODELS[1:]]
+    (a, *_) = hb.summary(rows, ["t"])
+    assert a["model"] == "anisotropic" and not a["compared_with_dp_mc"]
+    assert not a["better_than_dp_mc"] and not a["meets_10pct"]
+    worse = dict(err, pressure=0.3, deviatoric_stress=0.3, anisotropy=float("nan"))
+    rows = rows[:1] + [dict(test="t", model=m, axis="x", **worse) for m in hb.MODELS[1:]]
+    (a, *_) = hb.summary(rows, ["t"])
+    assert a["compared_with_dp_mc"] and a["better_than_dp_mc"]
