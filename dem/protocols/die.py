@@ -216,42 +216,64 @@ def _slope(x, y):
     return float(np.polyfit(x, y, 1)[0])
 
 
-def die_results(ds, d: int) -> dict:
-    """Scalar results of a die time series ``ds`` (the ``die`` protocol's variables).
+def compaction_results(axial_strain, axial_stress, lateral_stress) -> dict:
+    """K0 and the stiffnesses of a loading-unloading curve of uniaxial compaction.
 
-    The loading is the samples up to the largest axial strain, the unloading those after.
-    ``k0_tangent``: slope of lateral against axial (top-wall) stress over the loading's
-    second half in stress (where the sample has left its isotropic start); ``k0_secant``:
-    their ratio at the end of loading. ``loading_stiffness``: slope of the axial stress
-    against the axial strain over the same samples; ``unloading_stiffness``: over the first
-    half (in stress) of the unloading [Pa; N/m in 2D]. ``transmission``: bottom over top
-    wall stress at the end of loading; ``janssen_transmission``: ``exp(-mu' K H P / A)``
-    from the measured side-wall friction mu' and ``K`` = lateral over the mean of top and
-    bottom stress at that sample (P / A: the side-wall perimeter over the cross-section,
-    ``2 (d - 1) / W`` for a box of width W).
+    Parameters
+    ----------
+    axial_strain : array_like
+        Axial strain [1], compression positive; the loading is the samples up to its
+        largest value, the unloading those after.
+    axial_stress, lateral_stress : array_like
+        Axial and lateral stress [Pa; N/m in 2D], compression positive.
+
+    Returns
+    -------
+    dict
+        ``k0_tangent``: slope of lateral against axial stress over the loading's second
+        half in stress (where the sample has left its start); ``k0_secant``: their ratio at
+        the end of loading; ``loading_stiffness``: slope of axial stress against axial
+        strain over the same samples; ``unloading_stiffness``: the same over the first half
+        (in stress) of the unloading (NaN with fewer than three samples there) [Pa; N/m in
+        2D]; ``peak_axial_strain``, ``peak_axial_stress``.
     """
-    ea = ds["strain"].values[:, d - 1, d - 1]
-    top = ds["axial_stress"].values
-    lat = ds["lateral_stress"].values
+    ea = np.asarray(axial_strain, float)
+    top = np.asarray(axial_stress, float)
+    lat = np.asarray(lateral_stress, float)
     k = int(np.argmax(ea))
-    load = slice(0, k + 1)
     s0, sp = top[0], top[k]
-    half = np.flatnonzero(top[load] >= s0 + 0.5 * (sp - s0))
-    out = {
+    half = np.flatnonzero(top[: k + 1] >= s0 + 0.5 * (sp - s0))
+    un = k + np.flatnonzero(top[k:] >= sp - 0.5 * (sp - s0))
+    return {
         "peak_axial_strain": float(ea[k]),
         "peak_axial_stress": float(sp),
         "k0_tangent": _slope(top[half], lat[half]),
         "k0_secant": float(lat[k] / sp),
         "loading_stiffness": _slope(ea[half], top[half]),
+        "unloading_stiffness": _slope(ea[un], top[un]) if un.size > 2 else float("nan"),
     }
-    un = k + np.flatnonzero(top[k:] >= sp - 0.5 * (sp - s0))
-    out["unloading_stiffness"] = _slope(ea[un], top[un]) if un.size > 2 else float("nan")
+
+
+def die_results(ds, d: int) -> dict:
+    """Scalar results of a die time series ``ds`` (the ``die`` protocol's variables):
+    :func:`compaction_results` of the top-wall and lateral stresses against the axial
+    strain, and ``transmission``: bottom over top wall stress at the end of loading;
+    ``janssen_transmission``: ``exp(-mu' K H P / A)`` from the measured side-wall friction
+    mu' and ``K`` = lateral over the mean of top and bottom stress at that sample (P / A:
+    the side-wall perimeter over the cross-section, ``2 (d - 1) / W`` for a box of width
+    W); ``side_wall_friction_end``: that mu'.
+    """
+    ea = ds["strain"].values[:, d - 1, d - 1]
+    top = ds["axial_stress"].values
+    lat = ds["lateral_stress"].values
+    out = compaction_results(ea, top, lat)
+    k = int(np.argmax(ea))
+    sp = top[k]
     bot = ds["bottom_stress"].values[k]
     out["transmission"] = float(bot / sp)
     H, W = float(ds["box_height"].values[k]), float(ds["box_width"].values[k])
-    per_area = 2.0 * (d - 1) / W
     K = lat[k] / (0.5 * (sp + bot))
     mu = float(ds["side_wall_friction"].values[k])
-    out["janssen_transmission"] = float(math.exp(-mu * K * H * per_area))
+    out["janssen_transmission"] = float(math.exp(-mu * K * H * 2.0 * (d - 1) / W))
     out["side_wall_friction_end"] = mu
     return out
