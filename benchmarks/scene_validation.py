@@ -304,27 +304,37 @@ def scene_die(quick: bool, seed: int, work: Path, sizes: dict | None = None) -> 
             r["k0_tangent_error_vs_periodic_pct"] = 100.0 * (
                 r["k0_tangent"] / per["k0_tangent"] - 1
             )
+    rows = [{"source": r["source"], "particles": s["N"], "seed": seed, **r} for r in rows]
     mc = next((r for r in rows if r["source"] == "continuum mohr-coulomb"), {})
     err = mc.get("k0_tangent_error_pct", float("nan"))
 
     def plot(fig):
         axs = fig.subplots(1, 3)
-        for name, cv in curves.items():
-            ls = "-" if name.startswith("DEM") else "--"
-            axs[0].plot(cv["axial_strain"], cv["axial_stress"], ls, label=name)
-            if "bottom_stress" in cv and "frictional" in name and "less" not in name:
-                axs[0].plot(cv["axial_strain"], cv["bottom_stress"], ":", label=name + ", bottom")
+        for n, (name, cv) in enumerate(curves.items()):
+            style = dict(
+                color=f"C{n}",
+                ls="-" if name.startswith("DEM") else (":" if "drucker" in name else "--"),
+            )
+            axs[0].plot(cv["axial_strain"], cv["axial_stress"], label=name, **style)
+            if name == "DEM frictional walls":
+                axs[0].plot(
+                    cv["axial_strain"],
+                    cv["bottom_stress"],
+                    color=f"C{n}",
+                    ls="-.",
+                    label=name + ", bottom wall",
+                )
             k = int(np.argmax(cv["axial_strain"]))
             sl = slice(1, k + 1)
             axs[1].plot(
                 cv["axial_stress"][sl],
                 cv["lateral_stress"][sl] / cv["axial_stress"][sl],
-                ls,
                 label=name,
+                **style,
             )
         axs[0].set_xlabel("axial strain")
         axs[0].set_ylabel("axial (top wall) stress [N/m]")
-        axs[0].set_title("compaction curve, loading and unloading")
+        axs[0].set_title("compaction curve: top-wall stress, loading and unloading")
         axs[0].legend(fontsize=7)
         axs[1].set_xlabel("axial stress [N/m]")
         axs[1].set_ylabel("lateral / axial stress")
@@ -432,6 +442,81 @@ def report(res: SceneResult, out: Path, tag: str, command: str) -> str:
     return last
 
 
+def die_cost_chart(out: Path) -> Path | None:
+    """Accuracy against cost of the die's K0 from every ``scene_die*.csv`` in ``out``: the
+    error of each DEM die (frictionless walls) and of each continuum model against the
+    largest DEM die (the best estimate of the bulk's K0 there is), against its wall time.
+    Writes ``scene_die_cost.csv`` and ``.png``; None when no file has a DEM die."""
+    rows = []
+    for path in sorted(out.glob("scene_die*.csv")):
+        if path.stem.endswith(("_curves", "_cost")):
+            continue
+        with open(path) as f:
+            rows += [dict(r, file=path.name) for r in csv.DictReader(f)]
+    dem = [r for r in rows if r["source"] == "DEM frictionless walls"]
+    if not dem:
+        return None
+    ref = max(dem, key=lambda r: (int(r["particles"]), -int(r.get("seed") or 0)))
+    k_ref = float(ref["k0_tangent"])
+    pts = []
+    for r in rows:
+        if r["source"] in (
+            "DEM frictionless walls",
+            "continuum mohr-coulomb",
+            "DEM periodic uniaxial",
+        ):
+            if not r.get("k0_tangent"):
+                continue
+            err = 100.0 * abs(float(r["k0_tangent"]) / k_ref - 1.0)
+            pts.append(
+                dict(
+                    source=r["source"],
+                    particles=int(r["particles"]),
+                    seed=int(r.get("seed") or 0),
+                    k0_tangent=float(r["k0_tangent"]),
+                    error_pct=err,
+                    wall_seconds=float(r["wall_seconds"]),
+                    file=r["file"],
+                )
+            )
+    with open(out / "scene_die_cost.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(pts[0]))
+        w.writeheader()
+        for r in pts:
+            w.writerow({k: _fmt(v) for k, v in r.items()})
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for src, mk in (
+        ("DEM frictionless walls", "o"),
+        ("DEM periodic uniaxial", "s"),
+        ("continuum mohr-coulomb", "^"),
+    ):
+        sel = [r for r in pts if r["source"] == src]
+        ax.scatter(
+            [r["wall_seconds"] for r in sel],
+            [max(r["error_pct"], 0.1) for r in sel],
+            marker=mk,
+            label=src,
+        )
+        for r in sel:
+            ax.annotate(
+                f"N={r['particles']}",
+                (r["wall_seconds"], max(r["error_pct"], 0.1)),
+                fontsize=7,
+                xytext=(3, 3),
+                textcoords="offset points",
+            )
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("wall time [s]")
+    ax.set_ylabel(f"|K0 / K0(DEM die, N = {ref['particles']}) - 1| [%] (0.1: the reference)")
+    ax.set_title("die: K0 accuracy against cost")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "scene_die_cost.png", dpi=90)
+    plt.close(fig)
+    return out / "scene_die_cost.png"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("scene", choices=SCENES)
@@ -439,20 +524,35 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=OUT, help="output folder")
     ap.add_argument("--seed", type=int, default=0, help="seed of the DEM scene")
     ap.add_argument("--work", type=Path, default=None, help="keep the card's campaign here")
+    ap.add_argument("--n", type=int, default=None, help="particles of the DEM scene")
     args = ap.parse_args(argv)
+    sizes = {"N": args.n} if args.n else None
     try:
         with tempfile.TemporaryDirectory() as tmp:
             work = args.work or Path(tmp)
-            res = RUNNERS[args.scene](args.quick, args.seed, work)
+            res = RUNNERS[args.scene](args.quick, args.seed, work, sizes)
     except SceneNotImplemented as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    command = command_line(
-        "scene_validation.py " + args.scene,
-        (("--quick", args.quick), (f"--seed {args.seed}", args.seed)),
+    flags = (
+        ("--quick", args.quick),
+        (f"--n {args.n}", args.n),
+        (f"--seed {args.seed}", args.seed),
     )
-    tag = "_quick" if args.quick else ""
-    print(report(res, args.out, tag, command))
+    command = command_line("scene_validation.py " + args.scene, flags)
+    tag = "".join(
+        t
+        for t, on in (
+            ("_quick", args.quick),
+            (f"_n{args.n}", args.n),
+            (f"_seed{args.seed}", args.seed),
+        )
+        if on
+    )
+    last = report(res, args.out, tag, command)
+    if args.scene == "die":
+        die_cost_chart(args.out)
+    print(last)
     return 0
 
 
