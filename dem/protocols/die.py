@@ -21,13 +21,14 @@ class Die(Protocol):
     side walls (2D: two, 3D: four) and a fixed bottom wall, the top wall driven down, then
     back up (unloading).
 
-    ``control = "strain"``: the top wall moves at the constant speed ``r z0`` (``z0`` the
-    initial height, ``r`` the axial rate whose ``sqrt(2 dev D : dev D)`` is the target
-    strain rate of ``inertial_number``) until the axial strain reaches ``strain`` or, when
-    given, the top-wall stress reaches ``stress`` [Pa; N/m in 2D]; the unloading reverses
-    the speed. ``control = "stress"``: the top wall is a force servo (the walled box's gain)
-    whose target ramps linearly from the initial top-wall stress to ``stress`` (required)
-    over the time the strain control would take to reach ``strain``, and back down.
+    ``control = "strain"``: the box height follows the cosine law of ``walled_biaxial``,
+    from ``z0`` to ``z0 (1 - strain)`` over half a period with the peak rate ``r`` (the
+    axial rate whose ``sqrt(2 dev D : dev D)`` is the target strain rate of
+    ``inertial_number``), stopping early when given ``stress`` [Pa; N/m in 2D] is reached
+    by the top wall; the unloading follows the same law back towards ``z0``.
+    ``control = "stress"``: the top wall is a force servo (the walled box's gain) whose
+    target ramps linearly from the initial top-wall stress to ``stress`` (required) over
+    ``strain / r``, and back down.
 
     Unloading removes the fraction ``unload`` of the loading's axial stress increment (1:
     back to the initial stress; 0: no unloading). The walls have the particles' contact law,
@@ -121,11 +122,13 @@ class DieDriver(WalledBiaxialDriver):
     def drive(self, sample):
         """Load and unload the die (see :class:`Die`); returns ``(ws, rec)``.
 
-        Under strain control the top wall's speed follows a trapezoid in each phase (up
-        from rest over a tenth of the phase, held at ``r z0``, back to rest over another
-        tenth; the phase lasts 1.1 times ``strain / r`` so that the strain is reached): a
-        wall started at full speed sends a pressure wave through the box, and the top and
-        bottom wall stresses then differ by up to 20 % for the first samples (N = 150)."""
+        Under strain control the box height follows the cosine law of ``walled_biaxial`` in
+        each phase, ``h(t) = h_a + (h_b - h_a) (1 - cos w t) / 2`` over half a period
+        (``w = 2 r / strain``: peak rate r; the wall's speed is set every 50 steps so that
+        the height is on the law at the chunk's end), so the wall starts and stops at rest.
+        (A constant speed with a linear ramp over a tenth of the phase, tried first, rang the
+        box's acoustic mode at N = 3200: top and bottom wall stresses then differed by
+        +-10-15 % through the loading, against 0.5 % at N = 800.)"""
         ws, box = sample
         prot, d = self.prot, self.d
         ax = d - 1
@@ -148,10 +151,11 @@ class DieDriver(WalledBiaxialDriver):
         out = self._sampler(rec, die.measure)
         z0 = float(box.edges(ws)[ax])
         r = self.rate / math.sqrt(2.0 * (d - 1) / d)  # sqrt(2 dev D : dev D) = rate
-        t_load = prot.strain / r
-        t_ramp = 0.1 * t_load
-        t_phase = t_load + t_ramp
+        t_load = prot.strain / r  # the stress ramp's duration
+        omega = 2.0 * r / prot.strain
+        t_phase = math.pi / omega
         steps = max(1, round(t_phase / ws.dt))
+        chunk = 50
         n_out = max(1, prot.outputs // 2)
         s0 = die.measure(ws)["axial_stress"]
         _, area = die.areas(ws)
@@ -161,6 +165,8 @@ class DieDriver(WalledBiaxialDriver):
             """One phase: the top wall down (sign +1) or up (-1), from stress ``start``
             towards ``end``; stops at ``end`` (or after ``steps``)."""
             t1 = ws.time
+            h_a = float(box.edges(ws)[ax])
+            h_b = z0 * (1.0 - prot.strain) if sign > 0 else z0
 
             def drive_wall(s):
                 bar(s)
@@ -175,16 +181,17 @@ class DieDriver(WalledBiaxialDriver):
                         max_velocity=box.v_test,
                     )
                     return
-                f = max(0.0, min(1.0, t / t_ramp, (t_phase - t) / t_ramp))
+                t_next = min(t + chunk * s.dt, t_phase)
+                h = h_a + (h_b - h_a) * 0.5 * (1.0 - math.cos(omega * t_next))
                 v = np.zeros(d)
-                v[ax] = -sign * f * r * z0
+                v[ax] = (h - float(box.edges(s)[ax])) / (chunk * s.dt)
                 s.set_wall(2 * ax + 1, velocity=v)
 
             drive_wall(ws)
             done = 0
             for k in range(n_out):
                 n = round(steps * (k + 1) / n_out) - done
-                ws.run(n, callback=drive_wall, chunk=min(n, 50))
+                ws.run(n, callback=drive_wall, chunk=chunk)
                 out.write(ws)
                 done += n
                 if sign * (rec.last["axial_stress"] - end) >= 0:
