@@ -254,6 +254,8 @@ def test_preloaded_anisotropic_counts_its_reserve_from_the_start_of_the_test():
 def test_protocols_without_a_material_point_are_refused_by_name():
     with pytest.raises(PredictError, match="walled box"):
         predict(card2d(), cfg2d(type="walled_biaxial"), "mohr-coulomb")
+    with pytest.raises(PredictError, match="problems.die"):
+        predict(card2d(), cfg2d(type="die"), "mohr-coulomb")
     with pytest.raises(PredictError, match="gas"):
         predict(card2d(), cfg2d(type="isotropic", start="gas", volume_fraction=0.8), "mohr-coulomb")
 

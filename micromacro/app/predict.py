@@ -313,7 +313,12 @@ def program(cfg) -> Program:
             if typ == "prepare"
             else "the walled box is a boundary-value problem (walls, friction), not a "
             "homogeneous element"
-            if typ == "walled_biaxial"
+            + (
+                "; the continuum's die problem solves it (continuum.elastoplastic.problems.die)"
+                if typ == "die"
+                else ""
+            )
+            if typ in ("walled_biaxial", "die")
             else "it is not one of the strain paths predict knows"
         )
     )
