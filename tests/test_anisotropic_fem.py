@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from constitutive.builder import CardBuilder
+from constitutive.card import CardError
 from continuum import cli
 from continuum.elastoplastic import problems as P
 from continuum.elastoplastic.anisotropic import Anisotropic
@@ -58,6 +59,18 @@ def test_homogeneous_element_equals_the_material_point_driver():
 def test_zero_stress_without_cohesion_is_refused_by_name():
     with pytest.raises(ValueError, match="no stiffness"):
         P.die(card(), model="anisotropic", nr=1, nz=1, order=1)
+
+
+def test_a_2d_card_is_refused_by_the_axisymmetric_die():
+    # the model of a 2D card lives in its plane (disks, N/m): no axisymmetric die of it
+    b = CardBuilder("disks", dim=2)
+    for k, v in dict(bulk_modulus=2e4, shear_modulus=1.5e4, s_max=0.3, beta_s=60.0).items():
+        b.add(k, v)
+    for k, v in dict(beta_F=40.0, A_max=0.3).items():
+        b.add(k, v)
+    b.micro.update(mu=0.3)
+    with pytest.raises(CardError, match="2D card"):
+        P.die(b.build(), model="anisotropic", initial_stress=[1e2, 1e2, 1e2, 0.0], nr=1, nz=1)
 
 
 def test_die_wall_stress_ratio_follows_the_saturation_closed_form():

@@ -825,6 +825,12 @@ def die(
         ``wall_stress_ratio``, radial over axial stress at the full compaction.
     """
     mat = _build_model(card, model, match, hardening)
+    if getattr(mat, "dim", 3) == 2:
+        raise CardError(
+            f"model = {model!r} of a 2D card (disks, stresses in N/m) lives in its plane: the "
+            "axisymmetric die needs a 3D card (or the material point of a periodic uniaxial "
+            "test, micromacro predict)"
+        )
     mesh = fe.MeshTri.init_tensor(np.linspace(0, radius, nr + 1), np.linspace(0, height, nz + 1))
     disc = Discretisation(mesh, order, axisymmetric=True)
     tol = 1e-9 * height
