@@ -22,7 +22,9 @@ This module holds
 * :class:`TrajectoryBuilder` -- build a contract-1 dataset in memory, frame by frame
   (tests and readers use it; so can any DEM);
 * :func:`write_trajectory`, :func:`read_trajectory`, :func:`validate_trajectory`,
-  :func:`get_frame`, :func:`iter_frames`.
+  :func:`get_frame`, :func:`iter_frames`;
+* :func:`check_netcdf` and :func:`check_kind` -- the input checks of any netCDF file a
+  command reads (missing, empty, text, truncated, corrupted; the wrong contract).
 """
 
 from __future__ import annotations
@@ -48,6 +50,129 @@ HISTORY_VARIABLES = HISTORY
 
 class TrajectoryError(ContractError):
     """A trajectory does not follow contract 1 (the message names the variable)."""
+
+
+class NetCDFFileError(ContractError):
+    """An input file is no readable netCDF file: missing, empty, text, truncated or corrupted."""
+
+
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+_NETCDF3_SIGNATURES = (b"CDF\x01", b"CDF\x02", b"CDF\x05")
+
+
+def _hdf5_declared_size(head: bytes) -> int | None:
+    """The end-of-file address an HDF5 superblock at offset 0 declares (bytes), or None."""
+    if len(head) < 9:
+        return None
+    version = head[8]
+    if version in (0, 1):
+        size_off = head[13] if len(head) > 13 else 0
+        # signature 8, versions and sizes 8, leaf/internal K 4, flags 4 (v1: + K 2, reserved 2)
+        start = 24 + (4 if version == 1 else 0) + 2 * size_off
+    elif version in (2, 3):
+        size_off = head[9]
+        start = 12 + 2 * size_off  # signature 8, version/sizes/flags 4, base and extension
+    else:
+        return None
+    if size_off not in (4, 8) or len(head) < start + size_off:
+        return None
+    return int.from_bytes(head[start : start + size_off], "little")
+
+
+def check_netcdf(path: str | os.PathLike, *, what: str = "input") -> Path:
+    """Refuse a file that cannot be a readable netCDF file, before any work, naming it.
+
+    Checks, reading at most the file's first kilobyte and then opening it with the netCDF
+    library: the file exists and is a file, is not empty, starts with the netCDF-3 or HDF5
+    (netCDF-4) signature (a text file is named as such), is not shorter than the size its
+    HDF5 superblock declares (a truncated copy), and opens (a corrupted HDF5 structure).
+
+    Parameters
+    ----------
+    path : path
+        The file.
+    what : str
+        What the file is for, used in the message (e.g. ``"trajectory"``).
+
+    Returns
+    -------
+    Path
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises
+    ------
+    NetCDFFileError
+        One line naming the file, what is wrong with it and what a valid file is.
+    """
+    path = Path(path)
+    name = f"{what} {str(path)!r}"
+    if not path.exists():
+        raise NetCDFFileError(f"{name}: no such file")
+    if not path.is_file():
+        raise NetCDFFileError(f"{name}: is a folder, not a netCDF file")
+    size = path.stat().st_size
+    if size == 0:
+        raise NetCDFFileError(f"{name}: the file is empty (0 bytes), not a netCDF file")
+    with open(path, "rb") as f:
+        head = f.read(1024)
+    if not head.startswith((_HDF5_SIGNATURE, *_NETCDF3_SIGNATURES)):
+        try:
+            text = head.decode("utf-8")
+            kind = "a text file" if text.isprintable() or "\n" in text else "not netCDF"
+        except UnicodeDecodeError:
+            kind = "not netCDF"
+        raise NetCDFFileError(
+            f"{name}: {kind}, not a netCDF file (no netCDF-3 or HDF5 signature at its start)"
+        )
+    declared = _hdf5_declared_size(head) if head.startswith(_HDF5_SIGNATURE) else None
+    if declared is not None and size < declared:
+        raise NetCDFFileError(
+            f"{name}: truncated: {size} bytes of the {declared} its HDF5 header declares "
+            "(an interrupted copy or write?)"
+        )
+    try:
+        import netCDF4
+
+        netCDF4.Dataset(path).close()
+    except OSError as e:
+        raise NetCDFFileError(
+            f"{name}: corrupted: the netCDF library cannot open it ({e.strerror or e})"
+        ) from None
+    return path
+
+
+def check_kind(ds: xr.Dataset, path, *, needs: str) -> None:
+    """Refuse a time series given where a trajectory is needed, and the reverse.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The opened file.
+    path : path
+        Its file name, for the message.
+    needs : {"trajectory", "time series"}
+        What the command reads: contract 1 (dims ``frame`` and ``particle``) or contract 2
+        (dim ``time``, no ``particle``).
+
+    Raises
+    ------
+    TrajectoryError
+        Naming the file, what it is and what is needed.
+    """
+    is_trajectory = "frame" in ds.dims and "particle" in ds.dims
+    is_series = "time" in ds.dims and "particle" not in ds.dims
+    if needs == "trajectory" and not is_trajectory and is_series:
+        raise TrajectoryError(
+            f"{str(path)!r} is an element-test time series (contract 2: dim 'time', no "
+            "'frame'/'particle'); a trajectory (contract 1, e.g. trajectory.nc of micromacro "
+            "run on a scene) is needed"
+        )
+    if needs == "time series" and is_trajectory:
+        raise TrajectoryError(
+            f"{str(path)!r} is a trajectory (contract 1: dims 'frame', 'particle'); an "
+            "element-test time series (contract 2, e.g. timeseries.nc of micromacro run on "
+            "a protocol) or a campaign dataset is needed"
+        )
 
 
 @dataclass
@@ -681,10 +806,25 @@ def read_trajectory(path: str | os.PathLike, *, chunks=None) -> xr.Dataset:
         netCDF file.
     chunks : optional
         Passed to :func:`xarray.open_dataset` (e.g. ``{"frame": 1}`` for Dask arrays).
+
+    Raises
+    ------
+    NetCDFFileError
+        The file is missing, empty, text, truncated or corrupted (:func:`check_netcdf`).
+    TrajectoryError
+        It is a time series, or does not follow contract 1 (:func:`validate_trajectory`).
     """
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"trajectory file not found: {path}")
+    path = check_netcdf(path, what="trajectory")
     ds = xr.open_dataset(path, chunks=chunks)
-    validate_trajectory(ds)
+    try:
+        check_kind(ds, path, needs="trajectory")
+        validate_trajectory(ds)
+    except TrajectoryError:
+        ds.close()
+        raise
+    except (OSError, RuntimeError) as e:  # the netCDF library's HDF errors on reading
+        ds.close()
+        raise NetCDFFileError(
+            f"trajectory {str(path)!r}: corrupted: reading its bookkeeping failed ({e})"
+        ) from None
     return ds

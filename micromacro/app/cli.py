@@ -1,14 +1,30 @@
 """The ``micromacro`` command line: the front door to all four packages.
 
 Each sub-command lives in the module that owns it and exposes ``main(argv) -> int`` (or the
-function named after ``module:``); this file only dispatches, importing the module when its
-command is used (so ``micromacro fit`` does not pay for compiling the DEM).
+function named after ``module:``); this file dispatches, importing the module when its
+command is used (so ``micromacro fit`` does not pay for compiling the DEM), and is the one
+place that turns user errors into one line:
+
+* before the command starts: the checks of :func:`preflight` (positive numeric options,
+  netCDF inputs readable and of the right contract, outputs writable and distinct from the
+  inputs), each a :class:`UsageError`;
+* while it runs: an exception of one of the project's user-error classes
+  (:data:`USER_ERRORS`: a bad scene, protocol, campaign, card, problem file, ...) and an
+  argparse error print one line ``micromacro COMMAND: message`` on stderr and exit with 2.
+
+Any other exception is a bug and keeps its traceback. ``--debug`` (anywhere on the command
+line) shows the traceback of user errors too.
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import importlib
+import os
 import sys
+import tempfile
+from pathlib import Path
 
 COMMANDS = {
     "demo": (
@@ -31,6 +47,217 @@ COMMANDS = {
 }
 
 
+# the project's error classes that mean "bad input", by module and name (matched on the
+# exception's class and its bases, so the modules are not imported to be recognised)
+USER_ERRORS = frozenset(
+    {
+        "constitutive.card.CardError",
+        "constitutive.extract.DataError",
+        "constitutive.fitting.FitError",
+        "constitutive.units.UnitError",
+        "contracts.units.UnitsError",
+        "contracts.validate.ContractError",
+        "continuum.cli.ConfigError",
+        "continuum.flow.problems.ConfigError",
+        "continuum.flow.rheology.IllPosedError",
+        "continuum.flow.rheology.NoSteadyFlowError",
+        "dem.protocols.config.ProtocolError",
+        "dem.scene.SceneError",
+        "dem.simulation.TimeStepError",
+        "micromacro.app.campaign.CampaignError",
+        "micromacro.app.cli.UsageError",
+        "micromacro.app.demo.DemoError",
+        "micromacro.app.predict.PredictError",
+        "micromacro.readers.lammps.DumpFormatError",
+        "micromacro.trajectory.NetCDFFileError",
+        "micromacro.trajectory.TrajectoryError",
+    }
+)
+
+# numeric options that must be positive, per command (a leading minus is refused by name)
+POSITIVE = {
+    "run": {"--steps": int, "--every": int},
+    "cg": {"--width": float, "--cutoff": float, "--grid": int, "--threads": int, "--dt": float},
+    "campaign": {"--workers": int},
+    "demo": {"--workers": int},
+    "fit": {
+        "--particle-density": float,
+        "--particle-diameter": float,
+        "--peak-window": int,
+        "--steady-fraction": float,
+    },
+}
+# the commands' netCDF inputs (every argument ending in .nc that is not an output option's
+# value) and the contract each needs
+NETCDF_INPUTS = {"cg": "trajectory", "fit": "time series", "compare": "time series"}
+OUTPUT_FILE_OPTIONS = ("-o", "--output")
+OUTPUT_DIR_OPTIONS = ("--out",)
+# commands whose output folder defaults to the input file's folder (the stem beside it)
+OUTPUT_BESIDE_INPUT = ("run", "solve")
+
+
+class UsageError(ValueError):
+    """A command line or input file refused before any work (one line, exit code 2)."""
+
+
+def is_user_error(exc: BaseException) -> bool:
+    """True if ``exc`` is one of the project's user-error classes (:data:`USER_ERRORS`)."""
+    return any(f"{c.__module__}.{c.__qualname__}" in USER_ERRORS for c in type(exc).__mro__)
+
+
+def one_line(message: str) -> str:
+    """``message`` on one line: its lines joined with ``"; "``, blank ones dropped."""
+    return "; ".join(line.strip() for line in str(message).splitlines() if line.strip())
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _option_values(argv: list[str], option: str, *, many: bool = False) -> list[str]:
+    """The values given to ``option`` (``--opt V``, ``--opt=V``; ``many``: ``--opt V V...``)."""
+    out = []
+    for k, tok in enumerate(argv):
+        if tok.startswith(option + "="):
+            out.append(tok.partition("=")[2])
+        elif tok == option and k + 1 < len(argv):
+            out.append(argv[k + 1])
+            for val in argv[k + 2 :] if many else ():
+                if not _is_number(val):
+                    break
+                out.append(val)
+    return out
+
+
+def _check_positive(command: str, argv: list[str]) -> None:
+    for option, kind in POSITIVE.get(command, {}).items():
+        for text in _option_values(argv, option, many=option == "--grid"):
+            try:
+                value = kind(text)
+            except ValueError:
+                continue  # not a number: argparse names it
+            if value <= 0:
+                what = "a positive integer (>= 1)" if kind is int else "a positive number (> 0)"
+                hint = (
+                    "; a leading minus makes it negative" if text.lstrip().startswith("-") else ""
+                )
+                raise UsageError(f"{option} = {text}: must be {what}{hint}")
+
+
+def _writable_folder(folder: Path, option: str) -> None:
+    """Refuse a folder that cannot be created or written, by trying (root ignores modes)."""
+    probe = folder
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise UsageError(
+            f"{option} {str(folder)!r}: {str(probe)!r} is a file, not a folder; give a folder "
+            "that exists or can be created"
+        )
+    try:
+        with tempfile.TemporaryFile(dir=probe):
+            pass
+    except OSError as e:
+        where = "" if probe == folder else f" (its nearest existing parent {str(probe)!r})"
+        raise UsageError(
+            f"{option} {str(folder)!r}: cannot write there{where}: {e.strerror or e}; give a "
+            "writable folder"
+        ) from None
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def preflight(command: str, argv: list[str]) -> None:
+    """Check a command line before the command starts; raise :class:`UsageError` naming it.
+
+    * every option of :data:`POSITIVE` given for ``command`` is > 0 (``--workers 0``, a
+      leading minus);
+    * every ``.nc`` argument of a command of :data:`NETCDF_INPUTS` is a readable netCDF file
+      (:func:`micromacro.trajectory.check_netcdf`) of the contract the command needs
+      (:func:`micromacro.trajectory.check_kind`);
+    * an output file (``-o``/``--output``) is none of the inputs and its folder is writable;
+      an output folder (``--out``, or the input's folder for ``run`` and ``solve``) can be
+      created and written (a path under a regular file, a read-only place).
+
+    Parameters
+    ----------
+    command : str
+        The sub-command (``"cg"``, ``"run"``, ...).
+    argv : list of str
+        Its arguments (without the command).
+    """
+    _check_positive(command, argv)
+    outputs = OUTPUT_FILE_OPTIONS + OUTPUT_DIR_OPTIONS
+    inputs = [
+        Path(a)
+        for k, a in enumerate(argv)
+        if not a.startswith("-") and not (k and argv[k - 1] in outputs)
+    ]
+    needs = NETCDF_INPUTS.get(command)
+    if needs is not None:
+        from micromacro.trajectory import check_kind, check_netcdf
+
+        for path in (p for p in inputs if p.suffix == ".nc"):
+            check_netcdf(path, what=needs)
+            import xarray as xr
+
+            with xr.open_dataset(path) as ds:
+                check_kind(ds, path, needs=needs)
+    for option in OUTPUT_FILE_OPTIONS:
+        for text in _option_values(argv, option)[:1]:
+            out = Path(text)
+            for path in inputs:
+                if _same_file(out, path) or out.resolve() == path.resolve():
+                    raise UsageError(
+                        f"{option} {text!r} is also an input; give another output file"
+                    )
+            if out.is_dir():
+                raise UsageError(f"{option} {text!r} is a folder; give an output file name")
+            if not out.parent.is_dir():
+                what = "is a file" if out.parent.exists() else "does not exist"
+                raise UsageError(
+                    f"{option} {text!r}: the folder {str(out.parent)!r} {what}; give a file in "
+                    "an existing folder"
+                )
+            _writable_folder(out.parent, option)
+    given = [v for o in OUTPUT_DIR_OPTIONS for v in _option_values(argv, o)[:1]]
+    for text in given:
+        out = Path(text)
+        for path in inputs:
+            if _same_file(out, path):
+                raise UsageError(f"--out {text!r} is also an input; give an output folder")
+        _writable_folder(out, "--out")
+    tomls = [p for p in inputs if p.suffix == ".toml" and p.is_file()]
+    if not given and command in OUTPUT_BESIDE_INPUT and tomls:
+        _writable_folder(tomls[0].parent, f"--out (default: beside {str(tomls[0])!r})")
+
+
+@contextlib.contextmanager
+def _one_line_argparse():
+    """argparse errors as one line (not the usage block), for the duration of a command."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: {one_line(message)} (see {self.prog} --help)\n")
+
+    saved = argparse.ArgumentParser.error
+    argparse.ArgumentParser.error = error
+    try:
+        yield
+    finally:
+        argparse.ArgumentParser.error = saved
+
+
 def _usage() -> str:
     lines = ["usage: micromacro COMMAND [ARGS...]", "", "commands:"]
     lines += [f"  {name:<9} {help_}" for name, (_, help_) in COMMANDS.items()]
@@ -39,8 +266,16 @@ def _usage() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Dispatch ``micromacro COMMAND ARGS...`` to the command's module; returns the exit code."""
+    """Dispatch ``micromacro COMMAND ARGS...`` to the command's module; returns the exit code.
+
+    Exit codes: 0 success, 2 a user error (one line on stderr: a bad option or input file, a
+    refused configuration; ``--debug`` anywhere shows its traceback), others as the command
+    documents (e.g. 3 for a solve whose Newton iterations failed). Any other exception is a
+    bug and propagates with its traceback.
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0
@@ -54,8 +289,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"micromacro: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
     target, _, func = COMMANDS[name][0].partition(":")
-    module = importlib.import_module(target)
-    return int(getattr(module, func or "main")(rest) or 0)
+    prog = f"micromacro {name}"
+    try:
+        if "-h" not in rest and "--help" not in rest:
+            preflight(name, rest)
+        module = importlib.import_module(target)
+        if debug:
+            return int(getattr(module, func or "main")(rest) or 0)
+        with _one_line_argparse():
+            return int(getattr(module, func or "main")(rest) or 0)
+    except Exception as e:
+        if debug or not is_user_error(e):
+            raise
+        print(f"{prog}: {one_line(e)}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

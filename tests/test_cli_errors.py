@@ -1,0 +1,188 @@
+"""Every user error of the ``micromacro`` command: exit code 2, one line, no traceback.
+
+Table-driven: each case builds its bad input in a fresh folder (with the project's own writers:
+a two-particle trajectory, a five-sample time series), runs the real dispatcher
+(:func:`micromacro.app.cli.main` with argv; one case through the installed console script),
+and asserts exit code 2, exactly one line on stderr naming the file or option, no
+"Traceback", and every file of the folder byte for byte as before (nothing written, nothing
+lost). No case runs the DEM: the checks come before any work.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from micromacro.app.cli import is_user_error, main
+from micromacro.trajectory import TrajectoryBuilder, write_trajectory
+
+PROTOCOL = '[protocol]\ntype = "biaxial"\nstrain = 0.01\noutputs = 5\n[scene]\ndimension = 2\n'
+
+
+def _trajectory(path: Path) -> Path:
+    b = TrajectoryBuilder([0.5, 0.5], [1.0, 1.0], dim=2, cell=np.eye(2) * 4, periodic=[1, 1])
+    for t in (0.0, 1.0):
+        b.add_frame(
+            t,
+            [[1.0, 1.0], [1.9, 1.0]],
+            contact_i=[0],
+            contact_j=[1],
+            contact_force=[[-1.0, 0.0]],
+        )
+    return write_trajectory(b.to_dataset(), path)
+
+
+def _series(path: Path) -> Path:
+    xr.Dataset(
+        {"stress": (("time", "i", "j"), np.ones((5, 2, 2))), "pressure": ("time", np.ones(5))},
+        coords={"time": np.linspace(0.0, 1.0, 5), "i": ["x", "y"], "j": ["x", "y"]},
+    ).to_netcdf(path)
+    return path
+
+
+def _setup(d: Path) -> None:
+    """The folder every case starts from: valid inputs, bad copies, an earlier output."""
+    traj = _trajectory(d / "traj.nc")
+    _series(d / "ts.nc")
+    data = traj.read_bytes()
+    (d / "empty.nc").write_bytes(b"")
+    (d / "text.nc").write_text("time,stress\n0,1\n")
+    (d / "trunc.nc").write_bytes(data[: len(data) // 2])
+    bad = bytearray(data)
+    bad[200:1200] = b"\xff" * 1000  # the HDF5 object headers after the superblock
+    (d / "corrupt.nc").write_bytes(bytes(bad))
+    (d / "out.nc").write_bytes(b"an earlier output")
+    (d / "p.toml").write_text(PROTOCOL)
+    (d / "c.toml").write_text('[campaign]\nname = "c"\n[campaign.sweep]\nmu = [0.1, 0.5]\n')
+    (d / "solve.toml").write_text('[problem]\ntype = "footng"\n')
+    (d / "a_file").write_text("not a folder")
+
+
+CG = ["cg", "traj.nc", "-o", "out.nc", "--average"]
+
+# (id, argv, a string the one line must contain)
+CASES = [
+    ("nc-missing", ["cg", "missing.nc", "-o", "out.nc", "--average"], "'missing.nc': no such"),
+    ("nc-empty", ["cg", "empty.nc", "-o", "out.nc", "--average"], "'empty.nc': the file is empty"),
+    ("nc-text", ["cg", "text.nc", "-o", "out.nc", "--average"], "'text.nc': a text file"),
+    ("nc-truncated", ["cg", "trunc.nc", "-o", "out.nc", "--average"], "'trunc.nc': truncated"),
+    ("nc-corrupted", ["cg", "corrupt.nc", "-o", "out.nc", "--average"], "'corrupt.nc': corrupt"),
+    ("series-for-trajectory", ["cg", "ts.nc", "-o", "out.nc", "--average"], "'ts.nc' is an el"),
+    ("trajectory-for-fit", ["fit", "traj.nc", "--out", "card"], "'traj.nc' is a trajectory"),
+    ("trajectory-for-compare", ["compare", "traj.nc", "ts.nc"], "'traj.nc' is a trajectory"),
+    ("fit-text", ["fit", "text.nc", "--out", "card"], "'text.nc': a text file"),
+    ("output-is-input", ["cg", "traj.nc", "-o", "traj.nc", "--average"], "-o 'traj.nc' is also"),
+    ("output-no-folder", ["cg", "traj.nc", "-o", "nowhere/o.nc", "--average"], "'nowhere'"),
+    ("out-under-file", ["run", "p.toml", "--out", "a_file/run"], "'a_file' is a file"),
+    ("workers-0-campaign", ["campaign", "c.toml", "--workers", "0"], "--workers = 0"),
+    ("workers-minus-demo", ["demo", "--workers=-2", "--quick"], "--workers = -2"),
+    ("minus-width", [*CG[:4], "--width", "-1e-3", "--grid", "8"], "--width = -1e-3"),
+    ("minus-grid", [*CG[:4], "--width", "1e-3", "--grid", "8", "-8"], "--grid = -8"),
+    ("minus-steps", ["run", "p.toml", "--steps", "-5"], "--steps = -5"),
+    ("protocol-typo", ["run", "bad.toml"], "strian"),
+    ("problem-type", ["solve", "solve.toml"], "footng"),
+    ("argparse", ["cg", "traj.nc"], "-o/--output"),
+]
+
+
+def _snapshot(d: Path) -> dict:
+    return {p.relative_to(d): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def _run(argv, capsys):
+    try:
+        code = main(argv)
+    except SystemExit as e:  # argparse exits (with one line, see micromacro.app.cli)
+        code = e.code
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, named", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_user_error_is_one_line(argv, named, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    _setup(tmp_path)
+    (tmp_path / "bad.toml").write_text(PROTOCOL.replace("strain =", "strian ="))
+    before = _snapshot(tmp_path)
+    code, err = _run(argv, capsys)
+    assert code == 2, err
+    lines = err.splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"micromacro {argv[0]}: "), err
+    assert named in lines[0], err
+    assert "Traceback" not in err
+    assert _snapshot(tmp_path) == before  # nothing written, nothing changed
+
+
+def test_read_only_out_folder(tmp_path, monkeypatch, capsys):
+    """``run --out`` into a folder without write permission, refused before the run. As root
+    the mode does not stop writes (the check tries a write, so root is rightly let through):
+    the case is skipped there; a path under a regular file covers root (above)."""
+    monkeypatch.chdir(tmp_path)
+    _setup(tmp_path)
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        try:
+            (ro / "probe").write_text("x")
+        except PermissionError:
+            pass
+        else:
+            pytest.skip("running as root: a 0500 folder is writable")
+        before = _snapshot(tmp_path)
+        code, err = _run(["run", "p.toml", "--out", "ro/run"], capsys)
+        assert code == 2 and len(err.splitlines()) == 1, err
+        assert "'ro/run': cannot write there" in err and "Traceback" not in err
+        assert _snapshot(tmp_path) == before
+    finally:
+        ro.chmod(0o700)
+
+
+def test_debug_shows_the_traceback(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _setup(tmp_path)
+    from micromacro.trajectory import NetCDFFileError
+
+    with pytest.raises(NetCDFFileError, match="empty.nc"):
+        main(["cg", "empty.nc", "-o", "out.nc", "--average", "--debug"])
+
+
+def test_a_bug_keeps_its_traceback(tmp_path, monkeypatch):
+    """Only the project's user-error classes become one line: any other exception is a bug."""
+    import micromacro.app.cg_cli as cg_cli
+    from dem.protocols.config import ProtocolError
+
+    monkeypatch.chdir(tmp_path)
+    _setup(tmp_path)
+
+    def broken(argv):
+        raise ValueError("a bug, not bad input")
+
+    monkeypatch.setattr(cg_cli, "main", broken)
+    with pytest.raises(ValueError, match="a bug"):
+        main(CG)
+    assert is_user_error(ProtocolError("x")) and not is_user_error(ValueError("x"))
+
+
+def test_console_script(tmp_path):
+    """The installed entry point (a fresh process): exit code 2, one line, no traceback."""
+    _setup(tmp_path)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    res = subprocess.run(
+        [sys.executable, "-m", "micromacro.app.cli", "cg", "trunc.nc", "-o", "o.nc", "--average"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env=env,
+        check=False,
+    )
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.count("\n") == 1 and "truncated" in res.stderr
+    assert "Traceback" not in res.stderr
+    assert not (tmp_path / "o.nc").exists()
