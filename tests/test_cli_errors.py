@@ -76,6 +76,8 @@ CASES = [
     ("series-for-trajectory", ["cg", "ts.nc", "-o", "out.nc", "--average"], "'ts.nc' is an el"),
     ("trajectory-for-fit", ["fit", "traj.nc", "--out", "card"], "'traj.nc' is a trajectory"),
     ("trajectory-for-compare", ["compare", "traj.nc", "ts.nc"], "'traj.nc' is a trajectory"),
+    ("fit-missing", ["fit", "missing.nc", "--out", "card"], "'missing.nc' does not exist"),
+    ("compare-missing", ["compare", "ts.nc", "missing.nc"], "the model file 'missing.nc'"),
     ("fit-text", ["fit", "text.nc", "--out", "card"], "'text.nc': a text file"),
     ("output-is-input", ["cg", "traj.nc", "-o", "traj.nc", "--average"], "-o 'traj.nc' is also"),
     ("output-no-folder", ["cg", "traj.nc", "-o", "nowhere/o.nc", "--average"], "'nowhere'"),

@@ -183,9 +183,9 @@ def preflight(command: str, argv: list[str]) -> None:
 
     * every option of :data:`POSITIVE` given for ``command`` is > 0 (``--workers 0``, a
       leading minus);
-    * every ``.nc`` argument of a command of :data:`NETCDF_INPUTS` is a readable netCDF file
-      (:func:`micromacro.trajectory.check_netcdf`) of the contract the command needs
-      (:func:`micromacro.trajectory.check_kind`);
+    * every existing ``.nc`` argument of a command of :data:`NETCDF_INPUTS` is a readable
+      netCDF file (:func:`micromacro.trajectory.check_netcdf`) of the contract the command
+      needs (:func:`micromacro.trajectory.check_kind`); a missing one each command names;
     * an output file (``-o``/``--output``) is none of the inputs and its folder is writable;
       an output folder (``--out``, or the input's folder for ``run`` and ``solve``) can be
       created and written (a path under a regular file, a read-only place).
@@ -208,7 +208,8 @@ def preflight(command: str, argv: list[str]) -> None:
     if needs is not None:
         from micromacro.trajectory import check_kind, check_netcdf
 
-        for path in (p for p in inputs if p.suffix == ".nc"):
+        # a missing file: each command names it in its own words (e.g. "the model file")
+        for path in (p for p in inputs if p.suffix == ".nc" and p.exists()):
             check_netcdf(path, what=needs)
             import xarray as xr
 
