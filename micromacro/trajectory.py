@@ -23,8 +23,9 @@ This module holds
   (tests and readers use it; so can any DEM);
 * :func:`write_trajectory`, :func:`read_trajectory`, :func:`validate_trajectory`,
   :func:`get_frame`, :func:`iter_frames`;
-* :func:`check_netcdf` and :func:`check_kind` -- the input checks of any netCDF file a
-  command reads (missing, empty, text, truncated, corrupted; the wrong contract).
+* :func:`check_netcdf`, :func:`open_netcdf` and :func:`check_kind` -- the input checks of
+  any netCDF file a command reads (missing, empty, text, truncated, corrupted; the wrong
+  contract).
 """
 
 from __future__ import annotations
@@ -139,6 +140,22 @@ def check_netcdf(path: str | os.PathLike, *, what: str = "input") -> Path:
             f"{name}: corrupted: the netCDF library cannot open it ({e.strerror or e})"
         ) from None
     return path
+
+
+def open_netcdf(path: str | os.PathLike, *, what: str = "input", chunks=None) -> xr.Dataset:
+    """:func:`check_netcdf`, then :func:`xarray.open_dataset` (lazy), corruption named.
+
+    An HDF5 error while xarray decodes the file's coordinates (a corrupted object the header
+    check did not reach) is a :class:`NetCDFFileError` naming the file, not a traceback.
+    Damage inside a data variable's chunks shows only when the chunk is read.
+    """
+    path = check_netcdf(path, what=what)
+    try:
+        return xr.open_dataset(path, chunks=chunks)
+    except (OSError, RuntimeError) as e:  # the netCDF library's HDF errors
+        raise NetCDFFileError(
+            f"{what} {str(path)!r}: corrupted: decoding it failed ({e})"
+        ) from None
 
 
 def check_kind(ds: xr.Dataset, path, *, needs: str) -> None:
@@ -814,8 +831,7 @@ def read_trajectory(path: str | os.PathLike, *, chunks=None) -> xr.Dataset:
     TrajectoryError
         It is a time series, or does not follow contract 1 (:func:`validate_trajectory`).
     """
-    path = check_netcdf(path, what="trajectory")
-    ds = xr.open_dataset(path, chunks=chunks)
+    ds = open_netcdf(path, what="trajectory", chunks=chunks)
     try:
         check_kind(ds, path, needs="trajectory")
         validate_trajectory(ds)

@@ -57,6 +57,9 @@ def _setup(d: Path) -> None:
     bad = bytearray(data)
     bad[200:1200] = b"\xff" * 1000  # the HDF5 object headers after the superblock
     (d / "corrupt.nc").write_bytes(bytes(bad))
+    bad = bytearray(data)
+    bad[len(data) // 3 : len(data) // 3 + 2000] = b"\xff" * 2000  # opens; a coordinate does not
+    (d / "corrupt2.nc").write_bytes(bytes(bad))
     (d / "out.nc").write_bytes(b"an earlier output")
     (d / "p.toml").write_text(PROTOCOL)
     (d / "c.toml").write_text('[campaign]\nname = "c"\n[campaign.sweep]\nmu = [0.1, 0.5]\n')
@@ -73,6 +76,7 @@ CASES = [
     ("nc-text", ["cg", "text.nc", "-o", "out.nc", "--average"], "'text.nc': a text file"),
     ("nc-truncated", ["cg", "trunc.nc", "-o", "out.nc", "--average"], "'trunc.nc': truncated"),
     ("nc-corrupted", ["cg", "corrupt.nc", "-o", "out.nc", "--average"], "'corrupt.nc': corrupt"),
+    ("nc-corrupted-inside", ["cg", "corrupt2.nc", "-o", "out.nc", "--average"], "decoding"),
     ("series-for-trajectory", ["cg", "ts.nc", "-o", "out.nc", "--average"], "'ts.nc' is an el"),
     ("trajectory-for-fit", ["fit", "traj.nc", "--out", "card"], "'traj.nc' is a trajectory"),
     ("trajectory-for-compare", ["compare", "traj.nc", "ts.nc"], "'traj.nc' is a trajectory"),

@@ -184,7 +184,7 @@ def preflight(command: str, argv: list[str]) -> None:
     * every option of :data:`POSITIVE` given for ``command`` is > 0 (``--workers 0``, a
       leading minus);
     * every existing ``.nc`` argument of a command of :data:`NETCDF_INPUTS` is a readable
-      netCDF file (:func:`micromacro.trajectory.check_netcdf`) of the contract the command
+      netCDF file (:func:`micromacro.trajectory.open_netcdf`) of the contract the command
       needs (:func:`micromacro.trajectory.check_kind`); a missing one each command names;
     * an output file (``-o``/``--output``) is none of the inputs and its folder is writable;
       an output folder (``--out``, or the input's folder for ``run`` and ``solve``) can be
@@ -206,14 +206,11 @@ def preflight(command: str, argv: list[str]) -> None:
     ]
     needs = NETCDF_INPUTS.get(command)
     if needs is not None:
-        from micromacro.trajectory import check_kind, check_netcdf
+        from micromacro.trajectory import check_kind, open_netcdf
 
         # a missing file: each command names it in its own words (e.g. "the model file")
         for path in (p for p in inputs if p.suffix == ".nc" and p.exists()):
-            check_netcdf(path, what=needs)
-            import xarray as xr
-
-            with xr.open_dataset(path) as ds:
+            with open_netcdf(path, what=needs) as ds:
                 check_kind(ds, path, needs=needs)
     for option in OUTPUT_FILE_OPTIONS:
         for text in _option_values(argv, option)[:1]:
