@@ -72,6 +72,7 @@ CG = ["cg", "traj.nc", "-o", "out.nc", "--average"]
 # (id, argv, a string the one line must contain)
 CASES = [
     ("nc-missing", ["cg", "missing.nc", "-o", "out.nc", "--average"], "'missing.nc': no such"),
+    ("dump-missing", ["cg", "atoms.dump", "-o", "out.nc", "--average"], "'atoms.dump': no such"),
     ("nc-empty", ["cg", "empty.nc", "-o", "out.nc", "--average"], "'empty.nc': the file is empty"),
     ("nc-text", ["cg", "text.nc", "-o", "out.nc", "--average"], "'text.nc': a text file"),
     ("nc-truncated", ["cg", "trunc.nc", "-o", "out.nc", "--average"], "'trunc.nc': truncated"),

@@ -96,6 +96,11 @@ def main(argv: list[str] | None = None) -> int:
     if src.suffix != ".nc":
         from micromacro.readers import read_lammps_dump
 
+        for what, name in (("trajectory", args.trajectory), ("--local", args.local)):
+            if name is not None and not Path(name).is_file():
+                print(f"micromacro cg: {what} {name!r}: no such file", file=sys.stderr)
+                return 2
+
         try:
             cols = json.loads(args.local_columns) if args.local_columns else None
             grad = json.loads(args.velocity_gradient) if args.velocity_gradient else None
