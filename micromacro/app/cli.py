@@ -260,6 +260,7 @@ def _usage() -> str:
     lines = ["usage: micromacro COMMAND [ARGS...]", "", "commands:"]
     lines += [f"  {name:<9} {help_}" for name, (_, help_) in COMMANDS.items()]
     lines += ["", "micromacro COMMAND --help shows the options of a command."]
+    lines += ["A user error is one line on stderr and exit code 2; --debug shows its traceback."]
     return "\n".join(lines)
 
 
