@@ -193,3 +193,17 @@ def test_console_script(tmp_path):
     assert res.stderr.count("\n") == 1 and "truncated" in res.stderr
     assert "Traceback" not in res.stderr
     assert not (tmp_path / "o.nc").exists()
+
+
+def test_every_user_error_class_exists():
+    """:data:`USER_ERRORS` names classes by module and name: each must still be there (a
+    renamed or moved class would silently turn its one line back into a traceback)."""
+    import importlib
+
+    from micromacro.app.cli import USER_ERRORS
+
+    for name in sorted(USER_ERRORS):
+        module, _, cls = name.rpartition(".")
+        obj = getattr(importlib.import_module(module), cls, None)
+        assert isinstance(obj, type) and issubclass(obj, Exception), name
+        assert f"{obj.__module__}.{obj.__qualname__}" == name, name
