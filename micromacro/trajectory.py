@@ -83,7 +83,7 @@ def _hdf5_declared_size(head: bytes) -> int | None:
 def check_netcdf(path: str | os.PathLike, *, what: str = "input") -> Path:
     """Refuse a file that cannot be a readable netCDF file, before any work, naming it.
 
-    Checks, reading at most the file's first kilobyte and then opening it with the netCDF
+    Checks, reading at most the file's first 4 kB and then opening it with the netCDF
     library: the file exists and is a file, is not empty, starts with the netCDF-3 or HDF5
     (netCDF-4) signature (a text file is named as such), is not shorter than the size its
     HDF5 superblock declares (a truncated copy), and opens (a corrupted HDF5 structure).
@@ -115,8 +115,10 @@ def check_netcdf(path: str | os.PathLike, *, what: str = "input") -> Path:
     if size == 0:
         raise NetCDFFileError(f"{name}: the file is empty (0 bytes), not a netCDF file")
     with open(path, "rb") as f:
-        head = f.read(1024)
-    if not head.startswith((_HDF5_SIGNATURE, *_NETCDF3_SIGNATURES)):
+        head = f.read(4096)
+    # an HDF5 superblock may follow a user block of 512, 1024, 2048 bytes
+    user_block = any(head[k : k + 8] == _HDF5_SIGNATURE for k in (512, 1024, 2048))
+    if not head.startswith((_HDF5_SIGNATURE, *_NETCDF3_SIGNATURES)) and not user_block:
         try:
             text = head.decode("utf-8")
             kind = "a text file" if text.isprintable() or "\n" in text else "not netCDF"
@@ -137,7 +139,7 @@ def check_netcdf(path: str | os.PathLike, *, what: str = "input") -> Path:
         netCDF4.Dataset(path).close()
     except OSError as e:
         raise NetCDFFileError(
-            f"{name}: corrupted: the netCDF library cannot open it ({e.strerror or e})"
+            f"{name}: corrupted (or truncated): the netCDF library cannot open it ({e.strerror or e})"
         ) from None
     return path
 
