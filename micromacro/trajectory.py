@@ -139,7 +139,8 @@ def check_netcdf(path: str | os.PathLike, *, what: str = "input") -> Path:
         netCDF4.Dataset(path).close()
     except OSError as e:
         raise NetCDFFileError(
-            f"{name}: corrupted (or truncated): the netCDF library cannot open it ({e.strerror or e})"
+            f"{name}: corrupted (or truncated): the netCDF library cannot open it "
+            f"({e.strerror or e})"
         ) from None
     return path
 
