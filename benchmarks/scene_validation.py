@@ -89,10 +89,15 @@ class SceneResult:
 
 
 # ------------------------------------------------------------------------------ the card
-def fit_card(protocol: dict, pressures, seeds: int, work: Path):
-    """Fit a card from a periodic campaign of ``protocol`` over ``pressures``; returns
-    ``(card, seconds)``: the sum of the runs' own wall times (their ``wall_time`` attrs, so
-    that runs found in ``work`` and reused count as well) and the fit's."""
+def fit_card(
+    protocol: dict, pressures, seeds: int, work: Path, sweep: str = "pressure", inputs=None
+):
+    """Fit a card from a periodic campaign of ``protocol`` over ``pressures`` (the values of
+    the protocol key ``sweep``; the card's reference point is the middle pressure, or the
+    middle of any other sweep; ``inputs``: exact entries added to the card, e.g.
+    ``particle_density``); returns ``(card, seconds)``: the sum of the runs' own wall
+    times (their ``wall_time`` attrs, so that runs found in ``work`` and reused count as
+    well) and the fit's."""
     import xarray as xr
 
     from constitutive import extract, pipeline
@@ -101,7 +106,7 @@ def fit_card(protocol: dict, pressures, seeds: int, work: Path):
     camp = Campaign(
         name="scene_card",
         protocol=protocol,
-        sweep={"pressure": [float(p) for p in pressures]},
+        sweep={sweep: [float(p) for p in pressures]},
         repetitions=seeds,
         seed=0,
         retries=0,
@@ -120,8 +125,13 @@ def fit_card(protocol: dict, pressures, seeds: int, work: Path):
             dem_seconds += float(one.attrs["wall_time"])
     t0 = time.perf_counter()
     ds = extract.prepare(collect(camp, work))
-    ref = {"confining_pressure": float(pressures[len(pressures) // 2])}
-    card = pipeline.analyse(ds, source="scene_card", at=ref).card.build()
+    ref = None
+    if sweep == "pressure":
+        ref = {"confining_pressure": float(pressures[len(pressures) // 2])}
+    builder = pipeline.analyse(ds, source="scene_card", at=ref).card
+    for key, value in (inputs or {}).items():
+        builder.add(key, value, 0.0, model="input (exact)")
+    card = builder.build()
     return card, dem_seconds + time.perf_counter() - t0
 
 
@@ -376,8 +386,467 @@ def scene_die(quick: bool, seed: int, work: Path, sizes: dict | None = None) -> 
     )
 
 
+# ------------------------------------------------------------------------------ chute
+CHUTE_MU = 0.5
+CHUTE_PRESSURE = 150.0  # N/m: the card's simple-shear pressure, about the chute's mid-depth one
+CHUTE_INERTIAL_NUMBERS = (0.005, 0.01, 0.02, 0.04, 0.06, 0.08)
+CHUTE_SIZES = {
+    True: dict(
+        width=12,
+        N=100,
+        angles=(20.0,),
+        fit_N=100,
+        fit_strain=1.0,
+        window=10.0,
+        min_windows=10,
+        max_windows=60,
+        block=5,
+        tol=0.1,
+        average=10,
+        samples=10,
+        fit_outputs=40,
+        fit_seeds=1,
+    ),
+    False: dict(
+        width=20,
+        N=300,
+        angles=(18.0, 20.0, 22.0),
+        fit_N=200,
+        fit_strain=2.0,
+        window=10.0,
+        min_windows=20,
+        max_windows=150,
+        block=10,
+        tol=0.05,
+        average=30,
+        samples=10,
+        fit_outputs=40,
+        fit_seeds=2,
+    ),
+}
+
+
+def chute_scene(width: int, N: int, angle: float, seed: int, gravity: float = 9.81):
+    """A 2D layer of ``N`` disks on a rough base, periodic along the flow, gravity tilted.
+
+    The base is a row of ``width`` touching fixed disks of the mean radius (``fixed``: they
+    keep zero velocity), so the period is ``width`` mean diameters; the flowing disks have
+    the card campaign's size mix and contact law (:class:`dem.protocols.config.SceneSpec`
+    defaults, friction ``CHUTE_MU``), start on a loose lattice above the base and fall. x is
+    down the slope, y normal to it; gravity ``g (sin theta, -cos theta)``, ``angle`` in
+    degrees. A frictionless floor below the base and a lid far above the surface (both out
+    of reach of the flow) and a rolling resistance of zero lever (``mu_r = 0``: no torque)
+    put the scene on the kernel of the walled, frictional, gravity beds of the DEM tests.
+
+    Returns ``(scene, info)``, info: ``base_top`` (y of the base's crests, m), ``period``
+    (m), ``mean_diameter`` (m), ``n_base``."""
+    from dem.protocols import build
+    from dem.protocols.config import SceneSpec
+    from dem.scene import Contact, Domain, Particles, Resistance, Scene, Wall
+
+    spec = SceneSpec(dimension=2, N=N, mu=CHUTE_MU, pressure=CHUTE_PRESSURE, seed=seed)
+    rng = np.random.default_rng(seed)
+    r = build.radii(spec, rng)
+    rb = float(np.mean(r))
+    period = 2.0 * rb * width
+    yb = 1.5 * rb  # base centres; the floor (y = 0) is half a radius below them
+    xb = np.column_stack([(np.arange(width) + 0.5) * 2 * rb, np.full(width, yb)])
+    a = 2.05 * float(r.max())
+    nx = max(1, int(period // a))
+    rows = -(-N // nx)
+    k = np.arange(N)
+    xf = np.column_stack([(k % nx + 0.5) * period / nx, yb + rb + 0.6 * a + (k // nx) * a])
+    top = float(xf[:, 1].max()) + 4 * a
+    v = np.zeros((width + N, 2))
+    v[width:] = rng.normal(0.0, 0.01, (N, 2))
+    fixed = np.zeros(width + N, bool)
+    fixed[:width] = True
+    law = build.contact_law(spec)
+    contact = Contact(
+        law.normal, law.friction, Resistance(mu=0.0, stiffness=spec.kr_over_k2 * spec.k2)
+    )
+    th = np.radians(angle)
+    scene = Scene(
+        Particles(
+            np.concatenate([np.full(width, rb), r]),
+            np.vstack([xb, xf]),
+            density=spec.density,
+            velocity=v,
+            fixed=fixed,
+        ),
+        contact,
+        Domain(lo=(0.0, 0.0), hi=(period, top), periodic=(True, False)),
+        walls=(
+            Wall(normal=(0.0, 1.0), position=0.0, friction=False),
+            Wall(normal=(0.0, -1.0), position=-top, friction=False),
+        ),
+        gravity=(gravity * np.sin(th), -gravity * np.cos(th)),
+        track_energy=True,
+        seed=seed,
+    )
+    info = dict(
+        base_top=yb + rb,
+        period=period,
+        mean_diameter=2 * rb,
+        n_base=width,
+        rows=rows,
+        density=spec.density,
+    )
+    return scene, info
+
+
+def _frame(sim, info):
+    """The simulation's current state as a :class:`micromacro.trajectory.Frame` (particle
+    contacts only: the walls are out of reach)."""
+    from micromacro.trajectory import Frame
+
+    c = sim.contacts()
+    keep = c["j"] >= 0
+    return Frame(
+        time=float(sim.time),
+        position=sim.positions.copy(),
+        velocity=sim.v.copy(),
+        angular_velocity=sim.w.copy(),
+        radius=sim.radius.copy(),
+        mass=sim.mass.copy(),
+        inertia=sim.inertia.copy(),
+        cell=np.array(sim.H, float),
+        periodic=np.array([True, False]),
+        contact_i=c["i"][keep],
+        contact_j=c["j"][keep],
+        contact_force=c["force"][keep],
+        contact_branch=c["branch"][keep],
+        contact_overlap=c["overlap"][keep],
+        wall_normal=np.zeros((0, 2)),
+        wall_position=np.zeros(0),
+        wall_force=np.zeros((0, 2)),
+        origin=np.array(sim.origin, float),
+    )
+
+
+def run_chute(width, N, angle, seed, s: dict, gravity: float = 9.81) -> dict:
+    """Run the chute to steady state, then time-average its depth profiles.
+
+    Steady state: the kinetic energy is sampled every window of ``s["window"]`` sqrt(d/g);
+    the layer is steady when the mean over the last ``s["block"]`` windows differs from the
+    mean over the ``s["block"]`` before them by less than ``s["tol"]`` (relative), after at
+    least ``s["min_windows"]`` windows; after ``s["max_windows"]`` it is not (``steady``
+    False; a small layer's kinetic energy fluctuates by tens of % window to window, hence
+    block means).
+    Then ``s["average"]`` windows with ``s["samples"]`` frames each are coarse-grained
+    (Lucy kernel, w = d/2, on a grid of d/2 along x and d/4 along y, averaged along x).
+
+    Returns a dict of profiles over ``z`` (height above the base's crests, m): ``velocity``
+    (m/s, down-slope), ``volume_fraction``, ``pressure`` (tr(sigma)/2, N/m, compression
+    positive), ``sigma_yy``, ``shear_stress`` (-sigma_xy, N/m), ``density`` (kg/m^2),
+    ``weight_yy`` and ``weight_xy`` (g cos theta and g sin theta times the integral of the
+    density above z: the steady momentum balance), ``shear_rate`` (du/dz, 1/s),
+    ``inertial_number``; scalars: ``depth`` (flowing area / (period phi_bulk), m),
+    ``phi_bulk`` (mean volume fraction in the middle half of the layer), ``steady``,
+    ``steady_time`` (s), ``kinetic_energy`` (J per window), ``seconds`` (wall time), ...
+    """
+    from dem.simulation import Simulation
+    from micromacro.cg import CoarseGrainer, Grid
+
+    t0 = time.perf_counter()
+    scene, info = chute_scene(width, N, angle, seed, gravity)
+    sim = Simulation(scene)
+    d = info["mean_diameter"]
+    t_g = np.sqrt(d / gravity)
+    steps = max(1, int(round(s["window"] * t_g / sim.dt)))
+    ke, steady, change, m = [], False, np.nan, s["block"]
+    for k in range(s["max_windows"]):
+        sim.run(steps)
+        ke.append(sim.kinetic_energy())
+        if k + 1 >= max(s["min_windows"], 2 * m):
+            a, b = np.mean(ke[-2 * m : -m]), np.mean(ke[-m:])
+            change = abs(b - a) / max(b, 1e-300)
+            if change < s["tol"]:
+                steady = True
+                break
+    t_steady = sim.time
+    top = float(sim.positions[:, 1].max()) + d
+    grid = Grid.box(
+        (0.0, 0.0),
+        (info["period"], top),
+        (max(4, int(info["period"] / (0.5 * d))), int(top / (0.25 * d))),
+    )
+    cg = CoarseGrainer(grid, "lucy", 0.5 * d)
+    sub = max(1, steps // s["samples"])
+    ke_avg = []
+    first = True
+    for _ in range(s["average"]):
+        for _ in range(s["samples"]):
+            sim.run(sub)
+            cg.compute(_frame(sim, info), reset=first)
+            first = False
+        ke_avg.append(sim.kinetic_energy())
+    f = cg.fields.mean("x")
+    y = f["y"].values
+    z = y - info["base_top"]
+    sig = f["stress"].values  # (y, i, j), compression positive
+    rho = f["density"].values
+    phi = f["volume_fraction"].values
+    u = f["velocity"].values[:, 0]
+    th = np.radians(angle)
+    dy = y[1] - y[0]
+    above = np.cumsum(rho[::-1])[::-1] * dy  # integral of rho from y to the top (midpoint)
+    above = above - 0.5 * rho * dy
+    p = 0.5 * (sig[:, 0, 0] + sig[:, 1, 1])
+    gd = np.gradient(u, y)
+    rho_s = info["density"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        I = np.where(p > 0, np.abs(gd) * d / np.sqrt(np.abs(p) / rho_s), np.nan)
+    area = float(np.sum(np.pi * scene.particles.radius[info["n_base"] :] ** 2))
+    mid0 = area / info["period"] / 0.8  # first guess of the depth, refined below
+    for _ in range(3):
+        core = (z > 0.25 * mid0) & (z < 0.75 * mid0)
+        phi_b = float(np.mean(phi[core]))
+        mid0 = area / info["period"] / phi_b
+    return dict(
+        z=z,
+        velocity=u,
+        volume_fraction=phi,
+        pressure=p,
+        sigma_yy=sig[:, 1, 1],
+        shear_stress=-sig[:, 0, 1],
+        density=rho,
+        weight_yy=gravity * np.cos(th) * above,
+        weight_xy=gravity * np.sin(th) * above,
+        shear_rate=gd,
+        inertial_number=I,
+        depth=mid0,
+        phi_bulk=phi_b,
+        steady=steady,
+        steady_time=t_steady,
+        steady_change=change,
+        kinetic_energy=np.array(ke),
+        kinetic_energy_average=np.array(ke_avg),
+        windows=len(ke),
+        window_seconds=s["window"] * t_g,
+        dt=sim.dt,
+        seconds=time.perf_counter() - t0,
+        mean_diameter=d,
+        particle_density=rho_s,
+        period=info["period"],
+        angle=angle,
+        gravity=gravity,
+        N=N,
+    )
+
+
 def scene_chute(quick: bool, seed: int, work: Path, sizes: dict | None = None) -> SceneResult:
-    raise SceneNotImplemented("scene 'chute' is not implemented yet (issue 14, scene 1)")
+    """The inclined chute (issue 14, scene 1); ``sizes`` overrides entries of ``CHUTE_SIZES``.
+
+    1. Card: a campaign of 2D periodic simple-shear tests at the controlled pressure
+       ``CHUTE_PRESSURE`` over the imposed inertial numbers ``CHUTE_INERTIAL_NUMBERS``,
+       fitted with :func:`constitutive.pipeline.analyse` (mu(I), the solid fraction).
+    2. DEM: :func:`run_chute` at each angle of ``sizes["angles"]`` (same disks and law).
+    3. Continuum: :func:`continuum.flow.problems.solve`, the inclined plane, local mu(I),
+       at the DEM layer's depth and angle, ``u = 0`` at the base's crests.
+    4. Compared: the velocity profile, the surface velocity (at ``z = h - d/2``, where the
+       coarse-grained profile is still inside the layer), the pressure profile. Last line:
+       the relative error of the surface velocity at the middle angle, in %.
+    """
+    from continuum.flow.problems import solve as flow_solve
+    from dem.protocols.config import SceneSpec
+
+    s = {**CHUTE_SIZES[quick], **(sizes or {})}
+    fit_protocol = dict(
+        type="simple_shear",
+        dimension=2,
+        N=s["fit_N"],
+        mu=CHUTE_MU,
+        strain=s["fit_strain"],
+        pressure=CHUTE_PRESSURE,
+        pressure_control=True,
+        outputs=s["fit_outputs"],
+    )
+    print(
+        f"card: {len(CHUTE_INERTIAL_NUMBERS)} simple-shear tests at p = {CHUTE_PRESSURE} N/m, "
+        f"N = {s['fit_N']}, {s['fit_seeds']} seed(s)",
+        flush=True,
+    )
+    spec = SceneSpec(dimension=2, mu=CHUTE_MU, pressure=CHUTE_PRESSURE)
+    inputs = dict(particle_density=spec.density, particle_diameter=spec.mean_diameter)
+    card, t_card = fit_card(
+        fit_protocol,
+        CHUTE_INERTIAL_NUMBERS,
+        s["fit_seeds"],
+        work,
+        sweep="inertial_number",
+        inputs=inputs,
+    )
+    mu_s, mu_2, I_0 = (float(card[k]) for k in ("mu_s", "mu_2", "I_0"))
+    rows, curves, notes, t_dem, t_cont = [], {}, [], 0.0, float("nan")
+    errors = {}
+    for angle in s["angles"]:
+        print(f"DEM chute, theta = {angle} deg, N = {s['N']}, width {s['width']} d", flush=True)
+        dem = run_chute(s["width"], s["N"], angle, seed, s)
+        t_dem += dem["seconds"]
+        d, h = dem["mean_diameter"], dem["depth"]
+        z = dem["z"]
+        inside = (z > 0) & (z < h)
+        core = (z > 0.25 * h) & (z < 0.75 * h)
+        zs = h - 0.5 * d
+        u_dem = float(np.interp(zs, z, dem["velocity"]))
+        mu_loc = dem["shear_stress"] / np.where(dem["pressure"] > 0, dem["pressure"], np.nan)
+        tag = f"theta={angle:g}"
+        hyd = card.bulk_density() * dem["gravity"] * np.cos(np.radians(angle))
+        p_hyd = hyd * np.clip(h - z, 0, None)
+        rows.append(
+            dict(
+                source=f"DEM {tag}",
+                angle=angle,
+                depth_over_d=h / d,
+                phi_bulk=dem["phi_bulk"],
+                surface_velocity=u_dem,
+                base_velocity=float(np.interp(0.0, z, dem["velocity"])),
+                I_core=float(np.nanmean(dem["inertial_number"][core])),
+                mu_core=float(np.nanmean(mu_loc[core])),
+                steady=int(dem["steady"]),
+                steady_time=dem["steady_time"],
+                balance_error_pct=100.0
+                * float(
+                    np.max(np.abs(dem["sigma_yy"][core] - dem["weight_yy"][core]))
+                    / np.max(dem["weight_yy"][inside])
+                ),
+                wall_seconds=dem["seconds"],
+            )
+        )
+        if not dem["steady"]:
+            notes.append(
+                f"DEM {tag}: not steady after {dem['windows']} windows (block change "
+                f"{dem['steady_change']:.3g} > tol {s['tol']})"
+            )
+        curves[f"DEM {tag}"] = {
+            "z": z,
+            "velocity": dem["velocity"],
+            "pressure": dem["pressure"],
+            "sigma_yy": dem["sigma_yy"],
+            "weight_yy": dem["weight_yy"],
+            "pressure_hydrostatic": p_hyd,
+            "volume_fraction": dem["volume_fraction"],
+            "inertial_number": dem["inertial_number"],
+            "mu": mu_loc,
+        }
+        cfg = {
+            "problem": {"type": "inclined_plane", "depth": float(h), "angle": float(angle)},
+            "model": {"gravity": float(dem["gravity"])},
+            "mesh": {"elements": 64},
+            "solver": {"ill_posed": "flag"},
+        }
+        label = f"continuum local {tag}"
+        try:
+            t0 = time.perf_counter()
+            flow_solve(cfg, card)  # cold: imports and compilation
+            cold = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            c = flow_solve(cfg, card)
+            dt = time.perf_counter() - t0
+        except Exception as e:  # recorded: no steady flow (tan theta >= mu_2), ...
+            notes.append(f"{label}: {type(e).__name__}: {e}"[:300])
+            rows.append(dict(source=label, angle=angle, error=f"{type(e).__name__}: {e}"[:200]))
+            continue
+        zc = c["z"].values
+        uc = c["velocity"].values
+        u_c = float(np.interp(zs, zc, uc))
+        sel = (z > 0) & (z < zs)
+        u_on = np.interp(z[sel], zc, uc)
+        prof = np.sqrt(np.mean((u_on - dem["velocity"][sel]) ** 2)) / u_dem
+        p_on = np.interp(z[core], zc, c["pressure"].values)
+        p_err = np.sqrt(np.mean((p_on - dem["pressure"][core]) ** 2)) / np.max(
+            dem["pressure"][inside]
+        )
+        err = 100.0 * (u_c / u_dem - 1.0)
+        errors[angle] = err
+        if angle == s["angles"][len(s["angles"]) // 2]:
+            t_cont = dt
+        regime = c.attrs.get("flow_regime", "")
+        if regime != "flowing":
+            notes.append(f"{label}: {regime}")
+        rows.append(
+            dict(
+                source=label,
+                angle=angle,
+                depth_over_d=h / d,
+                surface_velocity=u_c,
+                I_core=float(c.attrs.get("I_theta", np.nan)),
+                mu_core=float(np.tan(np.radians(angle))),
+                surface_velocity_error_pct=err,
+                velocity_profile_error_pct=100.0 * prof,
+                pressure_profile_error_pct=100.0 * p_err,
+                wall_seconds=dt,
+                cold_seconds=cold,
+            )
+        )
+        curves[label] = {
+            "z": zc,
+            "velocity": uc,
+            "pressure": c["pressure"].values,
+            "inertial_number": c["inertial_number"].values,
+        }
+    mid = s["angles"][len(s["angles"]) // 2]
+    d_plot = d
+    rows = [{"source": r["source"], "particles": s["N"], "seed": seed, **r} for r in rows]
+    notes.insert(
+        0,
+        f"card: mu_s = {mu_s:.4g}, mu_2 = {mu_2:.4g}, I_0 = {I_0:.4g}, solid fraction "
+        f"{float(card['solid_fraction']):.4g}, from simple shear at I = "
+        f"{min(CHUTE_INERTIAL_NUMBERS):g}-{max(CHUTE_INERTIAL_NUMBERS):g} (imposed); the "
+        "surface velocity is compared at z = h - d/2, z from the base's crests.",
+    )
+
+    def plot(fig):
+        axs = fig.subplots(1, 4)
+        for name, cv in curves.items():
+            a = float(name.split("theta=")[1])
+            col = f"C{list(s['angles']).index(a)}"
+            dem_curve = name.startswith("DEM")
+            ls = "-" if dem_curve else "--"
+            zz = cv["z"] / d_plot
+            axs[0].plot(cv["velocity"], zz, color=col, ls=ls, label=name)
+            axs[1].plot(cv["pressure"], zz, color=col, ls=ls, label=name)
+            if dem_curve:
+                axs[1].plot(cv["weight_yy"], zz, color=col, ls=":", label=name + " weight")
+                axs[2].plot(cv["volume_fraction"], zz, color=col, label=name)
+                ok = np.isfinite(cv["mu"]) & (cv["volume_fraction"] > 0.5)
+                axs[3].plot(cv["inertial_number"][ok], cv["mu"][ok], ".", color=col, label=name)
+        Ig = np.geomspace(1e-3, 1.0, 100)
+        axs[3].plot(Ig, mu_s + (mu_2 - mu_s) * Ig / (Ig + I_0), "k-", label="card mu(I)")
+        axs[3].set_xscale("log")
+        axs[0].set_xlabel("down-slope velocity [m/s]")
+        axs[1].set_xlabel("pressure [N/m]")
+        axs[2].set_xlabel("volume fraction")
+        axs[3].set_xlabel("inertial number I")
+        axs[3].set_ylabel("mu = -sigma_xy / p")
+        for ax in axs[:3]:
+            ax.set_ylabel("z / d (from the base's crests)")
+        for ax in axs:
+            ax.legend(fontsize=6)
+        fig.suptitle(
+            f"inclined chute, 2D, DEM N = {s['N']}, width {s['width']} d; card from "
+            f"{len(CHUTE_INERTIAL_NUMBERS)} simple-shear tests (N = {s['fit_N']}); {cpu_model()}"
+        )
+
+    from constitutive import pipeline
+
+    return SceneResult(
+        name="chute",
+        rows=rows,
+        curves=curves,
+        error=(
+            f"relative error of the surface velocity (local mu(I) vs DEM, theta = {mid:g} deg)",
+            errors.get(mid, float("nan")),
+        ),
+        dem_seconds=t_dem,
+        continuum_seconds=t_cont,
+        card_seconds=t_card,
+        plot=plot,
+        notes=notes,
+        card_table=pipeline.card_table(card),
+        card=card,
+    )
 
 
 def scene_split_bottom(
