@@ -2,8 +2,8 @@
 
     python benchmarks/scene_validation.py SCENE [--quick] [--out DIR] [--seed S]
 
-SCENE is one of ``die``, ``chute``, ``split-bottom`` (the last two are not implemented yet
-and say so). Each scene is one function that runs the DEM scene, fits a card from a
+SCENE is one of ``die``, ``chute``, ``split-bottom`` (the last is not implemented yet and
+says so). Each scene is one function that runs the DEM scene, fits a card from a
 *different* DEM campaign (element tests in a periodic cell), solves the continuum problem
 with that card and returns a :class:`SceneResult`; :func:`report` writes the comparison
 (``scene_<name>[_quick].csv``, ``_curves.csv``, ``.md``, ``.png`` in the output folder,
@@ -35,6 +35,19 @@ error and both wall times.
 4. Compared: K0 (tangent, the loading's second half), the loading and unloading
    stiffnesses (tangent), the compaction curve. Last line: the relative error of K0 of
    Mohr-Coulomb against the frictionless-walled DEM die, in %.
+
+**chute** (steady flow down a rough incline, 2D; :func:`scene_chute`):
+
+1. Card: a campaign of periodic simple-shear tests (``simple_shear`` with
+   ``pressure_control``) at p = ``CHUTE_PRESSURE`` over the imposed inertial numbers
+   ``CHUTE_INERTIAL_NUMBERS``, fitted with :func:`constitutive.pipeline.analyse` (mu(I),
+   the solid fraction), the grains' density and mean diameter added as exact inputs.
+2. DEM: :func:`run_chute`, a layer on a row of fixed disks (:func:`chute_scene`), to a
+   detected steady state, then time-averaged coarse-grained depth profiles.
+3. Continuum: the inclined plane of :mod:`continuum.flow.problems` at the DEM layer's
+   depth and angle, local mu(I) and the nonlocal model (default amplitude A).
+4. Compared: velocity and pressure profiles, the surface velocity. Last line: the
+   relative error of the surface velocity at the middle angle, in %.
 """
 
 from __future__ import annotations
@@ -390,6 +403,9 @@ def scene_die(quick: bool, seed: int, work: Path, sizes: dict | None = None) -> 
 CHUTE_MU = 0.5
 CHUTE_PRESSURE = 150.0  # N/m: the card's simple-shear pressure, about the chute's mid-depth one
 CHUTE_INERTIAL_NUMBERS = (0.005, 0.01, 0.02, 0.04, 0.06, 0.08)
+#: the continuum's models: local mu(I) (the headline) and the nonlocal (Henann-Kamrin)
+#: model with its default amplitude (the card has no fitted A)
+CHUTE_MODELS = ("local", "nonlocal")
 CHUTE_SIZES = {
     True: dict(
         width=12,
@@ -642,8 +658,9 @@ def scene_chute(quick: bool, seed: int, work: Path, sizes: dict | None = None) -
        ``CHUTE_PRESSURE`` over the imposed inertial numbers ``CHUTE_INERTIAL_NUMBERS``,
        fitted with :func:`constitutive.pipeline.analyse` (mu(I), the solid fraction).
     2. DEM: :func:`run_chute` at each angle of ``sizes["angles"]`` (same disks and law).
-    3. Continuum: :func:`continuum.flow.problems.solve`, the inclined plane, local mu(I),
-       at the DEM layer's depth and angle, ``u = 0`` at the base's crests.
+    3. Continuum: :func:`continuum.flow.problems.solve`, the inclined plane, local mu(I)
+       and nonlocal (``CHUTE_MODELS``), at the DEM layer's depth and angle, ``u = 0`` at
+       the base's crests.
     4. Compared: the velocity profile, the surface velocity (at ``z = h - d/2``, where the
        coarse-grained profile is still inside the layer), the pressure profile. Last line:
        the relative error of the surface velocity at the middle angle, in %.
@@ -730,62 +747,64 @@ def scene_chute(quick: bool, seed: int, work: Path, sizes: dict | None = None) -
             "inertial_number": dem["inertial_number"],
             "mu": mu_loc,
         }
-        cfg = {
-            "problem": {"type": "inclined_plane", "depth": float(h), "angle": float(angle)},
-            "model": {"gravity": float(dem["gravity"])},
-            "mesh": {"elements": 64},
-            "solver": {"ill_posed": "flag"},
-        }
-        label = f"continuum local {tag}"
-        try:
-            t0 = time.perf_counter()
-            flow_solve(cfg, card)  # cold: imports and compilation
-            cold = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            c = flow_solve(cfg, card)
-            dt = time.perf_counter() - t0
-        except Exception as e:  # recorded: no steady flow (tan theta >= mu_2), ...
-            notes.append(f"{label}: {type(e).__name__}: {e}"[:300])
-            rows.append(dict(source=label, angle=angle, error=f"{type(e).__name__}: {e}"[:200]))
-            continue
-        zc = c["z"].values
-        uc = c["velocity"].values
-        u_c = float(np.interp(zs, zc, uc))
-        sel = (z > 0) & (z < zs)
-        u_on = np.interp(z[sel], zc, uc)
-        prof = np.sqrt(np.mean((u_on - dem["velocity"][sel]) ** 2)) / u_dem
-        p_on = np.interp(z[core], zc, c["pressure"].values)
-        p_err = np.sqrt(np.mean((p_on - dem["pressure"][core]) ** 2)) / np.max(
-            dem["pressure"][inside]
-        )
-        err = 100.0 * (u_c / u_dem - 1.0)
-        errors[angle] = err
-        if angle == s["angles"][len(s["angles"]) // 2]:
-            t_cont = dt
-        regime = c.attrs.get("flow_regime", "")
-        if regime != "flowing":
-            notes.append(f"{label}: {regime}")
-        rows.append(
-            dict(
-                source=label,
-                angle=angle,
-                depth_over_d=h / d,
-                surface_velocity=u_c,
-                I_core=float(c.attrs.get("I_theta", np.nan)),
-                mu_core=float(np.tan(np.radians(angle))),
-                surface_velocity_error_pct=err,
-                velocity_profile_error_pct=100.0 * prof,
-                pressure_profile_error_pct=100.0 * p_err,
-                wall_seconds=dt,
-                cold_seconds=cold,
+        for model in CHUTE_MODELS:
+            cfg = {
+                "problem": {"type": "inclined_plane", "depth": float(h), "angle": float(angle)},
+                "model": {"name": model, "gravity": float(dem["gravity"])},
+                "mesh": {"elements": 64},
+                "solver": {"ill_posed": "flag"},
+            }
+            label = f"continuum {model} {tag}"
+            try:
+                t0 = time.perf_counter()
+                flow_solve(cfg, card)  # cold: imports and compilation
+                cold = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                c = flow_solve(cfg, card)
+                dt = time.perf_counter() - t0
+            except Exception as e:  # recorded: no steady flow (tan theta >= mu_2), ...
+                notes.append(f"{label}: {type(e).__name__}: {e}"[:300])
+                rows.append(dict(source=label, angle=angle, error=f"{type(e).__name__}: {e}"[:200]))
+                continue
+            zc = c["z"].values
+            uc = c["velocity"].values
+            u_c = float(np.interp(zs, zc, uc))
+            sel = (z > 0) & (z < zs)
+            u_on = np.interp(z[sel], zc, uc)
+            prof = np.sqrt(np.mean((u_on - dem["velocity"][sel]) ** 2)) / u_dem
+            p_on = np.interp(z[core], zc, c["pressure"].values)
+            p_err = np.sqrt(np.mean((p_on - dem["pressure"][core]) ** 2)) / np.max(
+                dem["pressure"][inside]
             )
-        )
-        curves[label] = {
-            "z": zc,
-            "velocity": uc,
-            "pressure": c["pressure"].values,
-            "inertial_number": c["inertial_number"].values,
-        }
+            err = 100.0 * (u_c / u_dem - 1.0)
+            if model == "local":
+                errors[angle] = err
+                if angle == s["angles"][len(s["angles"]) // 2]:
+                    t_cont = dt
+            regime = c.attrs.get("flow_regime", "")
+            if regime != "flowing":
+                notes.append(f"{label}: {regime}")
+            rows.append(
+                dict(
+                    source=label,
+                    angle=angle,
+                    depth_over_d=h / d,
+                    surface_velocity=u_c,
+                    I_core=float(np.nanmean(np.interp(z[core], zc, c["inertial_number"].values))),
+                    mu_core=float(np.tan(np.radians(angle))),
+                    surface_velocity_error_pct=err,
+                    velocity_profile_error_pct=100.0 * prof,
+                    pressure_profile_error_pct=100.0 * p_err,
+                    wall_seconds=dt,
+                    cold_seconds=cold,
+                )
+            )
+            curves[label] = {
+                "z": zc,
+                "velocity": uc,
+                "pressure": c["pressure"].values,
+                "inertial_number": c["inertial_number"].values,
+            }
     mid = s["angles"][len(s["angles"]) // 2]
     d_plot = d
     rows = [{"source": r["source"], "particles": s["N"], "seed": seed, **r} for r in rows]
@@ -803,7 +822,7 @@ def scene_chute(quick: bool, seed: int, work: Path, sizes: dict | None = None) -
             a = float(name.split("theta=")[1])
             col = f"C{list(s['angles']).index(a)}"
             dem_curve = name.startswith("DEM")
-            ls = "-" if dem_curve else "--"
+            ls = "-" if dem_curve else ("--" if "local" in name else ":")
             zz = cv["z"] / d_plot
             axs[0].plot(cv["velocity"], zz, color=col, ls=ls, label=name)
             axs[1].plot(cv["pressure"], zz, color=col, ls=ls, label=name)
