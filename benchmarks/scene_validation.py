@@ -546,9 +546,11 @@ def run_chute(width, N, angle, seed, s: dict, gravity: float = 9.81) -> dict:
     Steady state: the kinetic energy is sampled every window of ``s["window"]`` sqrt(d/g);
     the layer is steady when the mean over the last ``s["block"]`` windows differs from the
     mean over the ``s["block"]`` before them by less than ``s["tol"]`` (relative), after at
-    least ``s["min_windows"]`` windows; after ``s["max_windows"]`` it is not (``steady``
-    False; a small layer's kinetic energy fluctuates by tens of % window to window, hence
-    block means).
+    least ``s["min_windows"]`` windows (``regime = "flowing"``); a layer whose kinetic
+    energy per flowing disk falls below 1e-6 m g d has stopped (``regime = "stopped"``, also
+    steady: below h_stop); after ``s["max_windows"]`` it is neither (``steady`` False,
+    ``regime = "unsteady"``; a small layer's kinetic energy fluctuates by tens of % window
+    to window, hence block means).
     Then ``s["average"]`` windows with ``s["samples"]`` frames each are coarse-grained
     (Lucy kernel, w = d/2, on a grid of d/2 along x and d/4 along y, averaged along x).
 
@@ -559,6 +561,7 @@ def run_chute(width, N, angle, seed, s: dict, gravity: float = 9.81) -> dict:
     density above z: the steady momentum balance), ``shear_rate`` (du/dz, 1/s),
     ``inertial_number``; scalars: ``depth`` (flowing area / (period phi_bulk), m),
     ``phi_bulk`` (mean volume fraction in the middle half of the layer), ``steady``,
+    ``regime``,
     ``steady_time`` (s), ``kinetic_energy`` (J per window), ``seconds`` (wall time), ...
     """
     from dem.simulation import Simulation
@@ -571,14 +574,21 @@ def run_chute(width, N, angle, seed, s: dict, gravity: float = 9.81) -> dict:
     t_g = np.sqrt(d / gravity)
     steps = max(1, int(round(s["window"] * t_g / sim.dt)))
     ke, steady, change, m = [], False, np.nan, s["block"]
+    # stopped: less kinetic energy per flowing disk than 1e-6 of m g d (a jammed layer)
+    m_flow = float(np.mean(scene.particles.masses()[info["n_base"] :]))
+    e_stop = 1e-6 * m_flow * gravity * d
+    regime = "unsteady"
     for k in range(s["max_windows"]):
         sim.run(steps)
         ke.append(sim.kinetic_energy())
+        if k + 1 >= s["min_windows"] and ke[-1] < e_stop * N:
+            steady, regime = True, "stopped"
+            break
         if k + 1 >= max(s["min_windows"], 2 * m):
             a, b = np.mean(ke[-2 * m : -m]), np.mean(ke[-m:])
             change = abs(b - a) / max(b, 1e-300)
             if change < s["tol"]:
-                steady = True
+                steady, regime = True, "flowing"
                 break
     t_steady = sim.time
     top = float(sim.positions[:, 1].max()) + d
@@ -634,6 +644,7 @@ def run_chute(width, N, angle, seed, s: dict, gravity: float = 9.81) -> dict:
         depth=mid0,
         phi_bulk=phi_b,
         steady=steady,
+        regime=regime,
         steady_time=t_steady,
         steady_change=change,
         kinetic_energy=np.array(ke),
@@ -722,6 +733,7 @@ def scene_chute(quick: bool, seed: int, work: Path, sizes: dict | None = None) -
                 I_core=float(np.nanmean(dem["inertial_number"][core])),
                 mu_core=float(np.nanmean(mu_loc[core])),
                 steady=int(dem["steady"]),
+                regime=dem["regime"],
                 steady_time=dem["steady_time"],
                 balance_error_pct=100.0
                 * float(
@@ -731,6 +743,11 @@ def scene_chute(quick: bool, seed: int, work: Path, sizes: dict | None = None) -
                 wall_seconds=dem["seconds"],
             )
         )
+        if dem["regime"] == "stopped":
+            notes.append(
+                f"DEM {tag}: the layer stopped (h = {h / d:.3g} d is below h_stop at this "
+                "angle); the continuum's errors against it are not defined"
+            )
         if not dem["steady"]:
             notes.append(
                 f"DEM {tag}: not steady after {dem['windows']} windows (block change "
@@ -752,7 +769,7 @@ def scene_chute(quick: bool, seed: int, work: Path, sizes: dict | None = None) -
                 "problem": {"type": "inclined_plane", "depth": float(h), "angle": float(angle)},
                 "model": {"name": model, "gravity": float(dem["gravity"])},
                 "mesh": {"elements": 64},
-                "solver": {"ill_posed": "flag"},
+                "solver": {"ill_posed": "flag", "max_iter": 300},
             }
             label = f"continuum {model} {tag}"
             try:
@@ -777,6 +794,8 @@ def scene_chute(quick: bool, seed: int, work: Path, sizes: dict | None = None) -
                 dem["pressure"][inside]
             )
             err = 100.0 * (u_c / u_dem - 1.0)
+            if dem["regime"] == "stopped":
+                err = prof = float("nan")
             if model == "local":
                 errors[angle] = err
                 if angle == s["angles"][len(s["angles"]) // 2]:
