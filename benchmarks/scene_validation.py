@@ -849,10 +849,12 @@ def scene_chute(quick: bool, seed: int, work: Path, sizes: dict | None = None) -
                 axs[1].plot(cv["weight_yy"], zz, color=col, ls=":", label=name + " weight")
                 axs[2].plot(cv["volume_fraction"], zz, color=col, label=name)
                 ok = np.isfinite(cv["mu"]) & (cv["volume_fraction"] > 0.5)
+                ok &= cv["inertial_number"] > 1e-3  # not a stopped layer's
                 axs[3].plot(cv["inertial_number"][ok], cv["mu"][ok], ".", color=col, label=name)
         Ig = np.geomspace(1e-3, 1.0, 100)
         axs[3].plot(Ig, mu_s + (mu_2 - mu_s) * Ig / (Ig + I_0), "k-", label="card mu(I)")
         axs[3].set_xscale("log")
+        axs[3].set_xlim(1e-3, 2.0)
         axs[0].set_xlabel("down-slope velocity [m/s]")
         axs[1].set_xlabel("pressure [N/m]")
         axs[2].set_xlabel("volume fraction")
