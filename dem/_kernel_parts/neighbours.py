@@ -60,7 +60,10 @@ def _cell_of(s, i, a, n):
 def _carry(old, olo, ohi, key, new, m):
     """Entry ``m`` of the list ``new`` takes the history of the entry of ``old`` with index
     ``key`` in the (sorted) row ``olo <= o < ohi`` of ``old``, found by binary search, if the
-    contact was listed there; else a fresh (zero) history."""
+    contact was listed there; else a fresh (zero) history. Without a history (a frictionless
+    linear or Hertz law) there is nothing to carry: the search is compiled out."""
+    if not (FRICTION or ROLLING or TORSION or NORMAL == 2):
+        return
     o = olo
     hi = ohi
     while o < hi:
