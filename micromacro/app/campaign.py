@@ -40,7 +40,7 @@ import tempfile
 import time
 import tomllib
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -84,6 +84,7 @@ class Campaign:
     retries: int = 1
     task: str = DEFAULT_TASK
     cluster: dict = field(default_factory=dict)
+    base_dir: str | None = None  # folder of the campaign file (relative paths of a task)
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -166,9 +167,39 @@ class Campaign:
     @classmethod
     def from_toml(cls, path) -> Campaign:
         try:
-            return cls.from_dict(tomllib.loads(Path(path).read_text()))
+            camp = cls.from_dict(tomllib.loads(Path(path).read_text()))
         except (OSError, tomllib.TOMLDecodeError) as e:
             raise CampaignError(f"cannot read campaign file {str(path)!r}: {e}") from e
+        return replace(camp, base_dir=str(Path(path).resolve().parent))
+
+
+def prepare_runs(campaign: Campaign) -> tuple[dict, list[dict]]:
+    """The base configuration sent to the workers and every run, checked before any starts.
+
+    A task function may carry two hooks (:mod:`continuum.study` has both):
+    ``fn.prepare(protocol, base_dir) -> dict`` turns the campaign's ``[protocol]`` table into
+    what the workers receive (e.g. files read into inline tables, so workers need no shared
+    folder), and ``fn.validate(config)`` checks one merged run (protocol + sweep point + seed)
+    and raises a user error naming what is wrong. A point that fails is a
+    :class:`CampaignError` naming the point, and nothing is submitted.
+    """
+    fn = _load_task(campaign.task)
+    prepare = getattr(fn, "prepare", None)
+    try:
+        protocol = prepare(campaign.protocol, campaign.base_dir) if prepare else campaign.protocol
+    except ValueError as e:
+        raise CampaignError(f"[protocol]: {e}") from e
+    runs = campaign.runs()
+    check = getattr(fn, "validate", None)
+    if check is not None:
+        for r in runs:
+            try:
+                check({**protocol, **r["params"], "seed": r["seed"]})
+            except ValueError as e:
+                raise CampaignError(
+                    f"sweep point {json.dumps(r['params'])} (seed {r['seed']}): {e}"
+                ) from e
+    return protocol, runs
 
 
 def _run_entry(params: dict, idx: tuple, seed: int) -> dict:
@@ -179,7 +210,10 @@ def _run_entry(params: dict, idx: tuple, seed: int) -> dict:
 
 def _load_task(path: str):
     mod, _, fn = path.partition(":")
-    return getattr(importlib.import_module(mod), fn)
+    try:
+        return getattr(importlib.import_module(mod), fn)
+    except (ImportError, AttributeError) as e:
+        raise CampaignError(f"campaign.task = {path!r}: cannot be loaded ({e})") from e
 
 
 def _atomic_netcdf(ds: xr.Dataset, path: Path) -> None:
@@ -278,12 +312,13 @@ def run_campaign(
     progress : bool
         tqdm progress bar over runs.
     """
+    protocol, runs = prepare_runs(campaign)  # every point checked before anything starts
     out = Path(out_dir)
     runs_dir = out / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     spec = {
         "name": campaign.name,
-        "protocol": campaign.protocol,
+        "protocol": protocol,
         "sweep": campaign.sweep,
         "points": list(campaign.points),
         "repetitions": campaign.repetitions,
@@ -305,7 +340,6 @@ def run_campaign(
                 f"{str(out)!r} holds a campaign with another protocol or task; use a new folder"
             )
     spec_path.write_text(json.dumps(spec, indent=1))
-    runs = campaign.runs()
     todo = [r for r in runs if not (runs_dir / f"{r['id']}.nc").exists()]
     results = {}
     if todo:
@@ -320,7 +354,7 @@ def run_campaign(
                 client.submit(
                     execute_run,
                     campaign.task,
-                    campaign.protocol,
+                    protocol,
                     r,
                     str(runs_dir),
                     campaign.retries,
@@ -384,6 +418,14 @@ def collect(campaign: Campaign, out_dir) -> xr.Dataset:
     tdim = "time"
     maxlen = max(d.sizes.get(tdim, 1) for d in loaded.values())
     template = next(iter(loaded.values()))
+    # other dimensions without an index whose length differs between runs (a continuum
+    # study's load steps): padded with NaN to the longest, like ``record``
+    ragged = {}
+    for d in loaded.values():
+        for k, n in d.sizes.items():
+            if k != tdim and k not in d.indexes:
+                ragged.setdefault(k, set()).add(n)
+    ragged = {k: max(v) for k, v in ragged.items() if len(v) > 1}
 
     def as_record(d):
         if tdim in d.dims:
@@ -394,6 +436,11 @@ def collect(campaign: Campaign, out_dir) -> xr.Dataset:
             d = d.rename_dims({tdim: "record"})
             d = d.assign_coords(record=np.arange(d.sizes["record"]))
             d = d.reindex(record=np.arange(maxlen))
+        for k, n in ragged.items():
+            if k in d.dims:
+                ints = [v for v in d.data_vars if k in d[v].dims and d[v].dtype.kind in "iub"]
+                d = d.assign(**{v: d[v].astype(float) for v in ints})
+                d = d.assign_coords({k: np.arange(d.sizes[k])}).reindex({k: np.arange(n)})
         return d
 
     proto = as_record(template)
