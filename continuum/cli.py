@@ -131,7 +131,8 @@ def run(config: dict, card: MaterialCard, out_dir=None, name: str = "solution"):
 
     driver = problems.PROBLEMS[ptype]
     params = {k: v for k, v in config["problem"].items() if k not in ("type", "card")}
-    allowed = set(inspect.signature(driver).parameters) - {"card", "config", "control"}
+    # ``mesh`` (a mesh object) is a keyword of the Python API only
+    allowed = set(inspect.signature(driver).parameters) - {"card", "config", "control", "mesh"}
     bad = set(params) - allowed
     if bad:
         raise ConfigError(

@@ -190,6 +190,7 @@ def validate_point(config: dict) -> None:
         "card",
         "config",
         "control",
+        "mesh",
     }
     bad = sorted(set(problem["problem"]) - allowed - {"type", "card"})
     if bad:

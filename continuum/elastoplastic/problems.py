@@ -398,6 +398,75 @@ def biaxial_path(solution: Solution):
 # --------------------------------------------------------------------------------------
 
 
+def doerfler_marking(eta: np.ndarray, fraction: float) -> np.ndarray:
+    """Indices of the fewest elements whose indicators ``eta`` (>= 0) sum to at least
+    ``fraction`` of the total (Doerfler's bulk criterion), largest first."""
+    eta = np.asarray(eta, float)
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"adapt_fraction = {fraction!r}: in (0, 1]")
+    order = np.argsort(-eta)
+    csum = np.cumsum(eta[order])
+    if csum[-1] <= 0:
+        return order[:0]
+    n = int(np.searchsorted(csum, fraction * csum[-1])) + 1
+    return np.sort(order[:n])
+
+
+def _plastic_work(sol: Solution) -> np.ndarray:
+    """Per-element plastic work sigma : eps_p integrated over the element (J/m in plane
+    strain, J in axisymmetry): the refinement indicator of the adaptive footing."""
+    ds = sol.dataset
+    disc = sol.result.disc
+    w = np.einsum("eij,eij->e", ds["stress"].values, ds["plastic_strain"].values)
+    p = disc.mesh.p[:, disc.mesh.t]  # (2, 3, nel)
+    area = 0.5 * np.abs(
+        (p[0, 1] - p[0, 0]) * (p[1, 2] - p[1, 0]) - (p[0, 2] - p[0, 0]) * (p[1, 1] - p[1, 0])
+    )
+    if disc.axisymmetric:
+        area = area * 2.0 * math.pi * p[0].mean(axis=0)
+    return np.abs(w) * area
+
+
+def _adaptive_footing(card, kw, mesh, cycles, fraction, tol) -> Solution:
+    if not (isinstance(cycles, int) and cycles >= 1):
+        raise ValueError(f"adapt_cycles = {cycles!r}: an integer >= 1")
+    if not 0.0 < tol < 1.0:
+        raise ValueError(f"adapt_tol = {tol!r}: in (0, 1)")
+    doerfler_marking(np.ones(1), fraction)  # checks the fraction before any work
+    dofs, qs, walls = [], [], []
+    for cycle in range(cycles + 1):
+        sol = footing(card, mesh=mesh, **kw)
+        ds = sol.dataset
+        dofs.append(int(ds.attrs["dofs"]))
+        qs.append(float(ds.attrs["limit_pressure"]))
+        walls.append(float(ds.attrs["wall_time_s"]))
+        if not sol.converged:
+            break
+        if cycle > 0 and abs(qs[-1] - qs[-2]) <= tol * abs(qs[-1]):
+            break
+        if cycle == cycles:
+            break
+        mesh = mesh.refined(doerfler_marking(_plastic_work(sol), fraction))
+    ds.attrs.update(
+        {
+            "adaptive": 1,
+            "adapt_cycles_run": len(dofs) - 1,
+            "adapt_dofs": dofs,
+            "adapt_limit_pressure": qs,
+            "adapt_wall_time_s": walls,
+            "adapt_fraction": float(fraction),
+            "adapt_tol": float(tol),
+        }
+    )
+    return sol
+
+
+#: footing shapes of :func:`footing` (``"square"`` is refused by name: it needs 3D elements)
+FOOTING_SHAPES = ("strip", "circular")
+#: exact N_c of a circular footing on a weightless Tresca layer (method of characteristics)
+CIRCULAR_NC = {"rough": 6.0482, "smooth": 5.6916}
+
+
 def footing_mesh(width: float, h_edge: float, h_far: float, extent=(5.0, 3.0)) -> fe.MeshTri:
     """Half-domain x in [0, extent[0] * width], y in [-extent[1] * width, 0] with the
     footing on 0 <= x <= width / 2 and elements of size ``h_edge`` at its edge (x = width / 2,
@@ -429,12 +498,19 @@ def footing(
     surcharge: float = 0.0,
     weight: bool = False,
     k0: float | None = None,
+    shape: str = "strip",
+    adaptive: bool = False,
+    adapt_cycles: int = 6,
+    adapt_fraction: float = 0.5,
+    adapt_tol: float = 2e-3,
+    mesh: fe.MeshTri | None = None,
 ) -> Solution:
-    """Rigid strip footing pushed into a weightless cohesive-frictional layer.
+    """Rigid strip or circular footing pushed into a weightless cohesive-frictional layer.
 
-    Symmetric half-domain; the footing (half-width ``width / 2``) is a prescribed
-    settlement of its nodes (rough: horizontal displacement held at zero too; smooth:
-    free). Bottom fixed, far side and symmetry axis on rollers.
+    Symmetric half-domain (strip: plane strain; circular: axisymmetric, x the radius); the
+    footing (half-width or radius ``width / 2``) is a prescribed settlement of its nodes
+    (rough: horizontal displacement held at zero too; smooth: free). Bottom fixed, far side
+    and symmetry axis on rollers.
 
     Parameters
     ----------
@@ -457,6 +533,27 @@ def footing(
     weight : bool
         Give the layer its weight ``gamma = rho g`` (the card's bulk density, g = 9.81
         m/s^2) as a body force from the start.
+    shape : {"strip", "circular"}
+        ``"strip"``: plane strain, ``width`` the footing's width, the reference is Prandtl's
+        c N_c + q N_q. ``"circular"``: axisymmetric, ``width`` the diameter, the pressure the
+        force over pi (width/2)^2, and the reference, for a weightless Tresca layer
+        (phi = 0, no surcharge) only, the exact N_c of the method of characteristics:
+        6.0482 rough (Eason & Shield 1960; Martin 2004), 5.6916 smooth (Shield 1955); NaN
+        otherwise. ``"square"`` needs 3D elements and is refused.
+    adaptive : bool
+        Refine where the plastic dissipation is large: solve on the mesh of ``h_edge`` and
+        ``h_far``, mark the elements that carry the fraction ``adapt_fraction`` of the
+        plastic work (Doerfler marking of the element indicator eta_e = sigma : eps_p,
+        integrated over the element, at the limit state), refine them (conforming
+        red-green-blue bisection, :meth:`skfem.MeshTri.refined`), solve again from the
+        start, until the limit load changes by less than ``adapt_tol`` (relative) between
+        two cycles or after ``adapt_cycles`` refinements. The dataset is that of the last
+        mesh; its attrs ``adapt_dofs``, ``adapt_limit_pressure`` and ``adapt_wall_time_s``
+        list every cycle.
+    mesh : skfem.MeshTri, optional
+        The half-domain's mesh instead of :func:`footing_mesh` (x >= 0, the surface at
+        y = 0, the footing on 0 <= x <= width / 2 with a node at x = width / 2, the domain
+        ``extent``).
     k0 : float, optional
         Ratio of horizontal (and out-of-plane) to vertical initial stress; default
         ``1 - sin(phi)`` (Jaky) from the card's ``friction_angle``, else 1. With a
@@ -472,12 +569,49 @@ def footing(
         Curves ``settlement`` (m, downward positive) and ``pressure`` (Pa, mean footing
         pressure, compression positive; ``q`` at zero settlement); attrs
         ``limit_pressure`` (last step), ``prandtl_pressure`` = c N_c + q N_q (NaN when the
-        card has no c, phi, psi) and ``bearing_ratio`` = q / c.
+        card has no c, phi, psi; for a circular footing c N_c with the exact N_c of
+        ``shape``, also in ``prandtl_nc``), ``bearing_ratio`` = q / c and ``shape``.
     """
+    if shape not in FOOTING_SHAPES:
+        raise ValueError(
+            f"footing shape = {shape!r}: one of {list(FOOTING_SHAPES)}"
+            + (
+                "; a square footing needs 3D elements, which the solver has not"
+                if shape == "square"
+                else ""
+            )
+        )
+    if adaptive:
+        return _adaptive_footing(
+            card,
+            dict(
+                model=model,
+                match=match,
+                width=width,
+                rough=rough,
+                settlement=settlement,
+                extent=extent,
+                order=order,
+                plateau=plateau,
+                control=control,
+                config=config,
+                progress=progress,
+                surcharge=surcharge,
+                weight=weight,
+                k0=k0,
+                shape=shape,
+            ),
+            mesh if mesh is not None else footing_mesh(width, h_edge, h_far, extent),
+            adapt_cycles,
+            adapt_fraction,
+            adapt_tol,
+        )
+    circular = shape == "circular"
     mat = _build_model(card, model, match)
     st = _prandtl_strength(card, model)
-    mesh = footing_mesh(width, h_edge, h_far, extent)
-    disc = Discretisation(mesh, order)
+    if mesh is None:
+        mesh = footing_mesh(width, h_edge, h_far, extent)
+    disc = Discretisation(mesh, order, axisymmetric=circular)
     b = width / 2.0
     X, Y = extent[0] * width, extent[1] * width
     tol = 1e-9 * width
@@ -514,7 +648,10 @@ def footing(
     ctl = _control(control)
     # the footing's reaction: internal force less the surcharge on the edge node
     f_foot = 0.0 if f_const is None else f_const[foot_y].sum()
-    q_of = lambda s, f: -(f[foot_y].sum() - f_foot) / b
+    # strip: the half-domain's force per unit length over the half-width; circular: the
+    # axisymmetric force (integrated over 2 pi r) over the whole disc
+    area = math.pi * b * b if circular else b
+    q_of = lambda s, f: -(f[foot_y].sum() - f_foot) / area
 
     def at_plateau(hist):
         if plateau <= 0 or len(hist) < 4:
@@ -552,13 +689,21 @@ def footing(
             "pressure": (q, "Pa", "mean footing pressure, compression positive"),
         },
     )
-    nc = prandtl_nc(st["phi"])
-    nq = prandtl_nq(st["phi"])
+    if circular:
+        exact = CIRCULAR_NC["rough" if rough else "smooth"]
+        nc = exact if st["phi"] == 0 and q0 == 0 and gamma == 0 else float("nan")
+        nq = float("nan")
+        ref = st["c"] * nc
+    else:
+        nc = prandtl_nc(st["phi"])
+        nq = prandtl_nq(st["phi"])
+        ref = st["c"] * nc + q0 * nq
     ds.attrs.update(
         {
+            "shape": shape,
             "limit_pressure": float(q[-1]),
             "limit_pressure_units": "Pa",
-            "prandtl_pressure": float(st["c"] * nc + q0 * nq),
+            "prandtl_pressure": float(ref),
             "surcharge": q0,
             "unit_weight": gamma,
             "k0": float(k0),

@@ -1,0 +1,64 @@
+"""Footing shapes and adaptive refinement (continuum.elastoplastic.problems.footing)."""
+
+import numpy as np
+import pytest
+
+from constitutive.card import MaterialCard, Parameter
+from continuum.elastoplastic import problems
+
+
+def _tresca(c=1e4):
+    return MaterialCard(
+        {
+            "youngs_modulus": Parameter(1e7, units="Pa"),
+            "poisson_ratio": Parameter(0.3),
+            "cohesion": Parameter(c, units="Pa"),
+            "friction_angle": Parameter(0.0, units="rad"),
+            "dilatancy_angle": Parameter(0.0, units="rad"),
+        },
+        name="tresca",
+    )
+
+
+def test_doerfler_marking_takes_the_fewest_largest_elements():
+    eta = np.array([1.0, 5.0, 0.0, 3.0, 1.0])  # total 10
+    assert list(problems.doerfler_marking(eta, 0.5)) == [1]  # 5 >= 0.5 * 10
+    assert list(problems.doerfler_marking(eta, 0.51)) == [1, 3]
+    assert list(problems.doerfler_marking(eta, 1.0)) == [0, 1, 3, 4]
+    assert len(problems.doerfler_marking(np.zeros(3), 0.5)) == 0
+    with pytest.raises(ValueError, match="adapt_fraction"):
+        problems.doerfler_marking(eta, 0.0)
+
+
+def test_adaptive_circular_footing_converges_to_the_exact_nc():
+    """Smooth circular footing on a weightless Tresca layer: N_c = 5.6916 (Shield 1955,
+    method of characteristics). From a coarse mesh, each refinement of the elements that
+    carry half of the plastic work halves the error (measured 31.9 -> 16.6 -> 8.0 %); the
+    bounds are a regression guard of that rate, the accuracy a user can reach is in
+    docs/continuum.md (0.84 % at 1e4 DOFs, rough footing)."""
+    sol = problems.footing(
+        _tresca(),
+        shape="circular",
+        rough=False,
+        order=2,
+        h_edge=0.25,
+        h_far=1.0,
+        settlement=0.1,
+        adaptive=True,
+        adapt_cycles=2,
+    )
+    a = sol.dataset.attrs
+    assert a["shape"] == "circular" and a["prandtl_nc"] == pytest.approx(5.6916)
+    err = np.array(a["adapt_limit_pressure"]) / 1e4 / 5.6916 - 1
+    assert len(err) == 3 and np.all(np.diff(a["adapt_dofs"]) > 0)
+    assert np.all(err > 0)  # the displacement method is stiff: from above
+    assert err[1] < 0.65 * err[0] and err[2] < 0.65 * err[1], err
+    assert err[2] < 0.10
+    assert a["limit_pressure"] == a["adapt_limit_pressure"][-1]
+
+
+def test_a_square_footing_is_refused_by_name():
+    with pytest.raises(ValueError, match="square footing needs 3D elements"):
+        problems.footing(_tresca(), shape="square")
+    with pytest.raises(ValueError, match="adapt_cycles"):
+        problems.footing(_tresca(), adaptive=True, adapt_cycles=0)
