@@ -33,6 +33,7 @@ COMMANDS = {
     ),
     "run": ("dem.cli", "run a DEM scene or element-test protocol from a TOML file"),
     "cg": ("micromacro.app.cg_cli", "coarse-grain a trajectory into fields or averages"),
+    "vtk": ("micromacro.app.vtk_cli", "write a trajectory's particles and contacts for ParaView"),
     "campaign": ("micromacro.app.campaign", "run a sweep of element tests on Dask"),
     "fit": ("constitutive.cli", "fit the micro-macro laws and write a material card"),
     "solve": ("continuum.cli", "solve a continuum problem from a TOML file and a material card"),
