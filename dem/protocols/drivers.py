@@ -62,6 +62,9 @@ def register(cls):
 _SHARED: dict | None = None
 """Preparations kept by :func:`shared_preparations` (``None``: none are kept)."""
 _PREPARED_INFO = ("prepared_volume_fraction", "prepared_pressure", "preparation_steps")
+# random close packing of monodisperse disks and spheres: only the preparation's progress bar
+# uses it, to estimate the compression still to come
+PHI_RCP = {2: 0.84, 3: 0.64}
 
 
 class _Prepared:
@@ -153,6 +156,38 @@ class _Bar:
     def close(self):
         if self.bar is not None:
             self.bar.close()
+
+
+class _StageBar(_Bar):
+    """A progress bar over work whose length is found while doing it (the preparation).
+
+    Its total is the steps done plus an estimate of those still to do, renewed at every
+    :meth:`stage` (named in the description, e.g. ``prepare: compress``); :meth:`close` sets
+    the total to the steps done, so the bar ends at 100 % with the work actually done."""
+
+    def __init__(self, desc, enabled):
+        super().__init__(0, desc, enabled)
+        self.desc = desc
+        self.done = 0  # steps counted so far (the bar's n, also without a bar)
+
+    def __call__(self, sim):
+        if self.last is None:
+            self.last = sim.step_count
+        self.done += sim.step_count - self.last
+        super().__call__(sim)
+
+    def stage(self, name, remaining):
+        """Now in stage ``name``, with about ``remaining`` steps still to do (shown at the
+        bar's next update)."""
+        if self.bar is not None:
+            self.bar.set_description_str(f"{self.desc}: {name}", refresh=False)
+            self.bar.total = self.done + max(int(remaining), 0)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.total = self.bar.n
+            self.bar.refresh()
+        super().close()
 
 
 class Servo:
@@ -299,31 +334,37 @@ class Driver:
         if _SHARED is not None and not rec_prep and not self.prot.trajectory:
             if rebuilt or not friction:
                 key = (repr(spec), self.prot.servo_tau, self.max_rate())
-        if key is not None and key in _SHARED:
-            sim, info = _SHARED[key]
-            self.info.update(info)
-            rec = None
-        else:
-            sim = Simulation(build.gas_scene(spec, mu=mu0))
-            self._open_traj(sim)
-            rec = Recorder(sim, density=spec.density) if rec_prep else None
-            if rec is not None:
-                rec.observe(sim)
-            self._compress_to_pressure(sim, rec)
-            if key is not None:
-                _SHARED[key] = (_Prepared(sim), {k: self.info[k] for k in _PREPARED_INFO})
-        if not friction:
-            return sim, rec
-        if rebuilt:
-            sim2 = Simulation(build.rebuild(sim, contact=build.contact_law(spec)), dt=sim.dt)
-            sim2.time = sim.time
-            if rec is not None:
-                rec_new = Recorder(sim2, density=spec.density)
-                rec_new.rows, rec_new.H0 = rec.rows, rec.H0
-                rec_new.diss0 = rec.diss0 - sim.energies()["dissipated"]
-                rec = rec_new
-            sim = sim2
-            self._compress_to_pressure(sim, rec)
+        # one bar over the whole preparation (both compressions with the friction switch)
+        bar = _StageBar("prepare", self.progress)
+        second = rebuilt and friction  # a second relaxation, with friction, follows the first
+        try:
+            if key is not None and key in _SHARED:
+                sim, info = _SHARED[key]
+                self.info.update(info)
+                rec = None
+            else:
+                sim = Simulation(build.gas_scene(spec, mu=mu0))
+                self._open_traj(sim)
+                rec = Recorder(sim, density=spec.density) if rec_prep else None
+                if rec is not None:
+                    rec.observe(sim)
+                self._compress_to_pressure(sim, rec, bar, later=second)
+                if key is not None:
+                    _SHARED[key] = (_Prepared(sim), {k: self.info[k] for k in _PREPARED_INFO})
+            if not friction:
+                return sim, rec
+            if rebuilt:
+                sim2 = Simulation(build.rebuild(sim, contact=build.contact_law(spec)), dt=sim.dt)
+                sim2.time = sim.time
+                if rec is not None:
+                    rec_new = Recorder(sim2, density=spec.density)
+                    rec_new.rows, rec_new.H0 = rec.rows, rec.H0
+                    rec_new.diss0 = rec.diss0 - sim.energies()["dissipated"]
+                    rec = rec_new
+                sim = sim2
+                self._compress_to_pressure(sim, rec, bar, stage="relax, friction on")
+        finally:
+            bar.close()
         return sim, rec
 
     def servo(self, sim, axes, targets, bias_limit=None):
@@ -333,10 +374,14 @@ class Driver:
         tau_i = 5.0 * self.prot.servo_tau * sim.t_c
         return Servo(sim, axes, targets, g, self.max_rate(), tau_i, bias_limit)
 
-    def _compress_to_pressure(self, sim, rec):
+    def _compress_to_pressure(self, sim, rec, bar=None, later=False, stage="relax"):
         """Strain-controlled compression at the preparation rate until the pressure reaches
         the target, then the servo holds it until the sample is relaxed (|p/p0 - 1| < 1 % and
-        E_kin/E_el < relax_ratio over three successive checks)."""
+        E_kin/E_el < relax_ratio over three successive checks).
+
+        ``bar``: the :class:`_StageBar` to count on (default a new one, closed here);
+        ``later``: another relaxation follows (counted in the bar's estimate); ``stage``: the
+        bar's name of the servo-held stage."""
         spec = self.spec
         d = self.d
         chunk = 200
@@ -344,7 +389,16 @@ class Driver:
         rv = self.max_rate() * d
         sim.set_velocity_gradient(-rv * np.eye(d) / d)
         max_steps = int(10 * math.log(0.95 / 0.05) / (rv * sim.dt) + 2e5)
-        with self.progress_bar(max_steps, sim, "prepare") as bar:
+        own = bar is None
+        if own:
+            bar = _StageBar("prepare", self.progress)
+        bar.start(sim)
+        # the bar's estimate of the steps to come: the compression to about random close
+        # packing, then at least three relaxation checks (and three more if one follows)
+        rest = 3 * every * (1 + int(later))
+        pv = float(np.sum(particle_volumes(sim)))
+        phi_rcp = PHI_RCP[d]
+        try:
 
             def step(n=every):
                 if rec is not None:
@@ -357,6 +411,8 @@ class Driver:
             # servo takes over at half the target (near jamming the pressure rises so steeply
             # that a block of full-rate steps overshoots to overlaps of many percent)
             while np.trace(sim.stress()) / d < 0.5 * spec.pressure:
+                squeeze = max(math.log(phi_rcp * sim.volume / pv), 0.0) / (rv * sim.dt)
+                bar.stage("compress", squeeze + rest)
                 step(chunk)
                 if sim.step_count > max_steps:
                     raise RuntimeError(
@@ -368,6 +424,7 @@ class Driver:
             cb = self.servo(sim, range(d), lambda s: np.full(d, p0))
             ok = 0
             while ok < 3:
+                bar.stage(stage, (3 - ok) * every + rest - 3 * every)
                 step()
                 p = np.trace(sim.stress()) / d
                 ek = sim.kinetic_energy() + sim.rotational_energy()
@@ -380,6 +437,9 @@ class Driver:
                         f"(target {p0:.4g}), E_kin/E_el = {ek / max(eel, 1e-300):.3g} "
                         f"(target < {spec.relax_ratio})"
                     )
+        finally:
+            if own:
+                bar.close()
         sim.release_stress_control()
         sim.set_velocity_gradient(np.zeros((d, d)))
         self.info["prepared_volume_fraction"] = float(np.sum(particle_volumes(sim)) / sim.volume)

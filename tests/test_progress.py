@@ -1,0 +1,28 @@
+"""Progress bars count the work actually done (issue 18)."""
+
+import tqdm.auto
+
+from dem.protocols import run_protocol
+
+
+def test_preparation_bar_ends_at_the_steps_it_took(monkeypatch):
+    """N = 60 disks prepared with friction off while compressing, then on (two compressions):
+    one bar covers both, named by stage, and it closes at 100 % with its total equal to the
+    preparation's step count (before: a budget of 1.1e6 steps, left at a few per cent, and a
+    second bar from 0 %)."""
+    bars = []
+
+    class Recorded(tqdm.auto.tqdm):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            bars.append(self)
+
+    monkeypatch.setattr(tqdm.auto, "tqdm", Recorded)
+    cfg = {"type": "prepare", "N": 60, "relax_ratio": 1e-2, "outputs": 10}
+    ds = run_protocol(cfg, progress=True)
+    steps = ds.attrs["preparation_steps"]
+    assert steps > 0
+    assert len(bars) == 1, [b.desc for b in bars]
+    (bar,) = bars
+    assert bar.n == bar.total == steps
+    assert bar.desc == "prepare: relax, friction on"
