@@ -46,7 +46,7 @@ import os
 import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 FORMAT = "micromacro-material-card"
 VERSION = 1
@@ -208,6 +208,33 @@ class MaterialCard:
                 f"(Pa, kg/m^3): {dims}"
             )
         object.__setattr__(self, "parameters", out)
+
+    def __repr__(self) -> str:
+        """A few lines: the card's name and size, then one line per entry (value, standard
+        error, SI units, model; an entry's quality flags, the blocking ones as INVALID), at most
+        :attr:`REPR_ROWS`."""
+        n = len(self.parameters)
+        bad = self.invalid()
+        head = f"MaterialCard {self.name!r}: {n} entries"
+        if bad:
+            head += f", {len(bad)} invalid ({', '.join(sorted(bad))})"
+        rows = [head]
+        width = max((len(k) for k in self.parameters), default=0)
+        for k in sorted(self.parameters)[: self.REPR_ROWS]:
+            p = self.parameters[k]
+            err = "" if p.stderr is None else f" +- {p.stderr:.2g}"
+            unit = "" if p.units == "1" else f" {p.units}"
+            if k in bad:
+                flag = f"  INVALID: {', '.join(sorted(bad[k]))}"
+            else:
+                flag = f"  flags: {', '.join(sorted(p.flags))}" if p.flags else ""
+            model = f"  ({p.model})" if p.model else ""
+            rows.append(f"  {k:<{width}} = {p.value:.4g}{err}{unit}{model}{flag}")
+        if n > self.REPR_ROWS:
+            rows.append(f"  ... {n - self.REPR_ROWS} more (card.to_dict() has them all)")
+        return "\n".join(rows)
+
+    REPR_ROWS: ClassVar[int] = 25
 
     def __getitem__(self, key: str) -> float:
         return self.require(key)[key]

@@ -93,6 +93,22 @@ class FitResult:
     dropped: int = 0
     starts: dict[str, float] = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        """A few lines: the law, the data size and goodness of fit, the parameters with their
+        standard errors (the data arrays are left out)."""
+        state = "success" if self.success else f"FAILED: {self.message}"
+        lines = [
+            f"FitResult {self.name}: {self.formula}",
+            f"  {self.ndata} points, reduced chi2 = {self.redchi:.3g}, {state}",
+        ]
+        for k, v in self.params.items():
+            if k in self.fixed:
+                lines.append(f"  {k} = {v:.4g} (fixed)")
+            else:
+                e = self.stderr.get(k)
+                lines.append(f"  {k} = {v:.4g}" + ("" if e is None else f" +- {e:.2g}"))
+        return "\n".join(lines)
+
     # ------------------------------------------------------------------ evaluation
     def __call__(self, **x) -> np.ndarray:
         """The fitted model at independent variables ``x`` (defaults: the data's)."""

@@ -539,6 +539,64 @@ class Scene:
                     f"(normal {list(w.normal)}, position {w.position})"
                 )
 
+    def __repr__(self) -> str:
+        """A few lines with the key numbers (SI units), not the arrays."""
+        return "\n".join(self.summary_lines())
+
+    def summary_lines(self) -> list[str]:
+        """The lines of :meth:`__repr__`: particles, contact law, domain, walls and options."""
+        p, d = self.particles, self.dim
+        r = p.radius
+        m = p.masses()
+        what = "spheres" if d == 3 else "disks"
+        lines = [
+            f"Scene: {d}D, {p.count} {what}, radius {r.min():.4g} .. {r.max():.4g} m "
+            f"(mean {r.mean():.4g} m), total mass {m.sum():.4g} kg"
+        ]
+        c = self.contact
+        n = c.normal
+        if isinstance(n, LinearNormal):
+            law = f"linear k = {n.stiffness:.4g} N/m"
+            if n.restitution is not None:
+                law += f", e_n = {n.restitution:.4g}"
+        elif isinstance(n, HertzNormal):
+            law = (
+                f"hertz E = {n.youngs_modulus:.4g} Pa, nu = {n.poisson_ratio:.4g}, "
+                f"e_n = {n.restitution:.4g}"
+            )
+        else:
+            law = f"luding k1 = {n.k1:.4g} N/m, k2max = {n.k2max:.4g} N/m, kc = {n.kc:.4g} N/m"
+            if n.vdw_force:
+                law += f", vdW {n.vdw_force:.4g} N over {n.vdw_range:.4g} m"
+        if c.friction is not None:
+            law += f"; friction mu = {c.friction.mu:.4g}"
+        for name, res in (("rolling", c.rolling), ("torsion", c.torsion)):
+            if res is not None:
+                law += f"; {name} mu = {res.mu:.4g}"
+        lines.append(f"  contact: {law}")
+        dom = self.domain
+        axes = "".join(a for a, f in zip("xyz", dom.periodic_flags, strict=False) if f)
+        edges = " x ".join(f"{e:.4g}" for e in np.linalg.norm(dom.matrix, axis=0))
+        vol = abs(np.linalg.det(dom.matrix))
+        phi = float(np.sum(np.pi * r**2 if d == 2 else 4 / 3 * np.pi * r**3)) / vol
+        lines.append(
+            f"  domain: cell {edges} m, periodic {axes or 'none'}, solid fraction {phi:.4g}"
+        )
+        extra = []
+        if self.walls:
+            kinds = ", ".join(sorted({w.control for w in self.walls}))
+            many = "s" if len(self.walls) > 1 else ""
+            extra.append(f"{len(self.walls)} wall{many} ({kinds})")
+        if self.gravity is not None:
+            extra.append("gravity (" + ", ".join(f"{g:.4g}" for g in self.gravity) + ") m/s^2")
+        if self.track_energy:
+            extra.append("energy tracked")
+        if self.seed is not None:
+            extra.append(f"seed {self.seed}")
+        if extra:
+            lines.append("  " + "; ".join(extra))
+        return lines
+
     @property
     def dim(self) -> int:
         return self.particles.dim

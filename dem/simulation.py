@@ -841,6 +841,20 @@ class Simulation:
         out[self.ids] = a
         return out
 
+    def __repr__(self) -> str:
+        """A few lines: the scene's, then the run's state (time, steps, dt, t_c, stress)."""
+        lines = self.scene.summary_lines()
+        lines[0] = "Simulation of a " + lines[0]
+        sig = self.stress()
+        unit = "Pa" if self.dim == 3 else "N/m"
+        p = float(np.trace(sig)) / self.dim
+        lines.append(
+            f"  state: t = {self.time:.4g} s after {self.step_count} steps of dt = "
+            f"{self.dt:.4g} s (t_c = {self.t_c:.4g} s), cell volume {self.volume:.4g} "
+            f"{'m3' if self.dim == 3 else 'm2'}, pressure {p:.4g} {unit} (compression > 0)"
+        )
+        return "\n".join(lines)
+
     @property
     def positions(self) -> np.ndarray:
         """Real positions [m], wrapped into the cell."""
