@@ -211,7 +211,7 @@ class MaterialCard:
 
     def __repr__(self) -> str:
         """A few lines: the card's name and size, then one line per entry (value, standard
-        error, SI units, model; an entry's quality flags, the blocking ones as INVALID), at most
+        error, SI units, the model's name; an entry's quality flags, the blocking ones as INVALID), at most
         :attr:`REPR_ROWS`."""
         n = len(self.parameters)
         bad = self.invalid()
@@ -228,7 +228,8 @@ class MaterialCard:
                 flag = f"  INVALID: {', '.join(sorted(bad[k]))}"
             else:
                 flag = f"  flags: {', '.join(sorted(p.flags))}" if p.flags else ""
-            model = f"  ({p.model})" if p.model else ""
+            model = p.model.split(":")[0].split(",")[0].split(" (")[0]
+            model = f"  ({model[:29] + '...' if len(model) > 32 else model})" if model else ""
             rows.append(f"  {k:<{width}} = {p.value:.4g}{err}{unit}{model}{flag}")
         if n > self.REPR_ROWS:
             rows.append(f"  ... {n - self.REPR_ROWS} more (card.to_dict() has them all)")
