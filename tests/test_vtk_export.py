@@ -132,6 +132,11 @@ def test_bad_input_is_one_line(tmp_path, capsys):
     assert cli(["vtk", str(tmp_path / "missing.nc"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("micromacro vtk: ") and "missing.nc" in err and err.count("\n") == 1
+    with pytest.raises(SystemExit) as exit_:
+        cli(["vtk", str(tmp_path / "missing.nc"), "--frames", "a:b"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --frames: not a slice: 'a:b'" in err and err.count("\n") == 1
     ds, *_ = trajectory(2)
     with pytest.raises(TrajectoryError, match=re.escape("frames: slice(5, None, None)")):
         write_vtk(ds, tmp_path, frames=slice(5, None))

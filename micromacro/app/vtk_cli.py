@@ -22,25 +22,31 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="micromacro vtk", description=__doc__.split("\n")[0])
     p.add_argument("trajectory", help="contract-1 netCDF trajectory")
     p.add_argument("--out", help="output folder (default: TRAJECTORY's stem + _vtk beside it)")
-    p.add_argument("--frames", default=":", help="python slice of frames, e.g. 10: or ::2")
+    p.add_argument(
+        "--frames", type=frame_slice, default=":", help="python slice of frames, e.g. 10: or ::2"
+    )
     p.add_argument("--ascii", action="store_true", help="ASCII XML instead of compressed binary")
     return p
+
+
+def frame_slice(text: str) -> slice:
+    """``--frames`` as a slice (``"10:"``, ``"::2"``; one index ``"3"`` is that frame)."""
+    from micromacro.app.cg_cli import _slice
+
+    try:
+        return _slice(text)
+    except (ValueError, TypeError):
+        raise argparse.ArgumentTypeError(f"not a slice: {text!r}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
     """``micromacro vtk TRAJECTORY --out DIR``; returns the exit code."""
     args = _parser().parse_args(argv)
-    from micromacro.app.cg_cli import _slice
     from micromacro.vtk_export import write_vtk
 
     src = Path(args.trajectory)
-    try:
-        frames = _slice(args.frames)
-    except (ValueError, TypeError):
-        print(f"micromacro vtk: --frames: not a slice: {args.frames!r}", file=sys.stderr)
-        return 2
     out = Path(args.out) if args.out else src.with_name(src.stem + "_vtk")
-    files = write_vtk(src, out, frames=frames, binary=not args.ascii)
+    files = write_vtk(src, out, frames=args.frames, binary=not args.ascii)
     n = (len(files) - 3) // 3
     print(f"wrote {n} frames to {out}: " + ", ".join(p.name for p in files[:3]))
     return 0
