@@ -49,6 +49,10 @@ def test_notebook_runs_and_plots_inline(path, tmp_path, monkeypatch):
     shutil.copytree(EXAMPLES, work, ignore=shutil.ignore_patterns("*.ipynb", ".ipynb_checkpoints"))
     monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel chooses: inline
     book = nbformat.read(path, as_version=4)
+    # after the notebook, its kernel tells the backend matplotlib ended up with
+    book.cells.append(
+        nbformat.v4.new_code_cell("import matplotlib; print(matplotlib.get_backend())")
+    )
     client = nbclient.NotebookClient(
         book, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(work)}}
     )
@@ -61,3 +65,5 @@ def test_notebook_runs_and_plots_inline(path, tmp_path, monkeypatch):
         if out.output_type in ("display_data", "execute_result") and "image/png" in out["data"]
     ]
     assert len(images) >= PLOTS[path.stem], f"{path.name}: {len(images)} inline plots"
+    backend = book.cells[-1].outputs[0]["text"].strip()
+    assert "inline" in backend, f"{path.name}: matplotlib backend {backend!r}"
