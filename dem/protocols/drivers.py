@@ -334,37 +334,37 @@ class Driver:
         if _SHARED is not None and not rec_prep and not self.prot.trajectory:
             if rebuilt or not friction:
                 key = (repr(spec), self.prot.servo_tau, self.max_rate())
-        # one bar over the whole preparation (both compressions with the friction switch)
+        # one bar over the whole preparation (both compressions with the friction switch);
+        # closed at the end (after an error, when it is garbage-collected)
         bar = _StageBar("prepare", self.progress)
         second = rebuilt and friction  # a second relaxation, with friction, follows the first
-        try:
-            if key is not None and key in _SHARED:
-                sim, info = _SHARED[key]
-                self.info.update(info)
-                rec = None
-            else:
-                sim = Simulation(build.gas_scene(spec, mu=mu0))
-                self._open_traj(sim)
-                rec = Recorder(sim, density=spec.density) if rec_prep else None
-                if rec is not None:
-                    rec.observe(sim)
-                self._compress_to_pressure(sim, rec, bar, later=second)
-                if key is not None:
-                    _SHARED[key] = (_Prepared(sim), {k: self.info[k] for k in _PREPARED_INFO})
-            if not friction:
-                return sim, rec
-            if rebuilt:
-                sim2 = Simulation(build.rebuild(sim, contact=build.contact_law(spec)), dt=sim.dt)
-                sim2.time = sim.time
-                if rec is not None:
-                    rec_new = Recorder(sim2, density=spec.density)
-                    rec_new.rows, rec_new.H0 = rec.rows, rec.H0
-                    rec_new.diss0 = rec.diss0 - sim.energies()["dissipated"]
-                    rec = rec_new
-                sim = sim2
-                self._compress_to_pressure(sim, rec, bar, stage="relax, friction on")
-        finally:
+        if key is not None and key in _SHARED:
+            sim, info = _SHARED[key]
+            self.info.update(info)
+            rec = None
+        else:
+            sim = Simulation(build.gas_scene(spec, mu=mu0))
+            self._open_traj(sim)
+            rec = Recorder(sim, density=spec.density) if rec_prep else None
+            if rec is not None:
+                rec.observe(sim)
+            self._compress_to_pressure(sim, rec, bar, later=second)
+            if key is not None:
+                _SHARED[key] = (_Prepared(sim), {k: self.info[k] for k in _PREPARED_INFO})
+        if not friction:
             bar.close()
+            return sim, rec
+        if rebuilt:
+            sim2 = Simulation(build.rebuild(sim, contact=build.contact_law(spec)), dt=sim.dt)
+            sim2.time = sim.time
+            if rec is not None:
+                rec_new = Recorder(sim2, density=spec.density)
+                rec_new.rows, rec_new.H0 = rec.rows, rec.H0
+                rec_new.diss0 = rec.diss0 - sim.energies()["dissipated"]
+                rec = rec_new
+            sim = sim2
+            self._compress_to_pressure(sim, rec, bar, stage="relax, friction on")
+        bar.close()
         return sim, rec
 
     def servo(self, sim, axes, targets, bias_limit=None):
