@@ -24,6 +24,8 @@ import lmfit
 import numpy as np
 from scipy import stats
 
+from contracts.atomic import save_figure_atomic
+
 #: a fit whose data have a stated noise (``sigma``, absolute) is flagged when its chi-square
 #: exceeds the (1 - CHI2_P) quantile of the chi-square distribution of its degrees of freedom:
 #: residuals that large arise by chance with probability below 0.1 % if the noise is as stated
@@ -351,7 +353,7 @@ class FitResult:
         if group is not None:
             ax.legend(fontsize=7)
         if path is not None:
-            fig.savefig(path, dpi=110)
+            save_figure_atomic(fig, path, dpi=110)
             if made:
                 plt.close(fig)
         return fig

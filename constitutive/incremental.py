@@ -34,6 +34,7 @@ import numba
 import numpy as np
 
 from constitutive.fitting import FitError, FitResult, ParamSpec, data_and_residual_axes, fit
+from contracts.atomic import save_figure_atomic
 
 
 @dataclass(frozen=True)
@@ -239,7 +240,7 @@ class IncrementalFit(FitResult):
         ax.legend(fontsize=6)
         ax.set_title(title or f"incremental model: {self.formula}", fontsize=8, wrap=True)
         if path is not None:
-            fig.savefig(path, dpi=110)
+            save_figure_atomic(fig, path, dpi=110)
             if made:
                 plt.close(fig)
         return fig

@@ -57,6 +57,7 @@ from constitutive.builder import CardBuilder, quality
 from constitutive.card import CardError
 from constitutive.fitting import FitError, FitResult
 from constitutive.incremental import StrainPathTest, fit_incremental, relative_error
+from contracts.atomic import write_text_atomic
 
 PRESSURE = "confining_pressure"
 #: the sweep dim of a preloaded campaign's axial strain (> 0 compression, < 0 extension)
@@ -835,7 +836,7 @@ def write(
             "**The card has invalid entries**"
             + (" (written because of --allow-invalid)." if allow_invalid else "; not written:"),
         ] + [f"- {k}: {', '.join(f)}" for k, f in bad.items()]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
+    write_text_atomic(out / "report.md", "\n".join(lines) + "\n")
     if bad and not allow_invalid:
         raise CardError(
             f"refusing to write an invalid card to {path} (--allow-invalid writes it flagged):\n"

@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import sys
-import tempfile
 import threading
 import types
 from pathlib import Path
@@ -20,6 +18,7 @@ import numpy as np
 import xarray as xr
 
 import continuum
+from contracts.atomic import write_atomic
 
 AXES = ["x", "y", "z"]
 
@@ -178,17 +177,7 @@ def field_dataset(result, *, problem: str, config: dict, card=None, curves=None)
 
 
 def _atomic(path: Path, write):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=path.suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return path
+    return write_atomic(path, write, keep_suffix=True)  # meshio reads the format from it
 
 
 def write_netcdf(ds: xr.Dataset, path) -> Path:

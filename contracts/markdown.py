@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from contracts.atomic import write_text_atomic
 from contracts.table import CONTRACTS
 
 MARKER = re.compile(r"(<!-- table: (\w+) -->\n)(.*?)(<!-- end table -->)", re.S)
@@ -44,7 +45,7 @@ def update(path) -> bool:
     old = path.read_text()
     new = MARKER.sub(lambda m: m.group(1) + render(m.group(2)) + m.group(4), old)
     if new != old:
-        path.write_text(new)
+        write_text_atomic(path, new)
     return new != old
 
 

@@ -10,7 +10,6 @@ Contacts of all frames are one CF contiguous ragged array: ``contact_count(frame
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import netCDF4
 import numpy as np
 
 from contracts import TRAJECTORY
+from contracts.atomic import commit_temporary, temporary_path
 from dem import __version__
 
 # contract-1 energy variables and their keys in Simulation.energies()
@@ -37,7 +37,8 @@ class TrajectoryWriter:
     Parameters
     ----------
     path : str or path
-        Final file name; frames go to ``path + ".part"`` until :meth:`close`.
+        Final file name; frames go to a temporary file beside it
+        (:func:`contracts.atomic.temporary_path`) until :meth:`close` renames it.
     sim : Simulation
         Supplies the static data (radius, mass, inertia, walls) and provenance.
     """
@@ -45,7 +46,7 @@ class TrajectoryWriter:
     def __init__(self, path, sim):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = self.path.with_name(self.path.name + ".part")
+        self.tmp = temporary_path(self.path)
         self.frames = 0
         self.ncontacts = 0
         d = sim.dim
@@ -171,7 +172,7 @@ class TrajectoryWriter:
         if self.nc is not None:
             self.nc.close()
             self.nc = None
-            os.replace(self.tmp, self.path)
+            commit_temporary(self.tmp, self.path)
         return self.path
 
     def __enter__(self):

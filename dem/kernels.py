@@ -29,11 +29,11 @@ import hashlib
 import importlib.util
 import os
 import sys
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import ModuleType
 
+from contracts.atomic import write_text_atomic
 from dem.layout import NEN, NINFO, NPRM, Energy, Info, Param, Status
 
 _TEMPLATE = Path(__file__).with_name("_kernel.py")
@@ -151,10 +151,7 @@ def get_kernel(features: Features) -> ModuleType:
         return _loaded[name]
     path = cache_dir() / f"{name}.py"
     if not path.exists() or path.read_text() != src:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        with os.fdopen(fd, "w") as fh:
-            fh.write(src)
-        os.replace(tmp, path)
+        write_text_atomic(path, src)
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from contracts.atomic import save_figure_atomic
+
 
 def _axes(ax, figsize=(5, 3.6)):
     """(figure, axes, made_here) for ``ax`` (None: a new pyplot figure)."""
@@ -34,7 +36,7 @@ def _finish(fig, path, made_here):
         path.parent.mkdir(parents=True, exist_ok=True)
         if made_here:
             fig.tight_layout()
-        fig.savefig(path, dpi=120)
+        save_figure_atomic(fig, path, dpi=120)
         if made_here:
             import matplotlib.pyplot as plt
 

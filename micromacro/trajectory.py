@@ -33,7 +33,6 @@ from __future__ import annotations
 import itertools
 import json
 import os
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +41,7 @@ import numpy as np
 import xarray as xr
 
 from contracts import HISTORY, TRAJECTORY, ContractError, validate
+from contracts.atomic import write_atomic
 from micromacro import __version__
 
 # the variables of contract 1 (dims, units in 2D and 3D, long names) are the one table
@@ -801,20 +801,15 @@ def write_trajectory(ds: xr.Dataset, path: str | os.PathLike) -> Path:
     """
     validate_trajectory(ds)
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        encoding = {
-            name: {"_FillValue": None}
-            for name, var in ds.variables.items()
-            if var.dtype.kind in "fiu"
-        }
-        ds.to_netcdf(tmp, format="NETCDF4", unlimited_dims=["frame"], encoding=encoding)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
+    encoding = {
+        name: {"_FillValue": None} for name, var in ds.variables.items() if var.dtype.kind in "fiu"
+    }
+    return write_atomic(
+        path,
+        lambda tmp: ds.to_netcdf(
+            tmp, format="NETCDF4", unlimited_dims=["frame"], encoding=encoding
+        ),
+    )
 
 
 def read_trajectory(path: str | os.PathLike, *, chunks=None) -> xr.Dataset:

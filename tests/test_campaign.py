@@ -127,8 +127,15 @@ log = "{log}"
     finished = {p.stem for p in runs.glob("*.nc")}
     assert 2 <= len(finished) < 8
     n_before = len(log.read_text().splitlines())
+    # what a writer killed mid-write leaves (the kill above may or may not have left one)
+    from contracts.atomic import stray_temporaries, temporary_path
+
+    temporary_path(runs / "abc.nc").write_bytes(b"half a run")
+    temporary_path(out / "campaign.nc").write_bytes(b"half a result")
+    assert len(stray_temporaries(out)) >= 2
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
+    assert stray_temporaries(out) == []  # the resumed campaign removed them
     resumed = [json.loads(x) for x in log.read_text().splitlines()[n_before:]]
     camp = Campaign.from_toml(toml)
     ids = {run["id"]: run["params"]["mu"] for run in camp.runs()}

@@ -76,7 +76,7 @@ def test_trajectory_follows_contract_1(dim, tmp_path):
     path = tmp_path / "traj.nc"
     every, steps = 40, 200
     seen = record_run(sim, path, steps, every)
-    assert path.exists() and not (tmp_path / "traj.nc.part").exists()
+    assert path.exists() and sorted(tmp_path.iterdir()) == [path]  # no temporary file left
     with xr.open_dataset(path) as ds:
         check_contract(ds, sim, ("tangential_spring", "rolling_spring"))
         assert ds.sizes["frame"] == steps // every + 1 == len(seen)

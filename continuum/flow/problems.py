@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -32,6 +30,7 @@ from scipy.optimize import curve_fit
 from scipy.special import erf
 
 from continuum.assembly import Assembler
+from contracts.atomic import write_atomic
 
 from .rheology import IllPosedError, MuI, NoSteadyFlowError
 from .solvers import solve_local, solve_nonlocal
@@ -330,10 +329,7 @@ def _write(ds: xr.Dataset, out_dir, name: str) -> None:
         return
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out, prefix=name, suffix=".tmp")
-    os.close(fd)
-    ds.to_netcdf(tmp)
-    os.replace(tmp, out / name)
+    write_atomic(out / name, ds.to_netcdf)
 
 
 def _element(dim, order):

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, fields
@@ -26,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from contracts.atomic import write_atomic
 from contracts.peak import PEAK_STRAIN_WINDOW, peak_of_curve
 from dem import __version__
 from dem.io import TrajectoryWriter
@@ -493,13 +493,8 @@ def _jsonable(d):
 
 
 def write_dataset(ds, path):
-    """Write atomically (temporary name, then rename)."""
-
-    path = Path(path)
-    tmp = path.with_name(path.name + ".part")
-    ds.to_netcdf(tmp, engine="netcdf4")
-    os.replace(tmp, path)
-    return path
+    """Write ``ds`` to netCDF4 at ``path`` atomically (:func:`contracts.atomic.write_atomic`)."""
+    return write_atomic(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4"))
 
 
 def summarise(ds, cfg: Config, rate: float) -> dict:

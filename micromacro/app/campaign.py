@@ -36,7 +36,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 import tomllib
 import traceback
@@ -47,6 +46,7 @@ import numpy as np
 import xarray as xr
 
 from contracts import TIMESERIES
+from contracts.atomic import remove_stray_temporaries, write_atomic, write_text_atomic
 from micromacro import __version__
 
 DEFAULT_TASK = "dem.protocols:run_protocol"
@@ -183,10 +183,7 @@ def _load_task(path: str):
 
 
 def _atomic_netcdf(ds: xr.Dataset, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    ds.to_netcdf(tmp)
-    os.replace(tmp, path)
+    write_atomic(path, ds.to_netcdf)
 
 
 def execute_run(task: str, protocol: dict, run: dict, runs_dir: str, retries: int) -> dict:
@@ -239,7 +236,7 @@ def execute_run(task: str, protocol: dict, run: dict, runs_dir: str, retries: in
         "seed": run["seed"],
         "seconds": time.perf_counter() - t0,
     }
-    (runs_dir / f"{run['id']}.failed.json").write_text(json.dumps(rec, indent=1))
+    write_text_atomic(runs_dir / f"{run['id']}.failed.json", json.dumps(rec, indent=1))
     return rec
 
 
@@ -272,6 +269,8 @@ def run_campaign(
     campaign : Campaign
     out_dir : path
         Gets ``runs/`` (one file per finished run), ``campaign.json`` and ``campaign.nc``.
+        Resuming (``campaign.json`` exists) removes the temporary files a killed campaign
+        left there (:func:`contracts.atomic.remove_stray_temporaries`) before it starts.
     client : dask.distributed.Client, optional
         Use this client; otherwise ``[cluster] address`` or a LocalCluster with
         ``n_workers`` processes (default: the machine's cores), one thread each.
@@ -304,7 +303,9 @@ def run_campaign(
             raise CampaignError(
                 f"{str(out)!r} holds a campaign with another protocol or task; use a new folder"
             )
-    spec_path.write_text(json.dumps(spec, indent=1))
+        # a resumed campaign: the temporary files of a killed one's writers go
+        remove_stray_temporaries(out)
+    write_text_atomic(spec_path, json.dumps(spec, indent=1))
     runs = campaign.runs()
     todo = [r for r in runs if not (runs_dir / f"{r['id']}.nc").exists()]
     results = {}
@@ -341,7 +342,7 @@ def run_campaign(
                     res = fut.result()
                 except Exception as e:  # the worker died more often than dask allows
                     res = {"id": fut.key[4:], "status": "failed", "error": repr(e)}
-                    (runs_dir / f"{res['id']}.failed.json").write_text(json.dumps(res))
+                    write_text_atomic(runs_dir / f"{res['id']}.failed.json", json.dumps(res))
                 results[res["id"]] = res
                 if bar is not None:
                     bar.update(1)

@@ -29,6 +29,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from contracts.atomic import write_atomic
+
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="micromacro cg", description=__doc__.split("\n")[0])
@@ -172,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
                 **opts,
             )
         out.attrs["command"] = "micromacro cg " + " ".join(argv or sys.argv[1:])
-        out.to_netcdf(args.output)
+        write_atomic(args.output, out.to_netcdf)
     except (ValueError, NotImplementedError) as err:
         print(f"micromacro cg: {err}", file=sys.stderr)
         return 2

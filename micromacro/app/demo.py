@@ -47,6 +47,8 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from contracts.atomic import write_atomic, write_text_atomic
+
 STAGES = ("dem", "cg", "fit", "predict", "continuum", "report")
 
 
@@ -107,7 +109,7 @@ def write_toml(path: Path, tables: dict, header: str = "") -> Path:
 
     for name, table in tables.items():
         emit(name, table)
-    path.write_text("\n".join(lines).lstrip("\n") + "\n")
+    write_text_atomic(path, "\n".join(lines).lstrip("\n") + "\n")
     return path
 
 
@@ -186,7 +188,7 @@ def stage_dem(out: Path, cfg: dict, workers: int, progress: bool) -> StageRecord
                     f"campaign {name!r}: {ds.attrs['n_failed']} run(s) failed; "
                     f"see {out / name / 'runs'}/*.failed.json"
                 )
-            fit_ready(ds).to_netcdf(out / f"{name}.nc")
+            write_atomic(out / f"{name}.nc", fit_ready(ds).to_netcdf)
             rec.files += [f"{name}/campaign.nc", f"{name}.nc"]
             rec.data[f"{name}_seconds"] = time.perf_counter() - t0
             rec.data[f"{name}_runs"] = len(camp.runs())
@@ -641,7 +643,7 @@ def run_demo(
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_defaults(quick)
-    (out / "demo-config.json").write_text(json.dumps(cfg, indent=1))
+    write_text_atomic(out / "demo-config.json", json.dumps(cfg, indent=1))
     records: list[StageRecord] = []
     failed = None
     runners = {
@@ -661,7 +663,7 @@ def run_demo(
             failed = (name, f"{type(e).__name__}: {e}")
             import traceback
 
-            (out / "demo-error.txt").write_text(traceback.format_exc())
+            write_text_atomic(out / "demo-error.txt", traceback.format_exc())
             _bar_print(
                 f"[demo] stage {name!r} FAILED after {time.perf_counter() - t0:.1f} s: "
                 f"{failed[1]}\n[demo] the files of the stages before it are kept in {out}; "
@@ -697,7 +699,7 @@ def _load_records(out: Path) -> dict:
 
 def _save_records(out: Path, recs: dict) -> None:
     data = {k: v.__dict__ for k, v in recs.items()}
-    (out / "demo-stages.json").write_text(json.dumps(data, indent=1, default=str))
+    write_text_atomic(out / "demo-stages.json", json.dumps(data, indent=1, default=str))
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -746,7 +748,7 @@ def main(argv: list[str] | None = None) -> int:
 
         src, dst = args.fit_ready
         with xr.open_dataset(src) as ds:
-            fit_ready(ds.load()).to_netcdf(dst)
+            write_atomic(dst, fit_ready(ds.load()).to_netcdf)
         print(f"wrote {dst}")
         return 0
     if args.workers < 1:

@@ -45,6 +45,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from contracts.atomic import save_figure_atomic, write_text_atomic
+
 #: the model names of ``micromacro predict --model``
 MODELS = ("drucker-prager", "mohr-coulomb", "incremental", "anisotropic")
 
@@ -778,7 +780,7 @@ def plot_comparison(res, path, labels=("DEM", "model")):
         axs[1, c].set_ylabel("model - DEM")
     axs[0, 0].legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure_atomic(fig, path, dpi=100)
     plt.close(fig)
     return path
 
@@ -867,6 +869,6 @@ def compare_main(argv=None) -> int:
             "samples": res["samples"],
             "normalised_rms_error": res["errors"],
         }
-        (out / "compare.json").write_text(json.dumps(summary, indent=2) + "\n")
+        write_text_atomic(out / "compare.json", json.dumps(summary, indent=2) + "\n")
         print(f"wrote {out / 'compare.png'} and {out / 'compare.json'}")
     return 0

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from contracts.atomic import save_figure_atomic, write_text_atomic
+
 BENCHMARK_PNGS = {
     "cg_accuracy_full.png": "coarse-graining: error against cost for kernels and widths",
     "continuum_ep_footing.png": "footing: error against Prandtl vs mesh size and element order",
@@ -79,7 +81,7 @@ def _done(fig, path, made_here):
     if made_here:
         fig.tight_layout()
     if path is not None:
-        fig.savefig(path, dpi=110)
+        save_figure_atomic(fig, path, dpi=110)
         if made_here:
             _plt().close(fig)
     return fig
@@ -709,7 +711,7 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
         L += r.commands
     L += ["```", ""]
     path = out / "report.md"
-    path.write_text("\n".join(L) + "\n")
+    write_text_atomic(path, "\n".join(L) + "\n")
     return path
 
 

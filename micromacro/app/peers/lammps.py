@@ -12,6 +12,8 @@ import shutil
 import subprocess
 from pathlib import Path
 
+from contracts.atomic import write_text_atomic
+
 
 def find_lammps() -> str | None:
     """Path of the LAMMPS executable (``$MICROMACRO_LAMMPS``, ``lmp``, ``lmp_serial``), or None."""
@@ -53,7 +55,7 @@ def run_lammps(
         raise FileNotFoundError("LAMMPS is not installed (no 'lmp' on PATH)")
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
-    (workdir / "in.lammps").write_text(script)
+    write_text_atomic(workdir / "in.lammps", script)
     cmd = [exe, "-in", "in.lammps", "-log", "log.lammps", "-screen", "none"]
     env = dict(os.environ, OMP_NUM_THREADS=str(threads))
     if threads > 1:
