@@ -32,6 +32,7 @@ from pathlib import Path
 __all__ = [
     "atomic_output",
     "commit_temporary",
+    "recording_writes",
     "default_mode",
     "remove_stray_temporaries",
     "save_figure_atomic",
@@ -43,6 +44,23 @@ __all__ = [
 
 # NAME.XXXXXXXX.tmp[SUFFIX]: eight characters of token_hex(4)
 _STRAY = re.compile(r"^.+\.[0-9a-f]{8}\.tmp(\.[^.]+)?$")
+
+
+_RECORDERS: list[list[Path]] = []
+"""The lists of :func:`recording_writes` blocks open in this process."""
+
+
+@contextlib.contextmanager
+def recording_writes() -> Iterator[list[Path]]:
+    """Within this block, every file committed by this module in this process is appended to
+    the yielded list (in order, once each): what a command wrote, for its closing summary.
+    Files written by other processes (a campaign's workers) are not seen."""
+    seen: list[Path] = []
+    _RECORDERS.append(seen)
+    try:
+        yield seen
+    finally:
+        _RECORDERS.remove(seen)
 
 
 def default_mode() -> int:
@@ -90,6 +108,9 @@ def commit_temporary(tmp: str | os.PathLike, path: str | os.PathLike) -> Path:
     os.chmod(tmp, default_mode())
     os.replace(tmp, path)
     _fsync(path.parent, directory=True)
+    for seen in _RECORDERS:
+        if path not in seen:
+            seen.append(path)
     return path
 
 

@@ -55,6 +55,7 @@ from dem.layout import (
     Walls,
 )
 from dem.layout import Param as P
+from dem.memory import check_memory
 from dem.scene import LinearNormal, LudingNormal, Scene, SceneError
 
 STATUS = {
@@ -234,6 +235,8 @@ class Simulation:
         self.dim = d
         p = scene.particles
         self.N = p.count
+        # refused before the engine's arrays are allocated (dem.memory: the estimate)
+        check_memory(self.N, d, walls=len(scene.walls), threads=threads)
         self.radius = p.radius.copy()
         self.mass = p.masses()
         self.inertia = p.inertias()
@@ -970,11 +973,13 @@ class Simulation:
         return out
 
     # ------------------------------------------------------------------ checkpoints
-    def save_checkpoint(self, path: str | os.PathLike) -> Path:
+    def save_checkpoint(self, path: str | os.PathLike, extra: dict | None = None) -> Path:
         """Save everything needed to continue bit for bit (atomically: temp file + rename).
 
         Holds the state arrays, the contact list with all history, wall and cell controller
-        state, energy accumulators, time and step, and the scene (as JSON).
+        state, energy accumulators, time and step, and the scene (as JSON); ``extra``: a
+        JSON-able dict of the caller's own state (a protocol's servo, stage and series),
+        stored as the entry ``extra`` (see ``dem.protocols.drivers.read_checkpoint_extra``).
         """
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -1010,6 +1015,8 @@ class Simulation:
             "energy_start": self.energy_start,
         }
         arrays["meta"] = np.array(json.dumps(meta))
+        if extra is not None:
+            arrays["extra"] = np.array(json.dumps(extra))
         with atomic_output(path) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
         return path

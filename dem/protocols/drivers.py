@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import warnings
 from contextlib import contextmanager
 from dataclasses import asdict, fields
 from pathlib import Path
@@ -220,7 +221,18 @@ class Driver:
             cls = DRIVERS[cfg.protocol.type]
         return super().__new__(cls)
 
-    def __init__(self, cfg: Config, out_dir=None, progress: bool = False):
+    checkpointable = False
+    """Whether the test phase (:meth:`drive`) can continue from a checkpoint (see
+    :meth:`cannot_checkpoint`)."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        out_dir=None,
+        progress: bool = False,
+        checkpoint_every: int | None = None,
+        resume: bool = False,
+    ):
         self.cfg = cfg
         self.spec = cfg.scene
         self.prot = cfg.protocol
@@ -236,6 +248,22 @@ class Driver:
         self.info: dict = {}
         if self.prot.trajectory and self.out_dir is None:
             raise ProtocolError("protocol.trajectory = true needs an output folder (out_dir)")
+        if checkpoint_every is not None and (
+            isinstance(checkpoint_every, bool)
+            or not isinstance(checkpoint_every, int)
+            or checkpoint_every < 1
+        ):
+            raise ProtocolError(f"checkpoint_every = {checkpoint_every!r}: must be an integer >= 1")
+        self.checkpoint_every = checkpoint_every
+        self.resume = bool(resume)
+        self.resumed: dict | None = None  # the protocol state of the checkpoint resumed from
+        self._saved_at: int | None = None  # step of the last checkpoint written or read
+        if checkpoint_every or resume:
+            if self.out_dir is None:
+                raise ProtocolError("checkpoints (checkpoint_every, resume) need an out_dir")
+            why = self.cannot_checkpoint()
+            if why:
+                raise ProtocolError(f"protocol.type = {self.prot.type!r}: {why}")
 
     # ----------------------------------------------------------------- helpers
     def gain(self, sim) -> float:
@@ -281,6 +309,76 @@ class Driver:
                 callback(s)
 
         sim.run(steps, output=out, every=every, callback=cb, chunk=int(chunk or min(every, 1000)))
+
+    # ----------------------------------------------------------------- checkpoints
+    def cannot_checkpoint(self) -> str | None:
+        """Why this run cannot checkpoint (``None``: it can). A driver that sets
+        :attr:`checkpointable` continues its :meth:`drive` from the state
+        :meth:`maybe_checkpoint` saved."""
+        if not self.checkpointable:
+            return (
+                "this protocol does not checkpoint yet (the strain-path protocols do: "
+                "isotropic, uniaxial, deviatoric, biaxial, isobaric, tension, preloaded)"
+            )
+        if self.prot.trajectory:
+            return "a run with trajectory = true cannot checkpoint (the trajectory is streamed)"
+        return None
+
+    @property
+    def checkpoint_path(self) -> Path:
+        """``out_dir/checkpoint.npz``: the state of a run with ``checkpoint_every``."""
+        return self.out_dir / CHECKPOINT
+
+    def save_checkpoint(self, sim, phase: str, **state) -> Path:
+        """Write the engine's checkpoint of ``sim`` with this driver's state (``phase``, the
+        info so far and ``state``, JSON) into :attr:`checkpoint_path`, atomically."""
+        st = {
+            "format": "micromacro-protocol-checkpoint",
+            "input": self.cfg.to_dict(),
+            "phase": phase,
+            "info": self.info,
+            **state,
+        }
+        self._saved_at = sim.step_count
+        return sim.save_checkpoint(self.checkpoint_path, extra=_encode(st))
+
+    def maybe_checkpoint(self, sim, phase: str, state) -> None:
+        """At a chunk boundary of a resumable phase: save a checkpoint when ``sim`` has passed
+        a multiple of ``checkpoint_every`` steps since the last one (``state()`` gives the
+        phase's state). A checkpoint falls at the first chunk boundary at or after each
+        multiple, so the chunks, and the run, are those of a run without checkpoints."""
+        n = self.checkpoint_every
+        if n and sim.step_count // n > (self._saved_at or 0) // n:
+            self.save_checkpoint(sim, phase, **state())
+
+    def load_checkpoint(self):
+        """On ``resume``: the simulation of :attr:`checkpoint_path` (``None`` when there is
+        none: the run starts from the beginning), its driver state in :attr:`resumed`. A
+        checkpoint of another input is refused (:class:`ProtocolError`)."""
+        path = self.checkpoint_path
+        if not path.exists():
+            return None
+        st = _decode(read_checkpoint_extra(path))
+        if st.get("format") != "micromacro-protocol-checkpoint":
+            raise ProtocolError(f"{str(path)!r} is not the checkpoint of a protocol run")
+        if json.dumps(st["input"], sort_keys=True) != json.dumps(
+            json.loads(json.dumps(self.cfg.to_dict())), sort_keys=True
+        ):
+            raise ProtocolError(
+                f"--resume: {str(path)!r} is the checkpoint of another input; remove it or "
+                "give the input it was written for"
+            )
+        sim = Simulation.from_checkpoint(path)
+        self.info = dict(st["info"])
+        self.resumed = st
+        self._saved_at = sim.step_count
+        return sim
+
+    def resumed_state(self, phase: str) -> dict | None:
+        """The state saved by phase ``phase`` if this run resumes inside it (else ``None``)."""
+        if self.resumed is not None and self.resumed["phase"] == phase:
+            return self.resumed
+        return None
 
     # ----------------------------------------------------------------- preparation
     def prepare(self, rec_prep: bool = False, friction: bool = True):
@@ -431,12 +529,20 @@ class Driver:
         """Start, drive, close the trajectory; returns the contract-2 dataset (and writes it
         to ``out_dir/timeseries.nc`` when given). ``self.sim`` is the final state."""
         t_start = time.perf_counter()
-        sim, rec = self.drive(self.start())
+        sample = self.load_checkpoint() if self.resume else None
+        if sample is None:
+            sample = self.start()
+            if self.checkpoint_every:
+                self.save_checkpoint(sample, "started")
+        sim, rec = self.drive(sample)
         if self.traj is not None:
             self.traj.close()
         self.sim = sim  # the final state (the walled box's, for that protocol)
         wall = time.perf_counter() - t_start
-        return self.dataset(sim, rec, wall)
+        ds = self.dataset(sim, rec, wall)
+        if (self.checkpoint_every or self.resume) and self.checkpoint_path.exists():
+            self.checkpoint_path.unlink()  # the run is complete: timeseries.nc holds it
+        return ds
 
     # ----------------------------------------------------------------- output
     def dataset(self, sim, rec, wall_time):
@@ -465,6 +571,11 @@ class Driver:
         }
         for k, v in {**self.info, **summary}.items():
             attrs[k] = v
+        flags = result_flags(ds0, attrs)
+        attrs["result_flags"] = " ".join(flags)
+        attrs["result_flags_why"] = json.dumps(flags)
+        for why in flags.values():
+            warnings.warn(f"{prot.type}: {why}", EmptyResultWarning, stacklevel=3)
         for k in ("mu", "mu_r", "k1_over_k2", "kc_over_k2", "phi_f", "pressure"):
             attrs["scene_" + k] = float(getattr(spec, k))
         ds = rec.to_dataset(attrs)
@@ -472,6 +583,118 @@ class Driver:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             write_dataset(ds, self.out_dir / "timeseries.nc")
         return ds
+
+
+SERVO_TOLERANCE = 0.2
+"""``stress_error_rms`` (relative to the target) above which a servo missed its target."""
+
+
+class EmptyResultWarning(UserWarning):
+    """A protocol's result is physically empty or did not do what it was asked
+    (:func:`result_flags`)."""
+
+
+def result_flags(ds, attrs: dict) -> dict[str, str]:
+    """The flags of a physically empty or failed test, ``{flag: why}`` (empty when none).
+
+    * ``no_contacts``: the last sample of ``ds`` has no force-carrying contact (coordination
+      number 0): the sample has become a gas (e.g. a tension run that pulled it apart);
+    * ``servo_missed_target``: ``attrs["stress_error_rms"]`` (the rms relative error of the
+      held stresses after the start-up, :func:`stress_error`) exceeds
+      :data:`SERVO_TOLERANCE` (e.g. the lateral servo of a biaxial test at I = 1e-2).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The contract-2 series (``coordination_number`` is read).
+    attrs : dict
+        The scalar results of the test (:meth:`Driver.summarise`).
+    """
+    flags = {}
+    z = ds["coordination_number"].values if "coordination_number" in ds else np.ones(1)
+    if z.size and not z[-1] > 0:
+        flags["no_contacts"] = (
+            f"the sample has no force-carrying contact at the end (coordination number "
+            f"{float(z[-1]):.3g} at t = {float(ds['time'].values[-1]):.4g} s): it has become a gas"
+        )
+    rms = attrs.get("stress_error_rms")
+    if rms is not None and not rms <= SERVO_TOLERANCE:
+        flags["servo_missed_target"] = (
+            f"the servo did not hold its target stress: rms error {float(rms):.3g} of the "
+            f"target (max {float(attrs.get('stress_error_max', float('nan'))):.3g}; tolerance "
+            f"{SERVO_TOLERANCE}); lower the inertial number"
+        )
+    return flags
+
+
+CHECKPOINT = "checkpoint.npz"
+"""File name of a protocol run's checkpoint in its output folder."""
+
+
+def read_checkpoint_extra(path) -> dict:
+    """The driver state (``extra``) stored in an engine checkpoint (``{}`` when none)."""
+    with np.load(path, allow_pickle=False) as z:
+        return json.loads(str(z["extra"])) if "extra" in z.files else {}
+
+
+def _encode(v):
+    """JSON-able copy of ``v``: arrays as ``{"__array__": list, "dtype", "shape"}`` (floats
+    round-trip exactly through JSON's shortest repr; NaN and inf as JSON's extensions)."""
+    if isinstance(v, dict):
+        return {str(k): _encode(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_encode(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return {"__array__": v.tolist(), "dtype": str(v.dtype), "shape": list(v.shape)}
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.floating):
+        return float(v)
+    return v
+
+
+def _decode(v):
+    if isinstance(v, dict):
+        if "__array__" in v:
+            return np.array(v["__array__"], dtype=v["dtype"]).reshape(v["shape"])
+        return {k: _decode(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_decode(x) for x in v]
+    return v
+
+
+def recorder_state(rec) -> dict:
+    """What a :class:`dem.timeseries.Recorder` has recorded and refers to (for a checkpoint)."""
+    return {
+        "rows": rec.rows,
+        "H0": rec.H0,
+        "H_prev": rec.H_prev,
+        "t_prev": rec.t_prev,
+        "diss0": rec.diss0,
+    }
+
+
+def restore_recorder(rec, st: dict) -> None:
+    """Put a :func:`recorder_state` back into ``rec`` (made for the restored simulation)."""
+    rec.rows = [dict(r) for r in st["rows"]]
+    rec.H0, rec.H_prev = np.array(st["H0"], float), np.array(st["H_prev"], float)
+    rec.t_prev, rec.diss0 = float(st["t_prev"]), float(st["diss0"])
+
+
+def servo_state(servo) -> dict:
+    """The integral state of a :class:`Servo` (for a checkpoint)."""
+    return {"bias": servo.bias, "t": servo.t}
+
+
+def restore_servo(servo, sim, st: dict, controller: dict) -> None:
+    """Put a :func:`servo_state` back into ``servo``, and the engine's controller of ``sim``
+    as the checkpoint held it (``Servo()`` sets the controller when it is made)."""
+    servo.bias = np.array(st["bias"], float)
+    servo.t = float(st["t"])
+    for k, val in controller.items():
+        getattr(sim.controller, k)[:] = val
 
 
 def next_chunk(sim, chunk: int, every: int, end: int) -> int:
@@ -554,7 +777,13 @@ def asin_degrees(ratio: float) -> float:
     return float(np.degrees(np.arcsin(np.clip(ratio, -1.0, 1.0))))
 
 
-def run_protocol(config, out_dir=None, progress: bool = False):
+def run_protocol(
+    config,
+    out_dir=None,
+    progress: bool = False,
+    checkpoint_every: int | None = None,
+    resume: bool = False,
+):
     """Run an element test and return its contract-2 time series.
 
     Parameters
@@ -566,6 +795,13 @@ def run_protocol(config, out_dir=None, progress: bool = False):
         Writes ``timeseries.nc`` (and ``trajectory.nc`` when requested) there.
     progress : bool
         tqdm progress bars with ETA per phase.
+    checkpoint_every : int, optional
+        Save ``out_dir/checkpoint.npz`` (engine state, servo integral, recorded series,
+        stage) after the preparation and every ``checkpoint_every`` steps of the test
+        (strain-path protocols); removed when the run completes.
+    resume : bool
+        Continue from ``out_dir/checkpoint.npz`` if it exists (bit for bit as the run
+        without interruption; otherwise the run starts from the beginning).
 
     Returns
     -------
@@ -575,4 +811,4 @@ def run_protocol(config, out_dir=None, progress: bool = False):
         friction angles, effective friction).
     """
     cfg = parse(config)
-    return Driver(cfg, out_dir, progress).run()
+    return Driver(cfg, out_dir, progress, checkpoint_every, resume).run()

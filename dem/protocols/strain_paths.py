@@ -18,7 +18,11 @@ from dem.protocols.drivers import (
     lateral_stress_error,
     particle_volumes,
     peak_results,
+    recorder_state,
     register,
+    restore_recorder,
+    restore_servo,
+    servo_state,
     stress_error,
 )
 from dem.simulation import Simulation
@@ -136,6 +140,8 @@ class StrainPathDriver(Driver):
     by default the axial Hencky strain of the last axis, compression positive).
     """
 
+    checkpointable = True
+
     def drive(self, sim):
         """The strain path on the prepared sample; returns ``(sim, rec)``."""
         return sim, self.strain_path(sim)
@@ -172,8 +178,16 @@ class StrainPathDriver(Driver):
         extra_def = {}
         if targets is not None:
             extra_def["servo_target"] = ("Pa" if d == 3 else "N m-1", "lateral servo target")
+        resumed = self.resumed_state("path")  # continuing from a checkpoint of this phase
+        controller = {
+            k: getattr(sim.controller, k).copy() for k in ("mask", "target", "gain", "max_rate")
+        }
         rec = Recorder(sim, density=spec.density, extra=extra_def)
         servo = self.servo(sim, range(d - 1), targets) if targets is not None else None
+        if resumed is not None:
+            restore_recorder(rec, resumed["recorder"])
+            if servo is not None:
+                restore_servo(servo, sim, resumed["servo"], controller)
         ctl_chunk = self.control_chunk()
 
         def extra(s):
@@ -182,19 +196,36 @@ class StrainPathDriver(Driver):
         total = sum(abs(b - a) for a, b in zip((0.0, *prot.path[:-1]), prot.path, strict=True))
         total_steps = total / (r * sim.dt)
         every = max(1, int(total_steps / prot.outputs))
-        rec.observe(sim, **extra(sim))
+        if resumed is None:
+            rec.observe(sim, **extra(sim))
+        first = resumed["segment"] if resumed is not None else 0
         with self.progress_bar(total_steps, sim) as bar:
-            for target in prot.path:
-                delta = target - self.driving_strain(sim, rec)
-                sign = 1.0 if delta > 0 else -1.0
-                sim.set_velocity_gradient(sign * r * unit)
-                n = int(round(abs(delta) / (r * sim.dt)))
+            for k, target in enumerate(prot.path):
+                if k < first:
+                    continue
+                if resumed is not None and k == first:
+                    end = int(resumed["end"])  # the velocity gradient is the checkpoint's
+                else:
+                    delta = target - self.driving_strain(sim, rec)
+                    sign = 1.0 if delta > 0 else -1.0
+                    sim.set_velocity_gradient(sign * r * unit)
+                    end = sim.step_count + int(round(abs(delta) / (r * sim.dt)))
+
+                def state(k=k, end=end):
+                    out = {"segment": k, "end": end, "recorder": recorder_state(rec)}
+                    return {**out, "servo": servo_state(servo)} if servo is not None else out
+
+                def control(s, state=state):
+                    if servo is not None:
+                        servo(s)
+                    self.maybe_checkpoint(s, "path", state)
+
                 self.run_steps(
                     sim,
-                    n,
+                    end - sim.step_count,
                     rec,
                     every,
-                    callback=servo,
+                    callback=control,
                     chunk=ctl_chunk,
                     bar=bar,
                     extra=extra,
@@ -217,6 +248,12 @@ class IsotropicDriver(StrainPathDriver):
         sim = Simulation(build.gas_scene(self.spec, mu=mu0))
         self._open_traj(sim)
         return sim
+
+    def cannot_checkpoint(self):
+        """From the gas (``start = "gas"``) the run does not checkpoint yet."""
+        if self.prot.start == "gas":
+            return 'start = "gas" does not checkpoint yet (the prepared sample does)'
+        return super().cannot_checkpoint()
 
     def drive(self, sim):
         """The strain path, or from the gas :meth:`from_gas`; returns ``(sim, rec)``."""

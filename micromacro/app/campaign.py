@@ -406,6 +406,7 @@ def collect(campaign: Campaign, out_dir) -> xr.Dataset:
     shape = [len(v) for v in campaign.sweep.values()] if campaign.sweep else [len(campaign.points)]
     cells = np.empty(shape + [len(seeds)], dtype=object)
     status = np.empty(shape + [len(seeds)], dtype=object)
+    flags = np.full(shape + [len(seeds)], "", dtype=object)
     for r in runs:
         k = seeds.index(r["seed"])
         d = loaded.get(r["id"])
@@ -417,6 +418,7 @@ def collect(campaign: Campaign, out_dir) -> xr.Dataset:
             rec = rec.drop_vars([v for v in rec.coords if v != "record"])
             cells[r["index"] + (k,)] = rec
             status[r["index"] + (k,)] = "ok"
+            flags[r["index"] + (k,)] = str(d.attrs.get("result_flags", ""))
     ds = xr.combine_nested(cells.tolist(), concat_dim=dims + ["seed"], combine_attrs="drop")
     coords = {"seed": seeds}
     if campaign.sweep:
@@ -430,6 +432,11 @@ def collect(campaign: Campaign, out_dir) -> xr.Dataset:
     ds = ds.assign_coords(coords)
     ds["run_status"] = (dims + ["seed"], status.astype(str))
     ds["run_status"].attrs = {"long_name": "status of the run", "units": "1"}
+    ds["run_flags"] = (dims + ["seed"], flags.astype(str))
+    ds["run_flags"].attrs = {
+        "long_name": "result flags of the run (result_flags of its series; empty: none)",
+        "units": "1",
+    }
     for k in dims:
         ds[k].attrs.setdefault("long_name", f"sweep parameter {k}")
     ds.attrs = {
@@ -443,6 +450,7 @@ def collect(campaign: Campaign, out_dir) -> xr.Dataset:
         package_version=__version__,
         failures=json.dumps(failures),
         n_failed=int(sum(1 for s in status.flat if s != "ok")),
+        n_flagged=int(sum(1 for f in flags.flat if f)),
     )
     for v in ds.data_vars:
         if v in template and v != "run_status":
@@ -508,4 +516,8 @@ def main(argv=None) -> int:
     ds = run_campaign(camp, out, n_workers=a.workers, progress=not a.no_progress)
     nf = int(ds.attrs.get("n_failed", 0))
     print(f"campaign {camp.name!r}: {ds.sizes} -> {out / 'campaign.nc'}; {nf} failed")
+    flagged = sorted({f for f in ds["run_flags"].values.ravel() if f})
+    if flagged:
+        n = int(ds.attrs["n_flagged"])
+        print(f"warning: {n} runs flagged ({', '.join(flagged)}): see run_flags in campaign.nc")
     return 0 if nf == 0 else 1

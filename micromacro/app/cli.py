@@ -24,7 +24,10 @@ import importlib
 import os
 import sys
 import tempfile
+import time
 from pathlib import Path
+
+from contracts.atomic import recording_writes
 
 COMMANDS = {
     "demo": (
@@ -62,6 +65,7 @@ USER_ERRORS = frozenset(
         "continuum.flow.rheology.IllPosedError",
         "continuum.flow.rheology.NoSteadyFlowError",
         "dem.protocols.config.ProtocolError",
+        "dem.memory.InsufficientMemoryError",
         "dem.scene.SceneError",
         "dem.simulation.TimeStepError",
         "micromacro.app.campaign.CampaignError",
@@ -76,7 +80,7 @@ USER_ERRORS = frozenset(
 
 # numeric options that must be positive, per command (a leading minus is refused by name)
 POSITIVE = {
-    "run": {"--steps": int, "--every": int},
+    "run": {"--steps": int, "--every": int, "--checkpoint-every": int},
     "cg": {"--width": float, "--cutoff": float, "--grid": int, "--threads": int, "--dt": float},
     "campaign": {"--workers": int},
     "demo": {"--workers": int},
@@ -94,6 +98,33 @@ OUTPUT_FILE_OPTIONS = ("-o", "--output")
 OUTPUT_DIR_OPTIONS = ("--out",)
 # commands whose output folder defaults to the input file's folder (the stem beside it)
 OUTPUT_BESIDE_INPUT = ("run", "solve")
+
+
+# commands that end with their wall time and the files they wrote (:func:`summary`)
+SUMMARY_COMMANDS = ("run", "cg", "fit", "solve", "campaign")
+SUMMARY_MAX_FILES = 20
+
+
+def summary(seconds: float, wrote: list[Path], max_files: int = SUMMARY_MAX_FILES) -> str:
+    """The closing block of a command: its wall time [s] and the files it wrote (in the order
+    written, relative to the working folder where they are under it; at most ``max_files``,
+    then how many more). Files written by other processes (a campaign's workers) are not
+    listed."""
+    cwd = Path.cwd()
+    wrote = [Path(p) for p in wrote if Path(p).exists()]  # not those removed since (checkpoints)
+
+    def show(p: Path) -> str:
+        p = Path(p).absolute()
+        return str(p.relative_to(cwd)) if p.is_relative_to(cwd) else str(p)
+
+    n = len(wrote)
+    lines = [
+        f"wall time {seconds:.1f} s; wrote {n} file{'' if n == 1 else 's'}" + (":" if n else "")
+    ]
+    lines += [f"  {show(p)}" for p in wrote[:max_files]]
+    if n > max_files:
+        lines.append(f"  ... and {n - max_files} more")
+    return "\n".join(lines)
 
 
 class UsageError(ValueError):
@@ -293,10 +324,15 @@ def main(argv: list[str] | None = None) -> int:
         if "-h" not in rest and "--help" not in rest:
             preflight(name, rest)
         module = importlib.import_module(target)
-        if debug:
-            return int(getattr(module, func or "main")(rest) or 0)
-        with _one_line_argparse():
-            return int(getattr(module, func or "main")(rest) or 0)
+        t0 = time.perf_counter()
+        with (
+            contextlib.nullcontext() if debug else _one_line_argparse(),
+            recording_writes() as wrote,
+        ):
+            code = int(getattr(module, func or "main")(rest) or 0)
+        if name in SUMMARY_COMMANDS:
+            print(summary(time.perf_counter() - t0, wrote))
+        return code
     except Exception as e:
         if debug or not is_user_error(e):
             raise

@@ -188,6 +188,9 @@ def stage_dem(out: Path, cfg: dict, workers: int, progress: bool) -> StageRecord
                     f"campaign {name!r}: {ds.attrs['n_failed']} run(s) failed; "
                     f"see {out / name / 'runs'}/*.failed.json"
                 )
+            flags = sorted({str(f) for f in ds["run_flags"].values.ravel() if f})
+            rec.data[f"{name}_flagged"] = int(ds.attrs.get("n_flagged", 0))
+            rec.data[f"{name}_flags"] = flags
             write_atomic(out / f"{name}.nc", fit_ready(ds).to_netcdf)
             rec.files += [f"{name}/campaign.nc", f"{name}.nc"]
             rec.data[f"{name}_seconds"] = time.perf_counter() - t0

@@ -534,6 +534,14 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
             f"{r.data.get('cohesive_seconds', 0):.1f} s ({r.data.get('cohesive_runs', '?')} runs).",
             "",
         ]
+        for name in ("friction", "cohesive"):
+            if r.data.get(f"{name}_flagged"):
+                L += [
+                    f"**Flagged:** {r.data[f'{name}_flagged']} run(s) of the {name} campaign: "
+                    f"{', '.join(r.data.get(f'{name}_flags', []))} (`run_flags` in "
+                    f"`{name}/campaign.nc`; the flags are described in docs/element-tests.md).",
+                    "",
+                ]
         try:
             with (
                 xr.open_dataset(out / "friction.nc") as fr,
