@@ -65,7 +65,28 @@ def _setup(d: Path) -> None:
     (d / "c.toml").write_text('[campaign]\nname = "c"\n[campaign.sweep]\nmu = [0.1, 0.5]\n')
     (d / "solve.toml").write_text('[problem]\ntype = "footng"\n')
     (d / "a_file").write_text("not a folder")
+    big = "[scene]\ndimension = 2\nN = 1000000000000\n"
+    (d / "big.toml").write_text(PROTOCOL.replace("[scene]\ndimension = 2\n", big))
+    (d / "bigscene.toml").write_text(BIG_SCENE)
+    (d / "shear.toml").write_text(PROTOCOL.replace('"biaxial"', '"simple_shear"'))
+    (d / "traj.toml").write_text(PROTOCOL.replace("outputs = 5", "outputs = 5\ntrajectory = true"))
 
+
+BIG_SCENE = """[scene]
+dimension = 3
+seed = 1
+[scene.particles]
+density = 2500.0
+[scene.particles.generate]
+count = 1000000000000
+radius = 1e-3
+[scene.contact.normal]
+model = "linear"
+stiffness = 1e4
+[scene.domain]
+lo = [0.0, 0.0, 0.0]
+hi = [1.0, 1.0, 1.0]
+"""
 
 CG = ["cg", "traj.nc", "-o", "out.nc", "--average"]
 
@@ -93,6 +114,13 @@ CASES = [
     ("minus-grid", [*CG[:4], "--width", "1e-3", "--grid", "8", "-8"], "--grid = -8"),
     ("minus-steps", ["run", "p.toml", "--steps", "-5"], "--steps = -5"),
     ("protocol-typo", ["run", "bad.toml"], "strian"),
+    ("memory-protocol", ["run", "big.toml"], "scene.N = 1000000000000: 1000000000000 particles"),
+    ("memory-scene", ["run", "bigscene.toml"], "particles.generate.count = 1000000000000"),
+    ("checkpoint-0", ["run", "p.toml", "--checkpoint-every", "0"], "--checkpoint-every = 0"),
+    ("checkpoint-minus", ["run", "p.toml", "--checkpoint-every=-9"], "--checkpoint-every = -9"),
+    ("checkpoint-protocol", ["run", "shear.toml", "--checkpoint-every", "9"], "'simple_shear'"),
+    ("checkpoint-trajectory", ["run", "traj.toml", "--checkpoint-every", "9"], "trajectory"),
+    ("resume-scene", ["run", "bigscene.toml", "--resume"], "a plain scene: --checkpoint"),
     ("problem-type", ["solve", "solve.toml"], "footng"),
     ("argparse", ["cg", "traj.nc"], "-o/--output"),
 ]

@@ -330,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
             recording_writes() as wrote,
         ):
             code = int(getattr(module, func or "main")(rest) or 0)
-        if name in SUMMARY_COMMANDS:
+        if name in SUMMARY_COMMANDS and code != 2:  # 2: refused, nothing done
             print(summary(time.perf_counter() - t0, wrote))
         return code
     except Exception as e:

@@ -48,7 +48,14 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from micromacro.trajectory import TrajectoryBuilder, get_frame, minimum_image, triangular_basis
+from contracts.atomic import atomic_output
+from micromacro.trajectory import (
+    TrajectoryBuilder,
+    TrajectoryError,
+    get_frame,
+    minimum_image,
+    triangular_basis,
+)
 
 DEFAULT_LOCAL = {
     "i": "i",
@@ -96,9 +103,12 @@ class _Lines:
         if len(parts) != ncol:
             self.fail(f"{what}: expected {ncol} columns, got {len(parts)}: {line!r}")
         try:
-            return np.array([float(p) for p in parts])
+            values = np.array([float(p) for p in parts])
         except ValueError:
             self.fail(f"{what}: not a number in {line!r}")
+        if not np.all(np.isfinite(values)):
+            self.fail(f"{what}: not a finite number in {line!r}")
+        return values
 
     def close(self):
         self.fh.close()
@@ -141,7 +151,10 @@ def _read_blocks(path, count_item: str):
             frame["box"] = _cell_from_bounds(rows, tilt)
             line = src.next("ITEM: ATOMS/ENTRIES")
             if line.startswith("ITEM: WALLS"):
-                nw = int(line.split()[2])
+                tok = line.split()
+                if len(tok) != 3 or not tok[2].isdigit():
+                    src.fail(f"expected 'ITEM: WALLS n' with a count n >= 0, got {line!r}")
+                nw = int(tok[2])
                 frame["walls"] = np.array([src.numbers(9, "wall") for _ in range(nw)]).reshape(
                     nw, 9
                 )
@@ -233,6 +246,14 @@ def read_lammps_dump(
     """
     if dim not in (2, 3):
         raise ValueError(f"dim: must be 2 or 3, got {dim!r}")
+    try:
+        return _read(atoms, local, dim, dt, local_columns, density, velocity_gradient)
+    except TrajectoryError as e:  # what the dumps hold is not a valid trajectory
+        files = str(atoms) if local is None else f"{atoms} + {local}"
+        raise DumpFormatError(f"{files}: {e}") from e
+
+
+def _read(atoms, local, dim, dt, local_columns, density, velocity_gradient) -> xr.Dataset:
     frames = list(_read_blocks(atoms, "NUMBER OF ATOMS"))
     if not frames:
         raise DumpFormatError(f"{atoms}: no frames")
@@ -459,7 +480,8 @@ def write_lammps_dump(ds: xr.Dataset, atoms: str | os.PathLike, local: str | os.
     Orthorhombic or sheared cells (the tilts xy, xz, yz of the upper-triangular basis of
     the cell's lattice are written as a triclinic box) with the cell origin as the box origin.
     In 2D the z columns are 0 and the z bounds ``-0.5 0.5``; read back with ``dim=2``. The
-    cell velocity gradient is not part of a dump (see :func:`read_lammps_dump`).
+    cell velocity gradient is not part of a dump (see :func:`read_lammps_dump`). Both files
+    are written atomically (:func:`contracts.atomic.atomic_output`).
     """
     d = ds.sizes["spatial"]
     nf = ds.sizes["frame"]
@@ -467,7 +489,12 @@ def write_lammps_dump(ds: xr.Dataset, atoms: str | os.PathLike, local: str | os.
     flags = " ".join("pp" if p else "ff" for p in ds["periodic"].values.astype(bool))
     if d == 2:
         flags += " pp"
-    with open(atoms, "w") as fa, open(local, "w") as fl:
+    with (
+        atomic_output(atoms) as tmp_atoms,
+        atomic_output(local) as tmp_local,
+        open(tmp_atoms, "w") as fa,
+        open(tmp_local, "w") as fl,
+    ):
         for k in range(nf):
             fr = get_frame(ds, k, offsets=offsets)
             box = _box_item(fr.cell, fr.origin, flags, fr.periodic)
