@@ -235,3 +235,22 @@ def test_every_user_error_class_exists():
         obj = getattr(importlib.import_module(module), cls, None)
         assert isinstance(obj, type) and issubclass(obj, Exception), name
         assert f"{obj.__module__}.{obj.__qualname__}" == name, name
+
+
+def test_a_command_ends_with_its_wall_time_and_files(tmp_path, monkeypatch, capsys):
+    """The closing block of ``cg`` (as of ``run``, ``fit``, ``solve``, ``campaign``): the wall
+    time and every file written, relative to the working folder; the file exists."""
+    from micromacro.app.cli import summary
+
+    monkeypatch.chdir(tmp_path)
+    _trajectory(tmp_path / "traj.nc")
+    assert main(["cg", "traj.nc", "-o", "avg.nc", "--average"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    k = next(i for i, line in enumerate(lines) if line.startswith("wall time "))
+    assert lines[k].endswith("s; wrote 1 file:") and lines[k + 1 :] == ["  avg.nc"]
+    assert (tmp_path / "avg.nc").is_file()
+    many = [tmp_path / f"f{i}.png" for i in range(25)]
+    for p in many[:22]:
+        p.write_bytes(b"x")
+    text = summary(1.34, many, max_files=20).splitlines()  # missing ones are not listed
+    assert text[0] == "wall time 1.3 s; wrote 22 files:" and text[-1] == "  ... and 2 more"
