@@ -8,8 +8,8 @@ and a particle count whose memory estimate (:mod:`dem.memory`) exceeds the memor
 is refused before anything is allocated; an invalid file is an error message naming the key
 and the value (exit status 2).
 
-``--checkpoint-every N`` saves ``DIR/checkpoint.npz`` after the preparation and every ``N``
-steps of the test (engine state, the servo's integral, the series recorded so far, the
+``--checkpoint-every N`` saves ``DIR/checkpoint.npz`` every ``N`` steps of the preparation
+and of the test (engine state, the servo's integral, the series recorded so far, the
 stage); ``--resume`` continues a killed run from it, bit for bit as the run without the
 interruption.
 

@@ -4,7 +4,9 @@ ends with the time series of the uninterrupted run, bit for bit.
 A 2D biaxial test of 60 disks (the feature set of ``tests/test_protocols_registry.py``):
 about 3000 preparation steps and 17000 test steps, a checkpoint every 2000. The killed run
 is a real process (``micromacro run`` in a subprocess), killed once its checkpoint has reached
-the test phase (the lateral servo's integral, the recorded series and the stage are in it).
+the test phase (the lateral servo's integral, the recorded series and the stage are in it);
+a checkpoint of the preparation (the second compression, after friction is switched on) is
+resumed too. Data variables and every attribute but the wall time are compared.
 The repeated work is bounded by the checkpoint rule: a checkpoint is written at the first
 chunk boundary at or after each multiple of the interval, so the one on disk at the kill
 is less than one interval plus one control chunk (200 steps) behind the killed process.
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -23,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from dem.protocols.drivers import CHECKPOINT, read_checkpoint_extra
+from dem.protocols.drivers import CHECKPOINT, Driver, read_checkpoint_extra
 from micromacro.app.cli import main
 
 EVERY = 2000
@@ -76,31 +79,53 @@ def test_a_killed_run_resumes_bit_for_bit(tmp_path, monkeypatch):
     assert not (tmp_path / "b" / "timeseries.nc").exists()
     phase, saved = _step(ck)
     assert phase == "path" and saved - saved // EVERY * EVERY <= CHUNK
-    # the uninterrupted run, and the resumed one (in this process: the kernel is compiled)
+    # the uninterrupted run (in this process: the kernel is compiled), keeping a copy of the
+    # first checkpoint of its preparation after friction is switched on (the servo stage of
+    # the second compression: the gas and the first compression are skipped on a resume)
+    kept = tmp_path / "prep.npz"
+    save = Driver.save_checkpoint
+
+    def keep(self, sim, phase, **state):
+        path = save(self, sim, phase, **state)
+        if phase == "prepare" and state["call"] == 1 and not kept.exists():
+            shutil.copy(path, kept)
+        return path
+
+    monkeypatch.setattr(Driver, "save_checkpoint", keep)
     assert main(["run", "p.toml", "--out", "a", *ARGS]) == 0
+    monkeypatch.setattr(Driver, "save_checkpoint", save)
     assert not (tmp_path / "a" / CHECKPOINT).exists()  # removed when the run completed
+    # the killed run resumed
     assert main(["run", "p.toml", "--out", "b", "--resume", *ARGS]) == 0
-    a, b = _series(tmp_path / "a" / "timeseries.nc"), _series(tmp_path / "b" / "timeseries.nc")
-    assert a.sizes["time"] == b.sizes["time"] > 10
-    assert float(b["time"][-1]) > float(b["time"][0])
-    for name in a.data_vars:
-        np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
-    for k in ("stress_error_rms", "friction_angle_peak_deg", "prepared_volume_fraction"):
-        assert a.attrs[k] == b.attrs[k], k
     assert not (tmp_path / "b" / CHECKPOINT).exists()
+    # a run killed while preparing, resumed
+    (tmp_path / "c").mkdir()
+    shutil.copy(kept, tmp_path / "c" / CHECKPOINT)
+    assert main(["run", "p.toml", "--out", "c", "--resume", *ARGS]) == 0
+    a = _series(tmp_path / "a" / "timeseries.nc")
+    assert a.sizes["time"] > 10 and float(a["time"][-1]) > float(a["time"][0])
+    for other in ("b", "c"):
+        b = _series(tmp_path / other / "timeseries.nc")
+        assert b.sizes == a.sizes and set(b.data_vars) == set(a.data_vars)
+        for name in a.data_vars:
+            np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
+        assert set(a.attrs) == set(b.attrs)
+        for k in set(a.attrs) - {"wall_time"}:  # every result and all provenance
+            assert str(a.attrs[k]) == str(b.attrs[k]), (other, k)
 
 
 def test_resume_refuses_the_checkpoint_of_another_input(tmp_path, monkeypatch, capsys):
     """A checkpoint is tied to its input: ``--resume`` with another protocol is one line,
     exit 2, and the checkpoint stays."""
-    from dem.protocols import load
-    from dem.protocols.drivers import Driver
+    from dem.protocols import build, load
+    from dem.simulation import Simulation
 
     monkeypatch.chdir(tmp_path)
     (tmp_path / "p.toml").write_text(TOML)
     (tmp_path / "q.toml").write_text(TOML.replace("strain = 0.01", "strain = 0.02"))
-    drv = Driver(load(tmp_path / "p.toml"), tmp_path / "b", checkpoint_every=EVERY)
-    drv.save_checkpoint(drv.start(), "started")
+    cfg = load(tmp_path / "p.toml")
+    drv = Driver(cfg, tmp_path / "b", checkpoint_every=EVERY)
+    drv.save_checkpoint(Simulation(build.gas_scene(cfg.scene)), "started")  # the gas: cheap
     before = (tmp_path / "b" / CHECKPOINT).read_bytes()
     code = main(["run", "q.toml", "--out", "b", "--resume", *ARGS])
     err = capsys.readouterr().err

@@ -257,7 +257,10 @@ class Driver:
         self.checkpoint_every = checkpoint_every
         self.resume = bool(resume)
         self.resumed: dict | None = None  # the protocol state of the checkpoint resumed from
-        self._saved_at: int | None = None  # step of the last checkpoint written or read
+        self._saved_at = None  # (id(simulation), step) of the last checkpoint written or read
+        self._resumed_sim = None  # the checkpoint's simulation, for a resume in the preparation
+        self._compress_calls = 0  # calls of _compress_to_pressure so far (a checkpoint names one)
+        self._scene_json: dict[int, str] = {}  # id(restored simulation) -> its run's scene
         if checkpoint_every or resume:
             if self.out_dir is None:
                 raise ProtocolError("checkpoints (checkpoint_every, resume) need an out_dir")
@@ -337,18 +340,22 @@ class Driver:
             "input": self.cfg.to_dict(),
             "phase": phase,
             "info": self.info,
+            "engine_scene": self._engine_scene(sim),
             **state,
         }
-        self._saved_at = sim.step_count
+        self._saved_at = (id(sim), sim.step_count)
         return sim.save_checkpoint(self.checkpoint_path, extra=_encode(st))
 
     def maybe_checkpoint(self, sim, phase: str, state) -> None:
         """At a chunk boundary of a resumable phase: save a checkpoint when ``sim`` has passed
-        a multiple of ``checkpoint_every`` steps since the last one (``state()`` gives the
-        phase's state). A checkpoint falls at the first chunk boundary at or after each
-        multiple, so the chunks, and the run, are those of a run without checkpoints."""
+        a multiple of ``checkpoint_every`` steps (of its own step count) since the last one
+        (``state()`` gives the phase's state). A checkpoint falls at the first chunk boundary
+        at or after each multiple, so the chunks, and the run, are those of a run without
+        checkpoints."""
         n = self.checkpoint_every
-        if n and sim.step_count // n > (self._saved_at or 0) // n:
+        # the last checkpoint's step, if it was of this simulation (a new one counts from 0)
+        last = self._saved_at[1] if self._saved_at and self._saved_at[0] == id(sim) else 0
+        if n and sim.step_count // n > last // n:
             self.save_checkpoint(sim, phase, **state())
 
     def load_checkpoint(self):
@@ -369,10 +376,17 @@ class Driver:
                 "give the input it was written for"
             )
         sim = Simulation.from_checkpoint(path)
+        # the scene the run's simulation was made from (the restart's own is rebuilt from the
+        # checkpoint's arrays): the provenance of the output stays that of the run
+        self._scene_json[id(sim)] = st["engine_scene"]
         self.info = dict(st["info"])
         self.resumed = st
-        self._saved_at = sim.step_count
+        self._saved_at = (id(sim), sim.step_count)
         return sim
+
+    def _engine_scene(self, sim) -> str:
+        """JSON of the scene ``sim`` was made from (that of the original run after a resume)."""
+        return self._scene_json.get(id(sim)) or json.dumps(sim.scene.to_dict())
 
     def resumed_state(self, phase: str) -> dict | None:
         """The state saved by phase ``phase`` if this run resumes inside it (else ``None``)."""
@@ -394,7 +408,8 @@ class Driver:
         # a shared sample only where the caller or this method builds a new scene from it
         # (the friction switch, the walled box): it is the state those read, not a Simulation
         key = None
-        if _SHARED is not None and not rec_prep and not self.prot.trajectory:
+        checkpoints = self.checkpoint_every or self.resume
+        if _SHARED is not None and not rec_prep and not self.prot.trajectory and not checkpoints:
             if rebuilt or not friction:
                 key = (repr(spec), self.prot.servo_tau, self.max_rate())
         if key is not None and key in _SHARED:
@@ -407,7 +422,7 @@ class Driver:
             rec = Recorder(sim, density=spec.density) if rec_prep else None
             if rec is not None:
                 rec.observe(sim)
-            self._compress_to_pressure(sim, rec)
+            sim = self._compress_to_pressure(sim, rec)
             if key is not None:
                 _SHARED[key] = (_Prepared(sim), {k: self.info[k] for k in _PREPARED_INFO})
         if not friction:
@@ -420,8 +435,7 @@ class Driver:
                 rec_new.rows, rec_new.H0 = rec.rows, rec.H0
                 rec_new.diss0 = rec.diss0 - sim.energies()["dissipated"]
                 rec = rec_new
-            sim = sim2
-            self._compress_to_pressure(sim, rec)
+            sim = self._compress_to_pressure(sim2, rec)
         return sim, rec
 
     def servo(self, sim, axes, targets, bias_limit=None):
@@ -434,39 +448,72 @@ class Driver:
     def _compress_to_pressure(self, sim, rec):
         """Strain-controlled compression at the preparation rate until the pressure reaches
         the target, then the servo holds it until the sample is relaxed (|p/p0 - 1| < 1 % and
-        E_kin/E_el < relax_ratio over three successive checks)."""
+        E_kin/E_el < relax_ratio over three successive checks). Returns the simulation (on a
+        resume inside this call, the one of the checkpoint: see :meth:`maybe_checkpoint`)."""
+        call = self._compress_calls  # which call of this run: a checkpoint names it
+        self._compress_calls += 1
+        st = self.resumed_state("prepare")
+        if st is not None and call < st["call"]:
+            return sim  # finished before the checkpoint: its results are in the info restored
+        if st is not None and call == st["call"]:
+            sim = self._resumed_sim
+        else:
+            st = None
         spec = self.spec
         d = self.d
         chunk = 200
         every = 5 * chunk
         rv = self.max_rate() * d
-        sim.set_velocity_gradient(-rv * np.eye(d) / d)
+        if st is None:
+            sim.set_velocity_gradient(-rv * np.eye(d) / d)
         max_steps = int(10 * math.log(0.95 / 0.05) / (rv * sim.dt) + 2e5)
+        saved = {"call": call, "stage": "strain"}  # what a checkpoint holds of this call
+
+        def state():
+            servo = {"servo": servo_state(cb)} if saved["stage"] == "servo" else {}
+            return {**saved, **servo}
+
+        def control(s):
+            cb(s)
+            self.maybe_checkpoint(s, "prepare", state)
+
         with self.progress_bar(max_steps, sim, "prepare") as bar:
 
             def step(n=every):
                 if rec is not None:
-                    self.run_steps(sim, n, rec, n, chunk=chunk, bar=bar, callback=cb)
+                    self.run_steps(sim, n, rec, n, chunk=chunk, bar=bar, callback=control)
                 else:
-                    sim.run(n, callback=lambda s: (bar(s), cb(s)), chunk=chunk)
+                    sim.run(n, callback=lambda s: (bar(s), control(s)), chunk=chunk)
 
             cb = lambda s: None  # noqa: E731
-            # at the full rate only while loose: the pressure is checked every chunk, and the
-            # servo takes over at half the target (near jamming the pressure rises so steeply
-            # that a block of full-rate steps overshoots to overlaps of many percent)
-            while np.trace(sim.stress()) / d < 0.5 * spec.pressure:
-                step(chunk)
-                if sim.step_count > max_steps:
-                    raise RuntimeError(
-                        f"preparation: pressure {np.trace(sim.stress()) / d:.4g} still below "
-                        f"{spec.pressure:.4g} after {sim.step_count} steps"
-                    )
-            sim.set_velocity_gradient(np.zeros((d, d)))
             p0 = spec.pressure
-            cb = self.servo(sim, range(d), lambda s: np.full(d, p0))
-            ok = 0
+            if st is None or st["stage"] == "strain":
+                # at the full rate only while loose: the pressure is checked every chunk, and
+                # the servo takes over at half the target (near jamming the pressure rises so
+                # steeply that a block of full-rate steps overshoots to overlaps of many %)
+                while np.trace(sim.stress()) / d < 0.5 * spec.pressure:
+                    step(chunk)
+                    if sim.step_count > max_steps:
+                        raise RuntimeError(
+                            f"preparation: pressure {np.trace(sim.stress()) / d:.4g} still "
+                            f"below {spec.pressure:.4g} after {sim.step_count} steps"
+                        )
+                sim.set_velocity_gradient(np.zeros((d, d)))
+                cb = self.servo(sim, range(d), lambda s: np.full(d, p0))
+                ok, end = 0, None
+            else:  # resumed while the servo holds the pressure
+                controller = {
+                    k: getattr(sim.controller, k).copy()
+                    for k in ("mask", "target", "gain", "max_rate")
+                }
+                cb = self.servo(sim, range(d), lambda s: np.full(d, p0))
+                restore_servo(cb, sim, st["servo"], controller)
+                ok, end = int(st["ok"]), int(st["end"])
             while ok < 3:
-                step()
+                end = sim.step_count + every if end is None else end
+                saved = {"call": call, "stage": "servo", "ok": ok, "end": end}
+                step(end - sim.step_count)
+                end = None
                 p = np.trace(sim.stress()) / d
                 ek = sim.kinetic_energy() + sim.rotational_energy()
                 eel = sim.energies()["elastic"]
@@ -483,6 +530,7 @@ class Driver:
         self.info["prepared_volume_fraction"] = float(np.sum(particle_volumes(sim)) / sim.volume)
         self.info["prepared_pressure"] = float(np.trace(sim.stress()) / d)
         self.info["preparation_steps"] = self.info.get("preparation_steps", 0) + int(sim.step_count)
+        return sim
 
     # ----------------------------------------------------------------- strain paths
     def _axial_rate(self) -> float:
@@ -530,6 +578,10 @@ class Driver:
         to ``out_dir/timeseries.nc`` when given). ``self.sim`` is the final state."""
         t_start = time.perf_counter()
         sample = self.load_checkpoint() if self.resume else None
+        if sample is not None and self.resumed["phase"] == "prepare":
+            # killed while preparing: start() runs again, its finished parts skipped, and the
+            # call of _compress_to_pressure that was running continues from the checkpoint
+            self._resumed_sim, sample = sample, None
         if sample is None:
             sample = self.start()
             if self.checkpoint_every:
@@ -554,7 +606,7 @@ class Driver:
             "protocol_parameters": json.dumps(_jsonable(asdict(prot))),
             "scene": json.dumps(_jsonable(asdict(spec))),
             "input": json.dumps(self.cfg.to_dict()),
-            "engine_scene": json.dumps(sim.scene.to_dict()),
+            "engine_scene": self._engine_scene(sim),
             "seed": spec.seed,
             "dt": sim.dt,
             "contact_time": sim.t_c,
@@ -797,8 +849,8 @@ def run_protocol(
         tqdm progress bars with ETA per phase.
     checkpoint_every : int, optional
         Save ``out_dir/checkpoint.npz`` (engine state, servo integral, recorded series,
-        stage) after the preparation and every ``checkpoint_every`` steps of the test
-        (strain-path protocols); removed when the run completes.
+        stage) every ``checkpoint_every`` steps of the preparation and of the test, and once
+        the sample is prepared (strain-path protocols); removed when the run completes.
     resume : bool
         Continue from ``out_dir/checkpoint.npz`` if it exists (bit for bit as the run
         without interruption; otherwise the run starts from the beginning).

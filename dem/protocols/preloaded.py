@@ -96,7 +96,7 @@ class PreloadedDriver(StrainPathDriver):
         self.info["preparation_pressure"] = self.p_prep
         self.info["preparation_volume_fraction"] = self.info["prepared_volume_fraction"]
         self.info["preparation_pressure_achieved"] = self.info["prepared_pressure"]
-        self._compress_to_pressure(sim, None)  # p > target: the servo alone, unloading
+        sim = self._compress_to_pressure(sim, None)  # p > target: the servo alone, unloading
         self.info["unloaded_volume_fraction"] = self.info["prepared_volume_fraction"]
         return sim
 
