@@ -257,10 +257,10 @@ class Driver:
         self.checkpoint_every = checkpoint_every
         self.resume = bool(resume)
         self.resumed: dict | None = None  # the protocol state of the checkpoint resumed from
-        self._saved_at = None  # (id(simulation), step) of the last checkpoint written or read
+        self._saved_at = None  # (simulation, step) of the last checkpoint written or read
         self._resumed_sim = None  # the checkpoint's simulation, for a resume in the preparation
         self._compress_calls = 0  # calls of _compress_to_pressure so far (a checkpoint names one)
-        self._scene_json: dict[int, str] = {}  # id(restored simulation) -> its run's scene
+        self._restored = None  # (restored simulation, JSON of the scene of its run)
         if checkpoint_every or resume:
             if self.out_dir is None:
                 raise ProtocolError("checkpoints (checkpoint_every, resume) need an out_dir")
@@ -343,7 +343,7 @@ class Driver:
             "engine_scene": self._engine_scene(sim),
             **state,
         }
-        self._saved_at = (id(sim), sim.step_count)
+        self._saved_at = (sim, sim.step_count)
         return sim.save_checkpoint(self.checkpoint_path, extra=_encode(st))
 
     def maybe_checkpoint(self, sim, phase: str, state) -> None:
@@ -354,7 +354,7 @@ class Driver:
         checkpoints."""
         n = self.checkpoint_every
         # the last checkpoint's step, if it was of this simulation (a new one counts from 0)
-        last = self._saved_at[1] if self._saved_at and self._saved_at[0] == id(sim) else 0
+        last = self._saved_at[1] if self._saved_at and self._saved_at[0] is sim else 0
         if n and sim.step_count // n > last // n:
             self.save_checkpoint(sim, phase, **state())
 
@@ -378,15 +378,17 @@ class Driver:
         sim = Simulation.from_checkpoint(path)
         # the scene the run's simulation was made from (the restart's own is rebuilt from the
         # checkpoint's arrays): the provenance of the output stays that of the run
-        self._scene_json[id(sim)] = st["engine_scene"]
+        self._restored = (sim, st["engine_scene"])
         self.info = dict(st["info"])
         self.resumed = st
-        self._saved_at = (id(sim), sim.step_count)
+        self._saved_at = (sim, sim.step_count)
         return sim
 
     def _engine_scene(self, sim) -> str:
         """JSON of the scene ``sim`` was made from (that of the original run after a resume)."""
-        return self._scene_json.get(id(sim)) or json.dumps(sim.scene.to_dict())
+        if self._restored is not None and self._restored[0] is sim:
+            return self._restored[1]
+        return json.dumps(sim.scene.to_dict())
 
     def resumed_state(self, phase: str) -> dict | None:
         """The state saved by phase ``phase`` if this run resumes inside it (else ``None``)."""
