@@ -63,11 +63,23 @@ def recording_writes() -> Iterator[list[Path]]:
         _RECORDERS.remove(seen)
 
 
+def _umask() -> int:
+    """The process umask, read without changing it where the system says it (Linux
+    ``/proc/self/status``); elsewhere set and restored at once."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o077)  # briefly: a file another thread makes meanwhile is private
+    os.umask(mask)
+    return mask
+
+
 def default_mode() -> int:
     """The permission bits a new file gets in this process: ``0o666`` less the umask."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
+    return 0o666 & ~_umask()
 
 
 def temporary_path(path: str | os.PathLike, keep_suffix: bool = False) -> Path:
