@@ -641,8 +641,9 @@ class Driver:
 
 SERVO_TOLERANCE = 0.5
 """``stress_error_rms`` (relative to the target) above which a servo missed its target: well
-above what a servo that works leaves (0.05 at I = 1e-3 for 60 disks; 0.23 in the quick demo's
-cohesive held-out test), below the failures at I = 1e-2 (1.6 for 60 disks, 2.5 for 400)."""
+above what a servo that works leaves (0.05 at I = 1e-3 for 60 disks; 0.23 at I = 3e-3 in the
+quick demo's cohesive held-out test), below the failures at I = 1e-2 (1.6 for 60 disks, 2.5
+for 400)."""
 
 
 class EmptyResultWarning(UserWarning):

@@ -380,8 +380,9 @@ def stage_predict(out: Path, cfg: dict) -> StageRecord:
         "written by `micromacro demo`: micromacro run heldout.toml --out heldout",
     )
     t0 = time.perf_counter()
-    run_protocol(load_protocol(out / "heldout.toml"), str(out / "heldout"))
+    held = run_protocol(load_protocol(out / "heldout.toml"), str(out / "heldout"))
     rec.data["dem_seconds"] = time.perf_counter() - t0
+    rec.data["heldout_flags"] = json.loads(held.attrs.get("result_flags_why", "{}"))
     rec.commands = ["micromacro run heldout.toml --out heldout"]
     rec.files = ["heldout.toml", "heldout/timeseries.nc"]
     errors, notes = {}, []

@@ -752,6 +752,8 @@ def _predict_section(out: Path, figs: Path, r, cfg: dict) -> list[str]:
         "| model | p % | q % | s_D % | fabric anisotropy % | model s |",
         "|---|---|---|---|---|---|",
     ]
+    for flag, why in r.data.get("heldout_flags", {}).items():
+        L[-2:-2] = [f"**Flagged:** the held-out DEM test is `{flag}`: {why}.", ""]
     errs = r.data.get("errors", {})
     for m, e in errs.items():
         L.append(
