@@ -87,7 +87,10 @@ def main(argv=None) -> int:
         s = cfg.scene
         # the preparation holds two simulations while it switches friction on
         check_memory(s.N, s.dimension, copies=2, what=f"{str(path)!r}: scene.N = {s.N}")
-        from dem.protocols.drivers import EmptyResultWarning
+        from dem.protocols.drivers import CHECKPOINT, EmptyResultWarning
+
+        if args.resume and not (out / CHECKPOINT).exists():
+            print(f"no checkpoint {str(out / CHECKPOINT)!r}: the run starts from the beginning")
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", EmptyResultWarning)  # printed below instead
