@@ -18,7 +18,7 @@ holds (float64 and int64, 8 bytes each; ``rot`` = 1 in 2D, 3 in 3D):
 
 That is 216 B + 816 B + 34 B per disk (2D) and 304 B + 2464 B + 44 B per sphere (3D). Slots
 never used are zero pages the system does not map, and a list that overflows grows by 1.5x
-(old and new lists held together while the history is copied): measured peaks are 0.7-1.2
+(old and new lists held together while the history is copied): measured peaks are 0.65-1.23
 times the estimate (``benchmarks/bench_memory.py``, docs/cli.md). :func:`check_memory`
 refuses a run whose estimate exceeds the memory available to the process (``MemAvailable``,
 and a cgroup limit if one is set), before anything is allocated.

@@ -4,7 +4,7 @@ before anything is allocated.
 Exact identity: :func:`dem.memory.engine_bytes` equals the bytes of the arrays a new
 Simulation holds (its neighbour-pair slots exactly; its per-particle arrays with the scene's
 own, which the estimate adds). Peak RSS against the estimate is measured by
-``benchmarks/bench_memory.py`` (docs/cli.md: measured/estimate 0.7-1.2).
+``benchmarks/bench_memory.py`` (docs/cli.md: measured/estimate 0.65-1.23).
 """
 
 from __future__ import annotations
