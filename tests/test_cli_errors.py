@@ -68,7 +68,7 @@ def _setup(d: Path) -> None:
     big = "[scene]\ndimension = 2\nN = 1000000000000\n"
     (d / "big.toml").write_text(PROTOCOL.replace("[scene]\ndimension = 2\n", big))
     (d / "bigscene.toml").write_text(BIG_SCENE)
-    (d / "shear.toml").write_text(PROTOCOL.replace('"biaxial"', '"simple_shear"'))
+    (d / "walled.toml").write_text(PROTOCOL.replace('"biaxial"', '"walled_biaxial"'))
     (d / "traj.toml").write_text(PROTOCOL.replace("outputs = 5", "outputs = 5\ntrajectory = true"))
 
 
@@ -118,7 +118,7 @@ CASES = [
     ("memory-scene", ["run", "bigscene.toml"], "particles.generate.count = 1000000000000"),
     ("checkpoint-0", ["run", "p.toml", "--checkpoint-every", "0"], "--checkpoint-every = 0"),
     ("checkpoint-minus", ["run", "p.toml", "--checkpoint-every=-9"], "--checkpoint-every = -9"),
-    ("checkpoint-protocol", ["run", "shear.toml", "--checkpoint-every", "9"], "'simple_shear'"),
+    ("checkpoint-protocol", ["run", "walled.toml", "--checkpoint-every", "9"], "'walled_biaxial'"),
     ("checkpoint-trajectory", ["run", "traj.toml", "--checkpoint-every", "9"], "trajectory"),
     ("resume-scene", ["run", "bigscene.toml", "--resume"], "a plain scene: --checkpoint"),
     ("problem-type", ["solve", "solve.toml"], "footng"),

@@ -41,6 +41,12 @@ class CyclicDriver(SimpleShearDriver):
 
     config = Cyclic
 
+    def cannot_checkpoint(self):
+        """``mode = "axial"`` does not checkpoint yet (the shear mode does)."""
+        if self.prot.mode == "axial":
+            return 'mode = "axial" does not checkpoint yet (mode = "shear" does)'
+        return super().cannot_checkpoint()
+
     def drive(self, sim):
         """The cycles on the prepared sample; returns ``(sim, rec)``."""
         prot = self.prot

@@ -320,8 +320,8 @@ class Driver:
         :meth:`maybe_checkpoint` saved."""
         if not self.checkpointable:
             return (
-                "this protocol does not checkpoint yet (the strain-path protocols do: "
-                "isotropic, uniaxial, deviatoric, biaxial, isobaric, tension, preloaded)"
+                "this protocol does not checkpoint yet (these do: isotropic, uniaxial, "
+                "deviatoric, biaxial, isobaric, tension, preloaded, simple_shear, cyclic)"
             )
         if self.prot.trajectory:
             return "a run with trajectory = true cannot checkpoint (the trajectory is streamed)"

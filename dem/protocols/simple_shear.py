@@ -8,7 +8,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from dem.protocols.config import Protocol, ProtocolError, check_number
-from dem.protocols.drivers import Driver, next_chunk, register, stress_error
+from dem.protocols.drivers import (
+    Driver,
+    next_chunk,
+    recorder_state,
+    register,
+    restore_recorder,
+    restore_servo,
+    servo_state,
+    stress_error,
+)
 from dem.timeseries import Recorder
 
 
@@ -38,6 +47,7 @@ class SimpleShearDriver(Driver):
     (:meth:`simple_shear`) also serves cyclic shear (:mod:`dem.protocols.cyclic`)."""
 
     config = SimpleShear
+    checkpointable = True
 
     def drive(self, sim):
         """Shear the prepared sample; returns ``(sim, rec)``."""
@@ -49,6 +59,10 @@ class SimpleShearDriver(Driver):
         prot, spec, d = self.prot, self.spec, self.d
         units = "Pa" if d == 3 else "N m-1"
         hold = amplitude_law is not None or prot.pressure_control
+        resumed = self.resumed_state("shear")  # continuing from a checkpoint of this phase
+        controller = {
+            k: getattr(sim.controller, k).copy() for k in ("mask", "target", "gain", "max_rate")
+        }
         servo = self.servo(sim, [1], lambda s: [spec.pressure]) if hold else None
         extra_def = {
             "shear_strain": ("1", "shear strain gamma = integral of L_xy dt"),
@@ -58,6 +72,22 @@ class SimpleShearDriver(Driver):
         rec = Recorder(sim, density=spec.density, extra=extra_def)
         gamma = [0.0]
         t_last = [sim.time]
+        if resumed is not None:
+            restore_recorder(rec, resumed["recorder"])
+            if servo is not None:
+                restore_servo(servo, sim, resumed["servo"], controller)
+            gamma[0], t_last[0] = float(resumed["gamma"]), float(resumed["t_last"])
+        span = {}  # the end step (and, cyclic, the start time t0) of the shear
+
+        def state():
+            out = {"recorder": recorder_state(rec), "gamma": gamma[0], "t_last": t_last[0]}
+            out.update(span)
+            return {**out, "servo": servo_state(servo)} if servo is not None else out
+
+        def control(s, before=None):
+            if before is not None:
+                before(s)
+            self.maybe_checkpoint(s, "shear", state)
 
         def advance_gamma(s):
             # L_xy is constant over a chunk and changed only between chunks (after the
@@ -77,27 +107,34 @@ class SimpleShearDriver(Driver):
         L = np.zeros((d, d))
         if amplitude_law is None:
             L[0, 1] = self.rate
-            sim.set_velocity_gradient(L)
             total = prot.strain / (self.rate * sim.dt)
-            rec.observe(sim, **extra(sim))
+            if resumed is None:
+                sim.set_velocity_gradient(L)
+                rec.observe(sim, **extra(sim))
+                span["end"] = sim.step_count + int(total)
+            else:  # the velocity gradient is the checkpoint's
+                span["end"] = int(resumed["end"])
             with self.progress_bar(total, sim) as bar:
                 self.run_steps(
                     sim,
-                    total,
+                    span["end"] - sim.step_count,
                     rec,
                     total / prot.outputs,
-                    callback=servo,
+                    callback=lambda s: control(s, servo),
                     chunk=200,
                     bar=bar,
                     extra=extra,
                 )
             return rec
         # cyclic: gamma(t) = A sin(w t), L_xy per chunk so that gamma follows the law
-        rec.observe(sim, **extra(sim))
-        t0 = sim.time
         total = int(duration / sim.dt)
+        if resumed is None:
+            rec.observe(sim, **extra(sim))
+            span.update(t0=sim.time, end=sim.step_count + total)
+        else:
+            span.update(t0=float(resumed["t0"]), end=int(resumed["end"]))
+        t0, end = span["t0"], span["end"]
         every = max(1, int(total / prot.outputs))
-        end = sim.step_count + total
         chunk = 100
 
         def follow(s):
@@ -108,14 +145,15 @@ class SimpleShearDriver(Driver):
             Lc[0, 1] = (amplitude_law(s.time - t0 + n * s.dt) - gamma[0]) / (n * s.dt)
             s.set_velocity_gradient(Lc)
 
-        follow(sim)
+        if resumed is None:
+            follow(sim)  # (resumed: the checkpoint holds the rate follow set for this chunk)
         with self.progress_bar(total, sim) as bar:
             self.run_steps(
                 sim,
-                total,
+                end - sim.step_count,
                 rec,
                 every,
-                callback=follow,
+                callback=lambda s: control(s, follow),
                 chunk=chunk,
                 bar=bar,
                 extra=extra,
