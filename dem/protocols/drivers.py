@@ -504,10 +504,7 @@ class Driver:
                 cb = self.servo(sim, range(d), lambda s: np.full(d, p0))
                 ok, end = 0, None
             else:  # resumed while the servo holds the pressure
-                controller = {
-                    k: getattr(sim.controller, k).copy()
-                    for k in ("mask", "target", "gain", "max_rate")
-                }
+                controller = controller_state(sim)
                 cb = self.servo(sim, range(d), lambda s: np.full(d, p0))
                 restore_servo(cb, sim, st["servo"], controller)
                 ok, end = int(st["ok"]), int(st["end"])
@@ -752,6 +749,28 @@ def restore_servo(servo, sim, st: dict, controller: dict) -> None:
     servo.t = float(st["t"])
     for k, val in controller.items():
         getattr(sim.controller, k)[:] = val
+
+
+def controller_state(sim) -> dict:
+    """Copies of the engine's cell-controller arrays of ``sim`` (a new :class:`Servo` sets
+    them: a resumed phase puts the checkpoint's back with :func:`restore_phase_state`)."""
+    return {k: getattr(sim.controller, k).copy() for k in ("mask", "target", "gain", "max_rate")}
+
+
+def phase_state(rec, servo) -> dict:
+    """The recorder's and the servo's (if any) state of a running phase, for a checkpoint."""
+    out = {"recorder": recorder_state(rec)}
+    if servo is not None:
+        out["servo"] = servo_state(servo)
+    return out
+
+
+def restore_phase_state(st: dict, sim, rec, servo, controller: dict) -> None:
+    """Put a :func:`phase_state` back into ``rec`` and ``servo`` (made anew for the restored
+    ``sim``), and the engine's controller as ``controller`` (:func:`controller_state`)."""
+    restore_recorder(rec, st["recorder"])
+    if servo is not None:
+        restore_servo(servo, sim, st["servo"], controller)
 
 
 def next_chunk(sim, chunk: int, every: int, end: int) -> int:

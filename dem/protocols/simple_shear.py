@@ -10,12 +10,11 @@ import numpy as np
 from dem.protocols.config import Protocol, ProtocolError, check_number
 from dem.protocols.drivers import (
     Driver,
+    controller_state,
     next_chunk,
-    recorder_state,
+    phase_state,
     register,
-    restore_recorder,
-    restore_servo,
-    servo_state,
+    restore_phase_state,
     stress_error,
 )
 from dem.timeseries import Recorder
@@ -60,9 +59,7 @@ class SimpleShearDriver(Driver):
         units = "Pa" if d == 3 else "N m-1"
         hold = amplitude_law is not None or prot.pressure_control
         resumed = self.resumed_state("shear")  # continuing from a checkpoint of this phase
-        controller = {
-            k: getattr(sim.controller, k).copy() for k in ("mask", "target", "gain", "max_rate")
-        }
+        controller = controller_state(sim)
         servo = self.servo(sim, [1], lambda s: [spec.pressure]) if hold else None
         extra_def = {
             "shear_strain": ("1", "shear strain gamma = integral of L_xy dt"),
@@ -73,16 +70,12 @@ class SimpleShearDriver(Driver):
         gamma = [0.0]
         t_last = [sim.time]
         if resumed is not None:
-            restore_recorder(rec, resumed["recorder"])
-            if servo is not None:
-                restore_servo(servo, sim, resumed["servo"], controller)
+            restore_phase_state(resumed, sim, rec, servo, controller)
             gamma[0], t_last[0] = float(resumed["gamma"]), float(resumed["t_last"])
         span = {}  # the end step (and, cyclic, the start time t0) of the shear
 
         def state():
-            out = {"recorder": recorder_state(rec), "gamma": gamma[0], "t_last": t_last[0]}
-            out.update(span)
-            return {**out, "servo": servo_state(servo)} if servo is not None else out
+            return {"gamma": gamma[0], "t_last": t_last[0], **span, **phase_state(rec, servo)}
 
         def control(s, before=None):
             if before is not None:

@@ -15,14 +15,13 @@ from dem.protocols import build
 from dem.protocols.config import Protocol, ProtocolError, check_number
 from dem.protocols.drivers import (
     Driver,
+    controller_state,
     lateral_stress_error,
     particle_volumes,
     peak_results,
-    recorder_state,
+    phase_state,
     register,
-    restore_recorder,
-    restore_servo,
-    servo_state,
+    restore_phase_state,
     stress_error,
 )
 from dem.simulation import Simulation
@@ -179,15 +178,11 @@ class StrainPathDriver(Driver):
         if targets is not None:
             extra_def["servo_target"] = ("Pa" if d == 3 else "N m-1", "lateral servo target")
         resumed = self.resumed_state("path")  # continuing from a checkpoint of this phase
-        controller = {
-            k: getattr(sim.controller, k).copy() for k in ("mask", "target", "gain", "max_rate")
-        }
+        controller = controller_state(sim)
         rec = Recorder(sim, density=spec.density, extra=extra_def)
         servo = self.servo(sim, range(d - 1), targets) if targets is not None else None
         if resumed is not None:
-            restore_recorder(rec, resumed["recorder"])
-            if servo is not None:
-                restore_servo(servo, sim, resumed["servo"], controller)
+            restore_phase_state(resumed, sim, rec, servo, controller)
         ctl_chunk = self.control_chunk()
 
         def extra(s):
@@ -212,8 +207,7 @@ class StrainPathDriver(Driver):
                     end = sim.step_count + int(round(abs(delta) / (r * sim.dt)))
 
                 def state(k=k, end=end):
-                    out = {"segment": k, "end": end, "recorder": recorder_state(rec)}
-                    return {**out, "servo": servo_state(servo)} if servo is not None else out
+                    return {"segment": k, "end": end, **phase_state(rec, servo)}
 
                 def control(s, state=state):
                     if servo is not None:
