@@ -65,7 +65,28 @@ def _setup(d: Path) -> None:
     (d / "c.toml").write_text('[campaign]\nname = "c"\n[campaign.sweep]\nmu = [0.1, 0.5]\n')
     (d / "solve.toml").write_text('[problem]\ntype = "footng"\n')
     (d / "a_file").write_text("not a folder")
+    big = "[scene]\ndimension = 2\nN = 1000000000000\n"
+    (d / "big.toml").write_text(PROTOCOL.replace("[scene]\ndimension = 2\n", big))
+    (d / "bigscene.toml").write_text(BIG_SCENE)
+    (d / "walled.toml").write_text(PROTOCOL.replace('"biaxial"', '"walled_biaxial"'))
+    (d / "traj.toml").write_text(PROTOCOL.replace("outputs = 5", "outputs = 5\ntrajectory = true"))
 
+
+BIG_SCENE = """[scene]
+dimension = 3
+seed = 1
+[scene.particles]
+density = 2500.0
+[scene.particles.generate]
+count = 1000000000000
+radius = 1e-3
+[scene.contact.normal]
+model = "linear"
+stiffness = 1e4
+[scene.domain]
+lo = [0.0, 0.0, 0.0]
+hi = [1.0, 1.0, 1.0]
+"""
 
 CG = ["cg", "traj.nc", "-o", "out.nc", "--average"]
 
@@ -93,6 +114,13 @@ CASES = [
     ("minus-grid", [*CG[:4], "--width", "1e-3", "--grid", "8", "-8"], "--grid = -8"),
     ("minus-steps", ["run", "p.toml", "--steps", "-5"], "--steps = -5"),
     ("protocol-typo", ["run", "bad.toml"], "strian"),
+    ("memory-protocol", ["run", "big.toml"], "scene.N = 1000000000000: 1000000000000 particles"),
+    ("memory-scene", ["run", "bigscene.toml"], "particles.generate.count = 1000000000000"),
+    ("checkpoint-0", ["run", "p.toml", "--checkpoint-every", "0"], "--checkpoint-every = 0"),
+    ("checkpoint-minus", ["run", "p.toml", "--checkpoint-every=-9"], "--checkpoint-every = -9"),
+    ("checkpoint-protocol", ["run", "walled.toml", "--checkpoint-every", "9"], "'walled_biaxial'"),
+    ("checkpoint-trajectory", ["run", "traj.toml", "--checkpoint-every", "9"], "trajectory"),
+    ("resume-scene", ["run", "bigscene.toml", "--resume"], "a plain scene: --checkpoint"),
     ("problem-type", ["solve", "solve.toml"], "footng"),
     ("argparse", ["cg", "traj.nc"], "-o/--output"),
 ]
@@ -207,3 +235,22 @@ def test_every_user_error_class_exists():
         obj = getattr(importlib.import_module(module), cls, None)
         assert isinstance(obj, type) and issubclass(obj, Exception), name
         assert f"{obj.__module__}.{obj.__qualname__}" == name, name
+
+
+def test_a_command_ends_with_its_wall_time_and_files(tmp_path, monkeypatch, capsys):
+    """The closing block of ``cg`` (as of ``run``, ``fit``, ``solve``, ``campaign``): the wall
+    time and every file written, relative to the working folder; the file exists."""
+    from micromacro.app.cli import summary
+
+    monkeypatch.chdir(tmp_path)
+    _trajectory(tmp_path / "traj.nc")
+    assert main(["cg", "traj.nc", "-o", "avg.nc", "--average"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    k = next(i for i, line in enumerate(lines) if line.startswith("wall time "))
+    assert lines[k].endswith("s; wrote 1 file:") and lines[k + 1 :] == ["  avg.nc"]
+    assert (tmp_path / "avg.nc").is_file()
+    many = [tmp_path / f"f{i}.png" for i in range(25)]
+    for p in many[:22]:
+        p.write_bytes(b"x")
+    text = summary(1.34, many, max_files=20).splitlines()  # missing ones are not listed
+    assert text[0] == "wall time 1.3 s; wrote 22 files:" and text[-1] == "  ... and 2 more"

@@ -18,14 +18,15 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
+import warnings
 from contextlib import contextmanager
 from dataclasses import asdict, fields
 from pathlib import Path
 
 import numpy as np
 
+from contracts.atomic import write_atomic
 from contracts.peak import PEAK_STRAIN_WINDOW, peak_of_curve
 from dem import __version__
 from dem.io import TrajectoryWriter
@@ -255,7 +256,18 @@ class Driver:
             cls = DRIVERS[cfg.protocol.type]
         return super().__new__(cls)
 
-    def __init__(self, cfg: Config, out_dir=None, progress: bool = False):
+    checkpointable = False
+    """Whether the test phase (:meth:`drive`) can continue from a checkpoint (see
+    :meth:`cannot_checkpoint`)."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        out_dir=None,
+        progress: bool = False,
+        checkpoint_every: int | None = None,
+        resume: bool = False,
+    ):
         self.cfg = cfg
         self.spec = cfg.scene
         self.prot = cfg.protocol
@@ -271,6 +283,25 @@ class Driver:
         self.info: dict = {}
         if self.prot.trajectory and self.out_dir is None:
             raise ProtocolError("protocol.trajectory = true needs an output folder (out_dir)")
+        if checkpoint_every is not None and (
+            isinstance(checkpoint_every, bool)
+            or not isinstance(checkpoint_every, int)
+            or checkpoint_every < 1
+        ):
+            raise ProtocolError(f"checkpoint_every = {checkpoint_every!r}: must be an integer >= 1")
+        self.checkpoint_every = checkpoint_every
+        self.resume = bool(resume)
+        self.resumed: dict | None = None  # the protocol state of the checkpoint resumed from
+        self._saved_at = None  # (simulation, step) of the last checkpoint written or read
+        self._resumed_sim = None  # the checkpoint's simulation, for a resume in the preparation
+        self._compress_calls = 0  # calls of _compress_to_pressure so far (a checkpoint names one)
+        self._restored = None  # (restored simulation, JSON of the scene of its run)
+        if checkpoint_every or resume:
+            if self.out_dir is None:
+                raise ProtocolError("checkpoints (checkpoint_every, resume) need an out_dir")
+            why = self.cannot_checkpoint()
+            if why:
+                raise ProtocolError(f"protocol.type = {self.prot.type!r}: {why}")
 
     # ----------------------------------------------------------------- helpers
     def gain(self, sim) -> float:
@@ -317,6 +348,89 @@ class Driver:
 
         sim.run(steps, output=out, every=every, callback=cb, chunk=int(chunk or min(every, 1000)))
 
+    # ----------------------------------------------------------------- checkpoints
+    def cannot_checkpoint(self) -> str | None:
+        """Why this run cannot checkpoint (``None``: it can). A driver that sets
+        :attr:`checkpointable` continues its :meth:`drive` from the state
+        :meth:`maybe_checkpoint` saved."""
+        if not self.checkpointable:
+            return (
+                "this protocol does not checkpoint yet (these do: isotropic, uniaxial, "
+                "deviatoric, biaxial, isobaric, tension, preloaded, simple_shear, cyclic)"
+            )
+        if self.prot.trajectory:
+            return "a run with trajectory = true cannot checkpoint (the trajectory is streamed)"
+        return None
+
+    @property
+    def checkpoint_path(self) -> Path:
+        """``out_dir/checkpoint.npz``: the state of a run with ``checkpoint_every``."""
+        return self.out_dir / CHECKPOINT
+
+    def save_checkpoint(self, sim, phase: str, **state) -> Path:
+        """Write the engine's checkpoint of ``sim`` with this driver's state (``phase``, the
+        info so far and ``state``, JSON) into :attr:`checkpoint_path`, atomically."""
+        st = {
+            "format": "micromacro-protocol-checkpoint",
+            "input": self.cfg.to_dict(),
+            "phase": phase,
+            "info": self.info,
+            "engine_scene": self._engine_scene(sim),
+            **state,
+        }
+        self._saved_at = (sim, sim.step_count)
+        return sim.save_checkpoint(self.checkpoint_path, extra=_encode(st))
+
+    def maybe_checkpoint(self, sim, phase: str, state) -> None:
+        """At a chunk boundary of a resumable phase: save a checkpoint when ``sim`` has passed
+        a multiple of ``checkpoint_every`` steps (of its own step count) since the last one
+        (``state()`` gives the phase's state). A checkpoint falls at the first chunk boundary
+        at or after each multiple, so the chunks, and the run, are those of a run without
+        checkpoints."""
+        n = self.checkpoint_every
+        # the last checkpoint's step, if it was of this simulation (a new one counts from 0)
+        last = self._saved_at[1] if self._saved_at and self._saved_at[0] is sim else 0
+        if n and sim.step_count // n > last // n:
+            self.save_checkpoint(sim, phase, **state())
+
+    def load_checkpoint(self):
+        """On ``resume``: the simulation of :attr:`checkpoint_path` (``None`` when there is
+        none: the run starts from the beginning), its driver state in :attr:`resumed`. A
+        checkpoint of another input is refused (:class:`ProtocolError`)."""
+        path = self.checkpoint_path
+        if not path.exists():
+            return None
+        st = _decode(read_checkpoint_extra(path))
+        if st.get("format") != "micromacro-protocol-checkpoint":
+            raise ProtocolError(f"{str(path)!r} is not the checkpoint of a protocol run")
+        if json.dumps(st["input"], sort_keys=True) != json.dumps(
+            json.loads(json.dumps(self.cfg.to_dict())), sort_keys=True
+        ):
+            raise ProtocolError(
+                f"--resume: {str(path)!r} is the checkpoint of another input; remove it or "
+                "give the input it was written for"
+            )
+        sim = Simulation.from_checkpoint(path)
+        # the scene the run's simulation was made from (the restart's own is rebuilt from the
+        # checkpoint's arrays): the provenance of the output stays that of the run
+        self._restored = (sim, st["engine_scene"])
+        self.info = dict(st["info"])
+        self.resumed = st
+        self._saved_at = (sim, sim.step_count)
+        return sim
+
+    def _engine_scene(self, sim) -> str:
+        """JSON of the scene ``sim`` was made from (that of the original run after a resume)."""
+        if self._restored is not None and self._restored[0] is sim:
+            return self._restored[1]
+        return json.dumps(sim.scene.to_dict())
+
+    def resumed_state(self, phase: str) -> dict | None:
+        """The state saved by phase ``phase`` if this run resumes inside it (else ``None``)."""
+        if self.resumed is not None and self.resumed["phase"] == phase:
+            return self.resumed
+        return None
+
     # ----------------------------------------------------------------- preparation
     def prepare(self, rec_prep: bool = False, friction: bool = True):
         """Gas -> isotropic servo compression to the scene pressure -> relaxation.
@@ -331,7 +445,8 @@ class Driver:
         # a shared sample only where the caller or this method builds a new scene from it
         # (the friction switch, the walled box): it is the state those read, not a Simulation
         key = None
-        if _SHARED is not None and not rec_prep and not self.prot.trajectory:
+        checkpoints = self.checkpoint_every or self.resume
+        if _SHARED is not None and not rec_prep and not self.prot.trajectory and not checkpoints:
             if rebuilt or not friction:
                 key = (repr(spec), self.prot.servo_tau, self.max_rate())
         # one bar over the whole preparation (both compressions with the friction switch);
@@ -348,7 +463,7 @@ class Driver:
             rec = Recorder(sim, density=spec.density) if rec_prep else None
             if rec is not None:
                 rec.observe(sim)
-            self._compress_to_pressure(sim, rec, bar, later=second)
+            sim = self._compress_to_pressure(sim, rec, bar, later=second)
             if key is not None:
                 _SHARED[key] = (_Prepared(sim), {k: self.info[k] for k in _PREPARED_INFO})
         if not friction:
@@ -362,8 +477,7 @@ class Driver:
                 rec_new.rows, rec_new.H0 = rec.rows, rec.H0
                 rec_new.diss0 = rec.diss0 - sim.energies()["dissipated"]
                 rec = rec_new
-            sim = sim2
-            self._compress_to_pressure(sim, rec, bar, stage="relax, friction on")
+            sim = self._compress_to_pressure(sim2, rec, bar, stage="relax, friction on")
         bar.close()
         return sim, rec
 
@@ -377,18 +491,39 @@ class Driver:
     def _compress_to_pressure(self, sim, rec, bar=None, later=False, stage="relax"):
         """Strain-controlled compression at the preparation rate until the pressure reaches
         the target, then the servo holds it until the sample is relaxed (|p/p0 - 1| < 1 % and
-        E_kin/E_el < relax_ratio over three successive checks).
+        E_kin/E_el < relax_ratio over three successive checks). Returns the simulation (on a
+        resume inside this call, the one of the checkpoint: see :meth:`maybe_checkpoint`).
 
         ``bar``: the :class:`_StageBar` to count on (default a new one, closed here);
         ``later``: another relaxation follows (counted in the bar's estimate); ``stage``: the
         bar's name of the servo-held stage."""
+        call = self._compress_calls  # which call of this run: a checkpoint names it
+        self._compress_calls += 1
+        st = self.resumed_state("prepare")
+        if st is not None and call < st["call"]:
+            return sim  # finished before the checkpoint: its results are in the info restored
+        if st is not None and call == st["call"]:
+            sim = self._resumed_sim
+        else:
+            st = None
         spec = self.spec
         d = self.d
         chunk = 200
         every = 5 * chunk
         rv = self.max_rate() * d
-        sim.set_velocity_gradient(-rv * np.eye(d) / d)
+        if st is None:
+            sim.set_velocity_gradient(-rv * np.eye(d) / d)
         max_steps = int(10 * math.log(0.95 / 0.05) / (rv * sim.dt) + 2e5)
+        saved = {"call": call, "stage": "strain"}  # what a checkpoint holds of this call
+
+        def state():
+            servo = {"servo": servo_state(cb)} if saved["stage"] == "servo" else {}
+            return {**saved, **servo}
+
+        def control(s):
+            cb(s)
+            self.maybe_checkpoint(s, "prepare", state)
+
         own = bar is None
         if own:
             bar = _StageBar("prepare", self.progress)
@@ -402,30 +537,39 @@ class Driver:
 
             def step(n=every):
                 if rec is not None:
-                    self.run_steps(sim, n, rec, n, chunk=chunk, bar=bar, callback=cb)
+                    self.run_steps(sim, n, rec, n, chunk=chunk, bar=bar, callback=control)
                 else:
-                    sim.run(n, callback=lambda s: (bar(s), cb(s)), chunk=chunk)
+                    sim.run(n, callback=lambda s: (bar(s), control(s)), chunk=chunk)
 
             cb = lambda s: None  # noqa: E731
-            # at the full rate only while loose: the pressure is checked every chunk, and the
-            # servo takes over at half the target (near jamming the pressure rises so steeply
-            # that a block of full-rate steps overshoots to overlaps of many percent)
-            while np.trace(sim.stress()) / d < 0.5 * spec.pressure:
-                squeeze = max(math.log(phi_rcp * sim.volume / pv), 0.0) / (rv * sim.dt)
-                bar.stage("compress", squeeze + rest)
-                step(chunk)
-                if sim.step_count > max_steps:
-                    raise RuntimeError(
-                        f"preparation: pressure {np.trace(sim.stress()) / d:.4g} still below "
-                        f"{spec.pressure:.4g} after {sim.step_count} steps"
-                    )
-            sim.set_velocity_gradient(np.zeros((d, d)))
             p0 = spec.pressure
-            cb = self.servo(sim, range(d), lambda s: np.full(d, p0))
-            ok = 0
+            if st is None or st["stage"] == "strain":
+                # at the full rate only while loose: the pressure is checked every chunk, and
+                # the servo takes over at half the target (near jamming the pressure rises so
+                # steeply that a block of full-rate steps overshoots to overlaps of many %)
+                while np.trace(sim.stress()) / d < 0.5 * spec.pressure:
+                    squeeze = max(math.log(phi_rcp * sim.volume / pv), 0.0) / (rv * sim.dt)
+                    bar.stage("compress", squeeze + rest)
+                    step(chunk)
+                    if sim.step_count > max_steps:
+                        raise RuntimeError(
+                            f"preparation: pressure {np.trace(sim.stress()) / d:.4g} still "
+                            f"below {spec.pressure:.4g} after {sim.step_count} steps"
+                        )
+                sim.set_velocity_gradient(np.zeros((d, d)))
+                cb = self.servo(sim, range(d), lambda s: np.full(d, p0))
+                ok, end = 0, None
+            else:  # resumed while the servo holds the pressure
+                controller = controller_state(sim)
+                cb = self.servo(sim, range(d), lambda s: np.full(d, p0))
+                restore_servo(cb, sim, st["servo"], controller)
+                ok, end = int(st["ok"]), int(st["end"])
             while ok < 3:
                 bar.stage(stage, (3 - ok) * every + rest - 3 * every)
-                step()
+                end = sim.step_count + every if end is None else end
+                saved = {"call": call, "stage": "servo", "ok": ok, "end": end}
+                step(end - sim.step_count)
+                end = None
                 p = np.trace(sim.stress()) / d
                 ek = sim.kinetic_energy() + sim.rotational_energy()
                 eel = sim.energies()["elastic"]
@@ -445,6 +589,7 @@ class Driver:
         self.info["prepared_volume_fraction"] = float(np.sum(particle_volumes(sim)) / sim.volume)
         self.info["prepared_pressure"] = float(np.trace(sim.stress()) / d)
         self.info["preparation_steps"] = self.info.get("preparation_steps", 0) + int(sim.step_count)
+        return sim
 
     # ----------------------------------------------------------------- strain paths
     def _axial_rate(self) -> float:
@@ -491,12 +636,24 @@ class Driver:
         """Start, drive, close the trajectory; returns the contract-2 dataset (and writes it
         to ``out_dir/timeseries.nc`` when given). ``self.sim`` is the final state."""
         t_start = time.perf_counter()
-        sim, rec = self.drive(self.start())
+        sample = self.load_checkpoint() if self.resume else None
+        if sample is not None and self.resumed["phase"] == "prepare":
+            # killed while preparing: start() runs again, its finished parts skipped, and the
+            # call of _compress_to_pressure that was running continues from the checkpoint
+            self._resumed_sim, sample = sample, None
+        if sample is None:
+            sample = self.start()
+            if self.checkpoint_every:
+                self.save_checkpoint(sample, "started")
+        sim, rec = self.drive(sample)
         if self.traj is not None:
             self.traj.close()
         self.sim = sim  # the final state (the walled box's, for that protocol)
         wall = time.perf_counter() - t_start
-        return self.dataset(sim, rec, wall)
+        ds = self.dataset(sim, rec, wall)
+        if (self.checkpoint_every or self.resume) and self.checkpoint_path.exists():
+            self.checkpoint_path.unlink()  # the run is complete: timeseries.nc holds it
+        return ds
 
     # ----------------------------------------------------------------- output
     def dataset(self, sim, rec, wall_time):
@@ -508,7 +665,7 @@ class Driver:
             "protocol_parameters": json.dumps(_jsonable(asdict(prot))),
             "scene": json.dumps(_jsonable(asdict(spec))),
             "input": json.dumps(self.cfg.to_dict()),
-            "engine_scene": json.dumps(sim.scene.to_dict()),
+            "engine_scene": self._engine_scene(sim),
             "seed": spec.seed,
             "dt": sim.dt,
             "contact_time": sim.t_c,
@@ -525,6 +682,11 @@ class Driver:
         }
         for k, v in {**self.info, **summary}.items():
             attrs[k] = v
+        flags = result_flags(ds0, attrs)
+        attrs["result_flags"] = " ".join(flags)
+        attrs["result_flags_why"] = json.dumps(flags)
+        for why in flags.values():
+            warnings.warn(f"{prot.type}: {why}", EmptyResultWarning, stacklevel=3)
         for k in ("mu", "mu_r", "k1_over_k2", "kc_over_k2", "phi_f", "pressure"):
             attrs["scene_" + k] = float(getattr(spec, k))
         ds = rec.to_dataset(attrs)
@@ -532,6 +694,143 @@ class Driver:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             write_dataset(ds, self.out_dir / "timeseries.nc")
         return ds
+
+
+SERVO_TOLERANCE = 0.5
+"""``stress_error_rms`` (relative to the target) above which a servo missed its target: well
+above what a servo that works leaves (0.05 at I = 1e-3 for 60 disks; 0.23 at I = 3e-3 in the
+quick demo's cohesive held-out test), below the failures at I = 1e-2 (1.6 for 60 disks, 2.5
+for 400)."""
+
+
+class EmptyResultWarning(UserWarning):
+    """A protocol's result is physically empty or did not do what it was asked
+    (:func:`result_flags`)."""
+
+
+def result_flags(ds, attrs: dict) -> dict[str, str]:
+    """The flags of a physically empty or failed test, ``{flag: why}`` (empty when none).
+
+    * ``no_contacts``: the last sample of ``ds`` has no force-carrying contact (coordination
+      number 0): the sample has become a gas (e.g. a tension run that pulled it apart);
+    * ``servo_missed_target``: ``attrs["stress_error_rms"]`` (the rms relative error of the
+      held stresses after the start-up, :func:`stress_error`) exceeds
+      :data:`SERVO_TOLERANCE` (e.g. the lateral servo of a biaxial test at I = 1e-2).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The contract-2 series (``coordination_number`` is read).
+    attrs : dict
+        The scalar results of the test (:meth:`Driver.summarise`).
+    """
+    flags = {}
+    z = ds["coordination_number"].values if "coordination_number" in ds else np.ones(1)
+    if z.size and not z[-1] > 0:
+        flags["no_contacts"] = (
+            f"the sample has no force-carrying contact at the end (coordination number "
+            f"{float(z[-1]):.3g} at t = {float(ds['time'].values[-1]):.4g} s): it has become a gas"
+        )
+    rms = attrs.get("stress_error_rms")
+    if rms is not None and not rms <= SERVO_TOLERANCE:
+        flags["servo_missed_target"] = (
+            f"the servo did not hold its target stress: rms error {float(rms):.3g} of the "
+            f"target (max {float(attrs.get('stress_error_max', float('nan'))):.3g}; tolerance "
+            f"{SERVO_TOLERANCE}); lower the inertial number"
+        )
+    return flags
+
+
+CHECKPOINT = "checkpoint.npz"
+"""File name of a protocol run's checkpoint in its output folder."""
+
+
+def read_checkpoint_extra(path) -> dict:
+    """The driver state (``extra``) stored in an engine checkpoint (``{}`` when none)."""
+    with np.load(path, allow_pickle=False) as z:
+        return json.loads(str(z["extra"])) if "extra" in z.files else {}
+
+
+def _encode(v):
+    """JSON-able copy of ``v``: arrays as ``{"__array__": list, "dtype", "shape"}`` (floats
+    round-trip exactly through JSON's shortest repr; NaN and inf as JSON's extensions)."""
+    if isinstance(v, dict):
+        return {str(k): _encode(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_encode(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return {"__array__": v.tolist(), "dtype": str(v.dtype), "shape": list(v.shape)}
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.floating):
+        return float(v)
+    return v
+
+
+def _decode(v):
+    if isinstance(v, dict):
+        if "__array__" in v:
+            return np.array(v["__array__"], dtype=v["dtype"]).reshape(v["shape"])
+        return {k: _decode(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_decode(x) for x in v]
+    return v
+
+
+def recorder_state(rec) -> dict:
+    """What a :class:`dem.timeseries.Recorder` has recorded and refers to (for a checkpoint)."""
+    return {
+        "rows": rec.rows,
+        "H0": rec.H0,
+        "H_prev": rec.H_prev,
+        "t_prev": rec.t_prev,
+        "diss0": rec.diss0,
+    }
+
+
+def restore_recorder(rec, st: dict) -> None:
+    """Put a :func:`recorder_state` back into ``rec`` (made for the restored simulation)."""
+    rec.rows = [dict(r) for r in st["rows"]]
+    rec.H0, rec.H_prev = np.array(st["H0"], float), np.array(st["H_prev"], float)
+    rec.t_prev, rec.diss0 = float(st["t_prev"]), float(st["diss0"])
+
+
+def servo_state(servo) -> dict:
+    """The integral state of a :class:`Servo` (for a checkpoint)."""
+    return {"bias": servo.bias, "t": servo.t}
+
+
+def restore_servo(servo, sim, st: dict, controller: dict) -> None:
+    """Put a :func:`servo_state` back into ``servo``, and the engine's controller of ``sim``
+    as the checkpoint held it (``Servo()`` sets the controller when it is made)."""
+    servo.bias = np.array(st["bias"], float)
+    servo.t = float(st["t"])
+    for k, val in controller.items():
+        getattr(sim.controller, k)[:] = val
+
+
+def controller_state(sim) -> dict:
+    """Copies of the engine's cell-controller arrays of ``sim`` (a new :class:`Servo` sets
+    them: a resumed phase puts the checkpoint's back with :func:`restore_phase_state`)."""
+    return {k: getattr(sim.controller, k).copy() for k in ("mask", "target", "gain", "max_rate")}
+
+
+def phase_state(rec, servo) -> dict:
+    """The recorder's and the servo's (if any) state of a running phase, for a checkpoint."""
+    out = {"recorder": recorder_state(rec)}
+    if servo is not None:
+        out["servo"] = servo_state(servo)
+    return out
+
+
+def restore_phase_state(st: dict, sim, rec, servo, controller: dict) -> None:
+    """Put a :func:`phase_state` back into ``rec`` and ``servo`` (made anew for the restored
+    ``sim``), and the engine's controller as ``controller`` (:func:`controller_state`)."""
+    restore_recorder(rec, st["recorder"])
+    if servo is not None:
+        restore_servo(servo, sim, st["servo"], controller)
 
 
 def next_chunk(sim, chunk: int, every: int, end: int) -> int:
@@ -553,13 +852,8 @@ def _jsonable(d):
 
 
 def write_dataset(ds, path):
-    """Write atomically (temporary name, then rename)."""
-
-    path = Path(path)
-    tmp = path.with_name(path.name + ".part")
-    ds.to_netcdf(tmp, engine="netcdf4")
-    os.replace(tmp, path)
-    return path
+    """Write ``ds`` to netCDF4 at ``path`` atomically (:func:`contracts.atomic.write_atomic`)."""
+    return write_atomic(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4"))
 
 
 def summarise(ds, cfg: Config, rate: float) -> dict:
@@ -619,7 +913,13 @@ def asin_degrees(ratio: float) -> float:
     return float(np.degrees(np.arcsin(np.clip(ratio, -1.0, 1.0))))
 
 
-def run_protocol(config, out_dir=None, progress: bool = False):
+def run_protocol(
+    config,
+    out_dir=None,
+    progress: bool = False,
+    checkpoint_every: int | None = None,
+    resume: bool = False,
+):
     """Run an element test and return its contract-2 time series.
 
     Parameters
@@ -631,6 +931,13 @@ def run_protocol(config, out_dir=None, progress: bool = False):
         Writes ``timeseries.nc`` (and ``trajectory.nc`` when requested) there.
     progress : bool
         tqdm progress bars with ETA per phase.
+    checkpoint_every : int, optional
+        Save ``out_dir/checkpoint.npz`` (engine state, servo integral, recorded series,
+        stage) every ``checkpoint_every`` steps of the preparation and of the test, and once
+        the sample is prepared (strain-path protocols); removed when the run completes.
+    resume : bool
+        Continue from ``out_dir/checkpoint.npz`` if it exists (bit for bit as the run
+        without interruption; otherwise the run starts from the beginning).
 
     Returns
     -------
@@ -640,4 +947,4 @@ def run_protocol(config, out_dir=None, progress: bool = False):
         friction angles, effective friction).
     """
     cfg = parse(config)
-    return Driver(cfg, out_dir, progress).run()
+    return Driver(cfg, out_dir, progress, checkpoint_every, resume).run()

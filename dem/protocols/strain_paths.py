@@ -15,10 +15,13 @@ from dem.protocols import build
 from dem.protocols.config import Protocol, ProtocolError, check_number
 from dem.protocols.drivers import (
     Driver,
+    controller_state,
     lateral_stress_error,
     particle_volumes,
     peak_results,
+    phase_state,
     register,
+    restore_phase_state,
     stress_error,
 )
 from dem.simulation import Simulation
@@ -136,6 +139,8 @@ class StrainPathDriver(Driver):
     by default the axial Hencky strain of the last axis, compression positive).
     """
 
+    checkpointable = True
+
     def drive(self, sim):
         """The strain path on the prepared sample; returns ``(sim, rec)``."""
         return sim, self.strain_path(sim)
@@ -172,8 +177,12 @@ class StrainPathDriver(Driver):
         extra_def = {}
         if targets is not None:
             extra_def["servo_target"] = ("Pa" if d == 3 else "N m-1", "lateral servo target")
+        resumed = self.resumed_state("path")  # continuing from a checkpoint of this phase
+        controller = controller_state(sim)
         rec = Recorder(sim, density=spec.density, extra=extra_def)
         servo = self.servo(sim, range(d - 1), targets) if targets is not None else None
+        if resumed is not None:
+            restore_phase_state(resumed, sim, rec, servo, controller)
         ctl_chunk = self.control_chunk()
 
         def extra(s):
@@ -182,19 +191,35 @@ class StrainPathDriver(Driver):
         total = sum(abs(b - a) for a, b in zip((0.0, *prot.path[:-1]), prot.path, strict=True))
         total_steps = total / (r * sim.dt)
         every = max(1, int(total_steps / prot.outputs))
-        rec.observe(sim, **extra(sim))
+        if resumed is None:
+            rec.observe(sim, **extra(sim))
+        first = resumed["segment"] if resumed is not None else 0
         with self.progress_bar(total_steps, sim) as bar:
-            for target in prot.path:
-                delta = target - self.driving_strain(sim, rec)
-                sign = 1.0 if delta > 0 else -1.0
-                sim.set_velocity_gradient(sign * r * unit)
-                n = int(round(abs(delta) / (r * sim.dt)))
+            for k, target in enumerate(prot.path):
+                if k < first:
+                    continue
+                if resumed is not None and k == first:
+                    end = int(resumed["end"])  # the velocity gradient is the checkpoint's
+                else:
+                    delta = target - self.driving_strain(sim, rec)
+                    sign = 1.0 if delta > 0 else -1.0
+                    sim.set_velocity_gradient(sign * r * unit)
+                    end = sim.step_count + int(round(abs(delta) / (r * sim.dt)))
+
+                def state(k=k, end=end):
+                    return {"segment": k, "end": end, **phase_state(rec, servo)}
+
+                def control(s, state=state):
+                    if servo is not None:
+                        servo(s)
+                    self.maybe_checkpoint(s, "path", state)
+
                 self.run_steps(
                     sim,
-                    n,
+                    end - sim.step_count,
                     rec,
                     every,
-                    callback=servo,
+                    callback=control,
                     chunk=ctl_chunk,
                     bar=bar,
                     extra=extra,
@@ -217,6 +242,12 @@ class IsotropicDriver(StrainPathDriver):
         sim = Simulation(build.gas_scene(self.spec, mu=mu0))
         self._open_traj(sim)
         return sim
+
+    def cannot_checkpoint(self):
+        """From the gas (``start = "gas"``) the run does not checkpoint yet."""
+        if self.prot.start == "gas":
+            return 'start = "gas" does not checkpoint yet (the prepared sample does)'
+        return super().cannot_checkpoint()
 
     def drive(self, sim):
         """The strain path, or from the gas :meth:`from_gas`; returns ``(sim, rec)``."""

@@ -36,7 +36,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 import tomllib
 import traceback
@@ -47,6 +46,7 @@ import numpy as np
 import xarray as xr
 
 from contracts import TIMESERIES
+from contracts.atomic import remove_stray_temporaries, write_atomic, write_text_atomic
 from micromacro import __version__
 
 DEFAULT_TASK = "dem.protocols:run_protocol"
@@ -217,10 +217,7 @@ def _load_task(path: str):
 
 
 def _atomic_netcdf(ds: xr.Dataset, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    ds.to_netcdf(tmp)
-    os.replace(tmp, path)
+    write_atomic(path, ds.to_netcdf)
 
 
 def execute_run(task: str, protocol: dict, run: dict, runs_dir: str, retries: int) -> dict:
@@ -273,7 +270,7 @@ def execute_run(task: str, protocol: dict, run: dict, runs_dir: str, retries: in
         "seed": run["seed"],
         "seconds": time.perf_counter() - t0,
     }
-    (runs_dir / f"{run['id']}.failed.json").write_text(json.dumps(rec, indent=1))
+    write_text_atomic(runs_dir / f"{run['id']}.failed.json", json.dumps(rec, indent=1))
     return rec
 
 
@@ -306,6 +303,8 @@ def run_campaign(
     campaign : Campaign
     out_dir : path
         Gets ``runs/`` (one file per finished run), ``campaign.json`` and ``campaign.nc``.
+        Resuming (``campaign.json`` exists) removes the temporary files a killed campaign
+        left there (:func:`contracts.atomic.remove_stray_temporaries`) before it starts.
     client : dask.distributed.Client, optional
         Use this client; otherwise ``[cluster] address`` or a LocalCluster with
         ``n_workers`` processes (default: the machine's cores), one thread each.
@@ -339,7 +338,9 @@ def run_campaign(
             raise CampaignError(
                 f"{str(out)!r} holds a campaign with another protocol or task; use a new folder"
             )
-    spec_path.write_text(json.dumps(spec, indent=1))
+        # a resumed campaign: the temporary files of a killed one's writers go
+        remove_stray_temporaries(out)
+    write_text_atomic(spec_path, json.dumps(spec, indent=1))
     todo = [r for r in runs if not (runs_dir / f"{r['id']}.nc").exists()]
     results = {}
     if todo:
@@ -375,7 +376,7 @@ def run_campaign(
                     res = fut.result()
                 except Exception as e:  # the worker died more often than dask allows
                     res = {"id": fut.key[4:], "status": "failed", "error": repr(e)}
-                    (runs_dir / f"{res['id']}.failed.json").write_text(json.dumps(res))
+                    write_text_atomic(runs_dir / f"{res['id']}.failed.json", json.dumps(res))
                 results[res["id"]] = res
                 if bar is not None:
                     bar.update(1)
@@ -452,6 +453,7 @@ def collect(campaign: Campaign, out_dir) -> xr.Dataset:
     shape = [len(v) for v in campaign.sweep.values()] if campaign.sweep else [len(campaign.points)]
     cells = np.empty(shape + [len(seeds)], dtype=object)
     status = np.empty(shape + [len(seeds)], dtype=object)
+    flags = np.full(shape + [len(seeds)], "", dtype=object)
     for r in runs:
         k = seeds.index(r["seed"])
         d = loaded.get(r["id"])
@@ -463,6 +465,7 @@ def collect(campaign: Campaign, out_dir) -> xr.Dataset:
             rec = rec.drop_vars([v for v in rec.coords if v != "record"])
             cells[r["index"] + (k,)] = rec
             status[r["index"] + (k,)] = "ok"
+            flags[r["index"] + (k,)] = str(d.attrs.get("result_flags", ""))
     ds = xr.combine_nested(cells.tolist(), concat_dim=dims + ["seed"], combine_attrs="drop")
     coords = {"seed": seeds}
     if campaign.sweep:
@@ -476,6 +479,11 @@ def collect(campaign: Campaign, out_dir) -> xr.Dataset:
     ds = ds.assign_coords(coords)
     ds["run_status"] = (dims + ["seed"], status.astype(str))
     ds["run_status"].attrs = {"long_name": "status of the run", "units": "1"}
+    ds["run_flags"] = (dims + ["seed"], flags.astype(str))
+    ds["run_flags"].attrs = {
+        "long_name": "result flags of the run (result_flags of its series; empty: none)",
+        "units": "1",
+    }
     for k in dims:
         ds[k].attrs.setdefault("long_name", f"sweep parameter {k}")
     ds.attrs = {
@@ -489,6 +497,7 @@ def collect(campaign: Campaign, out_dir) -> xr.Dataset:
         package_version=__version__,
         failures=json.dumps(failures),
         n_failed=int(sum(1 for s in status.flat if s != "ok")),
+        n_flagged=int(sum(1 for f in flags.flat if f)),
     )
     for v in ds.data_vars:
         if v in template and v != "run_status":
@@ -554,4 +563,8 @@ def main(argv=None) -> int:
     ds = run_campaign(camp, out, n_workers=a.workers, progress=not a.no_progress)
     nf = int(ds.attrs.get("n_failed", 0))
     print(f"campaign {camp.name!r}: {ds.sizes} -> {out / 'campaign.nc'}; {nf} failed")
+    flagged = sorted({f for f in ds["run_flags"].values.ravel() if f})
+    if flagged:
+        n = int(ds.attrs["n_flagged"])
+        print(f"warning: {n} runs flagged ({', '.join(flagged)}): see run_flags in campaign.nc")
     return 0 if nf == 0 else 1

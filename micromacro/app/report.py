@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from contracts.atomic import save_figure_atomic, write_text_atomic
+
 BENCHMARK_PNGS = {
     "cg_accuracy_full.png": "coarse-graining: error against cost for kernels and widths",
     "continuum_ep_footing.png": "footing: error against Prandtl vs mesh size and element order",
@@ -79,7 +81,7 @@ def _done(fig, path, made_here):
     if made_here:
         fig.tight_layout()
     if path is not None:
-        fig.savefig(path, dpi=110)
+        save_figure_atomic(fig, path, dpi=110)
         if made_here:
             _plt().close(fig)
     return fig
@@ -532,6 +534,14 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
             f"{r.data.get('cohesive_seconds', 0):.1f} s ({r.data.get('cohesive_runs', '?')} runs).",
             "",
         ]
+        for name in ("friction", "cohesive"):
+            if r.data.get(f"{name}_flagged"):
+                L += [
+                    f"**Flagged:** {r.data[f'{name}_flagged']} run(s) of the {name} campaign: "
+                    f"{', '.join(r.data.get(f'{name}_flags', []))} (`run_flags` in "
+                    f"`{name}/campaign.nc`; the flags are described in docs/element-tests.md).",
+                    "",
+                ]
         try:
             with (
                 xr.open_dataset(out / "friction.nc") as fr,
@@ -709,7 +719,7 @@ def write_report(out, records, cfg: dict, failed=None) -> Path:
         L += r.commands
     L += ["```", ""]
     path = out / "report.md"
-    path.write_text("\n".join(L) + "\n")
+    write_text_atomic(path, "\n".join(L) + "\n")
     return path
 
 
@@ -742,6 +752,8 @@ def _predict_section(out: Path, figs: Path, r, cfg: dict) -> list[str]:
         "| model | p % | q % | s_D % | fabric anisotropy % | model s |",
         "|---|---|---|---|---|---|",
     ]
+    for flag, why in r.data.get("heldout_flags", {}).items():
+        L[-2:-2] = [f"**Flagged:** the held-out DEM test is `{flag}`: {why}.", ""]
     errs = r.data.get("errors", {})
     for m, e in errs.items():
         L.append(
