@@ -212,8 +212,8 @@ class MaterialCard:
 
     def __repr__(self) -> str:
         """A few lines: the card's name and size, then one line per entry (value, standard
-        error, SI units, the model's name; an entry's quality flags, the blocking ones as INVALID), at most
-        :attr:`REPR_ROWS`."""
+        error, SI units, the model's name; an entry's quality flags, the blocking ones as
+        INVALID), at most :attr:`REPR_ROWS`."""
         n = len(self.parameters)
         bad = self.invalid()
         head = f"MaterialCard {self.name!r}: {n} entries"

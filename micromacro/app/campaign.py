@@ -223,7 +223,9 @@ def _atomic_netcdf(ds: xr.Dataset, path: Path) -> None:
 def execute_run(task: str, protocol: dict, run: dict, runs_dir: str, retries: int) -> dict:
     """Run one sweep point on a worker; write its dataset atomically; never raise.
 
-    Returns ``{"id", "status": "ok" | "failed", "error", "attempts", "seconds"}``.
+    Returns ``{"id", "status": "ok" | "failed", "error", "attempts", "seconds"}``; a run
+    whose file exists already (written by a worker that was killed before it reported) is
+    not run again (``attempts = 0``).
     """
     runs_dir = Path(runs_dir)
     out = runs_dir / f"{run['id']}.nc"
@@ -237,6 +239,10 @@ def execute_run(task: str, protocol: dict, run: dict, runs_dir: str, retries: in
         os._exit(1)
     err = ""
     t0 = time.perf_counter()
+    if out.exists():
+        # finished by a worker that died before it could report: Dask delivers a task at
+        # least once, the finished file makes it at most once
+        return {"id": run["id"], "status": "ok", "error": "", "attempts": 0, "seconds": 0.0}
     for attempt in range(1, retries + 2):
         try:
             ds = fn(config)
