@@ -160,6 +160,9 @@ def test_preloaded_protocol_tests_at_the_lower_pressure(dem_envelopes):
         assert a["preparation_pressure_achieved"] == pytest.approx(P_PREP, rel=0.01)
         assert float(ds["pressure"].isel(time=0)) == pytest.approx(p, rel=0.01)
         assert a["protocol"] == "preloaded"
+        # the preparation's steps (loading and unloading) are the test's start time / dt:
+        # each counted once (the unloading once added the loading's steps again)
+        assert a["preparation_steps"] == round(float(ds.time[0]) / a["dt"])
 
 
 @pytest.mark.slow

@@ -514,7 +514,9 @@ class Driver:
         if st is None:
             sim.set_velocity_gradient(-rv * np.eye(d) / d)
         max_steps = int(10 * math.log(0.95 / 0.05) / (rv * sim.dt) + 2e5)
-        saved = {"call": call, "stage": "strain"}  # what a checkpoint holds of this call
+        # the steps of this call (a sample may come back for another call: preloaded)
+        start = sim.step_count if st is None else int(st["start"])
+        saved = {"call": call, "stage": "strain", "start": start}  # a checkpoint holds it
 
         def state():
             servo = {"servo": servo_state(cb)} if saved["stage"] == "servo" else {}
@@ -567,7 +569,7 @@ class Driver:
             while ok < 3:
                 bar.stage(stage, (3 - ok) * every + rest - 3 * every)
                 end = sim.step_count + every if end is None else end
-                saved = {"call": call, "stage": "servo", "ok": ok, "end": end}
+                saved = {"call": call, "stage": "servo", "ok": ok, "end": end, "start": start}
                 step(end - sim.step_count)
                 end = None
                 p = np.trace(sim.stress()) / d
@@ -588,7 +590,9 @@ class Driver:
         sim.set_velocity_gradient(np.zeros((d, d)))
         self.info["prepared_volume_fraction"] = float(np.sum(particle_volumes(sim)) / sim.volume)
         self.info["prepared_pressure"] = float(np.trace(sim.stress()) / d)
-        self.info["preparation_steps"] = self.info.get("preparation_steps", 0) + int(sim.step_count)
+        self.info["preparation_steps"] = self.info.get("preparation_steps", 0) + int(
+            sim.step_count - start
+        )
         return sim
 
     # ----------------------------------------------------------------- strain paths
