@@ -32,6 +32,9 @@ import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
+from contracts.schema import plain, validate
+from dem.protocols.schema import DISTRIBUTIONS, protocol_schema, scene_schema  # noqa: F401
+
 
 class ProtocolError(ValueError):
     """Invalid protocol or scene input; the message names the key and the value."""
@@ -55,7 +58,10 @@ def check_number(key, value, lo=None, hi=None, lo_open=False, integer=False):
     return x
 
 
-DISTRIBUTIONS = ("monodisperse", "bidisperse", "uniform", "lognormal", "list")
+def _check(schema, obj, where: str) -> None:
+    """The fields of dataclass ``obj`` checked against its schema (keys, types, ranges and
+    cross-field rules, declared once in :mod:`dem.protocols.schema`)."""
+    validate(schema, plain(obj), where=where, error=ProtocolError)
 
 
 @dataclass(frozen=True)
@@ -131,52 +137,15 @@ class SceneSpec:
     seed: int = 0
 
     def __post_init__(self):
-        if self.dimension not in (2, 3) or isinstance(self.dimension, bool):
-            raise ProtocolError(f"scene.dimension = {self.dimension!r}: must be 2 or 3")
-        check_number("scene.N", self.N, lo=2, integer=True)
+        _check(scene_schema(), self, "scene")
         object.__setattr__(self, "N", int(self.N))
-        if self.distribution not in DISTRIBUTIONS:
-            raise ProtocolError(
-                f"scene.distribution = {self.distribution!r}: must be one of {DISTRIBUTIONS}"
-            )
-        check_number("scene.radius", self.radius, lo=0, lo_open=True)
-        check_number("scene.ratio", self.ratio, lo=1.0)
-        check_number("scene.fraction", self.fraction, lo=0.0, hi=1.0)
-        check_number("scene.sigma", self.sigma, lo=0.0, hi=2.0)
-        radii = tuple(
-            float(check_number("scene.radii[]", r, lo=0, lo_open=True)) for r in self.radii
-        )
-        object.__setattr__(self, "radii", radii)
-        if self.distribution == "list" and not radii:
-            raise ProtocolError("scene.radii = []: distribution = 'list' needs radii")
-        check_number("scene.density", self.density, lo=0, lo_open=True)
-        check_number("scene.k2", self.k2, lo=0, lo_open=True)
-        check_number("scene.k1_over_k2", self.k1_over_k2, lo=0, hi=1.0, lo_open=True)
-        check_number("scene.kc_over_k2", self.kc_over_k2, lo=0.0)
-        check_number("scene.phi_f", self.phi_f, lo=0.0, hi=1.0)
-        check_number("scene.restitution", self.restitution, lo=0.0, hi=1.0, lo_open=True)
-        check_number("scene.mu", self.mu, lo=0.0)
-        check_number("scene.kt_over_k2", self.kt_over_k2, lo=0.0, lo_open=True)
-        check_number("scene.mu_r", self.mu_r, lo=0.0)
-        check_number("scene.kr_over_k2", self.kr_over_k2, lo=0.0, lo_open=True)
+        object.__setattr__(self, "seed", int(self.seed))
+        object.__setattr__(self, "radii", tuple(float(r) for r in self.radii))
         if self.pressure is None:
             p = 1e-3 * self.k2 / self.mean_diameter ** (self.dimension - 2)
             object.__setattr__(self, "pressure", p)
-        check_number("scene.pressure", self.pressure, lo=0, lo_open=True)
         if self.phi0 is None:
             object.__setattr__(self, "phi0", 0.45 if self.dimension == 2 else 0.3)
-        check_number("scene.phi0", self.phi0, lo=0.01, hi=0.5 if self.dimension == 2 else 0.35)
-        if not isinstance(self.friction_off_while_compressing, bool):
-            raise ProtocolError(
-                "scene.friction_off_while_compressing = "
-                f"{self.friction_off_while_compressing!r}: must be true or false"
-            )
-        check_number("scene.relax_ratio", self.relax_ratio, lo=0.0, lo_open=True)
-        check_number(
-            "scene.prepare_inertial_number", self.prepare_inertial_number, lo=0, lo_open=True
-        )
-        check_number("scene.seed", self.seed, lo=0, integer=True)
-        object.__setattr__(self, "seed", int(self.seed))
 
     @property
     def mean_diameter(self) -> float:
@@ -231,13 +200,8 @@ class Protocol:
         t = TYPES.get(self.type)
         if t is None or not isinstance(self, t):
             raise ProtocolError(f"protocol.type = {self.type!r}: must be one of {list(TYPES)}")
-        check_number("protocol.inertial_number", self.inertial_number, lo=0, hi=1.0, lo_open=True)
-        if self.strain_rate is not None:
-            check_number("protocol.strain_rate", self.strain_rate, lo=0, lo_open=True)
-        check_number("protocol.outputs", self.outputs, lo=1, integer=True)
+        _check(protocol_schema(self.type), self, "protocol")
         object.__setattr__(self, "outputs", int(self.outputs))
-        check_number("protocol.trajectory_every", self.trajectory_every, lo=1, integer=True)
-        check_number("protocol.servo_tau", self.servo_tau, lo=1.0)
         self.check()
 
     def check(self):
@@ -267,15 +231,9 @@ def _clean(d):
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items() if v is not None}
 
 
-def _build(cls, data: dict, prefix: str):
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ProtocolError(f"{prefix}: unknown key(s) {unknown}; allowed: {sorted(names)}")
-    try:
-        return cls(**data)
-    except TypeError as e:  # pragma: no cover - guarded by the key check
-        raise ProtocolError(f"{prefix}: {e}") from None
+def _build(cls, schema, data: dict, prefix: str):
+    validate(schema, data, where=prefix, error=ProtocolError)
+    return cls(**data)
 
 
 def parse(config) -> Config:
@@ -308,7 +266,10 @@ def parse(config) -> Config:
     if typ not in TYPES:
         raise ProtocolError(f"protocol.type = {typ!r}: must be one of {list(TYPES)}")
     prot["type"] = typ
-    return Config(_build(TYPES[typ], prot, "protocol"), _build(SceneSpec, scene, "scene"))
+    return Config(
+        _build(TYPES[typ], protocol_schema(typ), prot, "protocol"),
+        _build(SceneSpec, scene_schema(), scene, "scene"),
+    )
 
 
 def load(path) -> Config:
@@ -325,7 +286,10 @@ def load(path) -> Config:
     unknown = sorted(set(doc) - {"protocol", "scene"})
     if unknown:
         raise ProtocolError(f"protocol file {str(path)!r}: unknown table(s) {unknown}")
-    return parse(doc)
+    try:
+        return parse(doc)
+    except ProtocolError as e:
+        raise ProtocolError(f"{path.name}: {e}") from None
 
 
 def default_config(dimension: int = 2, **overrides) -> Config:
