@@ -113,6 +113,7 @@ class Schema(BaseModel):
 
 # --------------------------------------------------------------------------- error messages
 _TAGS: set[str] = set()  # tags of tagged unions: pydantic puts them in an error's location
+_BRANCHES = {"float", "int", "bool", "str", "none", "list", "dict", "tuple"}  # union members
 
 
 def tagged(*tags: str) -> None:
@@ -126,7 +127,7 @@ def _path(loc) -> str:
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in _TAGS or "[" in part or part.startswith("function-"):
+        elif part in _TAGS or part in _BRANCHES or "[" in part or part.startswith("function-"):
             continue  # a union's branch or a validator's wrapper, not a key
         else:
             out += f".{part}" if out else str(part)
@@ -184,8 +185,13 @@ def message(e: dict, where: str = "") -> str:
         key = ctx.get("key")
         if key is not None:
             full = f"{path}.{key}" if path else key
+            if ctx["value"] is None:
+                return f"{full}: {ctx['why']}"
             return f"{full} = {_show(ctx['value'])}: {ctx['why']}"
         return f"{path or '(file)'}: {ctx['why']}"
+    if e["type"] == "union_tag_invalid":  # a callable discriminator named after its key
+        name = str(e["ctx"].get("discriminator", "")).strip("'").removesuffix("()")
+        return f"{path}.{name} = {_show(e['ctx'].get('tag'))}: {_bound(e)}"
     if e["type"] in ("missing", "union_tag_not_found"):
         return f"{path}: {_bound(e)}"
     return f"{path} = {_show(e.get('input'))}: {_bound(e)}"

@@ -21,6 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from contracts.schema import plain, validate
+from dem import schema
+
 
 class SceneError(ValueError):
     """Invalid scene input; the message names the key and the value."""
@@ -36,13 +39,6 @@ def _positive(key: str, value, allow_zero: bool = False) -> float:
     return x
 
 
-def _fraction(key: str, value, lo: float = 0.0, hi: float = 1.0) -> float:
-    x = _positive(key, value, allow_zero=True)
-    if not lo <= x <= hi:
-        raise SceneError(f"{key} = {value!r}: must be in [{lo}, {hi}]")
-    return x
-
-
 def _vector(key: str, value, n: int | None = None) -> np.ndarray:
     """A finite float vector (of length ``n``), or a SceneError naming ``key``."""
     try:
@@ -55,23 +51,10 @@ def _vector(key: str, value, n: int | None = None) -> np.ndarray:
     return a
 
 
-def _flags(key: str, value, n: int) -> tuple[bool, ...]:
-    if not isinstance(value, list | tuple) or len(value) != n:
-        raise SceneError(f"{key} = {value!r}: must be a list of {n} true/false flags")
-    if not all(isinstance(v, bool | np.bool_) for v in value):
-        raise SceneError(f"{key} = {value!r}: must be a list of {n} true/false flags")
-    return tuple(bool(v) for v in value)
-
-
-def _from_mapping(cls, data: dict, key: str):
-    """Build dataclass ``cls`` from a TOML table, rejecting unknown keys by name."""
-    if not isinstance(data, dict):
-        raise SceneError(f"{key} = {data!r}: must be a table")
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise SceneError(f"{key}: unknown key(s) {unknown}; allowed: {sorted(names)}")
-    return cls(**data)
+def _check(model, obj, where: str) -> None:
+    """The fields of dataclass ``obj`` checked against its schema in :mod:`dem.schema`
+    (keys, types, ranges and cross-field rules are declared there, once)."""
+    validate(model, plain(obj), where=where, error=SceneError)
 
 
 # --------------------------------------------------------------------------- normal laws
@@ -93,22 +76,7 @@ class LinearNormal:
     model: str = "linear"
 
     def __post_init__(self):
-        _positive("contact.normal.stiffness", self.stiffness)
-        given = [
-            n
-            for n in ("restitution", "damping", "damping_per_mass")
-            if getattr(self, n) is not None
-        ]
-        if len(given) > 1:
-            raise SceneError(f"contact.normal: give one of restitution/damping, not {given}")
-        if self.restitution is not None:
-            e = _fraction("contact.normal.restitution", self.restitution)
-            if e == 0:
-                raise SceneError("contact.normal.restitution = 0: must be > 0")
-        if self.damping is not None:
-            _positive("contact.normal.damping", self.damping, allow_zero=True)
-        if self.damping_per_mass is not None:
-            _positive("contact.normal.damping_per_mass", self.damping_per_mass, allow_zero=True)
+        _check(schema.LinearNormal, self, "contact.normal")
 
 
 @dataclass(frozen=True)
@@ -129,13 +97,7 @@ class HertzNormal:
     model: str = "hertz"
 
     def __post_init__(self):
-        _positive("contact.normal.youngs_modulus", self.youngs_modulus)
-        nu = float(self.poisson_ratio)
-        if not -1.0 < nu < 0.5:
-            raise SceneError(f"contact.normal.poisson_ratio = {nu!r}: must be in (-1, 0.5)")
-        e = _fraction("contact.normal.restitution", self.restitution)
-        if e == 0:
-            raise SceneError("contact.normal.restitution = 0: must be > 0")
+        _check(schema.HertzNormal, self, "contact.normal")
 
     @property
     def effective_modulus(self) -> float:
@@ -167,29 +129,7 @@ class LudingNormal:
     model: str = "luding"
 
     def __post_init__(self):
-        _positive("contact.normal.k1", self.k1)
-        _positive("contact.normal.k2max", self.k2max)
-        if self.k2max < self.k1:
-            raise SceneError(f"contact.normal.k2max = {self.k2max!r}: must be >= k1 = {self.k1!r}")
-        _positive("contact.normal.kc", self.kc, allow_zero=True)
-        _fraction("contact.normal.phi_f", self.phi_f)
-        if self.phi_f > 0 and self.k2max == self.k1:
-            raise SceneError("contact.normal.phi_f > 0 needs k2max > k1")
-        _positive("contact.normal.vdw_force", self.vdw_force, allow_zero=True)
-        _positive("contact.normal.vdw_range", self.vdw_range, allow_zero=True)
-        if (self.vdw_force > 0) != (self.vdw_range > 0):
-            raise SceneError("contact.normal: vdw_force and vdw_range go together (both > 0)")
-        given = [
-            n
-            for n in ("restitution", "damping", "damping_per_mass")
-            if getattr(self, n) is not None
-        ]
-        if len(given) > 1:
-            raise SceneError(f"contact.normal: give one of restitution/damping, not {given}")
-        if self.restitution is not None and not 0 < float(self.restitution) <= 1:
-            raise SceneError(
-                f"contact.normal.restitution = {self.restitution!r}: must be in (0, 1]"
-            )
+        _check(schema.LudingNormal, self, "contact.normal")
 
 
 NORMAL_LAWS = {"linear": LinearNormal, "hertz": HertzNormal, "luding": LudingNormal}
@@ -211,17 +151,7 @@ class Friction:
     damping_ratio: float = 0.0
 
     def __post_init__(self):
-        _positive("contact.friction.mu", self.mu, allow_zero=True)
-        if self.mu_dynamic is not None:
-            _positive("contact.friction.mu_dynamic", self.mu_dynamic, allow_zero=True)
-            if self.mu_dynamic > self.mu:
-                raise SceneError(
-                    f"contact.friction.mu_dynamic = {self.mu_dynamic!r}: "
-                    f"must be <= mu = {self.mu!r}"
-                )
-        if self.stiffness is not None:
-            _positive("contact.friction.stiffness", self.stiffness)
-        _positive("contact.friction.damping_ratio", self.damping_ratio, allow_zero=True)
+        _check(schema.Friction, self, "contact.friction")
 
 
 @dataclass(frozen=True)
@@ -234,9 +164,10 @@ class Resistance:
     damping: float = 0.0
 
     def __post_init__(self):
-        _positive("contact.rolling/torsion.mu", self.mu, allow_zero=True)
-        _positive("contact.rolling/torsion.stiffness", self.stiffness)
-        _positive("contact.rolling/torsion.damping", self.damping, allow_zero=True)
+        _check(schema.Resistance, self, "contact.rolling/torsion")
+
+
+PARTS = {"friction": Friction, "rolling": Resistance, "torsion": Resistance}
 
 
 @dataclass(frozen=True)
@@ -251,27 +182,16 @@ class Contact:
     def __post_init__(self):
         if not isinstance(self.normal, LinearNormal | HertzNormal | LudingNormal):
             raise SceneError(f"contact.normal = {self.normal!r}: not a normal law")
-        if (self.rolling or self.torsion) and self.friction is None:
-            raise SceneError("contact: rolling/torsion resistance needs contact.friction")
+        _check(schema.Contact, self, "contact")
 
     @classmethod
     def from_dict(cls, d: dict) -> Contact:
-        if "normal" not in d:
-            raise SceneError("contact: missing table 'normal'")
-        unknown = sorted(set(d) - {"normal", "friction", "rolling", "torsion"})
-        if unknown:
-            raise SceneError(f"contact: unknown key(s) {unknown}")
+        """A contact law from ``[contact]`` (checked against :class:`dem.schema.Contact`)."""
+        validate(schema.Contact, d, where="contact", error=SceneError)
         nd = dict(d["normal"])
-        model = nd.pop("model", "linear")
-        if model not in NORMAL_LAWS:
-            raise SceneError(
-                f"contact.normal.model = {model!r}: must be one of {list(NORMAL_LAWS)}"
-            )
-        normal = _from_mapping(NORMAL_LAWS[model], nd, "contact.normal")
-        fr = _from_mapping(Friction, d["friction"], "contact.friction") if "friction" in d else None
-        ro = _from_mapping(Resistance, d["rolling"], "contact.rolling") if "rolling" in d else None
-        to = _from_mapping(Resistance, d["torsion"], "contact.torsion") if "torsion" in d else None
-        return cls(normal, fr, ro, to)
+        normal = NORMAL_LAWS[nd.pop("model", "linear")](**nd)
+        parts = {k: cls_(**d[k]) for k, cls_ in PARTS.items() if d.get(k) is not None}
+        return cls(normal, **parts)
 
 
 # --------------------------------------------------------------------------- geometry
@@ -297,25 +217,7 @@ class Wall:
     friction: bool = True
 
     def __post_init__(self):
-        if not isinstance(self.friction, (bool, np.bool_)):
-            raise SceneError(f"walls.friction = {self.friction!r}: must be true or false")
-        n = np.asarray(self.normal, float)
-        if n.ndim != 1 or n.size not in (2, 3) or not np.all(np.isfinite(n)):
-            raise SceneError(f"walls.normal = {self.normal!r}: must be a 2- or 3-vector")
-        if abs(np.linalg.norm(n) - 1.0) > 1e-9:
-            raise SceneError(f"walls.normal = {self.normal!r}: must be a unit vector")
-        if self.control not in ("fixed", "velocity", "force"):
-            raise SceneError(
-                f"walls.control = {self.control!r}: must be 'fixed', 'velocity' or 'force'"
-            )
-        if self.control == "velocity" and self.velocity is None:
-            raise SceneError("walls.velocity: required with control = 'velocity'")
-        if self.velocity is not None and len(self.velocity) != n.size:
-            raise SceneError(f"walls.velocity = {self.velocity!r}: must have {n.size} components")
-        if self.control == "force":
-            _positive("walls.gain", self.gain)
-        if not (float(self.max_velocity) > 0):  # inf (no limit) allowed
-            raise SceneError(f"walls.max_velocity = {self.max_velocity!r}: must be > 0")
+        _check(schema.Wall, self, "walls")
 
 
 @dataclass(frozen=True)
@@ -329,24 +231,7 @@ class Domain:
     cell: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self):
-        lo = _vector("domain.lo", self.lo)
-        d = lo.size
-        if d not in (2, 3):
-            raise SceneError(f"domain.lo = {self.lo!r}: must have 2 or 3 components")
-        if (self.hi is None) == (self.cell is None):
-            raise SceneError("domain: give exactly one of 'hi' or 'cell'")
-        if self.hi is not None:
-            _vector("domain.hi", self.hi, d)
-        if self.cell is not None:
-            try:
-                np.asarray(self.cell, float).reshape(d, d)
-            except (TypeError, ValueError):
-                raise SceneError(f"domain.cell = {self.cell!r}: must be a {d}x{d} matrix") from None
-        H = self.matrix
-        if H.shape != (d, d) or not np.all(np.isfinite(H)) or np.linalg.det(H) <= 0:
-            raise SceneError(f"domain: the cell {H.tolist()} must be a {d}x{d} matrix with det > 0")
-        if self.periodic is not None:
-            _flags("domain.periodic", self.periodic, d)
+        _check(schema.Domain, self, "domain")
 
     @property
     def dim(self) -> int:
@@ -486,20 +371,12 @@ class Scene:
                     f"walls[{k}].normal = {w.normal!r}: axis {ax} is periodic; "
                     "set domain.periodic for it to false"
                 )
+        names = set(schema.SceneOptions.model_fields) - {"dimension"}
+        options = {k: plain(getattr(self, k)) for k in names}
+        validate(schema.SceneOptions, {**options, "dimension": d}, error=SceneError)
         if self.gravity is not None:
             _vector("gravity", self.gravity, d)
-        if not isinstance(self.track_energy, bool | np.bool_):
-            raise SceneError(f"track_energy = {self.track_energy!r}: must be true or false")
-        if self.seed is not None and (
-            isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer)
-        ):
-            raise SceneError(f"seed = {self.seed!r}: must be an integer")
         self._check_positions()
-        if self.skin is not None:
-            _positive("skin", self.skin)
-        _fraction("max_overlap", self.max_overlap, 1e-6, 1.0)
-        if isinstance(self.contact.normal, HertzNormal) and self.contact.friction is None:
-            pass
         if self.contact.torsion is not None and d == 2:
             raise SceneError("contact.torsion: there is no torsion of disks in 2D")
         # the cell must hold twice the largest interaction range along periodic axes
@@ -560,25 +437,8 @@ class Scene:
     @classmethod
     def from_dict(cls, d: dict, base: Path | None = None) -> Scene:
         """Build a scene from a parsed TOML document (see ``docs/dem.md`` for every key)."""
-        allowed = {
-            "dimension",
-            "particles",
-            "contact",
-            "domain",
-            "walls",
-            "gravity",
-            "skin",
-            "max_overlap",
-            "track_energy",
-            "seed",
-        }
-        unknown = sorted(set(d) - allowed)
-        if unknown:
-            raise SceneError(f"scene: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
-        for key in ("particles", "contact", "domain"):
-            if key not in d:
-                raise SceneError(f"scene: missing table {key!r}")
-        domain = _from_mapping(Domain, d["domain"], "domain")
+        validate(schema.SceneFile, d, error=SceneError)
+        domain = Domain(**d["domain"])
         pd = dict(d["particles"])
         if "file" in pd:
             path = Path(pd.pop("file"))
@@ -591,11 +451,9 @@ class Scene:
 
             gen = pd.pop("generate")
             pd.update(generate_from_dict(gen, domain, d.get("seed")))
-        particles = _from_mapping(Particles, pd, "particles")
+        particles = Particles(**pd)
         contact = Contact.from_dict(d["contact"])
-        walls = tuple(
-            _from_mapping(Wall, w, f"walls[{k}]") for k, w in enumerate(d.get("walls", []))
-        )
+        walls = tuple(Wall(**w) for w in d.get("walls", []))
         dim = d.get("dimension", particles.dim)
         if dim != particles.dim:
             raise SceneError(f"dimension = {dim!r} but particles have {particles.dim} coordinates")
@@ -618,7 +476,10 @@ class Scene:
             doc = tomllib.loads(path.read_text())
         except (OSError, tomllib.TOMLDecodeError) as e:
             raise SceneError(f"cannot read scene file {str(path)!r}: {e}") from e
-        return cls.from_dict(doc.get("scene", doc), base=path.parent)
+        try:
+            return cls.from_dict(doc.get("scene", doc), base=path.parent)
+        except SceneError as e:
+            raise SceneError(f"{path.name}: {e}") from None
 
     def to_dict(self) -> dict:
         """A JSON-able description (recorded as provenance in every output)."""

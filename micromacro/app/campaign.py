@@ -47,9 +47,9 @@ import numpy as np
 import xarray as xr
 
 from contracts import TIMESERIES
+from contracts.schema import plain, validate
 from micromacro import __version__
-
-DEFAULT_TASK = "dem.protocols:run_protocol"
+from micromacro.app.schemas import DEFAULT_TASK, CampaignFile, CampaignTable, ClusterTable
 
 #: Sweep keys that are also contract-2 variables get another dimension name in the stacked
 #: dataset (xarray cannot hold a dimension and a variable of the same name); the protocol still
@@ -86,36 +86,37 @@ class Campaign:
     cluster: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if not isinstance(self.name, str) or not self.name:
-            raise CampaignError(f"campaign.name = {self.name!r}: must be a non-empty string")
-        if self.sweep and self.points:
-            raise CampaignError("campaign: give either 'sweep' (a grid) or 'points' (a list)")
-        if not self.sweep and not self.points:
-            raise CampaignError("campaign: needs 'sweep' or 'points'")
-        for k, vals in self.sweep.items():
-            if not isinstance(vals, list) or not vals:
-                raise CampaignError(f"campaign.sweep.{k} = {vals!r}: must be a non-empty list")
-            if len(set(map(repr, vals))) != len(vals):
-                raise CampaignError(f"campaign.sweep.{k} = {vals!r}: repeated values")
-        keys = None
-        for n, p in enumerate(self.points):
-            if keys is None:
-                keys = set(p)
-            elif set(p) != keys:
-                raise CampaignError(
-                    f"campaign.points[{n}] has keys {sorted(p)}, the first point {sorted(keys)}"
+        table = {k: getattr(self, k) for k in CampaignTable.model_fields}
+        validate(CampaignTable, plain(table), where="campaign", error=CampaignError)
+        validate(ClusterTable, plain(self.cluster), where="cluster", error=CampaignError)
+        if self.task == DEFAULT_TASK:
+            self.check_runs()
+
+    def check_runs(self) -> None:
+        """Validate every run's protocol (the base protocol with its sweep point and seed
+        merged in, as :func:`execute_run` gives it to the task) before any is submitted; a
+        bad one is a :class:`CampaignError` naming the point, the key and the value. Only
+        for the default task, whose input is an element-test protocol."""
+        from dem.protocols import ProtocolError, parse
+
+        seen = set()
+        for r in self.runs():
+            config = {**self.protocol, **r["params"], "seed": r["seed"]}
+            config.pop("kill_worker_once", None)
+            key = json.dumps(config, sort_keys=True, default=repr)
+            if key in seen:
+                continue
+            seen.add(key)
+            try:
+                parse(config)
+            except ProtocolError as e:
+                where = (
+                    f"campaign.points[{r['index'][0]}]"
+                    if self.points
+                    else "campaign.sweep point "
+                    + ", ".join(f"{k} = {v!r}" for k, v in r["params"].items())
                 )
-        if not isinstance(self.repetitions, int) or self.repetitions < 1:
-            raise CampaignError(f"campaign.repetitions = {self.repetitions!r}: must be >= 1")
-        if not isinstance(self.retries, int) or self.retries < 0:
-            raise CampaignError(f"campaign.retries = {self.retries!r}: must be >= 0")
-        if ":" not in self.task:
-            raise CampaignError(f"campaign.task = {self.task!r}: must be 'module:function'")
-        if "seed" in self.sweep:
-            raise CampaignError("campaign.sweep.seed: seeds come from 'repetitions' and 'seed'")
-        unknown = sorted(set(self.cluster) - {"address", "n_workers", "threads_per_worker"})
-        if unknown:
-            raise CampaignError(f"cluster: unknown key(s) {unknown}")
+                raise CampaignError(f"{where}, seed {r['seed']}: {e}") from None
 
     @property
     def dims(self) -> list[str]:
@@ -141,34 +142,32 @@ class Campaign:
 
     @classmethod
     def from_dict(cls, d: dict) -> Campaign:
-        unknown = sorted(set(d) - {"campaign", "protocol", "cluster"})
-        if unknown:
-            raise CampaignError(f"campaign file: unknown table(s) {unknown}")
-        if "campaign" not in d:
-            raise CampaignError("campaign file: missing table [campaign]")
-        c = dict(d["campaign"])
-        allowed = {"name", "sweep", "points", "repetitions", "seed", "retries", "task"}
-        bad = sorted(set(c) - allowed)
-        if bad:
-            raise CampaignError(f"campaign: unknown key(s) {bad}; allowed: {sorted(allowed)}")
+        """A campaign from a parsed campaign file (checked against
+        :class:`~micromacro.app.schemas.CampaignFile`)."""
+        f = validate(CampaignFile, d, error=CampaignError)
+        c = f.campaign
         return cls(
-            name=c.get("name", "campaign"),
-            protocol=dict(d.get("protocol", {})),
-            sweep={k: list(v) if isinstance(v, list) else v for k, v in c.get("sweep", {}).items()},
-            points=tuple(c.get("points", ())),
-            repetitions=c.get("repetitions", 1),
-            seed=c.get("seed", 0),
-            retries=c.get("retries", 1),
-            task=c.get("task", DEFAULT_TASK),
-            cluster=dict(d.get("cluster", {})),
+            name=c.name,
+            protocol=dict(f.protocol),
+            sweep={k: list(v) for k, v in c.sweep.items()},
+            points=tuple(dict(p) for p in c.points),
+            repetitions=c.repetitions,
+            seed=c.seed,
+            retries=c.retries,
+            task=c.task,
+            cluster=f.cluster.model_dump(exclude_none=True),
         )
 
     @classmethod
     def from_toml(cls, path) -> Campaign:
         try:
-            return cls.from_dict(tomllib.loads(Path(path).read_text()))
+            doc = tomllib.loads(Path(path).read_text())
         except (OSError, tomllib.TOMLDecodeError) as e:
             raise CampaignError(f"cannot read campaign file {str(path)!r}: {e}") from e
+        try:
+            return cls.from_dict(doc)
+        except CampaignError as e:
+            raise CampaignError(f"{Path(path).name}: {e}") from None
 
 
 def _run_entry(params: dict, idx: tuple, seed: int) -> dict:
