@@ -8,7 +8,7 @@ anisotropic rate model with its initial stress: ``initial_stress`` of the die an
 biaxial test, ``surcharge``, ``weight`` and ``k0`` of the footing), an optional
 ``[solver]`` table (the fields of :class:`~continuum.elastoplastic.StepControl`, e.g.
 ``linear = "gmres"``; for the flow problems the keys of
-:data:`continuum.flow.problems.SCHEMA`, which also reads ``[model]`` and ``[mesh]``) and
+:mod:`continuum.schema`, which also declares ``[model]`` and ``[mesh]``) and
 optionally ``card = "path.json"`` (relative to the TOML file) in ``[problem]``; ``--card``
 overrides it.
 
@@ -26,45 +26,30 @@ with 2.
 from __future__ import annotations
 
 import argparse
-import inspect
 import sys
 import tomllib
 from pathlib import Path
 
 from constitutive.card import CardError, MaterialCard
-
-EP_TYPES = ("biaxial", "footing", "slope", "die")
-FLOW_TYPES = ("inclined_plane", "split_bottom")
-
-
-class ConfigError(ValueError):
-    """A problem file is malformed (names the key and the value)."""
+from continuum.schema import (  # noqa: F401 - EP_TYPES, FLOW_TYPES: the problem types
+    EP_TYPES,
+    FLOW_TYPES,
+    ConfigError,
+    Output,
+    check,
+    check_problem_file,
+)
 
 
 def load_config(path) -> dict:
-    """Read and minimally validate a problem TOML file."""
+    """Read a problem TOML file and check it against the schema of its type
+    (:mod:`continuum.schema`): a :class:`ConfigError` names the file, the key and the value."""
     path = Path(path)
     try:
         cfg = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as e:
         raise ConfigError(f"cannot read problem file {str(path)!r}: {e}") from e
-    prob = cfg.get("problem")
-    if not isinstance(prob, dict) or "type" not in prob:
-        raise ConfigError(f"{path.name}: needs a [problem] table with a 'type'")
-    if prob["type"] not in EP_TYPES + FLOW_TYPES:
-        raise ConfigError(
-            f"problem.type = {prob['type']!r}: use one of {list(EP_TYPES + FLOW_TYPES)}"
-        )
-    tables = {"problem", "solver", "output"}
-    if prob["type"] in FLOW_TYPES:
-        tables |= {"model", "mesh"}
-    unknown = set(cfg) - tables
-    if unknown:
-        raise ConfigError(
-            f"unknown table(s) {sorted(unknown)} in {path.name} for problem.type = "
-            f"{prob['type']!r}; allowed: {sorted(tables)}"
-        )
-    output_options(cfg)
+    check_problem_file(cfg, source=path.name)
     return cfg
 
 
@@ -72,27 +57,7 @@ def output_options(config: dict) -> dict:
     """The ``[output]`` table with its defaults: ``formats`` (list of ``"netcdf"``,
     ``"vtu"``, ``"xdmf"``; default ``["netcdf", "vtu"]``) and ``name`` (file stem or None).
     A bad key or value is a :class:`ConfigError` naming it."""
-    from continuum.io import FORMATS
-
-    out = config.get("output", {})
-    if not isinstance(out, dict):
-        raise ConfigError(f"[output] must be a table, got {out!r}")
-    bad = set(out) - {"formats", "name"}
-    if bad:
-        raise ConfigError(f"unknown key(s) {sorted(bad)} in [output]; allowed: formats, name")
-    formats = out.get("formats", ["netcdf", "vtu"])
-    if (
-        not isinstance(formats, list)
-        or not formats
-        or any(not isinstance(f, str) or f not in FORMATS for f in formats)
-    ):
-        raise ConfigError(
-            f"output.formats = {formats!r}: a non-empty list of some of {list(FORMATS)}"
-        )
-    name = out.get("name")
-    if name is not None and (not isinstance(name, str) or not name or "/" in name):
-        raise ConfigError(f"output.name = {name!r}: a file stem (non-empty, no '/')")
-    return {"formats": formats, "name": name}
+    return check(Output, config.get("output", {}), where="output").model_dump()
 
 
 def run(config: dict, card: MaterialCard, out_dir=None, name: str = "solution"):
@@ -103,6 +68,7 @@ def run(config: dict, card: MaterialCard, out_dir=None, name: str = "solution"):
     (xarray.Dataset, list of Path, bool)
         The dataset, the files written and whether the solve converged.
     """
+    check_problem_file(config)
     ptype = config["problem"]["type"]
     out_dir = Path(out_dir) if out_dir is not None else None
     opts = output_options(config)
@@ -131,13 +97,6 @@ def run(config: dict, card: MaterialCard, out_dir=None, name: str = "solution"):
 
     driver = problems.PROBLEMS[ptype]
     params = {k: v for k, v in config["problem"].items() if k not in ("type", "card")}
-    allowed = set(inspect.signature(driver).parameters) - {"card", "config", "control"}
-    bad = set(params) - allowed
-    if bad:
-        raise ConfigError(
-            f"unknown key(s) {sorted(bad)} in [problem] for type {ptype!r}; "
-            f"allowed: {sorted(allowed)}"
-        )
     for k in ("extent", "fos_range"):
         if k in params:
             params[k] = tuple(params[k])

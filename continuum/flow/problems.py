@@ -32,6 +32,7 @@ from scipy.optimize import curve_fit
 from scipy.special import erf
 
 from continuum.assembly import Assembler
+from continuum.schema import ConfigError, FlowFile, check
 
 from .rheology import IllPosedError, MuI, NoSteadyFlowError
 from .solvers import solve_local, solve_nonlocal
@@ -49,121 +50,20 @@ __all__ = [
     "cell_inertial_number",
 ]
 
-DEFAULT_NONLOCAL_AMPLITUDE = 0.5
-
-
-class ConfigError(ValueError):
-    """A flow problem's configuration has an unknown key or a bad value."""
-
-
-def _pos(x):
-    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) and x > 0
-
-
-def _posint(x):
-    return isinstance(x, int) and not isinstance(x, bool) and x > 0
-
-
-#: every key this module reads: (table, key) -> (default, check, description)
-SCHEMA: dict[tuple[str, str], tuple[Any, Any, str]] = {
-    ("problem", "type"): (
-        None,
-        lambda v: v in ("inclined_plane", "split_bottom"),
-        '"inclined_plane" or "split_bottom"',
-    ),
-    # inclined plane
-    ("problem", "depth"): (0.02, _pos, "layer depth h normal to the plane, m"),
-    ("problem", "angle"): (25.0, lambda v: _pos(v) and v < 90, "inclination theta, degrees"),
-    # split bottom
-    ("problem", "split_radius"): (0.085, _pos, "radius R_s of the split in the bottom, m"),
-    ("problem", "outer_radius"): (0.12, _pos, "radius of the outer wall, m (> split_radius)"),
-    ("problem", "fill_height"): (0.025, _pos, "filling height H, m"),
-    ("problem", "angular_velocity"): (0.05, _pos, "rotation rate Omega of the outer part, rad/s"),
-    # model
-    ("model", "name"): ("local", lambda v: v in ("local", "nonlocal"), '"local" or "nonlocal"'),
-    ("model", "nonlocal_amplitude"): (
-        DEFAULT_NONLOCAL_AMPLITUDE,
-        _pos,
-        "Henann-Kamrin amplitude A (dimensionless)",
-    ),
-    ("model", "regularisation"): (
-        1e-6,
-        lambda v: _pos(v) and v < 1,
-        "shear-rate regularisation, fraction of the reference rate",
-    ),
-    ("model", "volume_fraction"): (0.6, lambda v: _pos(v) and v < 1, "solid volume fraction phi"),
-    ("model", "gravity"): (9.81, _pos, "gravitational acceleration, m/s2"),
-    # mesh
-    ("mesh", "order"): (1, lambda v: v in (1, 2), "element order, 1 (P1) or 2 (P2)"),
-    ("mesh", "elements"): (32, _posint, "inclined plane: elements across the depth"),
-    ("mesh", "grading"): (
-        2.0,
-        lambda v: _pos(v) and v <= 4,
-        "inclined plane: node clustering exponent toward the free surface",
-    ),
-    ("mesh", "nr"): (64, _posint, "split bottom: elements along r"),
-    ("mesh", "nz"): (20, _posint, "split bottom: elements along z"),
-    ("mesh", "band_fraction"): (
-        0.7,
-        lambda v: isinstance(v, int | float) and 0 <= v < 1,
-        "split bottom: fraction of the r elements in 0.5 R_s < r < 1.08 R_s",
-    ),
-    # solver
-    ("solver", "tol"): (1e-8, lambda v: _pos(v) and v < 1, "Newton tolerance on the relative step"),
-    ("solver", "max_iter"): (100, _posint, "Newton iterations per continuation stage"),
-    ("solver", "ill_posed"): (
-        "raise",
-        lambda v: v in ("raise", "flag"),
-        '"raise" (IllPosedError) or "flag" (mask in the result)',
-    ),
-    ("solver", "progress"): (False, lambda v: isinstance(v, bool), "show a tqdm progress bar"),
-}
+#: the tables this module reads, declared in :mod:`continuum.schema` (``[problem]`` by its
+#: type, ``[model]``, ``[mesh]``, ``[solver]``): keys, defaults, ranges and units
+SCHEMA = FlowFile
 _TABLES = ("problem", "model", "mesh", "solver")
-_ONLY = {
-    "inclined_plane": {"depth", "angle"},
-    "split_bottom": {"split_radius", "outer_radius", "fill_height", "angular_velocity"},
-}
 
 
 def _validate(config: dict) -> dict[str, dict[str, Any]]:
-    """Check every key of the tables this module owns; return them with defaults filled in."""
+    """Check every key of the tables this module owns (against :data:`SCHEMA`); return them
+    with defaults filled in."""
     if not isinstance(config, dict):
         raise ConfigError(f"config must be a dict (parsed TOML), got {type(config).__name__}")
-    out: dict[str, dict[str, Any]] = {t: {} for t in _TABLES}
-    for t in _TABLES:
-        tab = config.get(t, {})
-        if not isinstance(tab, dict):
-            raise ConfigError(f"[{t}] must be a table, got {tab!r}")
-        for k, v in tab.items():
-            if (t, k) not in SCHEMA:
-                known = sorted(kk for tt, kk in SCHEMA if tt == t)
-                raise ConfigError(f"unknown key {t}.{k} = {v!r}; known keys of [{t}]: {known}")
-            _, check, desc = SCHEMA[(t, k)]
-            if not check(v):
-                raise ConfigError(f"bad value {t}.{k} = {v!r}: expected {desc}")
-            out[t][k] = v
-    if "type" not in out["problem"]:
-        raise ConfigError('missing key problem.type: expected "inclined_plane" or "split_bottom"')
-    ptype = out["problem"]["type"]
-    other = _ONLY["split_bottom" if ptype == "inclined_plane" else "inclined_plane"]
-    for k in out["problem"]:
-        if k in other:
-            raise ConfigError(
-                f"key problem.{k} = {out['problem'][k]!r} does not apply to {ptype!r}"
-            )
-    for (t, k), (default, _, _) in SCHEMA.items():
-        if (
-            t == "problem"
-            and k in _ONLY["split_bottom" if ptype == "inclined_plane" else "inclined_plane"]
-        ):
-            continue
-        out[t].setdefault(k, default)
-    p = out["problem"]
-    if ptype == "split_bottom" and not p["outer_radius"] > p["split_radius"]:
-        raise ConfigError(
-            f"bad value problem.outer_radius = {p['outer_radius']!r}: must exceed "
-            f"problem.split_radius = {p['split_radius']!r}"
-        )
+    f = check(FlowFile, {t: config[t] for t in _TABLES if t in config})
+    out = {t: getattr(f, t).model_dump() for t in _TABLES}
+    out["problem"].pop("card", None)
     return out
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import functools
 from typing import Literal
 
-from contracts.schema import Integer, Real, Schema, field, from_dataclass, key, rule
+from contracts.schema import Integer, Real, Schema, field, from_dataclass, key, rule, tagged
 
 DISTRIBUTIONS = ("monodisperse", "bidisperse", "uniform", "lognormal", "list")
 
@@ -144,6 +144,7 @@ def file_schema() -> type[Schema]:
 
     from dem.protocols import config
 
+    tagged(*config.TYPES)
     types = tuple(protocol_schema(t) for t in config.TYPES)
     union = Annotated[Union[types], Field(discriminator="type")]  # noqa: UP007
     return create_model(

@@ -44,6 +44,7 @@ COMMANDS = {
         "micromacro.app.predict:compare_main",
         "rms errors of a model time series against a DEM one",
     ),
+    "schema": ("micromacro.app.schemas", "print the JSON Schema of an input file, for editors"),
 }
 
 
@@ -57,8 +58,7 @@ USER_ERRORS = frozenset(
         "constitutive.units.UnitError",
         "contracts.units.UnitsError",
         "contracts.validate.ContractError",
-        "continuum.cli.ConfigError",
-        "continuum.flow.problems.ConfigError",
+        "continuum.schema.ConfigError",
         "continuum.flow.rheology.IllPosedError",
         "continuum.flow.rheology.NoSteadyFlowError",
         "dem.protocols.config.ProtocolError",

@@ -172,9 +172,9 @@ def _protocol():
 
 
 def _problem():
-    from continuum.schema import ProblemFile
+    from continuum.schema import problem_file_schema
 
-    return ProblemFile
+    return problem_file_schema()
 
 
 def _card():
