@@ -41,15 +41,14 @@ Quality: an entry fitted by ``constitutive`` carries ``quality = {"valid": bool,
 from __future__ import annotations
 
 import json
-import math
 import os
 import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-FORMAT = "micromacro-material-card"
-VERSION = 1
+from constitutive.schema import FORMAT, VERSION, CardFile, Entry
+from contracts.schema import plain, validate
 
 
 class CardError(ValueError):
@@ -124,11 +123,7 @@ class Parameter:
     quality: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self):
-        if not isinstance(self.value, int | float) or not math.isfinite(float(self.value)):
-            raise CardError(f"parameter value must be a finite number, got {self.value!r}")
-        for k, v in self.validity.items():
-            if len(v) != 2 or not float(v[0]) <= float(v[1]):
-                raise CardError(f"validity range {k!r} must be [low, high], got {v!r}")
+        validate(Entry, plain(self), where="parameter", error=CardError)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -269,18 +264,12 @@ class MaterialCard:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> MaterialCard:
-        if d.get("format") != FORMAT:
-            raise CardError(f"not a material card: format is {d.get('format')!r}, want {FORMAT!r}")
-        if int(d.get("version", -1)) != VERSION:
-            raise CardError(f"material card version {d.get('version')!r} is not {VERSION}")
-        params = {}
-        for k, p in d.get("parameters", {}).items():
-            unknown = set(p) - set(Parameter.__dataclass_fields__)
-            if unknown:
-                raise CardError(f"parameter {k!r} has unknown keys {sorted(unknown)}")
-            if "value" not in p:
-                raise CardError(f"parameter {k!r} has no 'value'")
-            params[k] = Parameter(**p)
+        """A card from its JSON document (checked against :class:`constitutive.schema.CardFile`)."""
+        if not isinstance(d, dict) or d.get("format") != FORMAT:
+            got = d.get("format") if isinstance(d, dict) else type(d).__name__
+            raise CardError(f"not a material card: format is {got!r}, want {FORMAT!r}")
+        validate(CardFile, d, error=CardError)
+        params = {k: Parameter(**p) for k, p in d.get("parameters", {}).items()}
         return cls(params, d.get("micro", {}), d.get("provenance", {}), d.get("name", "material"))
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -301,7 +290,10 @@ class MaterialCard:
             d = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as e:
             raise CardError(f"cannot read material card {str(path)!r}: {e}") from e
-        return cls.from_dict(d)
+        try:
+            return cls.from_dict(d)
+        except CardError as e:
+            raise CardError(f"{Path(path).name}: {e}") from None
 
     def to_attrs(self) -> dict[str, str]:
         """The card as netCDF attributes (one JSON string, as DESIGN contract 4 asks)."""
