@@ -100,7 +100,7 @@ class Schema(BaseModel):
     @_model_validator(mode="before")
     @classmethod
     def _known_keys(cls, data):
-        if isinstance(data, dict):
+        if isinstance(data, dict) and cls.model_config.get("extra") != "allow":
             allowed = set(cls.model_fields)
             for key in data:
                 if key not in allowed:

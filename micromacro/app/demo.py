@@ -47,6 +47,9 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from contracts.schema import validate
+from micromacro.app.schemas import DemoConfig
+
 STAGES = ("dem", "cg", "fit", "predict", "continuum", "report")
 
 
@@ -69,7 +72,8 @@ class StageRecord:
 # ------------------------------------------------------------------------------ configuration
 def load_defaults(quick: bool = False) -> dict:
     """The embedded demo configuration (``micromacro/app/data/demo.toml``), with the ``[quick]``
-    overrides merged in when ``quick``."""
+    overrides merged in when ``quick``, checked against
+    :class:`~micromacro.app.schemas.DemoConfig`."""
     text = resources.files("micromacro.app.data").joinpath("demo.toml").read_text()
     cfg = tomllib.loads(text)
     over = cfg.pop("quick", {})
@@ -77,6 +81,7 @@ def load_defaults(quick: bool = False) -> dict:
         for table, values in over.items():
             cfg.setdefault(table, {}).update(values)
     cfg["quick"] = bool(quick)
+    validate(DemoConfig, cfg, error=DemoError, source="demo.toml")
     return cfg
 
 
