@@ -233,8 +233,19 @@ def plain(obj: Any) -> Any:
 
 # --------------------------------------------------------------------------- docs and editors
 def json_schema(model: type[Schema]) -> dict:
-    """The JSON Schema (draft 2020-12) of a file, for editors."""
-    return model.model_json_schema()
+    """The JSON Schema (draft 2020-12) of a file, for editors (an infinite default, which JSON
+    cannot hold, is written ``"inf"``, as TOML spells it)."""
+
+    def finite(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return str(v)
+        if isinstance(v, dict):
+            return {k: finite(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [finite(x) for x in v]
+        return v
+
+    return finite(model.model_json_schema())
 
 
 def json_schema_text(model: type[Schema]) -> str:
@@ -242,8 +253,8 @@ def json_schema_text(model: type[Schema]) -> str:
     return json.dumps(json_schema(model), indent=1, sort_keys=True) + "\n"
 
 
-def _kind(info) -> str:
-    """A short type word from the JSON Schema of one field."""
+def type_word(info) -> str:
+    """A short type word (``number``, ``list of number``, ...) for one field of a schema."""
     return _schema_kind(info.annotation)
 
 
@@ -279,7 +290,8 @@ def _js_kind(js: dict) -> str:
     }.get(t, t or "any")
 
 
-def _range(info) -> str:
+def range_text(info) -> str:
+    """The bounds of one field of a schema (``> 0, <= 1``), or an empty string."""
     parts = []
     for m in info.metadata:
         for attr, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
@@ -313,7 +325,7 @@ def key_table(model: type[Schema], prefix: str = "", skip: tuple[str, ...] = ())
         units = (info.json_schema_extra or {}).get("units", "") if info.json_schema_extra else ""
         doc = (info.description or "").replace("|", "\\|")
         rows.append(
-            f"| `{prefix}{name}` | {_kind(info)} | {_default(info)} | {_range(info)} | "
+            f"| `{prefix}{name}` | {type_word(info)} | {_default(info)} | {range_text(info)} | "
             f"{units} | {doc} |"
         )
     return "\n".join(rows)
