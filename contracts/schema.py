@@ -44,10 +44,18 @@ __all__ = [
     "Schema",
     "Text",
     "field",
+    "from_dataclass",
     "json_schema",
+    "json_schema_text",
+    "key",
     "key_table",
+    "message",
     "nearest",
+    "plain",
+    "range_text",
     "rule",
+    "tagged",
+    "type_word",
     "validate",
 ]
 

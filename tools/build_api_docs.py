@@ -42,6 +42,12 @@ def public_objects(module):
 
 
 def _signature(obj) -> str:
+    fields = getattr(obj, "model_fields", None)
+    if inspect.isclass(obj) and isinstance(fields, dict):
+        # a pydantic schema: its keys (types, ranges and units are in its key table)
+        return (
+            "(" + ", ".join(k if f.is_required() else f"{k}=..." for k, f in fields.items()) + ")"
+        )
     try:
         return str(inspect.signature(obj))
     except (TypeError, ValueError):

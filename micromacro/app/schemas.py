@@ -83,12 +83,16 @@ class CampaignFile(Schema):
 
 # ------------------------------------------------------------------------------ demo
 class DemoCg(Schema):
+    """``[cg]``: the coarse-graining of the demo's trajectory."""
+
     kernel: Text = field("lucy", "coarse-graining kernel")
     width_diameters: Real = field(1.0, "kernel width w in mean particle diameters", "1", gt=0)
     grid: Integer = field(48, "grid points per axis over the cell", "1", ge=2)
 
 
 class DemoFooting(Schema):
+    """``[footing]``: the rigid strip footing of the continuum stage."""
+
     order: Integer = field(2, "element order", "1", ge=1, le=2)
     h_edge: Real = field(0.05, "element size at the footing's edge (footing width 1 m)", "m", gt=0)
     h_far: Real = field(0.5, "element size far from the footing", "m", gt=0)
@@ -103,16 +107,22 @@ class DemoFooting(Schema):
 
 
 class DemoFootingAnisotropic(Schema):
+    """``[footing_anisotropic]``: overrides of ``[footing]`` for the anisotropic model."""
+
     h_edge: Real | None = field(None, "overrides [footing] h_edge", "m", gt=0)
     h_far: Real | None = field(None, "overrides [footing] h_far", "m", gt=0)
 
 
 class DemoCampaign(Schema):
+    """``[campaign]``: seeds of both campaigns."""
+
     seed: Integer = field(1, "first seed of both campaigns", "1", ge=0)
     repetitions: Integer = field(1, "seeds per point", "1", ge=1)
 
 
 class DemoFriction(Schema):
+    """``[friction]``: campaign 1, a grid over contact friction and confinement."""
+
     mu: list[Real] = field(..., "contact friction values of the grid", "1", min_length=1)
     pressure: list[Real] = field(
         ..., "confining pressures of the grid", "Pa (N/m in 2D)", min_length=1
@@ -120,12 +130,16 @@ class DemoFriction(Schema):
 
 
 class DemoState(Schema):
+    """``[state]``: the biaxial run written as a trajectory."""
+
     mu: Real = field(0.5, "contact friction of the trajectory run", "1", ge=0)
     pressure: Real = field(200.0, "its confining pressure", "Pa (N/m in 2D)", gt=0)
     trajectory_every: Integer = field(10, "a frame every this many samples", "1", ge=1)
 
 
 class DemoHeldout(Schema):
+    """``[heldout]``: the held-out DEM test and the models that predict it."""
+
     model_config = {"extra": "allow"}  # further flat protocol keys of the held-out test
     models: list[Text] = field(..., "the card's models that predict it", min_length=1)
 
