@@ -437,7 +437,7 @@ class Scene:
     @classmethod
     def from_dict(cls, d: dict, base: Path | None = None) -> Scene:
         """Build a scene from a parsed TOML document (see ``docs/dem.md`` for every key)."""
-        validate(schema.SceneFile, d, error=SceneError)
+        validate(schema.SceneFile, plain(_schema_view(d)), error=SceneError)
         domain = Domain(**d["domain"])
         pd = dict(d["particles"])
         if "file" in pd:
@@ -496,6 +496,16 @@ class Scene:
             return obj
 
         return clean(self)
+
+
+def _schema_view(d: dict) -> dict:
+    """``d`` for its schema: the particle arrays of a checkpoint (numpy, possibly millions of
+    rows) cut to their first row, enough for the types; :class:`Particles` checks them whole."""
+    p = d.get("particles") if isinstance(d, dict) else None
+    if not isinstance(p, dict):
+        return d
+    cut = {k: v[:1] if isinstance(v, np.ndarray) and v.ndim else v for k, v in p.items()}
+    return {**d, "particles": cut}
 
 
 def _read_particle_file(path: Path) -> dict:
