@@ -48,6 +48,7 @@ __all__ = [
     "json_schema",
     "json_schema_text",
     "key",
+    "default_text",
     "key_table",
     "message",
     "nearest",
@@ -56,6 +57,7 @@ __all__ = [
     "rule",
     "tagged",
     "type_word",
+    "units_of",
     "validate",
 ]
 
@@ -312,15 +314,24 @@ def range_text(info) -> str:
     return ", ".join(parts)
 
 
+def default_text(value) -> str:
+    """A default as a key table shows it: ``none``, ``(table)`` or the value in backticks."""
+    if value is None:
+        return "none"
+    if isinstance(value, BaseModel):
+        return "(table)"
+    return f"`{json.dumps(value) if not isinstance(value, float) else f'{value:g}'}`"
+
+
+def units_of(info) -> str:
+    """The units declared for one field of a schema (empty if none)."""
+    return (info.json_schema_extra or {}).get("units", "") if info.json_schema_extra else ""
+
+
 def _default(info) -> str:
     if info.is_required():
         return "required"
-    d = info.get_default(call_default_factory=True)
-    if d is None:
-        return "none"
-    if isinstance(d, BaseModel):
-        return "(table)"
-    return f"`{json.dumps(d) if not isinstance(d, float) else f'{d:g}'}`"
+    return default_text(info.get_default(call_default_factory=True))
 
 
 def key_table(model: type[Schema], prefix: str = "", skip: tuple[str, ...] = ()) -> str:
@@ -330,11 +341,10 @@ def key_table(model: type[Schema], prefix: str = "", skip: tuple[str, ...] = ())
     for name, info in model.model_fields.items():
         if name in skip:
             continue
-        units = (info.json_schema_extra or {}).get("units", "") if info.json_schema_extra else ""
         doc = (info.description or "").replace("|", "\\|")
         rows.append(
             f"| `{prefix}{name}` | {type_word(info)} | {_default(info)} | {range_text(info)} | "
-            f"{units} | {doc} |"
+            f"{units_of(info)} | {doc} |"
         )
     return "\n".join(rows)
 

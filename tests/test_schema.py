@@ -298,6 +298,7 @@ FAST = settings(
     max_examples=60,
     deadline=2000,
     derandomize=True,
+    database=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
 

@@ -64,7 +64,7 @@ def _protocol_scene():
 
 def _protocol():
     """One row per ``[protocol]`` key: the types that take it and their defaults."""
-    from contracts.schema import range_text, type_word
+    from contracts.schema import default_text, range_text, type_word, units_of
     from dem.protocols import config
     from dem.protocols.schema import protocol_schema
 
@@ -86,24 +86,15 @@ def _protocol():
             shown = "every" if len(types) == len(config.TYPES) else ", ".join(types)
             values = {repr(v) for v in defaults.values()}
             if len(values) == 1:
-                default = _show_default(next(iter(defaults.values())))
+                default = default_text(next(iter(defaults.values())))
             else:
-                default = "; ".join(f"{t}: {_show_default(v)}" for t, v in defaults.items())
-        units = (info.json_schema_extra or {}).get("units", "")
+                default = "; ".join(f"{t}: {default_text(v)}" for t, v in defaults.items())
         kind = "string" if name == "type" else type_word(info)
         rows.append(
-            f"| `{name}` | {shown} | {kind} | {default} | {range_text(info)} | {units} | "
+            f"| `{name}` | {shown} | {kind} | {default} | {range_text(info)} | {units_of(info)} | "
             f"{info.description or ''} |"
         )
     return "\n".join(rows)
-
-
-def _show_default(v) -> str:
-    import json
-
-    if v is None:
-        return "none"
-    return f"`{json.dumps(v) if not isinstance(v, float) else f'{v:g}'}`"
 
 
 def _campaign():
