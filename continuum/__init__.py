@@ -7,6 +7,8 @@
 - :mod:`continuum.flow` — steady dense granular flow (mu(I), nonlocal fluidity).
 - :mod:`continuum.io` — datasets (netCDF, CF-1.10, compression positive) and, for every
   problem, VTK (.vtu) and XDMF files through meshio.
+- :mod:`continuum.schema` — the problem file's schema (every key, its range and units) and
+  the package's one ``ConfigError``.
 - :mod:`continuum.cli` — ``micromacro solve PROBLEM.toml [--card CARD.json] [--out DIR]``,
   with the files chosen by the problem file's ``[output] formats``.
 

@@ -26,6 +26,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import Field, create_model, model_validator
 
+from continuum.io import FORMATS
 from contracts.schema import (
     Flag,
     Integer,
@@ -41,7 +42,6 @@ from contracts.schema import (
 
 FLOW_TYPES = ("inclined_plane", "split_bottom")
 EP_TYPES = ("biaxial", "footing", "slope", "die")
-FORMATS = ("netcdf", "vtu", "xdmf")  # continuum.io.FORMATS
 DEFAULT_NONLOCAL_AMPLITUDE = 0.5
 tagged(*FLOW_TYPES, *EP_TYPES)  # the problem types are tags of [problem], not keys
 
@@ -189,31 +189,32 @@ def ep_problem_schema(type_: str) -> type[Schema]:
     return create_model(f"Problem_{type_}", __base__=Schema, **spec)
 
 
-#: ranges of ``[solver]`` of the elasto-plastic problems (StepControl's fields)
-STEP_KEYS = {
-    "initial_step": key(Real, "first load-factor step", "1", gt=0),
-    "max_step": key(Real, "largest step", "1", gt=0),
-    "min_step": key(Real, "below it the run stops (failure kept)", "1", gt=0),
-    "grow": key(Real, "step growth after an easy step", "1", ge=1),
-    "cut": key(Real, "step cut after a failed one", "1", gt=0, lt=1),
-    "easy_iter": key(Integer, "an easy step needs at most this many iterations", "1", ge=1),
-    "max_iter": key(Integer, "Newton iterations per step", "1", ge=1),
-    "tol": key(Real, "Newton tolerance", "1", gt=0),
-    "line_search": key(Integer, "line-search halvings", "1", ge=0),
-    "max_substeps": key(Integer, "sub-steps of a rate model at a point", "1", ge=1),
-    "linear": key(
-        Literal["auto", "direct", "amg", "cg", "gmres"], "linear solver of Newton's systems"
-    ),
-}
+def _step_keys(linear_methods) -> dict:
+    """Types, ranges and meaning of ``[solver]`` of the elasto-plastic problems (the fields of
+    StepControl)."""
+    return {
+        "initial_step": key(Real, "first load-factor step", "1", gt=0),
+        "max_step": key(Real, "largest step", "1", gt=0),
+        "min_step": key(Real, "below it the run stops (failure kept)", "1", gt=0),
+        "grow": key(Real, "step growth after an easy step", "1", ge=1),
+        "cut": key(Real, "step cut after a failed one", "1", gt=0, lt=1),
+        "easy_iter": key(Integer, "an easy step needs at most this many iterations", "1", ge=1),
+        "max_iter": key(Integer, "Newton iterations per step", "1", ge=1),
+        "tol": key(Real, "Newton tolerance", "1", gt=0),
+        "line_search": key(Integer, "line-search halvings", "1", ge=0),
+        "max_substeps": key(Integer, "sub-steps of a rate model at a point", "1", ge=1),
+        "linear": key(Literal[linear_methods], "linear solver of Newton's systems"),
+    }
 
 
 @functools.cache
 def step_schema() -> type[Schema]:
     """``[solver]`` of the elasto-plastic problems (from :class:`StepControl`)."""
     from continuum.elastoplastic import StepControl
+    from continuum.elastoplastic.fem import LINEAR_METHODS
     from contracts.schema import from_dataclass
 
-    return from_dataclass(StepControl, STEP_KEYS, name="StepControl")
+    return from_dataclass(StepControl, _step_keys(LINEAR_METHODS), name="StepControl")
 
 
 @functools.cache
