@@ -32,7 +32,7 @@ import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-from contracts.schema import plain, validate
+from contracts.schema import nearest, plain, validate
 from dem.protocols.schema import DISTRIBUTIONS, protocol_schema, scene_schema  # noqa: F401
 
 
@@ -281,11 +281,15 @@ def load(path) -> Config:
         raise ProtocolError(f"cannot read protocol file {str(path)!r}: {e}") from None
     except tomllib.TOMLDecodeError as e:
         raise ProtocolError(f"protocol file {str(path)!r} is not valid TOML: {e}") from None
-    if "protocol" not in doc:
-        raise ProtocolError(f"protocol file {str(path)!r}: missing table [protocol]")
     unknown = sorted(set(doc) - {"protocol", "scene"})
     if unknown:
-        raise ProtocolError(f"protocol file {str(path)!r}: unknown table(s) {unknown}")
+        hint = nearest(unknown[0], ("protocol", "scene"))
+        raise ProtocolError(
+            f"protocol file {str(path)!r}: unknown table(s) {unknown}"
+            + (f"; did you mean {hint!r}?" if hint else "; allowed: protocol, scene")
+        )
+    if "protocol" not in doc:
+        raise ProtocolError(f"protocol file {str(path)!r}: missing table [protocol]")
     try:
         return parse(doc)
     except ProtocolError as e:
