@@ -18,7 +18,7 @@ from dem.protocols.strain_paths import BiaxialDriver
 # the documented order (docs/element-tests.md, and so the error message)
 BUILTIN = (
     "prepare isotropic uniaxial deviatoric biaxial isobaric simple_shear cyclic tension "
-    "preloaded walled_biaxial die"
+    "preloaded walled_biaxial die wave"
 ).split()
 
 

@@ -1,0 +1,237 @@
+"""``type = "wave"``: a small-amplitude pulse through a long sample (sound propagation).
+
+The sample is long along x and periodic along every axis it fills: a pre-compressed chain
+(``geometry = "chain"``: a row of disks or spheres along x, free across), a regular lattice
+(``"lattice"``: triangular rows of disks along x in 2D, a face-centred cubic crystal with
+its cube axes along x, y, z in 3D), or the periodic packing of the scene repeated ``copies``
+times along x (``"packing"``: prepared as for the element tests, so its size distribution is
+the scene's). Chain and lattice sit on the lattice of spacing ``a = d (1 - compression)``
+(d the scene's diameter ``2 radius``), so every neighbour pair overlaps by ``compression d``;
+``polydispersity`` = Delta a draws the radii as ``radius (1 + Delta a u)``, u uniform in
+[-1, 1], at the same positions (Mouraille's weakly polydisperse lattices: the masses vary
+and contacts with ``Delta a`` above ``compression`` may open).
+
+At t = 0 the source, the particles of the first layer (centres within a quarter diameter
+of the cell's origin along x; a slab of one mean diameter in a packing), get the velocity
+``v_0 = amplitude d_mean sqrt(k2 / m_mean)`` along x (``polarisation = "P"``) or along y
+(``"S"``); the pulse (a delta in time: a broad band of frequencies) runs both ways along x
+from x = 0 and meets itself at x = L/2. ``amplitude`` is about the strain the pulse carries
+(``v_0 / c`` with ``c = d sqrt(k2/m)`` the chain's speed): below ``compression`` no contact
+of a chain or lattice opens. The contacts then have the restitution ``restitution`` (1: no
+dashpot); ``relax`` > 0 first runs that many contact durations with the scene's
+restitution and sets the velocities to zero (a polydisperse lattice is not in equilibrium
+as built).
+
+The test writes ``outputs`` equally spaced frames over ``duration`` contact durations: the
+contract-2 time series of the whole sample, and with ``trajectory = true`` the contract-1
+trajectory (one frame per sample by default) that :func:`micromacro.waves.line_fields`
+coarse-grains onto stations along x. A station signal's time-FFT and the space-time FFT of
+the line (:mod:`micromacro.waves`) give the power spectrum and the dispersion relation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from dem.protocols import build
+from dem.protocols.config import Protocol, ProtocolError, check_number
+from dem.protocols.drivers import Driver, register
+from dem.scene import Domain, Particles, Scene
+from dem.simulation import Simulation
+from dem.timeseries import Recorder
+
+GEOMETRIES = ("chain", "lattice", "packing")
+POLARISATIONS = ("P", "S")
+
+
+@dataclass(frozen=True)
+class Wave(Protocol):
+    """A pulse through a long periodic sample (see the module text).
+
+    Parameters
+    ----------
+    geometry : {"chain", "lattice", "packing"}
+    layers : int
+        Chain: particles along x; lattice: layers along x (triangular: particles per row;
+        fcc: atomic planes, even, spacing ``a / sqrt 2``).
+    cross : int
+        Lattice only: the cross-section (triangular: ``2 cross`` rows; fcc: ``cross`` cubic
+        cells per axis).
+    copies : int
+        Packing only: the prepared periodic cell repeated along x.
+    compression : float
+        Chain, lattice: overlap of the neighbour contacts over the diameter.
+    polydispersity : float
+        Chain, lattice: Delta a of the radii ``radius (1 + Delta a u)``.
+    polarisation : {"P", "S"}
+        The source's velocity along x (longitudinal) or y (transverse).
+    amplitude : float
+        Source velocity over ``d_mean sqrt(k2 / m_mean)`` (about the pulse's strain).
+    duration : float
+        Length of the run after the pulse [contact durations t_c].
+    restitution : float
+        Normal restitution of the contacts during the run (1: undamped).
+    relax : float
+        Contact durations of relaxation (scene restitution) before the pulse; 0: none.
+    """
+
+    type: str = "wave"
+    geometry: str = "lattice"
+    layers: int = 64
+    cross: int = 3
+    copies: int = 4
+    compression: float = 1e-3
+    polydispersity: float = 0.0
+    polarisation: str = "P"
+    amplitude: float = 1e-4
+    duration: float = 100.0
+    restitution: float = 1.0
+    relax: float = 0.0
+    outputs: int = 400
+    trajectory_every: int = 1
+
+    def check(self):
+        if self.geometry not in GEOMETRIES:
+            raise ProtocolError(
+                f"protocol.geometry = {self.geometry!r}: must be one of {GEOMETRIES}"
+            )
+        if self.polarisation not in POLARISATIONS:
+            raise ProtocolError(
+                f"protocol.polarisation = {self.polarisation!r}: must be one of {POLARISATIONS}"
+            )
+        for key, lo in (("layers", 6), ("cross", 2), ("copies", 1)):
+            v = check_number(f"protocol.{key}", getattr(self, key), lo=lo, integer=True)
+            object.__setattr__(self, key, int(v))
+        check_number("protocol.compression", self.compression, lo=0, hi=0.1, lo_open=True)
+        check_number("protocol.polydispersity", self.polydispersity, lo=0.0, hi=0.5)
+        check_number("protocol.amplitude", self.amplitude, lo=0, hi=0.1, lo_open=True)
+        check_number("protocol.duration", self.duration, lo=0, lo_open=True)
+        check_number("protocol.restitution", self.restitution, lo=0, hi=1.0, lo_open=True)
+        check_number("protocol.relax", self.relax, lo=0.0)
+
+
+def lattice_sites(geometry: str, dim: int, layers: int, cross: int, a: float):
+    """Sites [m] and the rectangular periodic cell edges [m] of the chain or lattice of
+    nearest-neighbour distance ``a`` (see :class:`Wave`); chain: the cell is 4a wide across
+    (periodic, but no particle meets its image).
+
+    Returns ``(positions (N, d), edges (d,), periodic (d,))``."""
+    if geometry == "chain":
+        x = np.zeros((layers, dim))
+        x[:, 0] = a * np.arange(layers)
+        x[:, 1:] = 2.0 * a
+        edges = np.full(dim, 4.0 * a)
+        edges[0] = layers * a
+        return x, edges, (True,) * dim
+    if dim == 2:  # triangular: rows along x, 2 cross rows (periodic across)
+        rows = 2 * cross
+        h = a * math.sqrt(3.0) / 2.0
+        n, j = np.meshgrid(np.arange(layers), np.arange(rows), indexing="ij")
+        x = np.stack([a * (n + 0.5 * (j % 2)), h * j], axis=-1).reshape(-1, 2)
+        return x, np.array([layers * a, rows * h]), (True, True)
+    if layers % 2:
+        raise ProtocolError(f"protocol.layers = {layers}: must be even for the fcc lattice")
+    A = a * math.sqrt(2.0)  # cube edge
+    basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
+    cells = np.stack(
+        np.meshgrid(np.arange(layers // 2), np.arange(cross), np.arange(cross), indexing="ij"),
+        axis=-1,
+    ).reshape(-1, 3)
+    x = (A * (cells[:, None, :] + basis[None, :, :])).reshape(-1, 3)
+    return x, np.array([layers // 2 * A, cross * A, cross * A]), (True, True, True)
+
+
+@register
+class WaveDriver(Driver):
+    """Builds the long sample (:meth:`start`), kicks the source and records the run
+    (:meth:`drive`)."""
+
+    config = Wave
+
+    def _contact(self, restitution):
+        return build.contact_law(replace(self.spec, restitution=restitution))
+
+    def start(self):
+        """The long sample at rest (relaxed when ``relax`` > 0): a :class:`Simulation`."""
+        prot, spec, d = self.prot, self.spec, self.d
+        if prot.geometry == "packing":
+            sim, _ = self.prepare()
+            scene = self._tiled(sim)
+        else:
+            a = 2.0 * spec.radius * (1.0 - prot.compression)
+            x, edges, per = lattice_sites(prot.geometry, d, prot.layers, prot.cross, a)
+            rng = np.random.default_rng(spec.seed)
+            r = np.full(len(x), spec.radius)
+            if prot.polydispersity > 0:
+                r = spec.radius * (1.0 + prot.polydispersity * rng.uniform(-1, 1, len(x)))
+            lo = np.zeros(d)
+            scene = Scene(
+                Particles(r, x, density=spec.density),
+                self._contact(prot.restitution if prot.relax == 0 else spec.restitution),
+                Domain(lo=tuple(lo), hi=tuple(lo + edges), periodic=per),
+                track_energy=True,
+                seed=spec.seed,
+            )
+            self.info["layer_spacing"] = a
+        if prot.relax > 0:
+            sim = Simulation(scene)
+            sim.run(max(1, round(prot.relax * sim.t_c / sim.dt)))
+            sim.v[:] = 0.0
+            sim.w[:] = 0.0
+            scene = build.rebuild(sim, contact=self._contact(prot.restitution))
+        return Simulation(scene)
+
+    def _tiled(self, sim) -> Scene:
+        """The prepared periodic packing ``sim`` repeated ``copies`` times along x, at rest."""
+        H = sim.H
+        if np.max(np.abs(H - np.diag(np.diag(H)))) > 1e-12 * np.max(np.abs(H)):
+            raise RuntimeError("wave: the prepared cell is not rectangular")
+        n = self.prot.copies
+        x0 = sim.positions
+        x = np.concatenate([x0 + c * H[:, 0] for c in range(n)])
+        cell = H.copy()
+        cell[:, 0] *= n
+        return Scene(
+            Particles(np.tile(sim.radius, n), x, mass=np.tile(sim.mass, n)),
+            self._contact(self.prot.restitution if self.prot.relax == 0 else self.spec.restitution),
+            Domain(lo=tuple(sim.origin), cell=tuple(map(tuple, cell))),
+            track_energy=True,
+            seed=self.spec.seed,
+        )
+
+    def drive(self, sim):
+        """Kick the source and run ``duration`` t_c, sampling ``outputs`` times."""
+        prot = self.prot
+        if self.traj is not None:  # a packing's preparation opened one: the wave's replaces it
+            self.traj.close()
+            self.traj = None
+        self._open_traj(sim)
+        d_mean = 2.0 * float(np.mean(sim.radius))
+        m_mean = float(np.mean(sim.mass))
+        v0 = prot.amplitude * d_mean * math.sqrt(self.spec.k2 / m_mean)
+        s = sim.positions[:, 0] - sim.origin[0]
+        slab = d_mean if prot.geometry == "packing" else 0.25 * d_mean
+        source = np.flatnonzero(s < slab)
+        rec = Recorder(sim, density=self.spec.density)
+        sim.v[source, 0 if prot.polarisation == "P" else 1] += v0
+        steps = max(prot.outputs, round(prot.duration * sim.t_c / sim.dt))
+        every = max(1, steps // prot.outputs)
+        steps = every * prot.outputs
+        with self.progress_bar(steps, sim) as bar:
+            self.run_steps(sim, steps, rec, every, bar=bar)
+        length = float(sim.H[0, 0])
+        self.info.update(
+            {
+                "source_particles": int(source.size),
+                "source_velocity": v0,
+                "sample_length": length,
+                "sample_particles": int(sim.N),
+                "mean_mass": m_mean,
+                "sample_interval": every * sim.dt,
+                "chain_speed": d_mean * math.sqrt(self.spec.k2 / m_mean),
+            }
+        )
+        return sim, rec

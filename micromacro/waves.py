@@ -1,0 +1,370 @@
+r"""Signal analysis of waves: power spectra of station signals and frequency-wavenumber
+power of a coarse-grained field on a line of points (the lecture notes' "signal analysis":
+time-FFT, frequency-space diagrams, dispersion relations).
+
+Conventions (all functions)
+---------------------------
+Angular frequency :math:`\omega` [rad/s] and wavenumber :math:`k` [rad/m]. The space-time
+transform of a field :math:`u(t, x)` sampled at :math:`t_m = m\,\Delta t`,
+:math:`x_n = x_0 + n\,\Delta x` is
+
+.. math::
+
+   \hat u(\omega, k) = \sum_m \sum_n w_m\, u(t_m, x_n)\, e^{+i\omega t_m}\, e^{-i k x_n},
+
+so that a wave travelling towards :math:`+x`, :math:`\cos(k_0 x - \omega_0 t)`, has its power
+at :math:`(\omega_0, k_0)` and :math:`(-\omega_0, -k_0)`: with :math:`\omega > 0`, power at
+:math:`k > 0` travels towards :math:`+x` and power at :math:`k < 0` towards :math:`-x`.
+:math:`w_m` is a time window (``"hann"`` by default; ``"none"``: rectangular); the line is
+taken periodic (the cell of a periodic sample) and is not windowed unless asked.
+
+Normalisation: power spectral densities, such that the sum over all bins of
+:math:`P\,\Delta\omega\,\Delta k / (2\pi)^2` (two-sided) equals the window-weighted mean
+square :math:`\sum_{m,n} w_m^2 u_{mn}^2 / (N_x \sum_m w_m^2)` of the field (Parseval; with the
+rectangular window, the plain mean square). Likewise the one-sided time spectrum
+:func:`power_spectrum` has :math:`\sum P\,\Delta f` equal to the window-weighted mean square
+of the signal (:math:`\Delta f = 1 / (N_t \Delta t)` in Hz).
+
+:func:`line_fields` coarse-grains a contract-1 trajectory onto a line of points along the
+propagation axis (averaged over the cross-section), the input of these transforms.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import xarray as xr
+
+WINDOWS = ("hann", "none")
+AXES = ("x", "y", "z")
+
+
+def _window(name: str, n: int, what: str) -> np.ndarray:
+    if name not in WINDOWS:
+        raise ValueError(f"{what} = {name!r}: must be one of {WINDOWS}")
+    return np.hanning(n) if name == "hann" else np.ones(n)
+
+
+def _spacing(coord, name: str) -> float:
+    c = np.asarray(coord, float)
+    if c.ndim != 1 or c.size < 2:
+        raise ValueError(f"{name}: needs at least 2 equally spaced values, got shape {c.shape}")
+    d = np.diff(c)
+    h = float(np.mean(d))
+    if not (h > 0 and np.all(np.abs(d - h) <= 1e-6 * abs(h))):
+        raise ValueError(f"{name}: values must be increasing and equally spaced")
+    return h
+
+
+def power_spectrum(signal, time, window: str = "hann", detrend: bool = True) -> xr.DataArray:
+    r"""One-sided power spectral density of a station signal (the lecture notes' time-FFT).
+
+    Parameters
+    ----------
+    signal : array_like, shape (nt,)
+        The signal, e.g. a coarse-grained stress at one station [Pa; N/m in 2D], sampled at
+        ``time``.
+    time : array_like, shape (nt,)
+        Equally spaced sample times [s].
+    window : {"hann", "none"}
+        Time window :math:`w_m` applied before the transform.
+    detrend : bool
+        Subtract the signal's mean first (the static pre-stress of a station).
+
+    Returns
+    -------
+    xarray.DataArray
+        ``power`` [signal units squared per Hz] on ``frequency`` f >= 0 [Hz] (with the
+        ``angular_frequency`` :math:`\omega = 2\pi f` [rad/s] as a second coordinate):
+        :math:`P(f_n) = c_n\,\Delta t\,|X_n|^2 / \sum_m w_m^2`, :math:`X_n = \sum_m w_m x_m
+        e^{-2\pi i f_n t_m}`, with :math:`c_n = 2` except at f = 0 and at the Nyquist
+        frequency (1). Then :math:`\sum_n P_n \Delta f = \sum_m w_m^2 x_m^2 / \sum_m w_m^2`
+        (Parseval; the mean square for ``window = "none"``).
+    """
+    x = np.asarray(signal, float)
+    if x.ndim != 1 or x.size < 4:
+        raise ValueError(f"signal: needs a 1D series of at least 4 samples, got shape {x.shape}")
+    t = np.asarray(time, float)
+    if t.shape != x.shape:
+        raise ValueError(f"time: shape {t.shape} differs from the signal's {x.shape}")
+    dt = _spacing(t, "time")
+    if detrend:
+        x = x - x.mean()
+    w = _window(window, x.size, "window")
+    X = np.fft.rfft(w * x)
+    p = dt * np.abs(X) ** 2 / np.sum(w**2)
+    p[1:] *= 2.0
+    if x.size % 2 == 0:
+        p[-1] /= 2.0  # the Nyquist bin has no negative twin
+    f = np.fft.rfftfreq(x.size, dt)
+    return xr.DataArray(
+        p,
+        dims=("frequency",),
+        coords={
+            "frequency": ("frequency", f, {"units": "Hz", "long_name": "frequency"}),
+            "angular_frequency": (
+                "frequency",
+                2 * np.pi * f,
+                {"units": "rad s-1", "long_name": "angular frequency"},
+            ),
+        },
+        name="power",
+        attrs={
+            "long_name": "one-sided power spectral density",
+            "units": "(signal units)2 Hz-1",
+            "window": window,
+            "detrend": int(bool(detrend)),
+            "normalisation": "sum(power) * df = window-weighted mean square of the signal",
+        },
+    )
+
+
+def space_time_power(
+    field, time, x, window: str = "hann", window_x: str = "none", detrend: bool = True
+) -> xr.DataArray:
+    r"""Frequency-wavenumber power of a field on a line of points over frames (the
+    frequency-space diagram; its ridge is the dispersion relation :math:`\omega(k)`).
+
+    Parameters
+    ----------
+    field : array_like, shape (nt, nx)
+        The field at ``time`` (rows) and ``x`` (columns), e.g. a coarse-grained stress
+        component or velocity along the propagation axis.
+    time : array_like, shape (nt,)
+        Equally spaced frame times [s].
+    x : array_like, shape (nx,)
+        Equally spaced positions along the line [m]; the line is treated as periodic.
+    window, window_x : {"hann", "none"}
+        Windows over time (default Hann) and over x (default none: a periodic cell).
+    detrend : bool
+        Subtract the time mean at every point first (the static field).
+
+    Returns
+    -------
+    xarray.DataArray
+        ``power`` [field units squared times s m] on ``angular_frequency`` [rad/s] and
+        ``wavenumber`` [rad/m], both two-sided and increasing (zero-centred):
+        :math:`P = \Delta t\,\Delta x\,|\hat u(\omega, k)|^2 / (N_x \sum_m w_m^2)` with the
+        transform and the sign convention of the module text (power at :math:`\omega > 0,
+        k > 0` travels towards +x). :math:`\sum P\,\Delta\omega\,\Delta k / (2\pi)^2` is the
+        window-weighted mean square of the field.
+    """
+    u = np.asarray(field, float)
+    if u.ndim != 2 or min(u.shape) < 2:
+        raise ValueError(f"field: needs shape (nt, nx) with nt, nx >= 2, got {u.shape}")
+    t = np.asarray(time, float)
+    xs = np.asarray(x, float)
+    if t.shape != (u.shape[0],):
+        raise ValueError(f"time: shape {t.shape} does not match field rows {u.shape[0]}")
+    if xs.shape != (u.shape[1],):
+        raise ValueError(f"x: shape {xs.shape} does not match field columns {u.shape[1]}")
+    dt = _spacing(t, "time")
+    dx = _spacing(xs, "x")
+    if detrend:
+        u = u - u.mean(axis=0)
+    wt = _window(window, u.shape[0], "window")
+    wx = _window(window_x, u.shape[1], "window_x")
+    nt, nx = u.shape
+    a = np.fft.fft(u * wt[:, None] * wx[None, :], axis=1)  # e^{-i k x_n} (x from x_0)
+    a = np.fft.ifft(a, axis=0) * nt  # e^{+i omega t_m}
+    p = dt * dx * np.abs(a) ** 2 / (np.sum(wt**2) * np.sum(wx**2))
+    omega = np.fft.fftfreq(nt, dt) * 2 * np.pi
+    k = np.fft.fftfreq(nx, dx) * 2 * np.pi
+    p = np.fft.fftshift(p)
+    return xr.DataArray(
+        p,
+        dims=("angular_frequency", "wavenumber"),
+        coords={
+            "angular_frequency": (
+                "angular_frequency",
+                np.fft.fftshift(omega),
+                {"units": "rad s-1", "long_name": "angular frequency"},
+            ),
+            "wavenumber": (
+                "wavenumber",
+                np.fft.fftshift(k),
+                {"units": "rad m-1", "long_name": "wavenumber"},
+            ),
+        },
+        name="power",
+        attrs={
+            "long_name": "frequency-wavenumber power spectral density",
+            "units": "(field units)2 s m",
+            "window": window,
+            "window_x": window_x,
+            "sign_convention": "exp(+i omega t - i k x): omega, k > 0 travels towards +x",
+            "normalisation": (
+                "sum(power) d_omega d_k / (2 pi)^2 = window-weighted mean square of the field"
+            ),
+        },
+    )
+
+
+def dispersion_ridge(power: xr.DataArray, direction: int = 0) -> xr.DataArray:
+    r"""The dispersion relation read off a frequency-wavenumber power: at every wavenumber
+    :math:`k > 0`, the angular frequency :math:`\omega > 0` of the largest power.
+
+    Parameters
+    ----------
+    power : xarray.DataArray
+        The output of :func:`space_time_power`.
+    direction : {0, +1, -1}
+        +1: waves towards +x only (power at k > 0); -1: towards -x (power at -k, reported at
+        +k); 0: both (the sum of the two).
+
+    Returns
+    -------
+    xarray.DataArray
+        :math:`\omega(k)` [rad/s] on ``wavenumber`` k > 0 [rad/m]; the resolution is the bin
+        width :math:`\Delta\omega = 2\pi / (N_t \Delta t)` (the maximum is refined by a
+        parabola through the three bins around it).
+    """
+    if direction not in (0, 1, -1):
+        raise ValueError(f"direction = {direction!r}: must be 0, +1 or -1")
+    om = power["angular_frequency"].values
+    k = power["wavenumber"].values
+    pos_w = om > 0
+    pos_k = k > 0
+    p = power.values
+    kp = k[pos_k]
+    plus = p[:, pos_k]
+    minus = np.stack([p[:, np.argmin(np.abs(k + kk))] for kk in kp], axis=1)
+    sel = {1: plus, -1: minus, 0: plus + minus}[direction][pos_w]
+    w = om[pos_w]
+    out = np.empty(kp.size)
+    for c in range(kp.size):
+        m = int(np.argmax(sel[:, c]))
+        out[c] = w[m]
+        if 0 < m < w.size - 1:
+            y0, y1, y2 = np.log(sel[m - 1 : m + 2, c] + 1e-300)
+            den = y0 - 2 * y1 + y2
+            if den < 0:
+                out[c] = w[m] + 0.5 * (y0 - y2) / den * (w[1] - w[0])
+    return xr.DataArray(
+        out,
+        dims=("wavenumber",),
+        coords={"wavenumber": ("wavenumber", kp, {"units": "rad m-1", "long_name": "wavenumber"})},
+        name="angular_frequency",
+        attrs={"units": "rad s-1", "long_name": "angular frequency of the power maximum"},
+    )
+
+
+def chain_dispersion(k, stiffness: float, mass: float, spacing: float) -> np.ndarray:
+    r"""Dispersion relation of a linear chain of masses ``mass`` [kg] joined by springs
+    ``stiffness`` [N/m] at ``spacing`` a [m]: :math:`\omega = 2\sqrt{k_n/m}\,|\sin(k a/2)|`
+    [rad/s] at wavenumbers ``k`` [rad/m]. Its long-wavelength speed is
+    :math:`a\sqrt{k_n/m}`, the largest frequency :math:`2\sqrt{k_n/m}` at
+    :math:`k = \pi / a`."""
+    return 2.0 * math.sqrt(stiffness / mass) * np.abs(np.sin(0.5 * np.asarray(k, float) * spacing))
+
+
+def arrival_time(signal, time, fraction: float = 0.5, detrend: bool = True) -> float:
+    """First time [s] at which ``|signal - signal[0]|`` reaches ``fraction`` of its largest
+    value (linear interpolation between samples): the arrival of a pulse at a station.
+
+    Parameters
+    ----------
+    signal, time : array_like, shape (nt,)
+        The station signal and its times [s].
+    fraction : float
+        Threshold in (0, 1] of the signal's largest excursion.
+    detrend : bool
+        Measure from the first sample (the static value before the pulse).
+    """
+    x = np.asarray(signal, float)
+    t = np.asarray(time, float)
+    if x.ndim != 1 or t.shape != x.shape or x.size < 2:
+        raise ValueError(f"signal, time: need equal 1D shapes, got {x.shape} and {t.shape}")
+    if not 0 < fraction <= 1:
+        raise ValueError(f"fraction = {fraction!r}: must be in (0, 1]")
+    a = np.abs(x - x[0]) if detrend else np.abs(x)
+    top = a.max()
+    if not top > 0:
+        raise ValueError("signal: constant, no arrival")
+    m = int(np.argmax(a >= fraction * top))
+    if m == 0:
+        return float(t[0])
+    f0, f1 = a[m - 1], a[m]
+    return float(t[m - 1] + (fraction * top - f0) / (f1 - f0) * (t[m] - t[m - 1]))
+
+
+def line_fields(
+    trajectory,
+    points: int,
+    *,
+    axis: int = 0,
+    width: float | None = None,
+    across: int = 1,
+    kernel: str = "lucy",
+    frames=None,
+    progress: bool = False,
+) -> xr.Dataset:
+    """Coarse-grain a contract-1 trajectory onto a line along ``axis`` over its frames,
+    averaged over the cross-section: the station signals of a wave run.
+
+    Parameters
+    ----------
+    trajectory : path
+        Contract-1 netCDF file (any DEM; the cell must be rectangular and fixed).
+    points : int
+        Equally spaced points along ``axis`` over the cell's length (periodic: the first at
+        the cell's origin, spacing length / points).
+    axis : int
+        The propagation axis (0: x).
+    width : float, optional
+        Kernel width w [m] (default: the mean particle radius).
+    across : int
+        Lines per other axis, equally spaced over the cell (cell-centred); the fields are
+        averaged over them (1: one line through the cell's centre).
+    kernel : str
+        As for :class:`micromacro.cg.CoarseGrainer`.
+    frames : slice or sequence of int, optional
+        Frames to use (default all).
+    progress : bool
+        A progress bar over frames.
+
+    Returns
+    -------
+    xarray.Dataset
+        The coarse-grained fields of contract 3 (``stress``, ``velocity``, ``density``, ...;
+        stress positive in compression) on dims ``time`` and the axis' name (``x``, ``y`` or
+        ``z``), averaged over the ``across`` lines; attrs as :func:`coarse_grain_trajectory`'s
+        plus ``line_axis`` and ``lines_averaged``.
+    """
+    from micromacro.cg import Grid
+    from micromacro.cg.stream import coarse_grain_trajectory
+    from micromacro.trajectory import read_trajectory
+
+    if isinstance(points, bool) or not isinstance(points, int | np.integer) or points < 2:
+        raise ValueError(f"points = {points!r}: must be an integer >= 2")
+    if isinstance(across, bool) or not isinstance(across, int | np.integer) or across < 1:
+        raise ValueError(f"across = {across!r}: must be an integer >= 1")
+    with read_trajectory(trajectory) as ds:
+        d = ds.sizes["spatial"]
+        cell = ds["cell"].values[0]
+        origin = np.asarray(ds["cell_origin"].values, float) if "cell_origin" in ds else np.zeros(d)
+        r_mean = float(ds["radius"].values.mean())
+    if not 0 <= axis < d:
+        raise ValueError(f"axis = {axis!r}: must be in [0, {d - 1}]")
+    if np.max(np.abs(cell - np.diag(np.diag(cell)))) > 1e-12 * np.max(np.abs(cell)):
+        raise ValueError("trajectory: the cell must be rectangular for a line of stations")
+    edges = np.diag(cell)
+    width = r_mean if width is None else float(width)
+    axes = []
+    for a in range(d):
+        if a == axis:
+            axes.append(origin[a] + edges[a] * np.arange(points) / points)
+        else:
+            axes.append(origin[a] + edges[a] * (np.arange(across) + 0.5) / across)
+    out = coarse_grain_trajectory(
+        trajectory, Grid(tuple(axes)), kernel, width, frames=frames, progress=progress
+    )
+    name = AXES[axis]
+    others = [AXES[a] for a in range(d) if a != axis]
+    attrs = dict(out.attrs)
+    out = out.mean(dim=others, keep_attrs=True)
+    out.attrs.update(attrs)
+    out.attrs["line_axis"] = name
+    out.attrs["lines_averaged"] = int(across ** (d - 1))
+    return out.transpose("time", name, ...)

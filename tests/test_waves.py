@@ -1,0 +1,146 @@
+"""Sound propagation: the spectra of micromacro.waves (exact identities on synthetic waves)
+and the ``wave`` protocol's pre-compressed chain against its closed-form dispersion relation
+and travel time (validation)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from dem.protocols import ProtocolError, parse, run_protocol
+from micromacro.waves import (
+    arrival_time,
+    chain_dispersion,
+    dispersion_ridge,
+    line_fields,
+    power_spectrum,
+    space_time_power,
+)
+
+NT, NX, DT, DX = 128, 32, 1e-4, 2e-3
+
+
+def travelling(m0, n0, sign=1.0, amp=1.0):
+    """cos(k x - sign omega t) on exact bins m0 (frequency) and n0 (wavenumber)."""
+    t = DT * np.arange(NT)
+    x = 0.3 + DX * np.arange(NX)  # the line needs not start at 0
+    w = 2 * np.pi * m0 / (NT * DT)
+    k = 2 * np.pi * n0 / (NX * DX)
+    return t, x, w, k, amp * np.cos(k * x[None, :] - sign * w * t[:, None])
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_travelling_wave_power_sits_at_its_omega_k(sign):
+    """Exact identity: a wave towards +x (sign +1) has all its power at (omega, k) and
+    (-omega, -k); towards -x at (omega, -k) and (-omega, k) (rectangular window, exact bins)."""
+    t, x, w, k, u = travelling(9, 5, sign)
+    P = space_time_power(u, t, x, window="none")
+    om, kk = P["angular_frequency"].values, P["wavenumber"].values
+    top = np.argwhere(P.values > 1e-9 * P.values.max())
+    got = {(round(om[a] / w), round(kk[b] / k)) for a, b in top}
+    assert got == ({(1, 1), (-1, -1)} if sign > 0 else {(1, -1), (-1, 1)})
+    ridge = dispersion_ridge(space_time_power(u, t, x), direction=int(sign))
+    np.testing.assert_allclose(ridge.sel(wavenumber=k, method="nearest"), w, rtol=1e-12)
+
+
+@pytest.mark.parametrize("window", ["none", "hann"])
+def test_parseval_of_the_two_spectra(window):
+    """Exact identities: sum P d_omega d_k / (2 pi)^2 is the window-weighted mean square of
+    the detrended field; sum P df of the one-sided time spectrum that of the signal."""
+    rng = np.random.default_rng(4)
+    t, x, *_ = travelling(3, 2)
+    u = rng.normal(size=(NT, NX)) + 2.0
+    P = space_time_power(u, t, x, window=window)
+    dw = 2 * np.pi / (NT * DT)
+    dk = 2 * np.pi / (NX * DX)
+    wt = np.hanning(NT) if window == "hann" else np.ones(NT)
+    v = u - u.mean(axis=0)
+    mean_sq = np.sum(wt[:, None] ** 2 * v**2) / (NX * np.sum(wt**2))
+    np.testing.assert_allclose(P.sum() * dw * dk / (2 * np.pi) ** 2, mean_sq, rtol=1e-12)
+    for n in (NT, NT - 1):  # even (a Nyquist bin) and odd length
+        s = power_spectrum(u[:n, 0], t[:n], window=window)
+        w1 = wt[:n] if window == "none" else np.hanning(n)
+        y = u[:n, 0] - u[:n, 0].mean()
+        df = 1.0 / (n * DT)
+        np.testing.assert_allclose(s.sum() * df, np.sum(w1**2 * y**2) / np.sum(w1**2), rtol=1e-12)
+
+
+def test_time_spectrum_peak_and_bad_input():
+    t, _, w, _, u = travelling(11, 1)
+    s = power_spectrum(u[:, 3], t, window="none")
+    assert s["angular_frequency"].values[int(np.argmax(s.values))] == pytest.approx(w, rel=1e-12)
+    with pytest.raises(ValueError, match="window = 'hamming': must be one of"):
+        power_spectrum(u[:, 0], t, window="hamming")
+    with pytest.raises(ValueError, match="time: values must be increasing and equally spaced"):
+        power_spectrum(u[:, 0], t[::-1])
+    with pytest.raises(ValueError, match=r"x: shape \(3,\) does not match field columns 32"):
+        space_time_power(u, t, np.arange(3.0))
+    with pytest.raises(ValueError, match="fraction = 0: must be in"):
+        arrival_time(u[:, 0], t, 0)
+
+
+def test_wave_protocol_input_errors():
+    with pytest.raises(ProtocolError, match=r"protocol.geometry = 'tube': must be one of"):
+        parse({"type": "wave", "geometry": "tube"})
+    with pytest.raises(ProtocolError, match=r"protocol.polarisation = 'SH': must be one of"):
+        parse({"type": "wave", "polarisation": "SH"})
+    with pytest.raises(ProtocolError, match=r"protocol.layers = 4: must be >= 6"):
+        parse({"type": "wave", "layers": 4})
+    with pytest.raises(ProtocolError, match=r"protocol.amplitude = 0.5: must be <= 0.1"):
+        parse({"type": "wave", "amplitude": 0.5})
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory):
+    """A pre-compressed chain of 32 disks (linear, frictionless, undamped: the 2D periodic
+    feature set of the element tests), pulse at x = 0, 160 frames over 40 t_c."""
+    out = tmp_path_factory.mktemp("chain")
+    cfg = {
+        "type": "wave",
+        "geometry": "chain",
+        "layers": 32,
+        "duration": 40.0,
+        "outputs": 160,
+        "trajectory": True,
+        "dimension": 2,
+        "distribution": "monodisperse",
+        "mu": 0.0,
+    }
+    ds = run_protocol(cfg, out_dir=out)
+    f = line_fields(out / "trajectory.nc", 64, width=0.5 * ds.attrs["layer_spacing"])
+    return ds, f
+
+
+def test_chain_dispersion_against_the_closed_form(chain):
+    """Validation: the ridge of the space-time power of sigma_xx is
+    omega = 2 sqrt(k_n/m) |sin(k a / 2)| within a quarter of the frequency bin at every
+    resolved k (measured: 0.024 bin at 40 t_c; the bin is 3.7 % of omega_max), up to
+    and beyond the zone edge pi/a (the lattice's aliased branch). Contacts never open: the
+    coordination number stays 2."""
+    ds, f = chain
+    assert ds["coordination_number"].values.min() == 2.0
+    a, m, kn = ds.attrs["layer_spacing"], ds.attrs["mean_mass"], 1e5
+    sxx = f["stress"].sel(i="x", j="x").values
+    P = space_time_power(sxx, f["time"].values, f["x"].values)
+    ridge = dispersion_ridge(P)
+    k = ridge["wavenumber"].values
+    dw = float(np.diff(P["angular_frequency"].values)[0])
+    err = np.abs(ridge.values - chain_dispersion(k, kn, m, a))
+    assert err.max() < 0.25 * dw, (err.max() / dw, dw)
+    assert 2 * math.sqrt(kn / m) / dw > 20  # the bin resolves the branch (27 bins)
+
+
+def test_chain_travel_time_is_n_layers_sqrt_m_over_k(chain):
+    """Validation: the pulse front (a quarter of the station's peak stress) advances one layer
+    per sqrt(m/k_n) = (sqrt 2 / pi) t_c: the arrival time's slope over stations 4 to 14
+    layers away within 10 % (the dispersive front broadens as n^(1/3); measured 1.00)."""
+    ds, f = chain
+    m, tc = ds.attrs["mean_mass"], ds.attrs["contact_time"]
+    tau = math.sqrt(m / 1e5)
+    assert tau == pytest.approx(math.sqrt(2) / math.pi * tc, rel=1e-9)
+    sxx = f["stress"].sel(i="x", j="x").values
+    t = f["time"].values
+    n = np.arange(4, 15, 2)  # stations n a along +x (64 points: every second is a site)
+    ta = [arrival_time(sxx[:, 2 * j], t, 0.25) for j in n]
+    slope = np.polyfit(n, ta, 1)[0]
+    assert slope / tau == pytest.approx(1.0, abs=0.1)
