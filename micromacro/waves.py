@@ -259,7 +259,9 @@ def chain_dispersion(k, stiffness: float, mass: float, spacing: float) -> np.nda
     return 2.0 * math.sqrt(stiffness / mass) * np.abs(np.sin(0.5 * np.asarray(k, float) * spacing))
 
 
-def arrival_time(signal, time, fraction: float = 0.5, detrend: bool = True) -> float:
+def arrival_time(
+    signal, time, fraction: float = 0.5, detrend: bool = True, until: float | None = None
+) -> float:
     """First time [s] at which ``|signal - signal[0]|`` reaches ``fraction`` of its largest
     value (linear interpolation between samples): the arrival of a pulse at a station.
 
@@ -271,6 +273,9 @@ def arrival_time(signal, time, fraction: float = 0.5, detrend: bool = True) -> f
         Threshold in (0, 1] of the signal's largest excursion.
     detrend : bool
         Measure from the first sample (the static value before the pulse).
+    until : float, optional
+        Only the samples up to this time [s] count (the largest value included): excludes
+        later arrivals, e.g. reflections or the other half of a pulse in a periodic sample.
     """
     x = np.asarray(signal, float)
     t = np.asarray(time, float)
@@ -279,6 +284,11 @@ def arrival_time(signal, time, fraction: float = 0.5, detrend: bool = True) -> f
     if not 0 < fraction <= 1:
         raise ValueError(f"fraction = {fraction!r}: must be in (0, 1]")
     a = np.abs(x - x[0]) if detrend else np.abs(x)
+    if until is not None:
+        keep = t <= until
+        if keep.sum() < 2:
+            raise ValueError(f"until = {until!r}: fewer than 2 samples before it")
+        a, t = a[keep], t[keep]
     top = a.max()
     if not top > 0:
         raise ValueError("signal: constant, no arrival")
@@ -287,6 +297,14 @@ def arrival_time(signal, time, fraction: float = 0.5, detrend: bool = True) -> f
         return float(t[0])
     f0, f1 = a[m - 1], a[m]
     return float(t[m - 1] + (fraction * top - f0) / (f1 - f0) * (t[m] - t[m - 1]))
+
+
+def _progress(items, show: bool):
+    if not show:
+        return items
+    from tqdm.auto import tqdm
+
+    return tqdm(items, desc="coarse-graining")
 
 
 def line_fields(
@@ -330,21 +348,21 @@ def line_fields(
         The coarse-grained fields of contract 3 (``stress``, ``velocity``, ``density``, ...;
         stress positive in compression) on dims ``time`` and the axis' name (``x``, ``y`` or
         ``z``), averaged over the ``across`` lines; attrs as :func:`coarse_grain_trajectory`'s
-        plus ``line_axis`` and ``lines_averaged``.
+        plus ``line_axis`` and ``lines_averaged``. The trajectory is read into memory.
     """
-    from micromacro.cg import Grid
-    from micromacro.cg.stream import coarse_grain_trajectory
-    from micromacro.trajectory import read_trajectory
+    from micromacro.cg import CoarseGrainer, Grid
+    from micromacro.trajectory import get_frame, read_trajectory
 
     if isinstance(points, bool) or not isinstance(points, int | np.integer) or points < 2:
         raise ValueError(f"points = {points!r}: must be an integer >= 2")
     if isinstance(across, bool) or not isinstance(across, int | np.integer) or across < 1:
         raise ValueError(f"across = {across!r}: must be an integer >= 1")
     with read_trajectory(trajectory) as ds:
-        d = ds.sizes["spatial"]
-        cell = ds["cell"].values[0]
-        origin = np.asarray(ds["cell_origin"].values, float) if "cell_origin" in ds else np.zeros(d)
-        r_mean = float(ds["radius"].values.mean())
+        ds = ds.load()  # a wave run's frames are read many times over: from memory
+    d = ds.sizes["spatial"]
+    cell = ds["cell"].values[0]
+    origin = np.asarray(ds["cell_origin"].values, float) if "cell_origin" in ds else np.zeros(d)
+    r_mean = float(ds["radius"].values.mean())
     if not 0 <= axis < d:
         raise ValueError(f"axis = {axis!r}: must be in [0, {d - 1}]")
     if np.max(np.abs(cell - np.diag(np.diag(cell)))) > 1e-12 * np.max(np.abs(cell)):
@@ -357,14 +375,27 @@ def line_fields(
             axes.append(origin[a] + edges[a] * np.arange(points) / points)
         else:
             axes.append(origin[a] + edges[a] * (np.arange(across) + 0.5) / across)
-    out = coarse_grain_trajectory(
-        trajectory, Grid(tuple(axes)), kernel, width, frames=frames, progress=progress
-    )
+    nf = ds.sizes["frame"]
+    idx = list(range(nf))
+    if isinstance(frames, slice):
+        idx = idx[frames]
+    elif frames is not None:
+        idx = [int(k) % nf for k in np.atleast_1d(frames)]
+    if not idx:
+        raise ValueError(f"frames: selection {frames!r} is empty for {nf} frames")
     name = AXES[axis]
     others = [AXES[a] for a in range(d) if a != axis]
-    attrs = dict(out.attrs)
-    out = out.mean(dim=others, keep_attrs=True)
+    cg = CoarseGrainer(Grid(tuple(axes)), kernel, width)
+    offsets = np.concatenate([[0], np.cumsum(ds["contact_count"].values)])
+    rows = []
+    for k in _progress(idx, progress):
+        frame = get_frame(ds, k, offsets=offsets)
+        one = cg.compute(frame).fields
+        attrs = dict(one.attrs)
+        rows.append(one.mean(dim=others, keep_attrs=True).expand_dims(time=[frame.time]))
+    out = xr.concat(rows, dim="time", combine_attrs="override")
     out.attrs.update(attrs)
+    out["time"].attrs.update({"units": "s", "long_name": "time"})
     out.attrs["line_axis"] = name
     out.attrs["lines_averaged"] = int(across ** (d - 1))
     return out.transpose("time", name, ...)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from dem.protocols import ProtocolError, parse, run_protocol
+from dem.protocols import Driver, ProtocolError, parse, run_protocol
 from micromacro.waves import (
     arrival_time,
     chain_dispersion,
@@ -144,3 +144,72 @@ def test_chain_travel_time_is_n_layers_sqrt_m_over_k(chain):
     ta = [arrival_time(sxx[:, 2 * j], t, 0.25) for j in n]
     slope = np.polyfit(n, ta, 1)[0]
     assert slope / tau == pytest.approx(1.0, abs=0.1)
+
+
+def test_wave_keys_do_not_shadow_scene_keys():
+    """A flat config routes scene keys to the scene: a protocol key of the same name would
+    be unreachable from a flat dict (as ``restitution`` was before it became
+    ``wave_restitution``)."""
+    from dataclasses import fields
+
+    from dem.protocols.config import SCENE_KEYS
+    from dem.protocols.wave import Wave
+
+    assert not {f.name for f in fields(Wave)} & SCENE_KEYS
+    cfg = parse({"type": "wave", "restitution": 0.9, "wave_restitution": 0.8})
+    assert cfg.scene.restitution == 0.9 and cfg.protocol.wave_restitution == 0.8
+
+
+@pytest.mark.parametrize("pol, speed2", [("P", 9 / 8), ("S", 3 / 8)])
+def test_triangular_lattice_speeds_from_its_elastic_constants(tmp_path, pol, speed2):
+    """Validation: in the frictionless triangular lattice (nearest-neighbour springs k_n,
+    spacing a) C_xxxx = 9/8 and C_xyxy = 3/8 of rho a^2 k_n / m, so long P and S waves run
+    at c0 sqrt(9/8) and c0 sqrt(3/8), c0 = a sqrt(k_n/m). The ridge of the space-time power
+    at the longest wavelength of the sample (24 layers: k a = 0.26, where the lattice's
+    dispersion is below 0.3 %) gives that speed within 1 % (measured -0.26 % (P), -0.08 %
+    (S); the frequency bin is 0.17 (P) and 0.29 (S) of omega there). 41 frames over 60 t_c
+    are enough: the Bravais lattice has no other branch at k1 that could alias onto it.
+    The toolkit's affine moduli of the run's
+    contacts (k_t = 0: frictionless) equal the closed form to 1e-6 (an exact identity up to
+    the pre-stress)."""
+    from micromacro.moduli import affine_stiffness
+
+    cfg = {"type": "wave", "geometry": "lattice", "layers": 24, "cross": 3, "mu": 0.0}
+    cfg.update(distribution="monodisperse", polarisation=pol, duration=60.0, outputs=40)
+    drv = Driver(parse({**cfg, "trajectory": True}), out_dir=tmp_path)
+    ds = drv.run()
+    a, m = ds.attrs["layer_spacing"], ds.attrs["mean_mass"]
+    c0 = a * math.sqrt(1e5 / m)
+    f = line_fields(tmp_path / "trajectory.nc", 24, width=0.5 * a)
+    s = f["stress"].sel(i="x", j="x" if pol == "P" else "y").values
+    ridge = dispersion_ridge(space_time_power(s, f["time"].values, f["x"].values))
+    k1 = float(ridge["wavenumber"][0])
+    speed = float(ridge[0]) / k1
+    assert speed / c0 == pytest.approx(math.sqrt(speed2), rel=0.01)
+    c = drv.sim.contacts()
+    pair = (c["j"] >= 0) & (c["overlap"] > 0)
+    C = affine_stiffness(c["branch"][pair], 1e5, 0.0, drv.sim.volume)
+    rho = ds.attrs["sample_particles"] * m / drv.sim.volume
+    cij = C[0, 0, 0, 0] if pol == "P" else C[0, 1, 0, 1]
+    assert cij / (rho * c0**2) == pytest.approx(speed2, rel=1e-6)
+
+
+def test_polydisperse_lattice_relaxes_to_rest_before_the_pulse():
+    """A polydisperse lattice is out of balance as built; ``relax`` quenches it. Regression
+    guard (a bound from this code's output: 1.3e-10 measured at 50 t_c, Delta a = 0.002
+    against compression 1e-3): kinetic / elastic energy below 1e-6, the sample handed to
+    the pulse at rest, the radii within radius (1 +- Delta a); then the pulse finds its
+    source layer."""
+    cfg = {"type": "wave", "geometry": "lattice", "layers": 24, "cross": 3, "mu": 0.0}
+    cfg.update(distribution="monodisperse", polydispersity=0.002, relax=50.0)
+    cfg.update(duration=1.0, outputs=2)
+    drv = Driver(parse(cfg))
+    sim = drv.start()
+    assert drv.info["relaxed_energy_ratio"] < 1e-6
+    assert not np.any(sim.v) and not np.any(sim.w)
+    r0 = drv.spec.radius
+    assert np.all(np.abs(sim.radius / r0 - 1) <= 0.002) and np.ptp(sim.radius) > 0
+    # the source is the layer at x = 0 (3 sites of 6 rows), also where relaxation moved
+    # some of its particles across the periodic boundary (a bug found by the benchmark)
+    drv.drive(sim)
+    assert drv.info["source_particles"] == 3

@@ -12,15 +12,16 @@ the scene's). Chain and lattice sit on the lattice of spacing ``a = d (1 - compr
 and contacts with ``Delta a`` above ``compression`` may open).
 
 At t = 0 the source, the particles of the first layer (centres within a quarter diameter
-of the cell's origin along x; a slab of one mean diameter in a packing), get the velocity
+of x = 0, the cell's origin, across the periodic boundary; the slab of one mean diameter
+above it in a packing), get the velocity
 ``v_0 = amplitude d_mean sqrt(k2 / m_mean)`` along x (``polarisation = "P"``) or along y
 (``"S"``); the pulse (a delta in time: a broad band of frequencies) runs both ways along x
 from x = 0 and meets itself at x = L/2. ``amplitude`` is about the strain the pulse carries
 (``v_0 / c`` with ``c = d sqrt(k2/m)`` the chain's speed): below ``compression`` no contact
-of a chain or lattice opens. The contacts then have the restitution ``restitution`` (1: no
-dashpot); ``relax`` > 0 first runs that many contact durations with the scene's
-restitution and sets the velocities to zero (a polydisperse lattice is not in equilibrium
-as built).
+of a chain or lattice opens. The contacts then have the restitution ``wave_restitution``
+(1: no dashpot); ``relax`` > 0 first runs that many contact durations with the scene's
+restitution, setting the velocities to zero every 2 t_c (a quench: a polydisperse lattice
+is not in equilibrium as built), and ends at rest.
 
 The test writes ``outputs`` equally spaced frames over ``duration`` contact durations: the
 contract-2 time series of the whole sample, and with ``trajectory = true`` the contract-1
@@ -72,10 +73,13 @@ class Wave(Protocol):
         Source velocity over ``d_mean sqrt(k2 / m_mean)`` (about the pulse's strain).
     duration : float
         Length of the run after the pulse [contact durations t_c].
-    restitution : float
-        Normal restitution of the contacts during the run (1: undamped).
+    wave_restitution : float
+        Normal restitution of the contacts during the run (1: undamped; the scene's
+        ``restitution`` is that of the preparation and of ``relax``).
     relax : float
-        Contact durations of relaxation (scene restitution) before the pulse; 0: none.
+        Contact durations of relaxation (scene restitution, velocities quenched every
+        2 t_c) before the pulse; 0: none. The kinetic over elastic energy of its last 2 t_c
+        is the attr ``relaxed_energy_ratio``.
     """
 
     type: str = "wave"
@@ -88,7 +92,7 @@ class Wave(Protocol):
     polarisation: str = "P"
     amplitude: float = 1e-4
     duration: float = 100.0
-    restitution: float = 1.0
+    wave_restitution: float = 1.0
     relax: float = 0.0
     outputs: int = 400
     trajectory_every: int = 1
@@ -109,7 +113,7 @@ class Wave(Protocol):
         check_number("protocol.polydispersity", self.polydispersity, lo=0.0, hi=0.5)
         check_number("protocol.amplitude", self.amplitude, lo=0, hi=0.1, lo_open=True)
         check_number("protocol.duration", self.duration, lo=0, lo_open=True)
-        check_number("protocol.restitution", self.restitution, lo=0, hi=1.0, lo_open=True)
+        check_number("protocol.wave_restitution", self.wave_restitution, lo=0, hi=1.0, lo_open=True)
         check_number("protocol.relax", self.relax, lo=0.0)
 
 
@@ -170,7 +174,7 @@ class WaveDriver(Driver):
             lo = np.zeros(d)
             scene = Scene(
                 Particles(r, x, density=spec.density),
-                self._contact(prot.restitution if prot.relax == 0 else spec.restitution),
+                self._contact(prot.wave_restitution if prot.relax == 0 else spec.restitution),
                 Domain(lo=tuple(lo), hi=tuple(lo + edges), periodic=per),
                 track_energy=True,
                 seed=spec.seed,
@@ -178,10 +182,16 @@ class WaveDriver(Driver):
             self.info["layer_spacing"] = a
         if prot.relax > 0:
             sim = Simulation(scene)
-            sim.run(max(1, round(prot.relax * sim.t_c / sim.dt)))
+            chunk = max(1, round(2.0 * sim.t_c / sim.dt))
+            for _ in range(max(1, round(prot.relax / 2.0))):  # quench every 2 t_c
+                sim.v[:] = 0.0
+                sim.w[:] = 0.0
+                sim.run(chunk, chunk=chunk)
+            ek = sim.kinetic_energy() + sim.rotational_energy()
+            self.info["relaxed_energy_ratio"] = ek / max(sim.energies()["elastic"], 1e-300)
             sim.v[:] = 0.0
             sim.w[:] = 0.0
-            scene = build.rebuild(sim, contact=self._contact(prot.restitution))
+            scene = build.rebuild(sim, contact=self._contact(prot.wave_restitution))
         return Simulation(scene)
 
     def _tiled(self, sim) -> Scene:
@@ -196,7 +206,9 @@ class WaveDriver(Driver):
         cell[:, 0] *= n
         return Scene(
             Particles(np.tile(sim.radius, n), x, mass=np.tile(sim.mass, n)),
-            self._contact(self.prot.restitution if self.prot.relax == 0 else self.spec.restitution),
+            self._contact(
+                self.prot.wave_restitution if self.prot.relax == 0 else self.spec.restitution
+            ),
             Domain(lo=tuple(sim.origin), cell=tuple(map(tuple, cell))),
             track_energy=True,
             seed=self.spec.seed,
@@ -212,9 +224,15 @@ class WaveDriver(Driver):
         d_mean = 2.0 * float(np.mean(sim.radius))
         m_mean = float(np.mean(sim.mass))
         v0 = prot.amplitude * d_mean * math.sqrt(self.spec.k2 / m_mean)
+        length = float(sim.H[0, 0])
         s = sim.positions[:, 0] - sim.origin[0]
-        slab = d_mean if prot.geometry == "packing" else 0.25 * d_mean
-        source = np.flatnonzero(s < slab)
+        if prot.geometry == "packing":
+            source = np.flatnonzero(s < d_mean)
+        else:  # the sites at x = 0, whichever side of the boundary relaxation moved them to
+            s = (s + 0.5 * length) % length - 0.5 * length
+            source = np.flatnonzero(np.abs(s) < 0.25 * d_mean)
+        if source.size == 0:
+            raise RuntimeError("wave: no particle in the source layer at x = 0")
         rec = Recorder(sim, density=self.spec.density)
         sim.v[source, 0 if prot.polarisation == "P" else 1] += v0
         steps = max(prot.outputs, round(prot.duration * sim.t_c / sim.dt))
@@ -222,7 +240,6 @@ class WaveDriver(Driver):
         steps = every * prot.outputs
         with self.progress_bar(steps, sim) as bar:
             self.run_steps(sim, steps, rec, every, bar=bar)
-        length = float(sim.H[0, 0])
         self.info.update(
             {
                 "source_particles": int(source.size),
