@@ -57,6 +57,10 @@ def _spacing(coord, name: str) -> float:
     return h
 
 
+def _coord(dim: str, values, units: str, long_name: str):
+    return (dim, values, {"units": units, "long_name": long_name})
+
+
 def power_spectrum(signal, time, window: str = "hann", detrend: bool = True) -> xr.DataArray:
     r"""One-sided power spectral density of a station signal (the lecture notes' time-FFT).
 
@@ -102,12 +106,8 @@ def power_spectrum(signal, time, window: str = "hann", detrend: bool = True) -> 
         p,
         dims=("frequency",),
         coords={
-            "frequency": ("frequency", f, {"units": "Hz", "long_name": "frequency"}),
-            "angular_frequency": (
-                "frequency",
-                2 * np.pi * f,
-                {"units": "rad s-1", "long_name": "angular frequency"},
-            ),
+            "frequency": _coord("frequency", f, "Hz", "frequency"),
+            "angular_frequency": _coord("frequency", 2 * np.pi * f, "rad s-1", "angular frequency"),
         },
         name="power",
         attrs={
@@ -176,16 +176,10 @@ def space_time_power(
         p,
         dims=("angular_frequency", "wavenumber"),
         coords={
-            "angular_frequency": (
-                "angular_frequency",
-                np.fft.fftshift(omega),
-                {"units": "rad s-1", "long_name": "angular frequency"},
+            "angular_frequency": _coord(
+                "angular_frequency", np.fft.fftshift(omega), "rad s-1", "angular frequency"
             ),
-            "wavenumber": (
-                "wavenumber",
-                np.fft.fftshift(k),
-                {"units": "rad m-1", "long_name": "wavenumber"},
-            ),
+            "wavenumber": _coord("wavenumber", np.fft.fftshift(k), "rad m-1", "wavenumber"),
         },
         name="power",
         attrs={
@@ -244,7 +238,7 @@ def dispersion_ridge(power: xr.DataArray, direction: int = 0) -> xr.DataArray:
     return xr.DataArray(
         out,
         dims=("wavenumber",),
-        coords={"wavenumber": ("wavenumber", kp, {"units": "rad m-1", "long_name": "wavenumber"})},
+        coords={"wavenumber": _coord("wavenumber", kp, "rad m-1", "wavenumber")},
         name="angular_frequency",
         attrs={"units": "rad s-1", "long_name": "angular frequency of the power maximum"},
     )
@@ -376,19 +370,15 @@ def line_fields(
         else:
             axes.append(origin[a] + edges[a] * (np.arange(across) + 0.5) / across)
     nf = ds.sizes["frame"]
-    idx = list(range(nf))
-    if isinstance(frames, slice):
-        idx = idx[frames]
-    elif frames is not None:
-        idx = [int(k) % nf for k in np.atleast_1d(frames)]
-    if not idx:
+    idx = np.atleast_1d(np.arange(nf)[slice(None) if frames is None else frames])
+    if idx.size == 0:
         raise ValueError(f"frames: selection {frames!r} is empty for {nf} frames")
     name = AXES[axis]
     others = [AXES[a] for a in range(d) if a != axis]
     cg = CoarseGrainer(Grid(tuple(axes)), kernel, width)
     offsets = np.concatenate([[0], np.cumsum(ds["contact_count"].values)])
     rows = []
-    for k in _progress(idx, progress):
+    for k in _progress(idx.tolist(), progress):
         frame = get_frame(ds, k, offsets=offsets)
         one = cg.compute(frame).fields
         attrs = dict(one.attrs)

@@ -1,0 +1,438 @@
+"""Sound propagation checks at benchmark size (the ``wave`` protocol, ``micromacro.waves``).
+
+1. ``chain``: a pre-compressed chain of disks, the frequency-space diagram of sigma_xx and its
+   ridge against omega = 2 sqrt(k/m) |sin(k a / 2)|; the travel time against N_L t_c.
+2. ``lattice``: the triangular lattice (2D) and the fcc crystal (3D), P and S pulses: the
+   long-wavelength phase speed against sqrt(C_xxxx / rho) and sqrt(C_xyxy / rho) of the
+   lattice's closed-form elastic constants and of the toolkit's affine moduli.
+3. ``packing``: a frictionless disordered packing (2D) tiled along x: P and S speeds against
+   sqrt((K + G) / rho) and sqrt(G / rho) (2D: the P-wave modulus is K + G) from the probed
+   (relaxed) and the affine moduli (micromacro.app.probes.dem_moduli), and against
+   sqrt(C_xxxx / rho), sqrt(C_xyxy / rho) of the probed tensor.
+4. ``poly``: weakly polydisperse triangular lattices (radii r (1 + Delta a u)): the power
+   spectrum of sigma_xx at a station and its fraction above half the chain's largest
+   frequency, against Delta a.
+
+Writes ``benchmarks/results/waves.json`` (every number), ``waves.md`` (the tables),
+``waves_chain.png`` and ``waves_polydispersity.png``. ``--quick``: toy sizes (seconds).
+
+    python benchmarks/bench_waves.py            # ~10 min on one core
+    python benchmarks/bench_waves.py --parts chain lattice
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dem.protocols import parse
+from dem.protocols.drivers import Driver
+from micromacro.moduli import affine_stiffness
+from micromacro.waves import (
+    arrival_time,
+    chain_dispersion,
+    dispersion_ridge,
+    line_fields,
+    power_spectrum,
+    space_time_power,
+)
+
+RESULTS = Path(__file__).resolve().parent / "results"
+K2 = 1.0e5  # the scene default normal stiffness [N/m]
+
+
+def run_wave(cfg: dict, workdir: Path, points_per_layer: int = 2, across: int = 1, width=None):
+    """Run the wave protocol with a trajectory; returns (timeseries, line fields, driver)."""
+    out = workdir / f"run{len(list(workdir.iterdir()))}"
+    drv = Driver(parse({**cfg, "type": "wave", "trajectory": True}), out_dir=out)
+    t0 = time.perf_counter()
+    ds = drv.run()
+    t_dem = time.perf_counter() - t0
+    n = cfg.get("layers", 64)
+    if cfg.get("geometry") == "packing":
+        n = int(round(ds.attrs["sample_length"] / ds.attrs["mean_diameter"]))
+    t0 = time.perf_counter()
+    if width is None:
+        width = 0.5 * ds.attrs.get("layer_spacing", ds.attrs["mean_diameter"])
+    f = line_fields(out / "trajectory.nc", points_per_layer * n, width=width, across=across)
+    ds.attrs["time_dem_s"] = t_dem
+    ds.attrs["time_cg_s"] = time.perf_counter() - t0
+    return ds, f, drv
+
+
+def component(f, pol: str):
+    return f["stress"].sel(i="x", j="x" if pol == "P" else "y").values
+
+
+def long_wave_speed(f, pol: str, nk: int = 3):
+    """Phase speed omega/k of the ridge at the nk smallest wavenumbers [m/s], their mean,
+    and the frequency bin over omega at the first of them."""
+    P = space_time_power(component(f, pol), f["time"].values, f["x"].values)
+    r = dispersion_ridge(P)
+    k = r["wavenumber"].values[:nk]
+    c = r.values[:nk] / k
+    dw = float(np.diff(P["angular_frequency"].values)[0])
+    return c, float(dw / r.values[0])
+
+
+# --------------------------------------------------------------------------------- chain
+def part_chain(work, quick):
+    layers, dur, nout = (32, 40.0, 160) if quick else (64, 120.0, 600)
+    cfg = dict(geometry="chain", layers=layers, duration=dur, outputs=nout, mu=0.0)
+    cfg.update(dimension=2, distribution="monodisperse")
+    ds, f, _ = run_wave(cfg, work, points_per_layer=2)
+    a, m, tc = ds.attrs["layer_spacing"], ds.attrs["mean_mass"], ds.attrs["contact_time"]
+    sxx = component(f, "P")
+    P = space_time_power(sxx, f["time"].values, f["x"].values)
+    ridge = dispersion_ridge(P)
+    k = ridge["wavenumber"].values
+    exact = chain_dispersion(k, K2, m, a)
+    dw = float(np.diff(P["angular_frequency"].values)[0])
+    t = f["time"].values
+    n = np.arange(4, layers // 2 - 1, 2)
+    ta = np.array([arrival_time(sxx[:, 2 * j], t, 0.25) for j in n])
+    slope = float(np.polyfit(n, ta, 1)[0])
+    res = {
+        "layers": layers,
+        "duration_tc": dur,
+        "frames": nout + 1,
+        "frequency_bin_over_omega_max": dw / (2 * math.sqrt(K2 / m)),
+        "ridge_error_max_over_bin": float(np.max(np.abs(ridge.values - exact)) / dw),
+        "ridge_error_max_over_omega_max": float(
+            np.max(np.abs(ridge.values - exact)) / (2 * math.sqrt(K2 / m))
+        ),
+        "travel_time_per_layer_over_tc": slope / tc,
+        "travel_time_per_layer_expected_over_tc": math.sqrt(m / K2) / tc,
+        "coordination_min": float(ds["coordination_number"].values.min()),
+        "time_dem_s": ds.attrs["time_dem_s"],
+        "time_cg_s": ds.attrs["time_cg_s"],
+    }
+    return res, (P, ridge, a, m, f, sxx)
+
+
+def plot_chain(data, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    P, ridge, a, m, f, sxx = data
+    w0 = math.sqrt(K2 / m)
+    fig, ax = plt.subplots(1, 3, figsize=(13, 4))
+    om = P["angular_frequency"].values / w0
+    ka = P["wavenumber"].values * a
+    sel = om >= 0
+    img = np.log10(P.values[sel] + 1e-30 * P.values.max())
+    ax[0].pcolormesh(ka, om[sel], img, shading="auto", vmin=img.max() - 6, cmap="magma")
+    kk = np.linspace(ka.min(), ka.max(), 400)
+    ax[0].plot(kk, 2 * np.abs(np.sin(kk / 2)), "c--", lw=0.8, label="2 |sin(ka/2)|")
+    ax[0].set(xlabel="k a", ylabel="omega / sqrt(k_n/m)", title="frequency-space diagram")
+    ax[0].set_ylim(0, 2.5)
+    ax[0].legend(loc="upper right", fontsize=8)
+    k = ridge["wavenumber"].values
+    ax[1].plot(k * a, ridge.values / w0, "o", ms=3, label="ridge of the CG sigma_xx")
+    kk = np.linspace(0, k.max() * a, 400)
+    ax[1].plot(kk, 2 * np.abs(np.sin(kk / 2)), "k-", lw=0.8, label="closed form")
+    ax[1].set(xlabel="k a", ylabel="omega / sqrt(k_n/m)", title="dispersion relation")
+    ax[1].legend(fontsize=8)
+    t = f["time"].values
+    for j in (4, 8, 16):
+        s = power_spectrum(sxx[:, 2 * j], t)
+        ax[2].semilogy(s["angular_frequency"] / w0, s.values, lw=0.8, label=f"station {j} a")
+    ax[2].axvline(2, color="k", lw=0.5)
+    ax[2].set_xlim(0, 4.5)
+    ax[2].set(xlabel="omega / sqrt(k_n/m)", ylabel="PSD of sigma_xx", title="station spectra")
+    ax[2].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------- lattice
+def lattice_constants(dim):
+    """C_xxxx / (rho c0^2) and C_xyxy / (rho c0^2), c0 = a sqrt(k_n/m), of the frictionless
+    nearest-neighbour lattices (central springs, affine = exact on a Bravais lattice):
+    triangular 9/8 and 3/8, fcc (cube axes) 1 and 1/2."""
+    return (9 / 8, 3 / 8) if dim == 2 else (1.0, 0.5)
+
+
+def part_lattice(work, quick):
+    rows = []
+    dims = (2,) if quick else (2, 3)
+    for dim in dims:
+        for pol in ("P", "S"):
+            layers, dur, nout = (24, 30.0, 120) if quick else (64, 120.0, 480)
+            cfg = dict(geometry="lattice", layers=layers, cross=3 if dim == 2 else 2)
+            cfg.update(duration=dur, outputs=nout, mu=0.0, polarisation=pol)
+            cfg.update(dimension=dim, distribution="monodisperse")
+            ds, f, drv = run_wave(cfg, work)
+            a, m = ds.attrs["layer_spacing"], ds.attrs["mean_mass"]
+            c0 = a * math.sqrt(K2 / m)
+            rho = ds.attrs["sample_particles"] * m / drv.sim.volume
+            c = drv.sim.contacts()
+            pair = (c["j"] >= 0) & (c["overlap"] > 0)
+            # frictionless: no tangential stiffness (mu = 0 caps the tangential force at 0)
+            C = affine_stiffness(c["branch"][pair], K2, 0.0, drv.sim.volume)
+            exact = lattice_constants(dim)[0 if pol == "P" else 1]
+            cij = C[0, 0, 0, 0] if pol == "P" else C[0, 1, 0, 1]
+            speeds, bin_rel = long_wave_speed(f, pol)
+            spacing = a / math.sqrt(2) if dim == 3 else a  # between layers along x
+            n = np.arange(4, layers // 2 - 1, 2)
+            s = component(f, pol)
+            t = f["time"].values
+            ta = np.array([arrival_time(s[:, 2 * j], t, 0.25) for j in n])
+            rows.append(
+                {
+                    "dimension": dim,
+                    "lattice": "triangular" if dim == 2 else "fcc",
+                    "polarisation": pol,
+                    "particles": ds.attrs["sample_particles"],
+                    "speed_closed_form_over_c0": math.sqrt(exact),
+                    "speed_affine_over_c0": math.sqrt(cij / rho) / c0,
+                    "speed_ridge_over_c0": [float(v / c0) for v in speeds],
+                    "frequency_bin_over_omega_k1": bin_rel,
+                    "front_speed_over_c0": float(spacing / np.polyfit(n, ta, 1)[0] / c0),
+                    "travel_time_per_layer_over_tc": float(
+                        np.polyfit(n, ta, 1)[0] / ds.attrs["contact_time"]
+                    ),
+                    "time_dem_s": ds.attrs["time_dem_s"],
+                    "time_cg_s": ds.attrs["time_cg_s"],
+                }
+            )
+            print(rows[-1], flush=True)
+    return rows
+
+
+# ------------------------------------------------------------------------------- packing
+def part_packing(work, quick):
+    from micromacro.app.probes import dem_moduli
+
+    N, copies = (100, 3) if quick else (400, 4)
+    # (duration [t_c], frames): the S wave is ~3.5x slower; its k1 needs ~600 t_c to be
+    # resolved by three frequency bins
+    runs = {"P": (40.0, 120), "S": (40.0, 120)} if quick else {"P": (150.0, 450), "S": (600.0, 600)}
+    base = dict(dimension=2, N=N, mu=0.0, seed=1, geometry="packing", copies=copies)
+    # the same preparation as the wave run (deterministic): moduli of the prepared cell
+    drv = Driver(parse({**base, "type": "wave"}))
+    sim, _ = drv.prepare()
+    mod = dem_moduli(sim)
+    vol = sim.volume
+    rho = float(np.sum(sim.mass) / vol)
+    out = {
+        "particles_cell": N,
+        "copies": copies,
+        "volume_fraction": drv.info["prepared_volume_fraction"],
+        "pressure": drv.info["prepared_pressure"],
+        "bulk_density": rho,
+    }
+    for key in ("K_probe", "G_probe", "K_affine", "G_affine"):
+        out[key] = mod[key]
+    Cp = mod["probe"]
+    pred = {
+        "P_probe_isotropic": math.sqrt((mod["K_probe"] + mod["G_probe"]) / rho),
+        "P_affine_isotropic": math.sqrt((mod["K_affine"] + mod["G_affine"]) / rho),
+        "P_probe_xxxx": math.sqrt(Cp[0, 0, 0, 0] / rho),
+        "S_probe_isotropic": math.sqrt(mod["G_probe"] / rho),
+        "S_affine_isotropic": math.sqrt(mod["G_affine"] / rho),
+        "S_probe_xyxy": math.sqrt(Cp[0, 1, 0, 1] / rho),
+    }
+    out["predicted_speed"] = pred
+    d_mean = float(2 * np.mean(sim.radius))
+    across = max(1, round(float(sim.H[1, 1]) / d_mean))  # lines one diameter apart
+    for pol in ("P", "S"):
+        dur, nout = runs[pol]
+        cfg = {**base, "polarisation": pol, "duration": dur, "outputs": nout}
+        ds, f, _ = run_wave(cfg, work, points_per_layer=1, across=across, width=d_mean)
+        n = f.sizes["x"]  # one station per mean diameter
+        j = np.arange(n // 8, 3 * n // 8 + 1)
+        s = component(f, pol)
+        ta = np.array([arrival_time(s[:, k], f["time"].values, 0.25) for k in j])
+        x = f["x"].values[j] - f["x"].values[0]
+        out[f"{pol}_front_speed"] = float(1.0 / np.polyfit(x, ta, 1)[0])
+        speeds, bin_rel = long_wave_speed(f, pol)
+        out[f"{pol}_speed_ridge"] = [float(v) for v in speeds]
+        out[f"{pol}_frequency_bin_over_omega_k1"] = bin_rel
+        out[f"{pol}_time_dem_s"] = ds.attrs["time_dem_s"]
+        out[f"{pol}_time_cg_s"] = ds.attrs["time_cg_s"]
+        print(pol, out[f"{pol}_front_speed"], out[f"{pol}_speed_ridge"], flush=True)
+    return out
+
+
+# --------------------------------------------------------------------------- polydispersity
+def part_poly(work, quick):
+    deltas = (0.0, 0.002) if quick else (0.0, 0.0005, 0.001, 0.002, 0.005)
+    layers, dur, nout = (24, 30.0, 120) if quick else (64, 80.0, 400)
+    rows, spectra = [], []
+    for da in deltas:
+        cfg = dict(geometry="lattice", layers=layers, cross=3, duration=dur, outputs=nout)
+        cfg.update(mu=0.0, dimension=2, distribution="monodisperse", polydispersity=da)
+        cfg.update(relax=50.0 if da > 0 else 0.0, wave_restitution=1.0)
+        ds, f, _ = run_wave(cfg, work)
+        m = ds.attrs["mean_mass"]
+        w_cut = math.sqrt(K2 / m)  # half of the chain's largest frequency 2 sqrt(k/m)
+        fracs, above = [], []
+        for station in (layers // 8, layers // 4, 3 * layers // 8):
+            s = power_spectrum(component(f, "P")[:, 2 * station], f["time"].values)
+            w = s["angular_frequency"].values
+            above.append(float(s.values[w > w_cut].sum()))
+            fracs.append(float(s.values[w > w_cut].sum() / s.values[w > 0].sum()))
+        spectra.append((da, w / w_cut, s.values))
+        rows.append(
+            {
+                "polydispersity": da,
+                "station_layers": [layers // 8, layers // 4, 3 * layers // 8],
+                "power_fraction_above_cut": fracs,
+                "power_above_cut": above,
+                "cut_omega_over_sqrt_k_over_m": 1.0,
+                "relaxed_energy_ratio": ds.attrs.get("relaxed_energy_ratio", 0.0),
+                "coordination_min": float(ds["coordination_number"].values.min()),
+                "coordination_mean": float(ds["coordination_number"].values.mean()),
+            }
+        )
+        print(rows[-1], flush=True)
+    return rows, spectra
+
+
+def plot_poly(rows, spectra, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    for da, w, p in spectra:
+        ax[0].semilogy(w, p, lw=0.8, label=f"Delta a = {da:g}")
+    ax[0].axvline(1.0, color="k", lw=0.5)
+    ax[0].set(xlabel="omega / sqrt(k_n/m)", ylabel="PSD of sigma_xx at the station")
+    ax[0].legend(fontsize=8)
+    da = [r["polydispersity"] for r in rows]
+    for k in range(3):
+        ref = rows[0]["power_above_cut"][k]
+        pw = [r["power_above_cut"][k] / ref for r in rows]
+        ax[1].semilogy(da, pw, "o-", label=f"station {rows[0]['station_layers'][k]} layers")
+    ax[1].legend(fontsize=8)
+    ax[1].set(xlabel="Delta a", ylabel="power above sqrt(k_n/m) / its value at Delta a = 0")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_md(res, path):
+    lines = ["# Sound propagation checks (benchmarks/bench_waves.py)", ""]
+    if "chain" in res:
+        c = res["chain"]
+        lines += [
+            "## Chain",
+            "",
+            f"{c['layers']} disks, {c['duration_tc']} t_c, {c['frames']} frames: ridge error "
+            f"max {c['ridge_error_max_over_bin']:.3f} frequency bin "
+            f"({c['ridge_error_max_over_omega_max']:.2e} of omega_max; bin "
+            f"{c['frequency_bin_over_omega_max']:.3f} omega_max); travel time "
+            f"{c['travel_time_per_layer_over_tc']:.3f} t_c per layer (sqrt(m/k) = "
+            f"{c['travel_time_per_layer_expected_over_tc']:.3f} t_c).",
+            "",
+        ]
+    if "lattice" in res:
+        lines += [
+            "## Lattices: long-wavelength speeds / (a sqrt(k_n/m))",
+            "",
+            "| lattice | pol | closed form | affine (toolkit) | ridge k1, k2, k3 | front "
+            "| bin/omega(k1) |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for r in res["lattice"]:
+            ks = ", ".join(f"{v:.4f}" for v in r["speed_ridge_over_c0"])
+            lines.append(
+                f"| {r['lattice']} {r['dimension']}D | {r['polarisation']} | "
+                f"{r['speed_closed_form_over_c0']:.4f} | {r['speed_affine_over_c0']:.4f} | "
+                f"{ks} | {r['front_speed_over_c0']:.3f} | "
+                f"{r['frequency_bin_over_omega_k1']:.3f} |"
+            )
+        lines.append("")
+    if "packing" in res:
+        p = res["packing"]
+        pr = p["predicted_speed"]
+        lines += [
+            "## Disordered packing (2D, frictionless)",
+            "",
+            f"N = {p['particles_cell']} x {p['copies']} copies, phi = "
+            f"{p['volume_fraction']:.4f}, p = {p['pressure']:.4g} N/m; K probe "
+            f"{p['K_probe']:.4g}, G probe {p['G_probe']:.4g}, K affine {p['K_affine']:.4g}, "
+            f"G affine {p['G_affine']:.4g} N/m.",
+            "",
+            "| wave | ridge k1, k2, k3 [m/s] | bin/omega(k1) | probed (K+G or G) "
+            "| probed C_xxxx / C_xyxy | affine |",
+            "|---|---|---|---|---|---|",
+        ]
+        for pol, iso, dirn, aff in (
+            ("P", "P_probe_isotropic", "P_probe_xxxx", "P_affine_isotropic"),
+            ("S", "S_probe_isotropic", "S_probe_xyxy", "S_affine_isotropic"),
+        ):
+            ks = ", ".join(f"{v:.4g}" for v in p[f"{pol}_speed_ridge"])
+            lines.append(
+                f"| {pol} | {ks} | "
+                f"{p[pol + '_frequency_bin_over_omega_k1']:.3f} | {pr[iso]:.4g} | "
+                f"{pr[dirn]:.4g} | {pr[aff]:.4g} |"
+            )
+        lines.append("")
+    if "poly" in res:
+        lines += [
+            "## Polydispersity (triangular lattice, compression 1e-3)",
+            "",
+            "| Delta a | power above sqrt(k_n/m) / Delta a = 0's, at the stations "
+            "| fraction of the power above sqrt(k_n/m) | Z min | Z mean "
+            "| E_kin/E_el after relax |",
+            "|---|---|---|---|---|---|",
+        ]
+        ref = res["poly"][0]["power_above_cut"]
+        for r in res["poly"]:
+            lines.append(
+                f"| {r['polydispersity']:g} | "
+                + ", ".join(
+                    f"{v / v0:.3f}" for v, v0 in zip(r["power_above_cut"], ref, strict=True)
+                )
+                + f" | {', '.join(f'{v:.4f}' for v in r['power_fraction_above_cut'])} | "
+                f"{r['coordination_min']:.3f} | {r['coordination_mean']:.3f} | "
+                f"{r['relaxed_energy_ratio']:.2e} |"
+            )
+        lines.append("")
+    path.write_text("\n".join(lines))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--parts", nargs="+", default=["chain", "lattice", "packing", "poly"])
+    ap.add_argument("--quick", action="store_true", help="toy sizes")
+    ap.add_argument("--out", default=str(RESULTS))
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tag = "_quick" if args.quick else ""
+    res_path = out / f"waves{tag}.json"
+    res = json.loads(res_path.read_text()) if res_path.exists() else {}
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        if "chain" in args.parts:
+            res["chain"], data = part_chain(work, args.quick)
+            plot_chain(data, out / f"waves_chain{tag}.png")
+            print(res["chain"], flush=True)
+        if "lattice" in args.parts:
+            res["lattice"] = part_lattice(work, args.quick)
+        if "packing" in args.parts:
+            res["packing"] = part_packing(work, args.quick)
+        if "poly" in args.parts:
+            res["poly"], spectra = part_poly(work, args.quick)
+            plot_poly(res["poly"], spectra, out / f"waves_polydispersity{tag}.png")
+    res_path.write_text(json.dumps(res, indent=1))
+    write_md(res, out / f"waves{tag}.md")
+    print((out / f"waves{tag}.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
