@@ -128,7 +128,10 @@ def test_shared_preparation_gives_the_separate_runs_bit_for_bit(monkeypatch):
     monkeypatch.setattr(
         drivers.Driver,
         "_compress_to_pressure",
-        lambda self, sim, rec: (calls.append(type(self).__name__), real(self, sim, rec))[1],
+        lambda self, sim, rec, *a, **k: (
+            calls.append(type(self).__name__),
+            real(self, sim, rec, *a, **k),
+        )[1],
     )
     with shared_preparations():
         shared = [run_protocol({**base, "type": t}) for t in ("biaxial", "walled_biaxial")]
