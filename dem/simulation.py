@@ -892,12 +892,14 @@ class Simulation:
         """The contact stiffnesses the engine uses [N/m]: ``normal`` (the linear law's k, or
         Luding's loading k1), ``unloading`` (Luding's k2max; the linear k otherwise) and
         ``tangential`` (the sliding spring's k_t as resolved, the default 2/7 of the normal
-        one included; 0 without friction). Hertz's normal stiffness depends on the overlap:
-        ``normal`` and ``unloading`` are None then."""
+        one included; 0 without friction or with mu = 0). Hertz's normal stiffness depends
+        on the overlap: ``normal`` and ``unloading`` are None then."""
         normal = self.features.NORMAL
         kn = None if normal == 1 else float(self.prm[P.KN])
         ku = {0: kn, 1: None, 2: float(self.prm[P.K2MAX])}[normal]
-        kt = float(self.prm[P.KT]) if self.features.FRICTION else 0.0
+        # a friction spring with mu = 0 slides at once: it carries no force, no stiffness
+        sticks = max(float(self.prm[P.MUS]), float(self.prm[P.MUD])) > 0.0
+        kt = float(self.prm[P.KT]) if self.features.FRICTION and sticks else 0.0
         return {"normal": kn, "unloading": ku, "tangential": kt}
 
     def rotational_energy(self) -> float:

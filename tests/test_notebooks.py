@@ -23,6 +23,7 @@ PLOTS = {  # notebook -> number of inline images it must show
     "02_coarse_grain_lammps": 1,
     "03_fit_card": 2,
     "04_continuum": 1,
+    "05_waves": 1,
 }
 
 

@@ -15,13 +15,15 @@ from micromacro.app.probes import dem_moduli
 from micromacro.moduli import to_voigt
 
 
-@pytest.mark.parametrize("friction", [False, True])
-def test_probes_equal_affine_moduli_on_a_hexagonal_lattice(friction):
+@pytest.mark.parametrize("mu", [None, 10.0, 0.0])
+def test_probes_equal_affine_moduli_on_a_hexagonal_lattice(mu):
+    """(mu = 0: a friction spring that slides at once carries no stiffness; the affine
+    estimate once counted it.)"""
     spacing = 1e-3
     x, box = lattice("hexagonal", (6, 6), spacing)
     r = 0.5 * spacing * (1 + 1e-4)  # a small overlap: every lattice bond is a contact
     kn = 1e4
-    fr = Friction(mu=10.0, stiffness=0.5 * kn) if friction else None
+    fr = Friction(mu=mu, stiffness=0.5 * kn) if mu is not None else None
     scene = Scene(
         Particles(np.full(len(x), r), x, density=2500.0),
         Contact(LinearNormal(stiffness=kn, restitution=0.3), fr),
