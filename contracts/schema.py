@@ -132,13 +132,20 @@ def tagged(*tags: str) -> None:
     _TAGS.update(tags)
 
 
-def _path(loc) -> str:
+def _path(loc, table: bool = False) -> str:
+    """The dotted key of an error's location; ``table``: the location is a table (a rule's
+    key follows), else its last part is the key itself (``solver.linear``, even where
+    ``linear`` is also a tag)."""
     out = ""
-    for part in loc:
+    for n, part in enumerate(loc):
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in _TAGS or part in _BRANCHES or "[" in part or part.startswith("function-"):
-            continue  # a union's branch or a validator's wrapper, not a key
+        elif part in _TAGS and (table or n < len(loc) - 1):
+            continue  # a tagged union's branch, not a key
+        elif part in _BRANCHES or "[" in part:
+            continue  # a union's branch, not a key
+        elif part.startswith("function-"):
+            continue  # a validator's wrapper
         else:
             out += f".{part}" if out else str(part)
     return out
@@ -187,7 +194,7 @@ def _show(v) -> str:
 
 def message(e: dict, where: str = "") -> str:
     """One line from one pydantic error record: ``key = value: what is valid``."""
-    path = _path(e["loc"])
+    path = _path(e["loc"], table=e["type"] in ("rule", "union_tag_invalid"))
     if where:
         path = f"{where}.{path}" if path else where
     if e["type"] == "rule":
@@ -301,9 +308,28 @@ def _js_kind(js: dict) -> str:
 
 
 def range_text(info) -> str:
-    """The bounds of one field of a schema (``> 0, <= 1``), or an empty string."""
+    """The bounds of one field of a schema (``> 0, <= 1``; a list's items' bounds as ``each
+    >= 0``), or an empty string."""
+    parts = _bounds(info.metadata)
+    if not parts:
+        items = _item_metadata(info.annotation)
+        parts = [f"each {b}" for b in _bounds(items)]
+    return ", ".join(parts)
+
+
+def _item_metadata(annotation) -> list:
+    """The constraints of a list's items (``list[Annotated[float, Field(ge=0)]]``), or []."""
+    from typing import get_args, get_origin
+
+    if get_origin(annotation) is not list or not get_args(annotation):
+        return []
+    item = get_args(annotation)[0]
+    return [m for a in get_args(item)[1:] for m in getattr(a, "metadata", [a])]
+
+
+def _bounds(metadata) -> list[str]:
     parts = []
-    for m in info.metadata:
+    for m in metadata:
         for attr, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
             v = getattr(m, attr, None)
             if v is not None:
@@ -311,7 +337,7 @@ def range_text(info) -> str:
         n = getattr(m, "min_length", None)
         if n:
             parts.append(f"at least {n}")
-    return ", ".join(parts)
+    return parts
 
 
 def default_text(value) -> str:
@@ -367,12 +393,12 @@ def key(type_=None, doc: str = "", units: str | None = None, **constraints) -> d
     return {"type": type_, "doc": doc, "units": units, "constraints": constraints}
 
 
-def from_dataclass(cls, keys: dict[str, dict], *, name: str, base=None, rules=()) -> type:
+def from_dataclass(cls, keys: dict[str, dict], *, name: str, base=None, rules=(), doc=None) -> type:
     """A :class:`Schema` for the fields of dataclass ``cls``: the defaults are the
     dataclass's own (so the Python API and the file cannot disagree), types, documentation,
     units and ranges come from ``keys`` (name -> :func:`key`; a field not listed gets the
     type of its annotation), and ``rules`` are ``model_validator(mode="after")`` functions
-    of the cross-field rules."""
+    of the cross-field rules; ``doc`` is the model's description (in its JSON Schema)."""
     from dataclasses import MISSING, fields
 
     from pydantic import create_model, model_validator
@@ -394,4 +420,6 @@ def from_dataclass(cls, keys: dict[str, dict], *, name: str, base=None, rules=()
             default = ...
         spec[f.name] = (t, field(default, k["doc"], k["units"], **k["constraints"]))
     validators = {fn.__name__: model_validator(mode="after")(fn) for fn in rules}
-    return create_model(name, __base__=base or Schema, __validators__=validators, **spec)
+    return create_model(
+        name, __base__=base or Schema, __doc__=doc, __validators__=validators, **spec
+    )

@@ -160,6 +160,114 @@ def test_messages_name_the_key_the_value_and_what_is_valid():
     assert parse({"type": "biaxial", "N": 300.0}).scene.N == 300  # an integral float is N
 
 
+# ------------------------------------------------------------------------------ per-type ranges
+# (type, key, refused value, words of the message: the key, the value and the valid range);
+# the same key has a different range in another type, and a value inside it is accepted there
+PER_TYPE = [
+    ("die", "strain", 0.4, "protocol.strain = 0.4: must be <= 0.3", ("walled_biaxial", 0.4)),
+    ("die", "strain", 0.0, "protocol.strain = 0.0: must be > 0", None),
+    ("walled_biaxial", "strain", 0.6, "protocol.strain = 0.6: must be <= 0.5", ("biaxial", 0.6)),
+    ("simple_shear", "strain", -0.1, "protocol.strain = -0.1: must be > 0", ("tension", -0.1)),
+    ("biaxial", "strain", -0.1, "protocol.strain = -0.1: must be >= 0", ("preloaded", -0.1)),
+    ("uniaxial", "path", [0.1, -0.1], "protocol.path[1] = -0.1: must be >= 0", None),
+    ("isobaric", "path", [0.1, 0.1], "protocol.path = [0.1, 0.1]: successive targets", None),
+    ("tension", "strain", 0.0, "protocol.strain = 0.0: must not be 0", None),
+    ("cyclic", "amplitude", 0.6, "protocol.amplitude = 0.6: must be <= 0.5", None),
+    ("wave", "amplitude", 0.2, "protocol.amplitude = 0.2: must be <= 0.1", ("cyclic", 0.2)),
+    ("cyclic", "cycles", 0, "protocol.cycles = 0: must be > 0", None),
+    ("cyclic", "mode", "torsion", "protocol.mode = 'torsion': must be one of 'axial'", None),
+    ("isotropic", "fast_until", 0.99, "protocol.fast_until = 0.99: must be <= 0.95", None),
+    ("prepare", "volume_fraction", 0.01, "protocol.volume_fraction = 0.01: must be >= 0.05", None),
+    ("isotropic", "start", "liquid", "protocol.start = 'liquid': must be one of", None),
+    ("isobaric", "control_every", 0, "protocol.control_every = 0: must be >= 1", None),
+    ("preloaded", "preparation_pressure", -1.0, "preparation_pressure = -1.0: must be > 0", None),
+    ("die", "stress", -1.0, "protocol.stress = -1.0: must be > 0", None),
+    ("die", "control", "stress", "protocol.stress: control = 'stress' needs a target", None),
+    ("die", "unload", 1.5, "protocol.unload = 1.5: must be <= 1", None),
+    ("die", "wall_friction", 0.3, "protocol.wall_friction = 0.3: must be true or false", None),
+    ("wave", "layers", 4, "protocol.layers = 4: must be >= 6", None),
+    ("wave", "layers", 6.5, "protocol.layers = 6.5: must be an integer", None),
+    ("wave", "compression", 0.2, "protocol.compression = 0.2: must be <= 0.1", None),
+    ("wave", "polydispersity", -0.1, "protocol.polydispersity = -0.1: must be >= 0", None),
+    ("wave", "wave_restitution", 0.0, "protocol.wave_restitution = 0.0: must be > 0", None),
+    ("wave", "relax", -1.0, "protocol.relax = -1.0: must be >= 0", None),
+    ("wave", "geometry", "tube", "protocol.geometry = 'tube': must be one of 'chain'", None),
+]
+
+
+@pytest.mark.parametrize(
+    "type_, key, value, words, elsewhere", PER_TYPE, ids=[f"{t[0]}.{t[1]}" for t in PER_TYPE]
+)
+def test_a_per_type_range_is_refused_with_its_range(type_, key, value, words, elsewhere):
+    """Each type's own range, from the schema, in one line naming the key, the value and
+    the range, through the Python API and the validation of the file alike; where another
+    type gives the key another range, the same value is valid there."""
+    from dem.protocols import ProtocolError, parse
+    from dem.protocols.config import TYPES
+
+    with pytest.raises(ProtocolError) as e:
+        parse({"type": type_, key: value})
+    assert words in str(e.value) and "\n" not in str(e.value), str(e.value)
+    with pytest.raises(ProtocolError) as e2:  # the dataclass itself, made from Python
+        TYPES[type_](**{key: value})
+    assert words in str(e2.value), str(e2.value)
+    if elsewhere is not None:
+        other, ok = elsewhere
+        assert getattr(parse({"type": other, key: ok}).protocol, key) == ok
+
+
+def test_every_protocol_key_is_declared_with_its_meaning():
+    """Every key of every built-in protocol has a declaration in the schema (its meaning in
+    the key table, its range in the JSON Schema), none falls back to its annotation."""
+    from dem.protocols.config import TYPES
+    from dem.protocols.schema import protocol_schema
+
+    for t in TYPES:
+        for name, info in protocol_schema(t).model_fields.items():
+            assert info.description, f"{t}.{name} has no declaration"
+
+
+def test_the_json_schema_has_each_types_range():
+    """The editors' schema is one branch per type (a tagged union on ``type``), each with
+    its own bounds: the die's strain at most 0.3, the walled box's at most 0.5."""
+    from micromacro.app.schemas import schema_of
+
+    js = schema_of("protocol")
+    assert js["properties"]["protocol"]["discriminator"]["propertyName"] == "type"
+    d = js["$defs"]
+    assert d["Protocol_die"]["properties"]["strain"]["maximum"] == 0.3
+    assert d["Protocol_walled_biaxial"]["properties"]["strain"]["maximum"] == 0.5
+    assert "maximum" not in d["Protocol_tension"]["properties"]["strain"]
+    assert d["Protocol_biaxial"]["properties"]["path"]["items"]["minimum"] == 0
+    assert "needs a target 'stress'" in d["Protocol_die"]["description"]
+
+
+STEP = [
+    ("tol", 0.0, "solver.tol = 0.0: must be > 0"),
+    ("cut", 1.0, "solver.cut = 1.0: must be < 1"),
+    ("grow", 0.9, "solver.grow = 0.9: must be >= 1"),
+    ("max_iter", 2.5, "solver.max_iter = 2.5: must be an integer"),
+    ("linear", "lu", "solver.linear = 'lu': must be one of 'auto'"),
+]
+
+
+@pytest.mark.parametrize("key, value, words", STEP, ids=[s[0] for s in STEP])
+def test_step_control_is_checked_by_its_schema(key, value, words):
+    """StepControl (Python) and a problem file's [solver] are refused by the one schema,
+    with the same line; an integral float is taken as the integer."""
+    from continuum.elastoplastic import StepControl
+    from continuum.schema import ConfigError, check_problem_file
+
+    with pytest.raises(ConfigError) as e:
+        StepControl(**{key: value})
+    assert words in str(e.value), str(e.value)
+    doc = {**copy.deepcopy(FOOTING), "solver": {key: value}}
+    with pytest.raises(ConfigError) as e:
+        check_problem_file(doc)
+    assert words in str(e.value), str(e.value)
+    assert type(StepControl(max_iter=20.0).max_iter) is int
+
+
 # ------------------------------------------------------------------------------ campaigns
 BAD_POINTS = [
     ({"sweep": {"mu": [0.3], "strian": [0.1]}}, ["strian = 0.1", "did you mean 'strain'"]),

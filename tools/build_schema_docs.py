@@ -63,22 +63,28 @@ def _protocol_scene():
 
 
 def _protocol():
-    """One row per ``[protocol]`` key: the types that take it and their defaults."""
+    """One row per declaration of a ``[protocol]`` key (a key whose range or meaning depends
+    on the type has a row for each), with the types that take it and their defaults; then
+    the cross-field rules and the types they apply to."""
     from contracts.schema import default_text, range_text, type_word, units_of
     from dem.protocols import config
-    from dem.protocols.schema import protocol_schema
+    from dem.protocols.schema import type_rules
 
     rows = [
         "| key | types | type | default | range | units | meaning |",
         "|---|---|---|---|---|---|---|",
     ]
-    seen: dict[str, list] = {}
+    groups: dict[tuple, list] = {}
     for t in config.TYPES:
-        for name, info in protocol_schema(t).model_fields.items():
-            seen.setdefault(name, []).append((t, info))
-    for name, entries in seen.items():
+        for name, info in config.protocol_schema(t).model_fields.items():
+            kind = "string" if name == "type" else type_word(info)
+            what = (name, kind, range_text(info), units_of(info), info.description or "")
+            groups.setdefault(what, []).append((t, info))
+    order = list(dict.fromkeys(what[0] for what in groups))  # a key's rows together
+    for (name, kind, bounds, units, doc), entries in sorted(
+        groups.items(), key=lambda g: order.index(g[0][0])
+    ):
         types = [t for t, _ in entries]
-        info = entries[0][1]
         defaults = {t: i.get_default(call_default_factory=True) for t, i in entries}
         if name == "type":
             shown, default = "every", "`biaxial`"
@@ -89,11 +95,18 @@ def _protocol():
                 default = default_text(next(iter(defaults.values())))
             else:
                 default = "; ".join(f"{t}: {default_text(v)}" for t, v in defaults.items())
-        kind = "string" if name == "type" else type_word(info)
-        rows.append(
-            f"| `{name}` | {shown} | {kind} | {default} | {range_text(info)} | {units_of(info)} | "
-            f"{info.description or ''} |"
-        )
+        doc = doc.replace("|", "\\|")
+        rows.append(f"| `{name}` | {shown} | {kind} | {default} | {bounds} | {units} | {doc} |")
+    rules: dict = {}
+    for t, cls in config.TYPES.items():
+        for r in type_rules(cls):
+            rules.setdefault(r, []).append(t)
+    rows.append("")
+    rows.append("Rules across keys:")
+    rows.append("")
+    for r, types in rules.items():
+        what = " ".join((r.__doc__ or r.__name__).split()).replace("``", "`")
+        rows.append(f"- {', '.join(types)}: {what}.")
     return "\n".join(rows)
 
 

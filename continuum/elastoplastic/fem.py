@@ -236,6 +236,11 @@ class StepControl:
     (default ``"direct"``, SuperLU, which takes the non-symmetric tangents as they are); a
     model's tangent counts as symmetric only when it says ``tangent_symmetric = True``, so
     ``"auto"`` and ``"gmres"`` solve the others with AMG-preconditioned GMRES.
+
+    The fields' types and ranges are those of a problem file's ``[solver]`` table, declared
+    once in :func:`continuum.schema.step_schema`: a bad value raises
+    :class:`continuum.schema.ConfigError` (a ``ValueError``) naming the key, the value and
+    the range (``solver.cut = 1.0: must be < 1.0``).
     """
 
     initial_step: float = 0.1
@@ -251,15 +256,15 @@ class StepControl:
     linear: str = "direct"
 
     def __post_init__(self):
-        for k in ("initial_step", "max_step", "min_step", "tol"):
-            if not getattr(self, k) > 0:
-                raise ValueError(f"step control {k} = {getattr(self, k)!r} must be > 0")
-        if not 0 < self.cut < 1 or self.grow < 1:
-            raise ValueError("step control needs 0 < cut < 1 and grow >= 1")
-        if self.linear not in LINEAR_METHODS:
-            raise ValueError(
-                f"step control linear = {self.linear!r}: use one of {list(LINEAR_METHODS)}"
-            )
+        # types and ranges are declared once, in the schema of [solver]
+        # (continuum.schema.step_schema); a ConfigError (a ValueError) names key and value
+        from continuum.schema import check, step_schema
+        from contracts.schema import plain
+
+        valid = check(step_schema(), plain(self), where="solver")
+        for name, value in valid:  # an integer given as 30.0 is the integer 30
+            if type(value) is int and type(getattr(self, name)) is float:
+                setattr(self, name, value)
 
 
 @dataclass

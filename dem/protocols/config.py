@@ -58,10 +58,10 @@ def check_number(key, value, lo=None, hi=None, lo_open=False, integer=False):
     return x
 
 
-def _check(schema, obj, where: str) -> None:
+def _check(schema, obj, where: str):
     """The fields of dataclass ``obj`` checked against its schema (keys, types, ranges and
-    cross-field rules, declared once in :mod:`dem.protocols.schema`)."""
-    validate(schema, plain(obj), where=where, error=ProtocolError)
+    cross-field rules, declared once in :mod:`dem.protocols.schema`): the validated model."""
+    return validate(schema, plain(obj), where=where, error=ProtocolError)
 
 
 @dataclass(frozen=True)
@@ -200,12 +200,15 @@ class Protocol:
         t = TYPES.get(self.type)
         if t is None or not isinstance(self, t):
             raise ProtocolError(f"protocol.type = {self.type!r}: must be one of {list(TYPES)}")
-        _check(protocol_schema(self.type), self, "protocol")
-        object.__setattr__(self, "outputs", int(self.outputs))
+        valid = _check(protocol_schema(self.type), self, "protocol")
+        for name, value in valid:  # an integer key given as 400.0 is the integer 400
+            if type(value) is int and type(getattr(self, name)) is float:
+                object.__setattr__(self, name, value)
         self.check()
 
     def check(self):
-        """Type-specific checks (overridden)."""
+        """What the schema cannot check (overridden): the types, ranges and cross-field
+        rules of the keys are declared in :mod:`dem.protocols.schema`."""
 
 
 TYPES: dict[str, type] = {}

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dem.protocols.config import Protocol, ProtocolError, check_number
+from dem.protocols.config import Protocol
 from dem.protocols.drivers import lateral_stress_error, next_chunk, register, stress_error
 from dem.protocols.simple_shear import SimpleShearDriver
 from dem.timeseries import Recorder
@@ -25,12 +25,6 @@ class Cyclic(Protocol):
     amplitude: float = 0.01
     cycles: float = 2.0
     mode: str = "axial"
-
-    def check(self):
-        check_number("protocol.amplitude", self.amplitude, lo=0, hi=0.5, lo_open=True)
-        check_number("protocol.cycles", self.cycles, lo=0, lo_open=True)
-        if self.mode not in ("axial", "shear"):
-            raise ProtocolError(f"protocol.mode = {self.mode!r}: must be 'axial' or 'shear'")
 
 
 @register

@@ -7,12 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dem.protocols.config import Protocol, ProtocolError, check_number
+from dem.protocols.config import Protocol
 from dem.protocols.drivers import register
 from dem.protocols.walled import WalledBiaxialDriver
 from dem.timeseries import Recorder
-
-CONTROLS = ("strain", "stress")
 
 
 @dataclass(frozen=True)
@@ -51,20 +49,6 @@ class Die(Protocol):
     control: str = "strain"
     unload: float = 1.0
     wall_friction: bool = True
-
-    def check(self):
-        check_number("protocol.strain", self.strain, lo=0, hi=0.3, lo_open=True)
-        if self.stress is not None:
-            check_number("protocol.stress", self.stress, lo=0, lo_open=True)
-        if self.control not in CONTROLS:
-            raise ProtocolError(f"protocol.control = {self.control!r}: must be one of {CONTROLS}")
-        if self.control == "stress" and self.stress is None:
-            raise ProtocolError("protocol.stress = None: control = 'stress' needs a target stress")
-        check_number("protocol.unload", self.unload, lo=0.0, hi=1.0)
-        if not isinstance(self.wall_friction, bool):
-            raise ProtocolError(
-                f"protocol.wall_friction = {self.wall_friction!r}: must be true or false"
-            )
 
 
 def wall_push(s, k: int) -> float:

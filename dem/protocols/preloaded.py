@@ -23,7 +23,7 @@ import numpy as np
 
 from contracts.peak import peak_of_curve
 from dem.protocols import build
-from dem.protocols.config import ProtocolError, check_number
+from dem.protocols.config import ProtocolError
 from dem.protocols.drivers import lateral_stress_error, register
 from dem.protocols.strain_paths import StrainPath, StrainPathDriver
 
@@ -48,15 +48,6 @@ class Preloaded(StrainPath):
     type: str = "preloaded"
     preparation_pressure: float | None = None
     strain: float = 0.05
-
-    allow_tension = True
-
-    def check(self):
-        if self.preparation_pressure is not None:
-            check_number(
-                "protocol.preparation_pressure", self.preparation_pressure, lo=0, lo_open=True
-            )
-        super().check()
 
 
 @register

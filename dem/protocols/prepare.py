@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dem.protocols.config import Protocol, check_number
+from dem.protocols.config import Protocol
 from dem.protocols.drivers import Driver, particle_volumes, register
 
 
@@ -18,10 +18,6 @@ class Prepare(Protocol):
 
     type: str = "prepare"
     volume_fraction: float | None = None
-
-    def check(self):
-        if self.volume_fraction is not None:
-            check_number("protocol.volume_fraction", self.volume_fraction, lo=0.05, hi=0.95)
 
 
 @register

@@ -7,17 +7,23 @@ protocol's config class), so Python and TOML agree. :func:`scene_schema` and
 :mod:`dem.protocols.config` validates with, that the docs' key tables are generated from and
 that ``micromacro schema protocol`` prints as JSON Schema.
 
-A protocol's own range checks that depend on its type (the die's ``strain`` up to 0.3, a
-tension's negative ``strain``, ...) stay in its class's ``check``; the keys, types and shared
-ranges are here. Units are SI; in 2D stresses are N/m and densities kg/m^2.
+Every range of ``[protocol]`` is declared here once: the ranges a key has in every type in
+:data:`PROTOCOL_KEYS`, those that depend on the type (the die's ``strain`` at most 0.3, a
+walled box's at most 0.5, a tension's of either sign, the cyclic and the wave ``amplitude``)
+in :data:`TYPE_KEYS`, by protocol class, and the cross-field rules in :data:`TYPE_RULES`.
+So each type's model (:func:`protocol_schema`), its JSON Schema and the generated key table
+show them; a protocol's ``check`` keeps only what needs more than its own keys. Units are
+SI; in 2D stresses are N/m and densities kg/m^2.
 """
 
 from __future__ import annotations
 
 import functools
-from typing import Literal
+from typing import Annotated, Literal
 
-from contracts.schema import Integer, Real, Schema, field, from_dataclass, key, rule, tagged
+from pydantic import Field
+
+from contracts.schema import Flag, Integer, Real, Schema, field, from_dataclass, key, rule, tagged
 
 DISTRIBUTIONS = ("monodisperse", "bidisperse", "uniform", "lognormal", "list")
 
@@ -61,8 +67,16 @@ SCENE_KEYS = {
     "seed": key(Integer, "seed of the random gas (the only random input)", "1", ge=0),
 }
 
-#: the keys every ``[protocol]`` shares, and those of some types (their types and meaning;
-#: type-specific ranges are checked by the protocol's class)
+GEOMETRIES = ("chain", "lattice", "packing")  # wave
+POLARISATIONS = ("P", "S")  # wave
+CONTROLS = ("strain", "stress")  # die
+CYCLIC_MODES = ("axial", "shear")  # cyclic
+STARTS = ("prepared", "gas")  # isotropic
+STRESS = "Pa (N/m in 2D)"
+
+#: the keys of ``[protocol]`` that several protocols share, with the same type, range and
+#: meaning in each (a protocol's own keys, and a shared key whose range depends on the type,
+#: are in :data:`TYPE_KEYS`)
 PROTOCOL_KEYS = {
     "type": key(None, "the element test (see the table of types)"),
     "inertial_number": key(
@@ -72,28 +86,127 @@ PROTOCOL_KEYS = {
         Real | None, "the rate gamma_dot directly (overrides inertial_number)", "1/s", gt=0
     ),
     "outputs": key(Integer, "number of output samples of the time series", "1", ge=1),
-    "trajectory": key(None, "also write a contract-1 trajectory.nc"),
+    "trajectory": key(Flag, "also write a contract-1 trajectory.nc"),
     "trajectory_every": key(Integer, "a trajectory frame every this many samples", "1", ge=1),
     "servo_tau": key(Real, "servo response time in contact durations t_c", "t_c", ge=1),
-    "strain": key(Real, "final strain of the loading axis (compression positive)", "1"),
-    "path": key(list[Real], "strain targets in turn (default [strain])", "1"),
-    "start": key(None, "isotropic: 'prepared' or 'gas'"),
-    "volume_fraction": key(Real | None, "target volume fraction (prepare, isotropic)", "1"),
-    "fast_until": key(Real | None, "isotropic from a gas: fast compression up to this phi", "1"),
-    "control_every": key(Integer, "isobaric: steps between lateral target updates", "1"),
-    "pressure_control": key(None, "simple shear: hold sigma_yy = p (else constant volume)"),
-    "amplitude": key(Real, "cyclic: strain amplitude", "1"),
-    "cycles": key(Real, "cyclic: number of cycles", "1"),
-    "mode": key(None, "cyclic: 'axial' or 'shear'"),
-    "lateral_pressure": key(Real, "tension: lateral confining stress", "Pa (N/m in 2D)"),
-    "preparation_pressure": key(
-        Real | None, "preloaded: pressure of the preparation", "Pa (N/m in 2D)"
+    "volume_fraction": key(
+        Real | None, "target volume fraction (prepare, isotropic)", "1", ge=0.05, le=0.95
     ),
-    "stress": key(Real | None, "die: target axial stress (control = 'stress')", "Pa (N/m in 2D)"),
-    "control": key(None, "die: 'strain' or 'stress'"),
-    "unload": key(Real, "die: fraction of the load removed at the end", "1"),
-    "wall_friction": key(None, "walled tests: friction at the walls"),
+    "wall_friction": key(Flag, "walled tests: friction at the walls"),
 }
+
+_TARGETS = list[Annotated[Real, Field(ge=0)]]
+_SIGNED = {  # strain paths that may extend (negative strain) as well as compress
+    "strain": key(Real, "final driving strain (compression positive, extension negative)", "1"),
+    "path": key(list[Real], "strain targets in turn (default [strain])", "1"),
+}
+
+#: every other key, by the protocol class that has it: a class has the declarations of its
+#: bases (:data:`PROTOCOL_KEYS`, then its base classes' here), its own replacing theirs, so
+#: each range is declared once (a strain path's ``strain`` is compression only, a tension's
+#: and a preloaded test's of either sign)
+TYPE_KEYS = {
+    "StrainPath": {
+        "strain": key(Real, "final strain of the loading axis (compression only)", "1", ge=0),
+        "path": key(_TARGETS, "strain targets in turn (default [strain])", "1"),
+    },
+    "Isotropic": {
+        **_SIGNED,
+        "strain": key(Real, "final volumetric strain e_V (compression positive)", "1"),
+        "start": key(Literal[STARTS], "isotropic: from the prepared sample or the random gas"),
+        "fast_until": key(
+            Real | None,
+            "isotropic from a gas: fast compression up to this phi",
+            "1",
+            ge=0.05,
+            le=0.95,
+        ),
+    },
+    "Isobaric": {
+        "control_every": key(Integer, "isobaric: steps between lateral target updates", "1", ge=1),
+    },
+    "Tension": {
+        **_SIGNED,
+        "lateral_pressure": key(Real, "tension: lateral confining stress", STRESS),
+    },
+    "Preloaded": {
+        **_SIGNED,
+        "preparation_pressure": key(
+            Real | None,
+            "preloaded: pressure of the preparation (not below the scene pressure)",
+            STRESS,
+            gt=0,
+        ),
+    },
+    "SimpleShear": {
+        "strain": key(Real, "final shear strain gamma", "1", gt=0),
+        "pressure_control": key(Flag, "simple shear: hold sigma_yy = p (else constant volume)"),
+    },
+    "Cyclic": {
+        "amplitude": key(Real, "cyclic: strain amplitude", "1", gt=0, le=0.5),
+        "cycles": key(Real, "cyclic: number of cycles", "1", gt=0),
+        "mode": key(Literal[CYCLIC_MODES], "cyclic: axial (cell height) or simple shear"),
+    },
+    "WalledBiaxial": {
+        "strain": key(Real, "final axial strain of the top wall", "1", gt=0, le=0.5),
+    },
+    "Die": {
+        "strain": key(Real, "die: axial strain of the loading", "1", gt=0, le=0.3),
+        "stress": key(Real | None, "die: target axial stress (control = 'stress')", STRESS, gt=0),
+        "control": key(Literal[CONTROLS], "die: the top wall strain or stress controlled"),
+        "unload": key(Real, "die: fraction of the load removed at the end", "1", ge=0, le=1),
+    },
+    "Wave": {
+        "amplitude": key(
+            Real, "wave: source velocity over d_mean sqrt(k2 / m_mean)", "1", gt=0, le=0.1
+        ),
+        "geometry": key(Literal[GEOMETRIES], "wave: the sample"),
+        "layers": key(Integer, "wave: particles (chain) or layers (lattice) along x", "1", ge=6),
+        "cross": key(Integer, "wave, lattice: the cross-section in rows or cells", "1", ge=2),
+        "copies": key(Integer, "wave, packing: the prepared cell repeated along x", "1", ge=1),
+        "compression": key(
+            Real,
+            "wave, chain and lattice: neighbour overlap over the diameter",
+            "1",
+            gt=0,
+            le=0.1,
+        ),
+        "polydispersity": key(
+            Real,
+            "wave, chain and lattice: Delta a of the radii radius (1 + Delta a u)",
+            "1",
+            ge=0,
+            le=0.5,
+        ),
+        "polarisation": key(Literal[POLARISATIONS], "wave: source velocity along x (P) or y (S)"),
+        "duration": key(Real, "wave: run after the pulse", "t_c", gt=0),
+        "wave_restitution": key(Real, "wave: normal restitution during the run", "1", gt=0, le=1),
+        "relax": key(Real, "wave: relaxation before the pulse (0: none)", "t_c", ge=0),
+    },
+}
+
+
+def _targets_differ(self):
+    """a strain path's targets (``path``, else ``[strain]``) differ in turn, the first from
+    0 (the start)"""
+    targets = list(self.path) or [self.strain]
+    for prev, x in zip([0.0, *targets], targets, strict=False):
+        if x == prev:
+            if self.path:
+                raise rule("path", targets, "successive targets must differ (the start is 0)")
+            raise rule("strain", self.strain, "must not be 0 (the start)")
+    return self
+
+
+def _stress_target(self):
+    """``control = "stress"`` needs a target ``stress``"""
+    if self.control == "stress" and self.stress is None:
+        raise rule("stress", None, "control = 'stress' needs a target stress")
+    return self
+
+
+#: the cross-field rules of a protocol, by its class (a class has its bases' rules)
+TYPE_RULES = {"StrainPath": (_targets_differ,), "Die": (_stress_target,)}
 
 
 def _phi0_range(self):
@@ -128,10 +241,28 @@ def protocol_schema(type_: str) -> type[Schema]:
     return _protocol_schema(config.TYPES[type_], type_)
 
 
+def type_keys(cls) -> dict:
+    """The declarations of protocol class ``cls``'s keys: :data:`PROTOCOL_KEYS`, then those
+    of :data:`TYPE_KEYS` along its bases, the class's own last."""
+    keys = dict(PROTOCOL_KEYS)
+    for base in reversed(cls.__mro__):
+        keys.update(TYPE_KEYS.get(base.__name__, {}))
+    return keys
+
+
+def type_rules(cls) -> tuple:
+    """The cross-field rules of protocol class ``cls`` (:data:`TYPE_RULES` along its bases)."""
+    return tuple(r for base in reversed(cls.__mro__) for r in TYPE_RULES.get(base.__name__, ()))
+
+
 @functools.cache
 def _protocol_schema(cls, type_: str) -> type[Schema]:
-    keys = {**PROTOCOL_KEYS, "type": key(Literal[type_], PROTOCOL_KEYS["type"]["doc"])}
-    return from_dataclass(cls, keys, name=f"Protocol_{type_}")
+    keys = {**type_keys(cls), "type": key(Literal[type_], PROTOCOL_KEYS["type"]["doc"])}
+    rules = type_rules(cls)
+    doc = f"[protocol] of type = {type_!r}" + "".join(
+        "; " + " ".join(r.__doc__.split()).replace("``", "'") for r in rules
+    )
+    return from_dataclass(cls, keys, name=f"Protocol_{type_}", rules=rules, doc=doc)
 
 
 @functools.cache

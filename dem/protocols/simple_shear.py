@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dem.protocols.config import Protocol, ProtocolError, check_number
+from dem.protocols.config import Protocol
 from dem.protocols.drivers import (
     Driver,
     controller_state,
@@ -31,13 +31,6 @@ class SimpleShear(Protocol):
     type: str = "simple_shear"
     strain: float = 1.0
     pressure_control: bool = True
-
-    def check(self):
-        check_number("protocol.strain", self.strain, lo=0, lo_open=True)
-        if not isinstance(self.pressure_control, bool):
-            raise ProtocolError(
-                f"protocol.pressure_control = {self.pressure_control!r}: must be true or false"
-            )
 
 
 @register

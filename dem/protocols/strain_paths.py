@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dem.protocols import build
-from dem.protocols.config import Protocol, ProtocolError, check_number
+from dem.protocols.config import Protocol
 from dem.protocols.drivers import (
     Driver,
     controller_state,
@@ -28,25 +28,6 @@ from dem.simulation import Simulation
 from dem.timeseries import Recorder
 
 
-def _path(key, path, allow_negative=False):
-    if isinstance(path, int | float) and not isinstance(path, bool):
-        path = (path,)
-    try:
-        out = tuple(float(check_number(f"{key}[]", x)) for x in path)
-    except TypeError:
-        raise ProtocolError(f"{key} = {path!r}: must be a number or a list of numbers") from None
-    if not out:
-        raise ProtocolError(f"{key} = []: needs at least one target")
-    prev = 0.0
-    for x in out:
-        if x == prev:
-            raise ProtocolError(f"{key} = {list(out)}: successive targets must differ")
-        if not allow_negative and x < 0:
-            raise ProtocolError(f"{key} = {list(out)}: targets must be >= 0 (compression)")
-        prev = x
-    return out
-
-
 @dataclass(frozen=True)
 class StrainPath(Protocol):
     """A strain-controlled test along ``path``: successive targets of the driving strain
@@ -58,12 +39,8 @@ class StrainPath(Protocol):
     path: tuple = ()
 
     def check(self):
-        check_number("protocol.strain", self.strain)
-        object.__setattr__(
-            self, "path", _path("protocol.path", self.path or (self.strain,), self.allow_tension)
-        )
-
-    allow_tension = False
+        # the ranges and the rule on the targets are the schema's (dem.protocols.schema)
+        object.__setattr__(self, "path", tuple(float(x) for x in self.path or (self.strain,)))
 
 
 @dataclass(frozen=True)
@@ -80,17 +57,6 @@ class Isotropic(StrainPath):
     start: str = "prepared"
     volume_fraction: float | None = None
     fast_until: float | None = None
-
-    def check(self):
-        if self.fast_until is not None:
-            check_number("protocol.fast_until", self.fast_until, lo=0.05, hi=0.95)
-        if self.start not in ("gas", "prepared"):
-            raise ProtocolError(f"protocol.start = {self.start!r}: must be 'gas' or 'prepared'")
-        if self.volume_fraction is not None:
-            check_number("protocol.volume_fraction", self.volume_fraction, lo=0.05, hi=0.95)
-        super().check()
-
-    allow_tension = True
 
 
 @dataclass(frozen=True)
@@ -124,10 +90,6 @@ class Isobaric(StrainPath):
 
     type: str = "isobaric"
     control_every: int = 100
-
-    def check(self):
-        check_number("protocol.control_every", self.control_every, lo=1, integer=True)
-        super().check()
 
 
 class StrainPathDriver(Driver):

@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dem.protocols.config import check_number
 from dem.protocols.drivers import register
 from dem.protocols.strain_paths import StrainPath, StrainPathDriver
 
@@ -20,12 +19,6 @@ class Tension(StrainPath):
     type: str = "tension"
     strain: float = -0.05
     lateral_pressure: float = 0.0
-
-    allow_tension = True
-
-    def check(self):
-        check_number("protocol.lateral_pressure", self.lateral_pressure)
-        super().check()
 
 
 @register

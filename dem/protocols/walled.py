@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dem.protocols import build
-from dem.protocols.config import Protocol, ProtocolError, check_number
+from dem.protocols.config import Protocol
 from dem.protocols.drivers import (
     PEAK_STRAIN_WINDOW,
     Driver,
@@ -45,13 +45,6 @@ class WalledBiaxial(Protocol):
     type: str = "walled_biaxial"
     strain: float = 0.1
     wall_friction: bool = False
-
-    def check(self):
-        check_number("protocol.strain", self.strain, lo=0, hi=0.5, lo_open=True)
-        if not isinstance(self.wall_friction, bool):
-            raise ProtocolError(
-                f"protocol.wall_friction = {self.wall_friction!r}: must be true or false"
-            )
 
 
 class _WallBox:

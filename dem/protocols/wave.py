@@ -38,14 +38,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from dem.protocols import build
-from dem.protocols.config import Protocol, ProtocolError, check_number
+from dem.protocols.config import Protocol, ProtocolError
 from dem.protocols.drivers import Driver, register
 from dem.scene import Domain, Particles, Scene
 from dem.simulation import Simulation
 from dem.timeseries import Recorder
-
-GEOMETRIES = ("chain", "lattice", "packing")
-POLARISATIONS = ("P", "S")
 
 
 @dataclass(frozen=True)
@@ -96,25 +93,6 @@ class Wave(Protocol):
     relax: float = 0.0
     outputs: int = 400
     trajectory_every: int = 1
-
-    def check(self):
-        if self.geometry not in GEOMETRIES:
-            raise ProtocolError(
-                f"protocol.geometry = {self.geometry!r}: must be one of {GEOMETRIES}"
-            )
-        if self.polarisation not in POLARISATIONS:
-            raise ProtocolError(
-                f"protocol.polarisation = {self.polarisation!r}: must be one of {POLARISATIONS}"
-            )
-        for key, lo in (("layers", 6), ("cross", 2), ("copies", 1)):
-            v = check_number(f"protocol.{key}", getattr(self, key), lo=lo, integer=True)
-            object.__setattr__(self, key, int(v))
-        check_number("protocol.compression", self.compression, lo=0, hi=0.1, lo_open=True)
-        check_number("protocol.polydispersity", self.polydispersity, lo=0.0, hi=0.5)
-        check_number("protocol.amplitude", self.amplitude, lo=0, hi=0.1, lo_open=True)
-        check_number("protocol.duration", self.duration, lo=0, lo_open=True)
-        check_number("protocol.wave_restitution", self.wave_restitution, lo=0, hi=1.0, lo_open=True)
-        check_number("protocol.relax", self.relax, lo=0.0)
 
 
 def lattice_sites(geometry: str, dim: int, layers: int, cross: int, a: float):
