@@ -37,6 +37,14 @@ PROTOCOL = {
     "protocol": {"type": "biaxial", "strain": 0.1, "inertial_number": 1e-3, "outputs": 20},
     "scene": {"dimension": 2, "N": 100, "mu": 0.5, "pressure": 100.0, "seed": 1},
 }
+DIE = {  # a type with its own ranges and a cross-field rule
+    "protocol": {"type": "die", "strain": 0.1, "control": "stress", "stress": 500.0},
+    "scene": {"N": 60, "mu": 0.3},
+}
+WAVE = {
+    "protocol": {"type": "wave", "geometry": "chain", "layers": 16, "amplitude": 1e-4},
+    "scene": {"N": 60},
+}
 CAMPAIGN = {
     "campaign": {"name": "c", "repetitions": 2, "seed": 1, "sweep": {"mu": [0.1, 0.5]}},
     "protocol": {"type": "biaxial", "N": 50, "strain": 0.05},
@@ -104,6 +112,8 @@ def load_card(d):
 LOADERS = {
     "scene": (load_scene, SCENE),
     "protocol": (load_protocol, PROTOCOL),
+    "protocol-die": (load_protocol, DIE),
+    "protocol-wave": (load_protocol, WAVE),
     "campaign": (load_campaign, CAMPAIGN),
     "problem-flow": (load_problem, FLOW),
     "problem-footing": (load_problem, FOOTING),
