@@ -132,3 +132,69 @@ def test_resume_refuses_the_checkpoint_of_another_input(tmp_path, monkeypatch, c
     assert code == 2 and len(err.splitlines()) == 1, err
     assert "checkpoint of another input" in err
     assert (tmp_path / "b" / CHECKPOINT).read_bytes() == before
+
+
+def _same(a: xr.Dataset, b: xr.Dataset, what: str) -> None:
+    """Every variable and every attribute but the wall time equal, bit for bit."""
+    assert b.sizes == a.sizes and set(b.data_vars) == set(a.data_vars), what
+    for name in a.data_vars:
+        np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=f"{what}: {name}")
+    assert set(a.attrs) == set(b.attrs), what
+    for k in set(a.attrs) - {"wall_time"}:
+        assert str(a.attrs[k]) == str(b.attrs[k]), (what, k)
+
+
+def _resumed_from_kept(tmp_path, monkeypatch, config, every, wanted):
+    """Run ``config`` uninterrupted with a checkpoint every ``every`` steps, keeping a copy
+    of the first checkpoint each ``wanted[name](phase, state)`` selects; then resume a run
+    from each copy (in its own folder) and compare its series with the uninterrupted one."""
+    from dem.protocols import run_protocol
+
+    kept = {name: tmp_path / f"{name}.npz" for name in wanted}
+    save = Driver.save_checkpoint
+
+    def keep(self, sim, phase, **state):
+        path = save(self, sim, phase, **state)
+        for name, pick in wanted.items():
+            if pick(phase, state) and not kept[name].exists():
+                shutil.copy(path, kept[name])
+        return path
+
+    monkeypatch.setattr(Driver, "save_checkpoint", keep)
+    a = run_protocol(config, tmp_path / "a", checkpoint_every=every)
+    monkeypatch.setattr(Driver, "save_checkpoint", save)
+    assert not (tmp_path / "a" / CHECKPOINT).exists()
+    assert a.sizes["time"] > 10
+    for name, path in kept.items():
+        assert path.exists(), f"no checkpoint {name}: the run is shorter than the interval"
+        out = tmp_path / name
+        out.mkdir()
+        shutil.copy(path, out / CHECKPOINT)
+        b = run_protocol(config, out, checkpoint_every=every, resume=True)
+        assert not (out / CHECKPOINT).exists()
+        _same(a, b, name)
+        _same(a, _series(tmp_path / "a" / "timeseries.nc"), "written")
+
+
+def test_the_walled_box_resumes_bit_for_bit(tmp_path, monkeypatch):
+    """The walled biaxial box (60 disks, the registry test's run and kernels), resumed from
+    a checkpoint of its test (the side walls' servo integral, the recorded series, the top
+    wall's law) and from the checkpoint of the walled sample before the test."""
+    config = {"type": "walled_biaxial", "N": 60, "seed": 3, "strain": 0.01, "outputs": 20}
+    wanted = {
+        "test": lambda phase, st: phase == "walled" and len(st["recorder"]["rows"]) > 3,
+        "started": lambda phase, st: phase == "started",
+    }
+    _resumed_from_kept(tmp_path, monkeypatch, config, 1000, wanted)
+
+
+def test_the_die_resumes_bit_for_bit(tmp_path, monkeypatch):
+    """Die compaction (60 disks, frictional walls as tests/test_protocols_die.py), resumed
+    from a checkpoint of the loading and of the unloading (the phase, the output block and
+    the top wall's law are in it)."""
+    config = {"type": "die", "N": 60, "seed": 3, "strain": 0.01, "outputs": 20}
+    wanted = {
+        "loading": lambda phase, st: phase == "die" and st["sign"] > 0 and st["k"] > 1,
+        "unloading": lambda phase, st: phase == "die" and st["sign"] < 0 and st["k"] > 1,
+    }
+    _resumed_from_kept(tmp_path, monkeypatch, config, 500, wanted)

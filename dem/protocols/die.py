@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dem.protocols.config import Protocol, ProtocolError, check_number
-from dem.protocols.drivers import register
+from dem.protocols.drivers import recorder_state, register, restore_recorder
 from dem.protocols.walled import WalledBiaxialDriver
 from dem.timeseries import Recorder
 
@@ -145,11 +145,19 @@ class DieDriver(WalledBiaxialDriver):
             "box_width": ("m", "mean distance between opposite side walls"),
         }
         rec = Recorder(ws, box=box.edges, density=self.spec.density, extra=extra)
-        for a in range(d):  # the die: every wall fixed but the top one
-            ws.set_wall(2 * a + 1, velocity=np.zeros(d))
-        rec.observe(ws, **die.measure(ws))
+        resumed = self.resumed_state("die")  # continuing from a checkpoint of a phase
         out = self._sampler(rec, die.measure)
-        z0 = float(box.edges(ws)[ax])
+        if resumed is None:
+            for a in range(d):  # the die: every wall fixed but the top one
+                ws.set_wall(2 * a + 1, velocity=np.zeros(d))
+            rec.observe(ws, **die.measure(ws))
+            z0 = float(box.edges(ws)[ax])
+            s0 = die.measure(ws)["axial_stress"]
+            area = die.areas(ws)[1]
+        else:
+            restore_recorder(rec, resumed["recorder"])
+            z0, s0 = float(resumed["z0"]), float(resumed["s0"])
+            area = np.array(resumed["area"], float)
         r = self.rate / math.sqrt(2.0 * (d - 1) / d)  # sqrt(2 dev D : dev D) = rate
         t_load = prot.strain / r  # the stress ramp's duration
         omega = 2.0 * r / prot.strain
@@ -157,16 +165,29 @@ class DieDriver(WalledBiaxialDriver):
         steps = max(1, round(t_phase / ws.dt))
         chunk = 50
         n_out = max(1, prot.outputs // 2)
-        s0 = die.measure(ws)["axial_stress"]
-        _, area = die.areas(ws)
         gain = z0 / (box.M * area[ax] * box.tau_test)
 
         def phase(sign, start, end, bar):
             """One phase: the top wall down (sign +1) or up (-1), from stress ``start``
             towards ``end``; stops at ``end`` (or after ``steps``)."""
-            t1 = ws.time
-            h_a = float(box.edges(ws)[ax])
+            at = resumed if resumed is not None and resumed["sign"] == sign else None
+            if at is None:
+                t1 = ws.time
+                h_a = float(box.edges(ws)[ax])
+                k0, done, stop = 0, 0, None
+            else:  # the walls are the checkpoint's
+                t1, h_a = float(at["t1"]), float(at["h_a"])
+                k0, done, stop = int(at["k"]), int(at["done"]), int(at["stop"])
             h_b = z0 * (1.0 - prot.strain) if sign > 0 else z0
+            where = {}  # the output block running (for a checkpoint)
+
+            def state():
+                return {
+                    "recorder": recorder_state(rec),
+                    "box": box.state(),
+                    **{"z0": z0, "s0": s0, "area": area, "sign": sign},
+                    **{"start": start, "end": end, "t1": t1, "h_a": h_a, **where},
+                }
 
             def drive_wall(s):
                 bar(s)
@@ -187,11 +208,19 @@ class DieDriver(WalledBiaxialDriver):
                 v[ax] = (h - float(box.edges(s)[ax])) / (chunk * s.dt)
                 s.set_wall(2 * ax + 1, velocity=v)
 
-            drive_wall(ws)
-            done = 0
-            for k in range(n_out):
+            def control(s):
+                drive_wall(s)
+                self.maybe_checkpoint(s, "die", state)
+
+            if at is None:
+                drive_wall(ws)
+            for k in range(k0, n_out):
                 n = round(steps * (k + 1) / n_out) - done
-                ws.run(n, callback=drive_wall, chunk=chunk)
+                if stop is None:
+                    stop = ws.step_count + n  # the block's last step
+                where.update(k=k, done=done, stop=stop)
+                ws.run(stop - ws.step_count, callback=control, chunk=chunk)
+                stop = None
                 out.write(ws)
                 done += n
                 if sign * (rec.last["axial_stress"] - end) >= 0:
@@ -200,8 +229,11 @@ class DieDriver(WalledBiaxialDriver):
 
         with self.progress_bar(2 * steps, ws) as bar:
             target = prot.stress if prot.stress is not None else math.inf
-            self.info["loading_steps"] = phase(1.0, s0, target, bar)
-            peak = rec.last["axial_stress"]
+            if resumed is None or resumed["sign"] > 0:
+                self.info["loading_steps"] = phase(1.0, s0, target, bar)
+                peak = rec.last["axial_stress"]
+            else:  # resumed in the unloading
+                peak = float(resumed["start"])
             if prot.unload > 0:
                 stop = peak - prot.unload * (peak - s0)
                 self.info["unloading_steps"] = phase(-1.0, peak, stop, bar)

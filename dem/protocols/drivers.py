@@ -356,7 +356,8 @@ class Driver:
         if not self.checkpointable:
             return (
                 "this protocol does not checkpoint yet (these do: isotropic, uniaxial, "
-                "deviatoric, biaxial, isobaric, tension, preloaded, simple_shear, cyclic)"
+                "deviatoric, biaxial, isobaric, tension, preloaded, simple_shear, cyclic, "
+                "walled_biaxial, die)"
             )
         if self.prot.trajectory:
             return "a run with trajectory = true cannot checkpoint (the trajectory is streamed)"
@@ -424,6 +425,17 @@ class Driver:
         if self._restored is not None and self._restored[0] is sim:
             return self._restored[1]
         return json.dumps(sim.scene.to_dict())
+
+    def sample_checkpoint(self, sample) -> tuple:
+        """``(sim, state)``: the simulation of the sample :meth:`start` returned and the
+        driver state (JSON-able) its checkpoint holds besides; :meth:`restored_sample` makes
+        the sample again from both."""
+        return sample, {}
+
+    def restored_sample(self, sim):
+        """The sample :meth:`drive` takes, from the simulation of a checkpoint of the test
+        phase (or of ``"started"``); the driver state is in :attr:`resumed`."""
+        return sim
 
     def resumed_state(self, phase: str) -> dict | None:
         """The state saved by phase ``phase`` if this run resumes inside it (else ``None``)."""
@@ -645,10 +657,13 @@ class Driver:
             # killed while preparing: start() runs again, its finished parts skipped, and the
             # call of _compress_to_pressure that was running continues from the checkpoint
             self._resumed_sim, sample = sample, None
+        elif sample is not None:
+            sample = self.restored_sample(sample)
         if sample is None:
             sample = self.start()
             if self.checkpoint_every:
-                self.save_checkpoint(sample, "started")
+                ck_sim, ck_state = self.sample_checkpoint(sample)
+                self.save_checkpoint(ck_sim, "started", **ck_state)
         sim, rec = self.drive(sample)
         if self.traj is not None:
             self.traj.close()

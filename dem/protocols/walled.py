@@ -16,7 +16,9 @@ from dem.protocols.drivers import (
     particle_volumes,
     peak_of_curve,
     peak_results,
+    recorder_state,
     register,
+    restore_recorder,
     stress_error,
 )
 from dem.scene import Wall
@@ -97,6 +99,25 @@ class _WallBox:
         self.bias = np.zeros(self.d)
         self.t_last = sim.time
         self.margin = 2.0 * spec.mean_diameter
+
+    _STATE = (
+        "p", "relax_ratio", "d", "M", "tau_test", "tau_close", "tau", "tau_i", "v_test",
+        "v_close", "vmax", "bias", "t_last", "margin",
+    )  # fmt: skip
+
+    def state(self) -> dict:
+        """The servos' gains, limits and integrals (for a checkpoint)."""
+        return {k: getattr(self, k) for k in self._STATE}
+
+    @classmethod
+    def restored(cls, st: dict):
+        """The box of a :meth:`state` (the gains were fixed by the box it was taken from,
+        not by the restored simulation's edges)."""
+        box = cls.__new__(cls)
+        for k in cls._STATE:
+            setattr(box, k, st[k])
+        box.bias = np.array(st["bias"], float)
+        return box
 
     @staticmethod
     def lo(s):
@@ -262,9 +283,20 @@ class WalledBiaxialDriver(Driver):
         """The walled sample (:meth:`prepare_walled`): ``(ws, box)``."""
         return self.prepare_walled()
 
+    checkpointable = True
+
     def drive(self, sample):
         """The test on the walled sample; returns ``(ws, rec)``."""
         return self.walled_biaxial(*sample)
+
+    def sample_checkpoint(self, sample):
+        """The walled simulation, and its box's servo state."""
+        ws, box = sample
+        return ws, {"box": box.state()}
+
+    def restored_sample(self, sim):
+        """``(ws, box)`` of a checkpoint (the box's servo state is the checkpoint's)."""
+        return sim, _WallBox.restored(self.resumed["box"])
 
     def prepare_walled(self):
         """The walled sample, prepared as the periodic one: the periodic preparation at
@@ -347,18 +379,31 @@ class WalledBiaxialDriver(Driver):
             ),
         }
         rec = Recorder(ws, box=box.edges, density=spec.density, extra=extra_def)
-        rec.observe(ws, **box.stresses(ws))
-        z0 = box.edges(ws)[ax]
+        resumed = self.resumed_state("walled")  # continuing from a checkpoint of the test
+        if resumed is None:
+            rec.observe(ws, **box.stresses(ws))
+            z0, t0, zlow = float(box.edges(ws)[ax]), ws.time, float(box.lo(ws)[ax])
+        else:
+            restore_recorder(rec, resumed["recorder"])
+            z0, t0, zlow = (float(resumed[k]) for k in ("z0", "t0", "zlow"))
         zf = z0 * (1.0 - prot.strain)
         r = self._axial_rate()
         omega = 2.0 * r / prot.strain  # peak strain rate (z0 - z_f) w / (2 z0) = r
         t_end = math.pi / omega
-        t0 = ws.time
         wchunk = 100
-        zlow = box.lo(ws)[ax]
 
         def z(t):
             return zf + 0.5 * (z0 - zf) * (1.0 + math.cos(omega * min(t, t_end)))
+
+        total = t_end / ws.dt
+        end = ws.step_count + int(total) if resumed is None else int(resumed["end"])
+
+        def state():
+            return {
+                "box": box.state(),
+                "recorder": recorder_state(rec),
+                **{"z0": z0, "t0": t0, "zlow": zlow, "end": end},
+            }
 
         def follow(s):
             box.servo(s, range(d - 1))
@@ -367,15 +412,19 @@ class WalledBiaxialDriver(Driver):
             vel[ax] = (zlow + z(t_next) - box.hi(s)[ax]) / (wchunk * s.dt)
             s.set_wall(2 * ax + 1, velocity=vel)
 
-        follow(ws)
-        total = t_end / ws.dt
+        def control(s):
+            follow(s)
+            self.maybe_checkpoint(s, "walled", state)
+
+        if resumed is None:  # (resumed: the checkpoint holds the walls follow set)
+            follow(ws)
         with self.progress_bar(total, ws) as bar:
             self.run_steps(
                 ws,
-                total,
+                end - ws.step_count,
                 rec,
                 total / prot.outputs,
-                callback=follow,
+                callback=control,
                 chunk=wchunk,
                 bar=bar,
                 extra=box.stresses,
