@@ -110,13 +110,7 @@ class TrajectoryWriter:
         for name in ("contact_force", "contact_branch", "contact_overlap"):
             var(name, "f8")
         feats = sim.features
-        flags = {
-            "tangential_spring": feats.FRICTION,
-            "rolling_spring": feats.ROLLING,
-            "torsion_spring": feats.TORSION,
-            "max_overlap": feats.NORMAL == 2,
-        }
-        self.history = [name for name, on in flags.items() if on]
+        self.history = _history(feats)
         for name in self.history:
             var("contact_" + name, "f8")
         if sim.n_walls:
@@ -128,6 +122,28 @@ class TrajectoryWriter:
         if feats.ENERGY:
             for name, _ in _ENERGIES:
                 var(name, "f8")
+
+    @classmethod
+    def resumed(cls, path, tmp, frames: int, contacts: int, sim) -> TrajectoryWriter:
+        """The writer of a killed run, continued: its temporary file ``tmp`` (which holds
+        at least ``frames`` frames and ``contacts`` contacts, the counts of the checkpoint
+        resumed from) opened for appending after them; frames the killed run wrote later
+        are written over (a resumed run writes them again). ``sim``: the restored
+        simulation (its features name the contact history variables)."""
+        self = cls.__new__(cls)
+        self.path, self.tmp = Path(path), Path(tmp)
+        nc = netCDF4.Dataset(self.tmp, "a")
+        have = (nc.dimensions["frame"].size, nc.dimensions["contact"].size)
+        if have[0] < frames or have[1] < contacts:
+            nc.close()
+            raise ValueError(
+                f"{str(self.tmp)!r} holds {have[0]} frames and {have[1]} contacts, fewer than "
+                f"the checkpoint's {frames} and {contacts}: it is not that run's trajectory"
+            )
+        self.nc = nc
+        self.frames, self.ncontacts = int(frames), int(contacts)
+        self.history = _history(sim.features)
+        return self
 
     def write(self, sim) -> None:
         """Append the current state of ``sim`` as a frame."""
@@ -180,3 +196,14 @@ class TrajectoryWriter:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _history(feats) -> list[str]:
+    """The contact history variables (``contact_<name>``) of a kernel's features."""
+    flags = {
+        "tangential_spring": feats.FRICTION,
+        "rolling_spring": feats.ROLLING,
+        "torsion_spring": feats.TORSION,
+        "max_overlap": feats.NORMAL == 2,
+    }
+    return [name for name, on in flags.items() if on]

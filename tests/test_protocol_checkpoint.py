@@ -144,20 +144,27 @@ def _same(a: xr.Dataset, b: xr.Dataset, what: str) -> None:
         assert str(a.attrs[k]) == str(b.attrs[k]), (what, k)
 
 
-def _resumed_from_kept(tmp_path, monkeypatch, config, every, wanted):
+def _resumed_from_kept(tmp_path, monkeypatch, config, every, wanted, late=()):
     """Run ``config`` uninterrupted with a checkpoint every ``every`` steps, keeping a copy
-    of the first checkpoint each ``wanted[name](phase, state)`` selects; then resume a run
-    from each copy (in its own folder) and compare its series with the uninterrupted one."""
+    of the first checkpoint each ``wanted[name](phase, state)`` selects (with the trajectory
+    written so far, when there is one); then resume a run from each copy (in its own folder)
+    and compare its series, and its trajectory, with the uninterrupted one's. For the names
+    in ``late`` the trajectory given to the resumed run is the finished one (as a killed run
+    leaves frames written after its last checkpoint: they are written again)."""
     from dem.protocols import run_protocol
 
-    kept = {name: tmp_path / f"{name}.npz" for name in wanted}
+    kept = {name: tmp_path / "kept" / name for name in wanted}
     save = Driver.save_checkpoint
 
     def keep(self, sim, phase, **state):
         path = save(self, sim, phase, **state)
         for name, pick in wanted.items():
             if pick(phase, state) and not kept[name].exists():
-                shutil.copy(path, kept[name])
+                kept[name].mkdir(parents=True)
+                shutil.copy(path, kept[name] / CHECKPOINT)
+                traj = read_checkpoint_extra(path).get("trajectory")
+                if traj is not None:
+                    shutil.copy(path.parent / traj["file"], kept[name] / traj["file"])
         return path
 
     monkeypatch.setattr(Driver, "save_checkpoint", keep)
@@ -168,12 +175,38 @@ def _resumed_from_kept(tmp_path, monkeypatch, config, every, wanted):
     for name, path in kept.items():
         assert path.exists(), f"no checkpoint {name}: the run is shorter than the interval"
         out = tmp_path / name
-        out.mkdir()
-        shutil.copy(path, out / CHECKPOINT)
+        shutil.copytree(path, out)
+        traj = read_checkpoint_extra(out / CHECKPOINT).get("trajectory")
+        if name in late:
+            shutil.copy(tmp_path / "a" / "trajectory.nc", out / traj["file"])
         b = run_protocol(config, out, checkpoint_every=every, resume=True)
         assert not (out / CHECKPOINT).exists()
         _same(a, b, name)
         _same(a, _series(tmp_path / "a" / "timeseries.nc"), "written")
+        if traj is not None:
+            assert traj["frames"] > 1 and not list(out.glob("*.tmp"))
+            _same_trajectory(tmp_path / "a" / "trajectory.nc", out / "trajectory.nc", name)
+
+
+def _same_trajectory(a, b, what: str) -> None:
+    """Two trajectory files equal in every variable, dimension and attribute but the time
+    the file was created (read with netCDF4: the ragged contact arrays as stored)."""
+    import netCDF4
+
+    with netCDF4.Dataset(a) as x, netCDF4.Dataset(b) as y:
+        assert {k: len(v) for k, v in x.dimensions.items()} == {
+            k: len(v) for k, v in y.dimensions.items()
+        }, what
+        assert set(x.variables) == set(y.variables), what
+        for name in x.variables:
+            np.testing.assert_array_equal(
+                x[name][:], y[name][:], err_msg=f"{what}: trajectory {name}"
+            )
+            assert x[name].__dict__ == y[name].__dict__, (what, name)
+        keys = set(x.ncattrs()) - {"created"}
+        assert keys == set(y.ncattrs()) - {"created"}, what
+        for k in keys:
+            assert str(x.getncattr(k)) == str(y.getncattr(k)), (what, k)
 
 
 def test_the_walled_box_resumes_bit_for_bit(tmp_path, monkeypatch):
@@ -198,3 +231,27 @@ def test_the_die_resumes_bit_for_bit(tmp_path, monkeypatch):
         "unloading": lambda phase, st: phase == "die" and st["sign"] < 0 and st["k"] > 1,
     }
     _resumed_from_kept(tmp_path, monkeypatch, config, 500, wanted)
+
+
+def test_a_trajectory_is_continued_bit_for_bit(tmp_path, monkeypatch):
+    """``trajectory = true``: the resumed run keeps the frames written so far and appends
+    its own; the file equals the uninterrupted run's but for its creation time, resumed
+    from a checkpoint of the walled box's test with the frames up to it ("test") and with
+    every frame of the finished run already in the file ("late", written over)."""
+    config = {
+        "type": "walled_biaxial",
+        **{"N": 60, "seed": 3, "strain": 0.01, "outputs": 20},
+        **{"trajectory": True, "trajectory_every": 2},
+    }
+    pick = lambda phase, st: phase == "walled" and len(st["recorder"]["rows"]) > 5  # noqa: E731
+    _resumed_from_kept(tmp_path, monkeypatch, config, 1000, {"test": pick, "late": pick}, {"late"})
+
+
+def test_cyclic_axial_resumes_bit_for_bit(tmp_path, monkeypatch):
+    """Cyclic axial loading (60 disks, as in tests/test_protocols_modes.py but at I = 1e-3,
+    where the lateral servo holds its target), resumed from a checkpoint past the largest
+    compression (the servo's integral, the law's z0 and start time are in it)."""
+    config = {"type": "cyclic", "amplitude": 0.01, "cycles": 0.75, "N": 60, "outputs": 30}
+    config.update(inertial_number=1e-3, relax_ratio=1e-2)
+    pick = lambda phase, st: phase == "axial" and len(st["recorder"]["rows"]) > 12  # noqa: E731
+    _resumed_from_kept(tmp_path, monkeypatch, config, 500, {"cycle": pick})

@@ -8,7 +8,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from dem.protocols.config import Protocol, ProtocolError, check_number
-from dem.protocols.drivers import lateral_stress_error, next_chunk, register, stress_error
+from dem.protocols.drivers import (
+    controller_state,
+    lateral_stress_error,
+    next_chunk,
+    phase_state,
+    register,
+    restore_phase_state,
+    stress_error,
+)
 from dem.protocols.simple_shear import SimpleShearDriver
 from dem.timeseries import Recorder
 
@@ -41,12 +49,6 @@ class CyclicDriver(SimpleShearDriver):
 
     config = Cyclic
 
-    def cannot_checkpoint(self):
-        """``mode = "axial"`` does not checkpoint yet (the shear mode does)."""
-        if self.prot.mode == "axial":
-            return 'mode = "axial" does not checkpoint yet (mode = "shear" does)'
-        return super().cannot_checkpoint()
-
     def drive(self, sim):
         """The cycles on the prepared sample; returns ``(sim, rec)``."""
         prot = self.prot
@@ -67,19 +69,23 @@ class CyclicDriver(SimpleShearDriver):
         servo at the scene pressure. The peak axial rate is the test's axial rate."""
         prot, spec, d = self.prot, self.spec, self.d
         ax = d - 1
+        resumed = self.resumed_state("axial")  # continuing from a checkpoint of the cycles
+        controller = controller_state(sim)
         servo = self.servo(sim, range(d - 1), lambda s: np.full(d - 1, spec.pressure))
-        z0 = sim.H[ax, ax]
-        zf = z0 * (1.0 - prot.amplitude)
+        rec = Recorder(sim, density=spec.density)
         r = self._axial_rate()
         omega = 2.0 * r / prot.amplitude
         t_end = prot.cycles * 2.0 * math.pi / omega
-        rec = Recorder(sim, density=spec.density)
-        rec.observe(sim)
-        t0 = sim.time
         chunk = 100
         total = int(t_end / sim.dt)
         every = max(1, int(total / prot.outputs))
-        end = sim.step_count + total
+        if resumed is None:
+            rec.observe(sim)
+            z0, t0, end = float(sim.H[ax, ax]), sim.time, sim.step_count + total
+        else:
+            restore_phase_state(resumed, sim, rec, servo, controller)
+            z0, t0, end = float(resumed["z0"]), float(resumed["t0"]), int(resumed["end"])
+        zf = z0 * (1.0 - prot.amplitude)
 
         def z(t):
             return zf + 0.5 * (z0 - zf) * (1.0 + math.cos(omega * t))
@@ -92,9 +98,19 @@ class CyclicDriver(SimpleShearDriver):
             Lc[ax, ax] = math.log(z(s.time - t0 + n * s.dt) / s.H[ax, ax]) / (n * s.dt)
             s.set_velocity_gradient(Lc)
 
-        follow(sim)
+        def state():
+            return {"z0": z0, "t0": t0, "end": end, **phase_state(rec, servo)}
+
+        def control(s):
+            follow(s)
+            self.maybe_checkpoint(s, "axial", state)
+
+        if resumed is None:  # (resumed: the checkpoint holds the rate follow set)
+            follow(sim)
         with self.progress_bar(total, sim) as bar:
-            self.run_steps(sim, total, rec, every, callback=follow, chunk=chunk, bar=bar)
+            self.run_steps(
+                sim, end - sim.step_count, rec, every, callback=control, chunk=chunk, bar=bar
+            )
         self.info["omega"] = omega
         return rec
 

@@ -296,6 +296,7 @@ class Driver:
         self._resumed_sim = None  # the checkpoint's simulation, for a resume in the preparation
         self._compress_calls = 0  # calls of _compress_to_pressure so far (a checkpoint names one)
         self._restored = None  # (restored simulation, JSON of the scene of its run)
+        self._traj_at = None  # the trajectory a resumed run continues (its file, its counts)
         if checkpoint_every or resume:
             if self.out_dir is None:
                 raise ProtocolError("checkpoints (checkpoint_every, resume) need an out_dir")
@@ -317,9 +318,25 @@ class Driver:
         return _Sampler(rec, extra, self.traj, self.prot.trajectory_every)
 
     def _open_traj(self, sim):
+        """Open the trajectory (with ``trajectory = true``): the first one a resumed run
+        opens continues the file of the checkpoint's (see :meth:`save_checkpoint`)."""
         if self.prot.trajectory and self.traj is None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            self.traj = TrajectoryWriter(self.out_dir / "trajectory.nc", sim)
+            path = self.out_dir / "trajectory.nc"
+            at, self._traj_at = self._traj_at, None
+            if at is None:
+                self.traj = TrajectoryWriter(path, sim)
+                return
+            tmp = self.out_dir / at["file"]
+            if not tmp.exists():
+                raise ProtocolError(
+                    f"--resume: the trajectory {str(tmp)!r} the checkpoint continues is "
+                    "missing; remove the checkpoint to run from the beginning"
+                )
+            try:
+                self.traj = TrajectoryWriter.resumed(path, tmp, at["frames"], at["contacts"], sim)
+            except (OSError, ValueError) as e:
+                raise ProtocolError(f"--resume: the trajectory cannot be continued: {e}") from None
 
     @contextmanager
     def progress_bar(self, total, sim, desc=None):
@@ -359,8 +376,6 @@ class Driver:
                 "deviatoric, biaxial, isobaric, tension, preloaded, simple_shear, cyclic, "
                 "walled_biaxial, die)"
             )
-        if self.prot.trajectory:
-            return "a run with trajectory = true cannot checkpoint (the trajectory is streamed)"
         return None
 
     @property
@@ -379,6 +394,12 @@ class Driver:
             "engine_scene": self._engine_scene(sim),
             **state,
         }
+        if self.traj is not None:  # its frames so far, in its temporary file (synced)
+            st["trajectory"] = {
+                "file": self.traj.tmp.name,
+                "frames": self.traj.frames,
+                "contacts": self.traj.ncontacts,
+            }
         self._saved_at = (sim, sim.step_count)
         return sim.save_checkpoint(self.checkpoint_path, extra=_encode(st))
 
@@ -417,6 +438,7 @@ class Driver:
         self._restored = (sim, st["engine_scene"])
         self.info = dict(st["info"])
         self.resumed = st
+        self._traj_at = st.get("trajectory")
         self._saved_at = (sim, sim.step_count)
         return sim
 
@@ -658,6 +680,7 @@ class Driver:
             # call of _compress_to_pressure that was running continues from the checkpoint
             self._resumed_sim, sample = sample, None
         elif sample is not None:
+            self._open_traj(sample)  # the trajectory so far, continued
             sample = self.restored_sample(sample)
         if sample is None:
             sample = self.start()
