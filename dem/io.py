@@ -41,9 +41,12 @@ class TrajectoryWriter:
         (:func:`contracts.atomic.temporary_path`) until :meth:`close` renames it.
     sim : Simulation
         Supplies the static data (radius, mass, inertia, walls) and provenance.
+    scene : str, optional
+        JSON of the scene for the ``scene`` attribute (default ``sim``'s; a simulation
+        restored from a checkpoint passes that of the run it continues).
     """
 
-    def __init__(self, path, sim):
+    def __init__(self, path, sim, scene: str | None = None):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = temporary_path(self.path)
@@ -57,7 +60,7 @@ class TrajectoryWriter:
         nc.source = f"micromacro dem {__version__}"
         nc.package_version = __version__
         nc.dimension = d
-        nc.scene = json.dumps(sim.scene.to_dict())
+        nc.scene = json.dumps(sim.scene.to_dict()) if scene is None else scene
         nc.seed = -1 if sim.scene.seed is None else int(sim.scene.seed)
         nc.dt = sim.dt
         nc.created = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
@@ -122,6 +125,7 @@ class TrajectoryWriter:
         if feats.ENERGY:
             for name, _ in _ENERGIES:
                 var(name, "f8")
+        nc.sync()  # the header on disk: a killed run's file holds it even before a frame
 
     @classmethod
     def resumed(cls, path, tmp, frames: int, contacts: int, sim) -> TrajectoryWriter:

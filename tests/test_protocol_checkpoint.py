@@ -184,7 +184,7 @@ def _resumed_from_kept(tmp_path, monkeypatch, config, every, wanted, late=()):
         _same(a, b, name)
         _same(a, _series(tmp_path / "a" / "timeseries.nc"), "written")
         if traj is not None:
-            assert traj["frames"] > 1 and not list(out.glob("*.tmp"))
+            assert not list(out.glob("*.tmp"))
             _same_trajectory(tmp_path / "a" / "trajectory.nc", out / "trajectory.nc", name)
 
 
@@ -210,15 +210,28 @@ def _same_trajectory(a, b, what: str) -> None:
 
 
 def test_the_walled_box_resumes_bit_for_bit(tmp_path, monkeypatch):
-    """The walled biaxial box (60 disks, the registry test's run and kernels), resumed from
-    a checkpoint of its test (the side walls' servo integral, the recorded series, the top
-    wall's law) and from the checkpoint of the walled sample before the test."""
-    config = {"type": "walled_biaxial", "N": 60, "seed": 3, "strain": 0.01, "outputs": 20}
-    wanted = {
-        "test": lambda phase, st: phase == "walled" and len(st["recorder"]["rows"]) > 3,
-        "started": lambda phase, st: phase == "started",
+    """The walled biaxial box (60 disks, the registry test's run and kernels) with
+    ``trajectory = true``, resumed from a checkpoint of its test (the side walls' servo
+    integral, the recorded series, the top wall's law), from the checkpoint of the walled
+    sample before the test, and from one of each relaxation of the box (at mu = 0 after the
+    cut, and with friction on). The trajectory keeps the frames written so far and appends
+    the resumed ones: it equals the uninterrupted run's but for its creation time, also when
+    the file already holds every frame of the finished run ("late": a killed run leaves
+    frames written after its last checkpoint; they are written again)."""
+    config = {
+        "type": "walled_biaxial",
+        **{"N": 60, "seed": 3, "strain": 0.01, "outputs": 20},
+        **{"trajectory": True, "trajectory_every": 2},
     }
-    _resumed_from_kept(tmp_path, monkeypatch, config, 1000, wanted)
+    test = lambda phase, st: phase == "walled" and len(st["recorder"]["rows"]) > 3  # noqa: E731
+    wanted = {
+        "test": test,
+        "late": test,
+        "started": lambda phase, st: phase == "started",
+        "box, mu = 0": lambda phase, st: phase == "box" and st["stage"] == 0 and st["check"] > 0,
+        "box, friction on": lambda phase, st: phase == "box" and st["stage"] == 1,
+    }
+    _resumed_from_kept(tmp_path, monkeypatch, config, 1000, wanted, late={"late"})
 
 
 def test_the_die_resumes_bit_for_bit(tmp_path, monkeypatch):
@@ -231,20 +244,6 @@ def test_the_die_resumes_bit_for_bit(tmp_path, monkeypatch):
         "unloading": lambda phase, st: phase == "die" and st["sign"] < 0 and st["k"] > 1,
     }
     _resumed_from_kept(tmp_path, monkeypatch, config, 500, wanted)
-
-
-def test_a_trajectory_is_continued_bit_for_bit(tmp_path, monkeypatch):
-    """``trajectory = true``: the resumed run keeps the frames written so far and appends
-    its own; the file equals the uninterrupted run's but for its creation time, resumed
-    from a checkpoint of the walled box's test with the frames up to it ("test") and with
-    every frame of the finished run already in the file ("late", written over)."""
-    config = {
-        "type": "walled_biaxial",
-        **{"N": 60, "seed": 3, "strain": 0.01, "outputs": 20},
-        **{"trajectory": True, "trajectory_every": 2},
-    }
-    pick = lambda phase, st: phase == "walled" and len(st["recorder"]["rows"]) > 5  # noqa: E731
-    _resumed_from_kept(tmp_path, monkeypatch, config, 1000, {"test": pick, "late": pick}, {"late"})
 
 
 def test_cyclic_axial_resumes_bit_for_bit(tmp_path, monkeypatch):

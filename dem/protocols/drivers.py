@@ -260,6 +260,11 @@ class Driver:
     """Whether the test phase (:meth:`drive`) can continue from a checkpoint (see
     :meth:`cannot_checkpoint`)."""
 
+    preparation_phases = ("prepare",)
+    """The checkpoint phases of :meth:`start`: a run resumed in one runs :meth:`start`
+    again, which skips what was finished and continues the simulation of the checkpoint
+    (:attr:`_resumed_sim`)."""
+
     def __init__(
         self,
         cfg: Config,
@@ -325,7 +330,7 @@ class Driver:
             path = self.out_dir / "trajectory.nc"
             at, self._traj_at = self._traj_at, None
             if at is None:
-                self.traj = TrajectoryWriter(path, sim)
+                self.traj = TrajectoryWriter(path, sim, scene=self._engine_scene(sim))
                 return
             tmp = self.out_dir / at["file"]
             if not tmp.exists():
@@ -675,7 +680,7 @@ class Driver:
         to ``out_dir/timeseries.nc`` when given). ``self.sim`` is the final state."""
         t_start = time.perf_counter()
         sample = self.load_checkpoint() if self.resume else None
-        if sample is not None and self.resumed["phase"] == "prepare":
+        if sample is not None and self.resumed["phase"] in self.preparation_phases:
             # killed while preparing: start() runs again, its finished parts skipped, and the
             # call of _compress_to_pressure that was running continues from the checkpoint
             self._resumed_sim, sample = sample, None

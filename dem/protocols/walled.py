@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 
@@ -21,7 +22,7 @@ from dem.protocols.drivers import (
     restore_recorder,
     stress_error,
 )
-from dem.scene import Wall
+from dem.scene import Domain, Wall
 from dem.simulation import Simulation
 from dem.timeseries import Recorder
 
@@ -200,20 +201,37 @@ class _WallBox:
         sig /= float(np.prod(hi - lo))
         return 0.5 * (sig + sig.T)
 
-    def relax(self, s, what, chunk=200, check=1000, max_checks=400):
+    def relax(self, s, what, chunk=200, check=1000, max_checks=400, control=None, at=None):
         """All high walls servo to the pressure until every wall stress is within 1 % of p
         and translational kinetic / elastic energy is below ``relax_ratio``, at three
         successive checks (a rattler's spin between walls is not damped, so it is left out);
         the walls move at most at ``v_close`` meanwhile.
+
+        ``control(s, where)``: called after every chunk with ``where`` the loop's state
+        (the check running, the checks passed, the step the check ends at: for a
+        checkpoint); ``at``: such a state to continue from (the box's own state, and the
+        walls', already the checkpoint's).
         """
         d = self.d
-        self.vmax = min(self.v_test, self.v_close)
-        self.tau = self.tau_close
-        self.tau_i = 5.0 * self.tau
-        self.servo(s, range(d), integrate=False)
-        ok = 0
-        for _ in range(max_checks):
-            s.run(check, callback=lambda t: self.servo(t, range(d)), chunk=chunk)
+        if at is None:
+            self.vmax = min(self.v_test, self.v_close)
+            self.tau = self.tau_close
+            self.tau_i = 5.0 * self.tau
+            self.servo(s, range(d), integrate=False)
+            first, ok, stop = 0, 0, None
+        else:
+            first, ok, stop = int(at["check"]), int(at["ok"]), int(at["stop"])
+
+        def cb(t):
+            self.servo(t, range(d))
+            if control is not None:
+                control(t, where)
+
+        for i in range(first, max_checks):
+            stop = s.step_count + check if stop is None else stop
+            where = {"check": i, "ok": ok, "stop": stop}
+            s.run(stop - s.step_count, callback=cb, chunk=chunk)
+            stop = None
             fa = np.diag(self.stresses(s)["wall_normal_stress"])
             ek = s.kinetic_energy()
             eel = s.energies()["elastic"]
@@ -284,6 +302,7 @@ class WalledBiaxialDriver(Driver):
         return self.prepare_walled()
 
     checkpointable = True
+    preparation_phases = ("prepare", "box")
 
     def drive(self, sample):
         """The test on the walled sample; returns ``(ws, rec)``."""
@@ -297,6 +316,18 @@ class WalledBiaxialDriver(Driver):
     def restored_sample(self, sim):
         """``(ws, box)`` of a checkpoint (the box's servo state is the checkpoint's)."""
         return sim, _WallBox.restored(self.resumed["box"])
+
+    def _domain(self, ws):
+        """The domain of ``ws``'s scene as the run made it (the scene of a simulation
+        restored from a checkpoint has the checkpoint's cell instead)."""
+        if self._restored is None or self._restored[0] is not ws:
+            return ws.scene.domain
+
+        def tup(v):
+            return tuple(tup(x) for x in v) if isinstance(v, list) else v
+
+        made = json.loads(self._restored[1])["domain"]
+        return Domain(**{k: tup(v) for k, v in made.items()})
 
     def prepare_walled(self):
         """The walled sample, prepared as the periodic one: the periodic preparation at
@@ -312,32 +343,49 @@ class WalledBiaxialDriver(Driver):
         peak friction angle 18.6 deg against 29.8 deg.
         """
         spec = self.spec
-        sim, _ = self.prepare(friction=False)
-        self.info["periodic_volume_fraction"] = self.info["prepared_volume_fraction"]
         wall_friction = self.prot.wall_friction
-        scene, _, _ = build.walled_box_scene(sim, wall_friction)
-        ws = Simulation(scene, dt=sim.dt)
-        ws.time = sim.time
-        box = _WallBox(self, ws)
-        box.relax(ws, "walled box: re-compression to the confining pressure")
-        self.info["preparation_steps"] += int(ws.step_count)
-        if spec.friction_off_while_compressing and spec.mu > 0:
-            walls = tuple(
-                Wall(
-                    normal=tuple(float(c) for c in ws.wall_n[k]),
-                    position=float(ws.wall_p[k] + ws.wall_n[k] @ ws.origin),
-                    friction=wall_friction,
+        at = self.resumed_state("box")  # resumed in one of the box's relaxations
+        stage = 0
+
+        def control(s, where):
+            state = lambda: {"stage": stage, "box": box.state(), **where}  # noqa: E731
+            self.maybe_checkpoint(s, "box", state)
+
+        if at is None:
+            sim, _ = self.prepare(friction=False)
+            self.info["periodic_volume_fraction"] = self.info["prepared_volume_fraction"]
+            scene, _, _ = build.walled_box_scene(sim, wall_friction)
+            ws = Simulation(scene, dt=sim.dt)
+            ws.time = sim.time
+            box = _WallBox(self, ws)
+        else:
+            ws, box = self._resumed_sim, _WallBox.restored(at["box"])
+            self._open_traj(ws)  # the periodic preparation's, continued (replaced below)
+        switch = spec.friction_off_while_compressing and spec.mu > 0
+        if at is None or at["stage"] == 0:
+            what = "walled box: re-compression to the confining pressure"
+            box.relax(ws, what, control=control, at=at)
+            self.info["preparation_steps"] += int(ws.step_count)
+            if switch:
+                walls = tuple(
+                    Wall(
+                        normal=tuple(float(c) for c in ws.wall_n[k]),
+                        position=float(ws.wall_p[k] + ws.wall_n[k] @ ws.origin),
+                        friction=wall_friction,
+                    )
+                    for k in range(ws.n_walls)
                 )
-                for k in range(ws.n_walls)
-            )
-            sc = build.rebuild(
-                ws, contact=build.contact_law(spec), walls=walls, domain=ws.scene.domain
-            )
-            ws2 = Simulation(sc, dt=ws.dt)
-            ws2.time = ws.time
-            ws = ws2
-            box.t_last = ws.time
-            box.relax(ws, "walled box: relaxation with friction on")
+                sc = build.rebuild(
+                    ws, contact=build.contact_law(spec), walls=walls, domain=self._domain(ws)
+                )
+                ws2 = Simulation(sc, dt=ws.dt)
+                ws2.time = ws.time
+                ws = ws2
+                box.t_last = ws.time
+            at = None  # the relaxation with friction on starts anew
+        stage = 1
+        if switch:
+            box.relax(ws, "walled box: relaxation with friction on", control=control, at=at)
             self.info["preparation_steps"] += int(ws.step_count)
         if self.traj is not None:  # the trajectory is the box's (its walls, its frames)
             self.traj.close()
