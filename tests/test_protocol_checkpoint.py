@@ -10,6 +10,11 @@ resumed too. Data variables and every attribute but the wall time are compared.
 The repeated work is bounded by the checkpoint rule: a checkpoint is written at the first
 chunk boundary at or after each multiple of the interval, so the one on disk at the kill
 is less than one interval plus one control chunk (200 steps) behind the killed process.
+
+The walled box (with ``trajectory = true``: the file is continued), the die and cyclic
+axial loading are resumed from copies of the checkpoints an uninterrupted run wrote, taken
+in each stage (60 disks, the feature sets of the registry, die and modes tests); the walled
+box also from a real SIGKILL.
 """
 
 from __future__ import annotations
@@ -218,9 +223,11 @@ def test_the_walled_box_resumes_bit_for_bit(tmp_path, monkeypatch):
     the resumed ones: it equals the uninterrupted run's but for its creation time, also when
     the file already holds every frame of the finished run ("late": a killed run leaves
     frames written after its last checkpoint; they are written again)."""
+    monkeypatch.chdir(tmp_path)
+    killed = _killed_walled_box(tmp_path)
     config = {
         "type": "walled_biaxial",
-        **{"N": 60, "seed": 3, "strain": 0.01, "outputs": 20},
+        **{"N": 60, "seed": 3, "strain": 0.01, "outputs": 20, "inertial_number": 1e-3},
         **{"trajectory": True, "trajectory_every": 2},
     }
     test = lambda phase, st: phase == "walled" and len(st["recorder"]["rows"]) > 3  # noqa: E731
@@ -232,6 +239,45 @@ def test_the_walled_box_resumes_bit_for_bit(tmp_path, monkeypatch):
         "box, friction on": lambda phase, st: phase == "box" and st["stage"] == 1,
     }
     _resumed_from_kept(tmp_path, monkeypatch, config, 1000, wanted, late={"late"})
+    # the killed process resumed
+    assert main(["run", "w.toml", "--out", "killed", "--resume", *killed]) == 0
+    out = tmp_path / "killed"
+    assert not (out / CHECKPOINT).exists() and not list(out.glob("*.tmp"))
+    a = _series(tmp_path / "a" / "timeseries.nc")
+    _same(a, _series(out / "timeseries.nc"), "killed")
+    _same_trajectory(tmp_path / "a" / "trajectory.nc", out / "trajectory.nc", "killed")
+
+
+def _killed_walled_box(tmp_path) -> list[str]:
+    """A real SIGKILL of ``micromacro run`` on the walled box (``w.toml``: the protocol of
+    :func:`test_the_walled_box_resumes_bit_for_bit`) into ``killed``, once its checkpoint
+    has reached the test (the frames it wrote after that checkpoint stay in the trajectory's
+    temporary file, which it left open). Returns the options of the run."""
+    toml = TOML.replace('"biaxial"', '"walled_biaxial"').replace(
+        "outputs = 20\n", "outputs = 20\ntrajectory = true\ntrajectory_every = 2\n"
+    )
+    (tmp_path / "w.toml").write_text(toml)
+    args = ["--no-plots", "--quiet", "--checkpoint-every", "1000"]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    cmd = [sys.executable, "-m", "micromacro.app.cli", "run", "w.toml", "--out", "killed", *args]
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
+    )
+    ck = tmp_path / "killed" / CHECKPOINT
+    t0 = time.time()
+    try:
+        while time.time() - t0 < 300 and proc.poll() is None:
+            if ck.exists() and _step(ck)[0] == "walled":
+                break
+            time.sleep(0.02)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    err = proc.stderr.read().decode()
+    assert proc.returncode == -signal.SIGKILL, err  # killed, not finished
+    assert _step(ck)[0] == "walled"
+    assert list((tmp_path / "killed").glob("trajectory.nc.*.tmp"))
+    return args
 
 
 def test_the_die_resumes_bit_for_bit(tmp_path, monkeypatch):
