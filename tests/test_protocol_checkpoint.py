@@ -300,3 +300,18 @@ def test_cyclic_axial_resumes_bit_for_bit(tmp_path, monkeypatch):
     config.update(inertial_number=1e-3, relax_ratio=1e-2)
     pick = lambda phase, st: phase == "axial" and len(st["recorder"]["rows"]) > 12  # noqa: E731
     _resumed_from_kept(tmp_path, monkeypatch, config, 500, {"cycle": pick})
+
+
+def test_prepare_resumes_bit_for_bit(tmp_path, monkeypatch):
+    """``type = "prepare"`` with ``volume_fraction`` (60 disks, as tests/test_progress.py and
+    tests/test_protocols_modes.py), resumed from a checkpoint of the recorded preparation
+    (the series recorded so far is in it), of the strain to the volume fraction and of the
+    rest after it."""
+    config = {"type": "prepare", "N": 60, "relax_ratio": 1e-2, "outputs": 10}
+    config["volume_fraction"] = 0.8
+    wanted = {
+        "preparation": lambda phase, st: phase == "prepare" and st["stage"] == "servo",
+        "strain": lambda phase, st: phase == "volume_fraction" and st["stage"] == 0,
+        "rest": lambda phase, st: phase == "volume_fraction" and st["stage"] == 1,
+    }
+    _resumed_from_kept(tmp_path, monkeypatch, config, 500, wanted)

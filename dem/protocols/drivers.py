@@ -379,7 +379,7 @@ class Driver:
             return (
                 "this protocol does not checkpoint yet (these do: isotropic, uniaxial, "
                 "deviatoric, biaxial, isobaric, tension, preloaded, simple_shear, cyclic, "
-                "walled_biaxial, die)"
+                "walled_biaxial, die, prepare)"
             )
         return None
 
@@ -552,6 +552,8 @@ class Driver:
         rv = self.max_rate() * d
         if st is None:
             sim.set_velocity_gradient(-rv * np.eye(d) / d)
+        elif rec is not None:  # the series the preparation recorded (made for the gas)
+            restore_recorder(rec, st["recorder"])
         max_steps = int(10 * math.log(0.95 / 0.05) / (rv * sim.dt) + 2e5)
         # the steps of this call (a sample may come back for another call: preloaded)
         start = sim.step_count if st is None else int(st["start"])
@@ -559,7 +561,8 @@ class Driver:
 
         def state():
             servo = {"servo": servo_state(cb)} if saved["stage"] == "servo" else {}
-            return {**saved, **servo}
+            recorded = {"recorder": recorder_state(rec)} if rec is not None else {}
+            return {**saved, **servo, **recorded}
 
         def control(s):
             cb(s)
@@ -576,9 +579,11 @@ class Driver:
         phi_rcp = PHI_RCP[d]
         try:
 
-            def step(n=every):
+            def step(n, sample):
+                # sampling every ``sample`` steps of the step count (a resumed block, shorter,
+                # samples where the whole one did)
                 if rec is not None:
-                    self.run_steps(sim, n, rec, n, chunk=chunk, bar=bar, callback=control)
+                    self.run_steps(sim, n, rec, sample, chunk=chunk, bar=bar, callback=control)
                 else:
                     sim.run(n, callback=lambda s: (bar(s), control(s)), chunk=chunk)
 
@@ -591,7 +596,7 @@ class Driver:
                 while np.trace(sim.stress()) / d < 0.5 * spec.pressure:
                     squeeze = max(math.log(phi_rcp * sim.volume / pv), 0.0) / (rv * sim.dt)
                     bar.stage("compress", squeeze + rest)
-                    step(chunk)
+                    step(chunk, chunk)
                     if sim.step_count > max_steps:
                         raise RuntimeError(
                             f"preparation: pressure {np.trace(sim.stress()) / d:.4g} still "
@@ -609,7 +614,7 @@ class Driver:
                 bar.stage(stage, (3 - ok) * every + rest - 3 * every)
                 end = sim.step_count + every if end is None else end
                 saved = {"call": call, "stage": "servo", "ok": ok, "end": end, "start": start}
-                step(end - sim.step_count)
+                step(end - sim.step_count, every)
                 end = None
                 p = np.trace(sim.stress()) / d
                 ek = sim.kinetic_energy() + sim.rotational_energy()

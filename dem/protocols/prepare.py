@@ -8,7 +8,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from dem.protocols.config import Protocol, check_number
-from dem.protocols.drivers import Driver, particle_volumes, register
+from dem.protocols.drivers import (
+    Driver,
+    particle_volumes,
+    recorder_state,
+    register,
+    restore_recorder,
+)
+from dem.timeseries import Recorder
 
 
 @dataclass(frozen=True)
@@ -30,6 +37,18 @@ class PrepareDriver(Driver):
     an isotropic strain to that volume fraction and 5000 steps at rest."""
 
     config = Prepare
+    checkpointable = True
+
+    def sample_checkpoint(self, sample):
+        """The prepared simulation and the series recorded so far."""
+        sim, rec = sample
+        return sim, {"recorder": recorder_state(rec)}
+
+    def restored_sample(self, sim):
+        """``(sim, rec)`` of a checkpoint (the series is the checkpoint's)."""
+        rec = Recorder(sim, density=self.spec.density)
+        restore_recorder(rec, self.resumed["recorder"])
+        return sim, rec
 
     def start(self):
         """The preparation itself, recorded: ``(sim, rec)``."""
@@ -44,15 +63,29 @@ class PrepareDriver(Driver):
 
     def _to_volume_fraction(self, sim, rec, phi):
         d = self.d
-        pv = float(np.sum(particle_volumes(sim)))
-        e = math.log(phi * sim.volume / pv)
-        r = self.max_rate() * d
-        # a whole number of steps, the rate lowered to land on the target (the cell's
-        # second-order update of dH/dt = L H is then off by n (r dt / d)^3 / 6 in ln V)
-        n = max(1, math.ceil(abs(e) / (r * sim.dt)))
-        r = abs(e) / (n * sim.dt)
-        sim.set_velocity_gradient(-math.copysign(r, e) * np.eye(d) / d)
-        self.run_steps(sim, n, rec, max(1, n // 20))
-        sim.set_velocity_gradient(np.zeros((d, d)))
-        self.run_steps(sim, 5000, rec, 1000)
+        at = self.resumed_state("volume_fraction")  # resumed in the strain or the rest
+        if at is None:
+            pv = float(np.sum(particle_volumes(sim)))
+            e = math.log(phi * sim.volume / pv)
+            r = self.max_rate() * d
+            # a whole number of steps, the rate lowered to land on the target (the cell's
+            # second-order update of dH/dt = L H is then off by n (r dt / d)^3 / 6 in ln V)
+            n = max(1, math.ceil(abs(e) / (r * sim.dt)))
+            r = abs(e) / (n * sim.dt)
+            sim.set_velocity_gradient(-math.copysign(r, e) * np.eye(d) / d)
+            stage, end = 0, sim.step_count + n
+        else:  # the velocity gradient is the checkpoint's
+            n, stage, end = int(at["n"]), int(at["stage"]), int(at["end"])
+
+        def state():
+            return {"n": n, "stage": stage, "end": end, "recorder": recorder_state(rec)}
+
+        def control(s):
+            self.maybe_checkpoint(s, "volume_fraction", state)
+
+        if stage == 0:
+            self.run_steps(sim, end - sim.step_count, rec, max(1, n // 20), callback=control)
+            sim.set_velocity_gradient(np.zeros((d, d)))
+            stage, end = 1, sim.step_count + 5000
+        self.run_steps(sim, end - sim.step_count, rec, 1000, callback=control)
         return rec
