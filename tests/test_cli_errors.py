@@ -68,7 +68,7 @@ def _setup(d: Path) -> None:
     big = "[scene]\ndimension = 2\nN = 1000000000000\n"
     (d / "big.toml").write_text(PROTOCOL.replace("[scene]\ndimension = 2\n", big))
     (d / "bigscene.toml").write_text(BIG_SCENE)
-    (d / "gas.toml").write_text(PROTOCOL.replace('"biaxial"', '"isotropic"\nstart = "gas"'))
+    (d / "wave.toml").write_text(PROTOCOL.replace('"biaxial"\nstrain = 0.01', '"wave"'))
 
 
 BIG_SCENE = """[scene]
@@ -117,7 +117,7 @@ CASES = [
     ("memory-scene", ["run", "bigscene.toml"], "particles.generate.count = 1000000000000"),
     ("checkpoint-0", ["run", "p.toml", "--checkpoint-every", "0"], "--checkpoint-every = 0"),
     ("checkpoint-minus", ["run", "p.toml", "--checkpoint-every=-9"], "--checkpoint-every = -9"),
-    ("checkpoint-protocol", ["run", "gas.toml", "--checkpoint-every", "9"], 'start = "gas"'),
+    ("checkpoint-protocol", ["run", "wave.toml", "--checkpoint-every", "9"], "'wave'"),
     ("resume-scene", ["run", "bigscene.toml", "--resume"], "a plain scene: --checkpoint"),
     ("problem-type", ["solve", "solve.toml"], "footng"),
     ("argparse", ["cg", "traj.nc"], "-o/--output"),

@@ -315,3 +315,16 @@ def test_prepare_resumes_bit_for_bit(tmp_path, monkeypatch):
         "rest": lambda phase, st: phase == "volume_fraction" and st["stage"] == 1,
     }
     _resumed_from_kept(tmp_path, monkeypatch, config, 500, wanted)
+
+
+def test_isotropic_from_the_gas_resumes_bit_for_bit(tmp_path, monkeypatch):
+    """The jamming test's protocol (``start = "gas"``, fast to ``fast_until``, then to
+    ``volume_fraction``; 60 disks at mu = 0 as in tests/test_protocols.py), resumed from a
+    checkpoint of the fast compression, of the rest after it and of the measured one."""
+    config = {"type": "isotropic", "start": "gas", "fast_until": 0.8, "volume_fraction": 0.84}
+    config.update(N=60, outputs=20, mu=0.0, friction_off_while_compressing=False)
+    wanted = {
+        stage: lambda phase, st, stage=stage: phase == "gas" and st["stage"] == stage
+        for stage in ("fast", "rest", "path")
+    }
+    _resumed_from_kept(tmp_path, monkeypatch, config, 500, wanted)

@@ -20,8 +20,10 @@ from dem.protocols.drivers import (
     particle_volumes,
     peak_results,
     phase_state,
+    recorder_state,
     register,
     restore_phase_state,
+    restore_recorder,
     stress_error,
 )
 from dem.simulation import Simulation
@@ -243,12 +245,6 @@ class IsotropicDriver(StrainPathDriver):
         self._open_traj(sim)
         return sim
 
-    def cannot_checkpoint(self):
-        """From the gas (``start = "gas"``) the run does not checkpoint yet."""
-        if self.prot.start == "gas":
-            return 'start = "gas" does not checkpoint yet (the prepared sample does)'
-        return super().cannot_checkpoint()
-
     def drive(self, sim):
         """The strain path, or from the gas :meth:`from_gas`; returns ``(sim, rec)``."""
         if self.prot.start == "gas":
@@ -268,34 +264,67 @@ class IsotropicDriver(StrainPathDriver):
         """Mode 0 from the random gas (the jamming test): fast to ``fast_until``, then at the
         protocol rate to ``volume_fraction`` (or along ``path`` in e_V from the gas)."""
         prot, spec, d = self.prot, self.spec, self.d
+        at = self.resumed_state("gas")  # resumed in one of the stages below
         rec = Recorder(sim, density=spec.density)
+        if at is not None:
+            restore_recorder(rec, at["recorder"])
         pv = float(np.sum(particle_volumes(sim)))
         r, unit = self.loading()
         if prot.volume_fraction is not None:
             path = (math.log(prot.volume_fraction * rec.H0.diagonal().prod() / pv),)
         else:
             path = prot.path
-        phi0 = pv / sim.volume
         fast = prot.fast_until
-        rec.observe(sim)
-        if fast is not None and fast > phi0:
-            rf = max(self.max_rate() * d, r)
-            e_fast = math.log(fast / phi0)
-            sim.set_velocity_gradient(rf * unit)
-            n = int(e_fast / (rf * sim.dt))
-            self.run_steps(sim, n, rec, max(1, n // 10))
+        where = {}  # the stage running, the step it ends at (for a checkpoint)
+
+        def state():
+            return {**where, "recorder": recorder_state(rec)}
+
+        def control(s):
+            self.maybe_checkpoint(s, "gas", state)
+
+        if at is None:
+            rec.observe(sim)
+            phi0 = pv / sim.volume
+            stage = "fast" if fast is not None and fast > phi0 else "path"
+            if stage == "fast":
+                rf = max(self.max_rate() * d, r)
+                e_fast = math.log(fast / phi0)
+                sim.set_velocity_gradient(rf * unit)
+                n = int(e_fast / (rf * sim.dt))
+                end, fast_every = sim.step_count + n, max(1, n // 10)
+        else:  # the velocity gradient is the checkpoint's
+            stage, end, fast_every = at["stage"], int(at["end"]), int(at.get("fast_every", 1))
+        if stage == "fast":
+            where.update(stage="fast", end=end, fast_every=fast_every)
+            self.run_steps(sim, end - sim.step_count, rec, fast_every, callback=control)
             # relax the dynamic pressure of the fast phase before the measured compression
             sim.set_velocity_gradient(np.zeros((d, d)))
-            self.run_steps(sim, 2000, rec, 2000)
-        e_now = -math.log(sim.volume / rec.H0.diagonal().prod())
-        total = sum(abs(b - a) for a, b in zip((e_now, *path[:-1]), path, strict=True))
-        every = max(1, int(total / (r * sim.dt) / prot.outputs))
+            stage, end = "rest", sim.step_count + 2000
+        if stage == "rest":
+            where.update(stage="rest", end=end)
+            self.run_steps(sim, end - sim.step_count, rec, 2000, callback=control)
+        if at is not None and at["stage"] == "path":
+            total, every, first = float(at["total"]), int(at["every"]), int(at["segment"])
+        else:
+            e_now = -math.log(sim.volume / rec.H0.diagonal().prod())
+            total = sum(abs(b - a) for a, b in zip((e_now, *path[:-1]), path, strict=True))
+            every = max(1, int(total / (r * sim.dt) / prot.outputs))
+            first = 0
         with self.progress_bar(total / (r * sim.dt), sim, "isotropic") as bar:
-            for target in path:
-                e_now = -math.log(sim.volume / rec.H0.diagonal().prod())
-                delta = target - e_now
-                sim.set_velocity_gradient(math.copysign(r, delta) * unit)
-                self.run_steps(sim, int(abs(delta) / (r * sim.dt)), rec, every, bar=bar)
+            for k, target in enumerate(path):
+                if k < first:
+                    continue
+                if at is not None and at["stage"] == "path" and k == first:
+                    end = int(at["end"])
+                else:
+                    e_now = -math.log(sim.volume / rec.H0.diagonal().prod())
+                    delta = target - e_now
+                    sim.set_velocity_gradient(math.copysign(r, delta) * unit)
+                    end = sim.step_count + int(abs(delta) / (r * sim.dt))
+                where.update(stage="path", segment=k, end=end, total=total, every=every)
+                steps = end - sim.step_count
+                self.run_steps(sim, steps, rec, every, bar=bar, callback=control)
         self.info["strain_rate_driving"] = r
         return sim, rec
 
