@@ -60,28 +60,34 @@ def _step(path: Path) -> tuple[str, int]:
     return read_checkpoint_extra(path)["phase"], step
 
 
-def test_a_killed_run_resumes_bit_for_bit(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "p.toml").write_text(TOML)
-    # the killed run, in its own process
+def _kill(tmp_path, toml: str, out: str, args: list[str], phase: str) -> Path:
+    """Run ``micromacro run toml --out out args`` in its own process and SIGKILL it once its
+    checkpoint is of ``phase``; returns the checkpoint's path."""
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
-    cmd = [sys.executable, "-m", "micromacro.app.cli", "run", "p.toml", "--out", "b", *ARGS]
+    cmd = [sys.executable, "-m", "micromacro.app.cli", "run", toml, "--out", out, *args]
     proc = subprocess.Popen(
         cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
     )
-    ck = tmp_path / "b" / CHECKPOINT
+    ck = tmp_path / out / CHECKPOINT
     t0 = time.time()
     try:
         while time.time() - t0 < 300 and proc.poll() is None:
-            if ck.exists() and _step(ck)[0] == "path":
+            if ck.exists() and _step(ck)[0] == phase:
                 break
-            time.sleep(0.05)
+            time.sleep(0.02)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
     err = proc.stderr.read().decode()
     assert proc.returncode == -signal.SIGKILL, err  # killed, not finished
-    assert not (tmp_path / "b" / "timeseries.nc").exists()
+    assert not (tmp_path / out / "timeseries.nc").exists()
+    return ck
+
+
+def test_a_killed_run_resumes_bit_for_bit(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "p.toml").write_text(TOML)
+    ck = _kill(tmp_path, "p.toml", "b", ARGS, "path")  # the killed run, in its own process
     phase, saved = _step(ck)
     assert phase == "path" and saved - saved // EVERY * EVERY <= CHUNK
     # the uninterrupted run (in this process: the kernel is compiled), keeping a copy of the
@@ -258,23 +264,7 @@ def _killed_walled_box(tmp_path) -> list[str]:
     )
     (tmp_path / "w.toml").write_text(toml)
     args = ["--no-plots", "--quiet", "--checkpoint-every", "1000"]
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
-    cmd = [sys.executable, "-m", "micromacro.app.cli", "run", "w.toml", "--out", "killed", *args]
-    proc = subprocess.Popen(
-        cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
-    )
-    ck = tmp_path / "killed" / CHECKPOINT
-    t0 = time.time()
-    try:
-        while time.time() - t0 < 300 and proc.poll() is None:
-            if ck.exists() and _step(ck)[0] == "walled":
-                break
-            time.sleep(0.02)
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-    err = proc.stderr.read().decode()
-    assert proc.returncode == -signal.SIGKILL, err  # killed, not finished
+    ck = _kill(tmp_path, "w.toml", "killed", args, "walled")
     assert _step(ck)[0] == "walled"
     assert list((tmp_path / "killed").glob("trajectory.nc.*.tmp"))
     return args
