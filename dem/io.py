@@ -41,9 +41,12 @@ class TrajectoryWriter:
         (:func:`contracts.atomic.temporary_path`) until :meth:`close` renames it.
     sim : Simulation
         Supplies the static data (radius, mass, inertia, walls) and provenance.
+    scene : str, optional
+        JSON of the scene for the ``scene`` attribute (default ``sim``'s; a simulation
+        restored from a checkpoint passes that of the run it continues).
     """
 
-    def __init__(self, path, sim):
+    def __init__(self, path, sim, scene: str | None = None):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = temporary_path(self.path)
@@ -57,7 +60,7 @@ class TrajectoryWriter:
         nc.source = f"micromacro dem {__version__}"
         nc.package_version = __version__
         nc.dimension = d
-        nc.scene = json.dumps(sim.scene.to_dict())
+        nc.scene = json.dumps(sim.scene.to_dict()) if scene is None else scene
         nc.seed = -1 if sim.scene.seed is None else int(sim.scene.seed)
         nc.dt = sim.dt
         nc.created = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
@@ -110,13 +113,7 @@ class TrajectoryWriter:
         for name in ("contact_force", "contact_branch", "contact_overlap"):
             var(name, "f8")
         feats = sim.features
-        flags = {
-            "tangential_spring": feats.FRICTION,
-            "rolling_spring": feats.ROLLING,
-            "torsion_spring": feats.TORSION,
-            "max_overlap": feats.NORMAL == 2,
-        }
-        self.history = [name for name, on in flags.items() if on]
+        self.history = _history(feats)
         for name in self.history:
             var("contact_" + name, "f8")
         if sim.n_walls:
@@ -128,6 +125,29 @@ class TrajectoryWriter:
         if feats.ENERGY:
             for name, _ in _ENERGIES:
                 var(name, "f8")
+        nc.sync()  # the header on disk: a killed run's file holds it even before a frame
+
+    @classmethod
+    def resumed(cls, path, tmp, frames: int, contacts: int, sim) -> TrajectoryWriter:
+        """The writer of a killed run, continued: its temporary file ``tmp`` (which holds
+        at least ``frames`` frames and ``contacts`` contacts, the counts of the checkpoint
+        resumed from) opened for appending after them; frames the killed run wrote later
+        are written over (a resumed run writes them again). ``sim``: the restored
+        simulation (its features name the contact history variables)."""
+        self = cls.__new__(cls)
+        self.path, self.tmp = Path(path), Path(tmp)
+        nc = netCDF4.Dataset(self.tmp, "a")
+        have = (nc.dimensions["frame"].size, nc.dimensions["contact"].size)
+        if have[0] < frames or have[1] < contacts:
+            nc.close()
+            raise ValueError(
+                f"{str(self.tmp)!r} holds {have[0]} frames and {have[1]} contacts, fewer than "
+                f"the checkpoint's {frames} and {contacts}: it is not that run's trajectory"
+            )
+        self.nc = nc
+        self.frames, self.ncontacts = int(frames), int(contacts)
+        self.history = _history(sim.features)
+        return self
 
     def write(self, sim) -> None:
         """Append the current state of ``sim`` as a frame."""
@@ -180,3 +200,14 @@ class TrajectoryWriter:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _history(feats) -> list[str]:
+    """The contact history variables (``contact_<name>``) of a kernel's features."""
+    flags = {
+        "tangential_spring": feats.FRICTION,
+        "rolling_spring": feats.ROLLING,
+        "torsion_spring": feats.TORSION,
+        "max_overlap": feats.NORMAL == 2,
+    }
+    return [name for name, on in flags.items() if on]

@@ -260,6 +260,11 @@ class Driver:
     """Whether the test phase (:meth:`drive`) can continue from a checkpoint (see
     :meth:`cannot_checkpoint`)."""
 
+    preparation_phases = ("prepare",)
+    """The checkpoint phases of :meth:`start`: a run resumed in one runs :meth:`start`
+    again, which skips what was finished and continues the simulation of the checkpoint
+    (:attr:`_resumed_sim`)."""
+
     def __init__(
         self,
         cfg: Config,
@@ -296,6 +301,7 @@ class Driver:
         self._resumed_sim = None  # the checkpoint's simulation, for a resume in the preparation
         self._compress_calls = 0  # calls of _compress_to_pressure so far (a checkpoint names one)
         self._restored = None  # (restored simulation, JSON of the scene of its run)
+        self._traj_at = None  # the trajectory a resumed run continues (its file, its counts)
         if checkpoint_every or resume:
             if self.out_dir is None:
                 raise ProtocolError("checkpoints (checkpoint_every, resume) need an out_dir")
@@ -317,9 +323,25 @@ class Driver:
         return _Sampler(rec, extra, self.traj, self.prot.trajectory_every)
 
     def _open_traj(self, sim):
+        """Open the trajectory (with ``trajectory = true``): the first one a resumed run
+        opens continues the file of the checkpoint's (see :meth:`save_checkpoint`)."""
         if self.prot.trajectory and self.traj is None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            self.traj = TrajectoryWriter(self.out_dir / "trajectory.nc", sim)
+            path = self.out_dir / "trajectory.nc"
+            at, self._traj_at = self._traj_at, None
+            if at is None:
+                self.traj = TrajectoryWriter(path, sim, scene=self._engine_scene(sim))
+                return
+            tmp = self.out_dir / at["file"]
+            if not tmp.exists():
+                raise ProtocolError(
+                    f"--resume: the trajectory {str(tmp)!r} the checkpoint continues is "
+                    "missing; remove the checkpoint to run from the beginning"
+                )
+            try:
+                self.traj = TrajectoryWriter.resumed(path, tmp, at["frames"], at["contacts"], sim)
+            except (OSError, ValueError) as e:
+                raise ProtocolError(f"--resume: the trajectory cannot be continued: {e}") from None
 
     @contextmanager
     def progress_bar(self, total, sim, desc=None):
@@ -356,10 +378,9 @@ class Driver:
         if not self.checkpointable:
             return (
                 "this protocol does not checkpoint yet (these do: isotropic, uniaxial, "
-                "deviatoric, biaxial, isobaric, tension, preloaded, simple_shear, cyclic)"
+                "deviatoric, biaxial, isobaric, tension, preloaded, simple_shear, cyclic, "
+                "walled_biaxial, die, prepare)"
             )
-        if self.prot.trajectory:
-            return "a run with trajectory = true cannot checkpoint (the trajectory is streamed)"
         return None
 
     @property
@@ -378,6 +399,12 @@ class Driver:
             "engine_scene": self._engine_scene(sim),
             **state,
         }
+        if self.traj is not None:  # its frames so far, in its temporary file (synced)
+            st["trajectory"] = {
+                "file": self.traj.tmp.name,
+                "frames": self.traj.frames,
+                "contacts": self.traj.ncontacts,
+            }
         self._saved_at = (sim, sim.step_count)
         return sim.save_checkpoint(self.checkpoint_path, extra=_encode(st))
 
@@ -416,6 +443,7 @@ class Driver:
         self._restored = (sim, st["engine_scene"])
         self.info = dict(st["info"])
         self.resumed = st
+        self._traj_at = st.get("trajectory")
         self._saved_at = (sim, sim.step_count)
         return sim
 
@@ -424,6 +452,17 @@ class Driver:
         if self._restored is not None and self._restored[0] is sim:
             return self._restored[1]
         return json.dumps(sim.scene.to_dict())
+
+    def sample_checkpoint(self, sample) -> tuple:
+        """``(sim, state)``: the simulation of the sample :meth:`start` returned and the
+        driver state (JSON-able) its checkpoint holds besides; :meth:`restored_sample` makes
+        the sample again from both."""
+        return sample, {}
+
+    def restored_sample(self, sim):
+        """The sample :meth:`drive` takes, from the simulation of a checkpoint of the test
+        phase (or of ``"started"``); the driver state is in :attr:`resumed`."""
+        return sim
 
     def resumed_state(self, phase: str) -> dict | None:
         """The state saved by phase ``phase`` if this run resumes inside it (else ``None``)."""
@@ -513,6 +552,8 @@ class Driver:
         rv = self.max_rate() * d
         if st is None:
             sim.set_velocity_gradient(-rv * np.eye(d) / d)
+        elif rec is not None:  # the series the preparation recorded (made for the gas)
+            restore_recorder(rec, st["recorder"])
         max_steps = int(10 * math.log(0.95 / 0.05) / (rv * sim.dt) + 2e5)
         # the steps of this call (a sample may come back for another call: preloaded)
         start = sim.step_count if st is None else int(st["start"])
@@ -520,7 +561,8 @@ class Driver:
 
         def state():
             servo = {"servo": servo_state(cb)} if saved["stage"] == "servo" else {}
-            return {**saved, **servo}
+            recorded = {"recorder": recorder_state(rec)} if rec is not None else {}
+            return {**saved, **servo, **recorded}
 
         def control(s):
             cb(s)
@@ -537,9 +579,11 @@ class Driver:
         phi_rcp = PHI_RCP[d]
         try:
 
-            def step(n=every):
+            def step(n, sample):
+                # sampling every ``sample`` steps of the step count (a resumed block, shorter,
+                # samples where the whole one did)
                 if rec is not None:
-                    self.run_steps(sim, n, rec, n, chunk=chunk, bar=bar, callback=control)
+                    self.run_steps(sim, n, rec, sample, chunk=chunk, bar=bar, callback=control)
                 else:
                     sim.run(n, callback=lambda s: (bar(s), control(s)), chunk=chunk)
 
@@ -552,7 +596,7 @@ class Driver:
                 while np.trace(sim.stress()) / d < 0.5 * spec.pressure:
                     squeeze = max(math.log(phi_rcp * sim.volume / pv), 0.0) / (rv * sim.dt)
                     bar.stage("compress", squeeze + rest)
-                    step(chunk)
+                    step(chunk, chunk)
                     if sim.step_count > max_steps:
                         raise RuntimeError(
                             f"preparation: pressure {np.trace(sim.stress()) / d:.4g} still "
@@ -570,7 +614,7 @@ class Driver:
                 bar.stage(stage, (3 - ok) * every + rest - 3 * every)
                 end = sim.step_count + every if end is None else end
                 saved = {"call": call, "stage": "servo", "ok": ok, "end": end, "start": start}
-                step(end - sim.step_count)
+                step(end - sim.step_count, every)
                 end = None
                 p = np.trace(sim.stress()) / d
                 ek = sim.kinetic_energy() + sim.rotational_energy()
@@ -641,14 +685,18 @@ class Driver:
         to ``out_dir/timeseries.nc`` when given). ``self.sim`` is the final state."""
         t_start = time.perf_counter()
         sample = self.load_checkpoint() if self.resume else None
-        if sample is not None and self.resumed["phase"] == "prepare":
+        if sample is not None and self.resumed["phase"] in self.preparation_phases:
             # killed while preparing: start() runs again, its finished parts skipped, and the
             # call of _compress_to_pressure that was running continues from the checkpoint
             self._resumed_sim, sample = sample, None
+        elif sample is not None:
+            self._open_traj(sample)  # the trajectory so far, continued
+            sample = self.restored_sample(sample)
         if sample is None:
             sample = self.start()
             if self.checkpoint_every:
-                self.save_checkpoint(sample, "started")
+                ck_sim, ck_state = self.sample_checkpoint(sample)
+                self.save_checkpoint(ck_sim, "started", **ck_state)
         sim, rec = self.drive(sample)
         if self.traj is not None:
             self.traj.close()
