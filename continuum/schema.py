@@ -204,6 +204,7 @@ def _step_keys(linear_methods) -> dict:
         "line_search": key(Integer, "line-search halvings", "1", ge=0),
         "max_substeps": key(Integer, "sub-steps of a rate model at a point", "1", ge=1),
         "linear": key(Literal[linear_methods], "linear solver of Newton's systems"),
+        "extrapolate": key(bool, "first Newton iterate from the last increment (secant predictor)"),
     }
 
 

@@ -306,6 +306,25 @@ def test_p1_locks_under_plastic_flow_and_p2_does_not(footing_runs):
     assert p2.attrs["bearing_ratio"] < 1.06 * nc
 
 
+def test_secant_predictor_changes_the_iterations_not_the_solution():
+    """The first Newton iterate of a step (secant: the last increment scaled; tangent: the
+    prescribed increment spread with the last tangent) must not change what each step
+    converges to: with the same steps (grow = 1, no cut) the two load curves of a Tresca
+    footing agree to the Newton tolerance. That the secant predictor saves iterations
+    near the limit load is a regression guard (measured 36 against 70 on this mesh;
+    benchmarks/bench_continuum_steps.py has the study-size meshes)."""
+    card = make_card(**SOIL, friction_angle=0.0, dilatancy_angle=0.0)
+    runs = {}
+    for ex in (False, True):
+        ctl = {"extrapolate": ex, "grow": 1.0, "initial_step": 0.125}
+        runs[ex] = P.footing(card, h_edge=0.25, h_far=1.0, settlement=0.1, plateau=0, control=ctl)
+    a, b = (runs[ex].dataset["pressure"].values for ex in (False, True))
+    assert runs[False].result.cuts == runs[True].result.cuts == 0
+    assert len(a) == len(b) == 9
+    np.testing.assert_allclose(b, a, rtol=1e-7, atol=1e-7 * a.max())
+    assert runs[True].result.newton_iterations < 0.7 * runs[False].result.newton_iterations
+
+
 # ---------------------------------------------------------------- failure handling
 
 
