@@ -325,6 +325,20 @@ def test_secant_predictor_changes_the_iterations_not_the_solution():
     assert runs[True].result.newton_iterations < 0.7 * runs[False].result.newton_iterations
 
 
+def test_no_line_search_takes_the_full_newton_update():
+    """``line_search = 0`` (allowed by the schema) is plain Newton, not a crash; on the
+    tiny footing it reaches the limit load of the line-searched run to 1e-3 (steps differ)."""
+    card = make_card(**SOIL, friction_angle=0.0, dilatancy_angle=0.0)
+    q = [
+        P.footing(card, h_edge=0.25, h_far=1.0, settlement=0.05, control={"line_search": n})
+        for n in (0, 8)
+    ]
+    assert q[0].converged and q[1].converged
+    assert q[0].dataset.attrs["bearing_ratio"] == pytest.approx(
+        q[1].dataset.attrs["bearing_ratio"], rel=1e-3
+    )
+
+
 # ---------------------------------------------------------------- failure handling
 
 

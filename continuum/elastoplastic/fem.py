@@ -245,7 +245,9 @@ class StepControl:
     the prescribed increment with the last tangent instead, which from a plastic state
     starts far from it. Measured on the footings (benchmarks/bench_continuum_steps.py):
     about half the Newton iterations, and a circular footing on a fine mesh in 11 load
-    steps instead of 40.
+    steps instead of 39. ``line_search`` is the number of trial lengths 1, 1/2, 1/4, ...
+    of a Newton update (the one with the smallest residual is taken when none decreases
+    it enough); 0 takes the full update.
     """
 
     initial_step: float = 0.1
@@ -385,7 +387,7 @@ def _newton(disc, model, load, state, lam, ctl, free, du_pred=None):
         # backtracking line search on the residual norm
         best = None
         a = 1.0
-        for _ in range(ctl.line_search):
+        for _ in range(max(ctl.line_search, 1)):  # 0: the full step only
             ut = u.copy()
             ut[free] += a * du
             out = evaluate(ut)
