@@ -8,7 +8,7 @@ Printed side by side: the limit load q / c, load steps, step cuts, Newton iterat
 the converged steps and CPU time (``time.process_time``; the machine may be shared).
 
 Cases: strip, Tresca (phi = 0) and Mohr-Coulomb (phi = psi = 30 deg), P2, h_edge = B/20
-(the mesh of tests/test_continuum_ep.py); circular, Tresca, P2, h_edge = B/40 and B/80
+(the mesh of tests/test_continuum_ep.py); circular, Tresca, P2, h_edge = B/40, B/80 and B/160
 (reference N_c = 6.0482, rough). Card E = 1e7 Pa, nu = 0.3, c = 1e4 Pa.
 
 Writes ``benchmarks/results/continuum_steps.csv``.
@@ -55,6 +55,7 @@ def cases(quick):
         ("strip", 30, 0.05),
         ("circular", 0, 0.025),
         ("circular", 0, 0.0125),
+        ("circular", 0, 0.00625),
     ]
 
 
