@@ -342,4 +342,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # ``python -m micromacro.app.cli``: run the package's module, so its error classes are
+    # the ones USER_ERRORS names (this file's own would be ``__main__.UsageError``)
+    from micromacro.app.cli import main as _main
+
+    sys.exit(_main())
