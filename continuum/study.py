@@ -171,32 +171,13 @@ def build_point(config: dict) -> tuple[dict, MaterialCard, bool]:
 
 def validate_point(config: dict) -> None:
     """Check a study point without solving: files, keys, card entries and units, and the
-    problem file's tables and keys (:func:`continuum.cli.load_config`'s checks). Raises
-    :class:`StudyError` (or the card's / problem file's own error) naming what is wrong."""
-    problem, card, _ = build_point(config)
-    from continuum.cli import FLOW_TYPES, output_options
+    problem file against its schema (:func:`continuum.schema.check_problem_file`: tables,
+    keys, types, ranges). Raises :class:`StudyError` (or the card's / problem file's own
+    error) naming what is wrong."""
+    problem, _, _ = build_point(config)
+    from continuum.schema import check_problem_file
 
-    output_options(problem)
-    ptype = problem.get("problem", {}).get("type")
-    if ptype in FLOW_TYPES:
-        return
-    import inspect
-
-    from continuum.elastoplastic import problems
-
-    if ptype not in problems.PROBLEMS:
-        raise StudyError(f"problem.type = {ptype!r}: one of {sorted(problems.PROBLEMS)}")
-    allowed = set(inspect.signature(problems.PROBLEMS[ptype]).parameters) - {
-        "card",
-        "config",
-        "control",
-        "mesh",
-    }
-    bad = sorted(set(problem["problem"]) - allowed - {"type", "card"})
-    if bad:
-        raise StudyError(
-            f"problem: unknown key(s) {bad} for type {ptype!r}; allowed: {sorted(allowed)}"
-        )
+    check_problem_file(problem)
 
 
 def _number(v):
