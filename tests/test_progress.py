@@ -26,3 +26,23 @@ def test_preparation_bar_ends_at_the_steps_it_took(monkeypatch):
     (bar,) = bars
     assert bar.n == bar.total == steps
     assert bar.desc == "prepare: relax, friction on"
+
+
+def test_every_bar_of_a_strain_path_run_ends_at_100_percent(monkeypatch):
+    """A biaxial test (preparation, then the strain path): every bar closes with n == total,
+    the steps the run took. The strain path's total is planned from the path's length over
+    r dt, and its segments are rounded to whole steps, so before this the bar ended at
+    e.g. 6655/6654."""
+    bars = []
+
+    class Recorded(tqdm.auto.tqdm):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            bars.append(self)
+
+    monkeypatch.setattr(tqdm.auto, "tqdm", Recorded)
+    cfg = {"type": "biaxial", "N": 60, "relax_ratio": 1e-2, "strain": 0.01, "outputs": 5}
+    run_protocol(cfg, progress=True)
+    assert len(bars) == 2, [b.desc for b in bars]
+    for bar in bars:
+        assert bar.n == bar.total > 0, (bar.desc, bar.n, bar.total)

@@ -154,6 +154,13 @@ class _Bar:
     def start(self, sim):
         self.last = sim.step_count
 
+    def finish(self):
+        """The work is done: the total becomes the steps actually taken (a total planned
+        from rounded segment lengths can be off by a step or two), so the bar ends at 100 %."""
+        if self.bar is not None and self.bar.n != self.bar.total:
+            self.bar.total = self.bar.n
+            self.bar.refresh()
+
     def close(self):
         if self.bar is not None:
             self.bar.close()
@@ -185,9 +192,7 @@ class _StageBar(_Bar):
             self.bar.total = self.done + max(int(remaining), 0)
 
     def close(self):
-        if self.bar is not None:
-            self.bar.total = self.bar.n
-            self.bar.refresh()
+        self.finish()
         super().close()
 
 
@@ -346,11 +351,13 @@ class Driver:
     @contextmanager
     def progress_bar(self, total, sim, desc=None):
         """A tqdm bar of ``total`` steps from ``sim``'s step count (when ``progress``), named
-        ``desc`` (default the protocol type); closed on leaving the block."""
+        ``desc`` (default the protocol type); closed on leaving the block, at 100 % of the
+        steps taken when the block ends normally (a failed run's bar stays where it stopped)."""
         bar = _Bar(total, desc or self.prot.type, self.progress)
         bar.start(sim)
         try:
             yield bar
+            bar.finish()
         finally:
             bar.close()
 
