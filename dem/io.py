@@ -21,6 +21,9 @@ from contracts.atomic import commit_temporary, temporary_path
 from dem import __version__
 
 # contract-1 energy variables and their keys in Simulation.energies()
+#: contacts per HDF5 chunk of the contact variables (16384 contacts: 384 kB of 3D forces)
+CONTACT_CHUNK = 16384
+
 _ENERGIES = (
     ("elastic_energy", "elastic"),
     ("dissipated_energy", "dissipated"),
@@ -87,7 +90,13 @@ class TrajectoryWriter:
         def var(name, dtype, **attrs):
             # dims, units and long name from the one table of contract 1
             spec = TRAJECTORY[name]
-            v = nc.createVariable(name, dtype, spec.dims_for(d), zlib=False)
+            dims = spec.dims_for(d)
+            chunks = None
+            if dims and dims[0] == "contact":
+                # netCDF's default chunk of an unlimited dim with a fixed trailing one is one
+                # row: a contact per chunk made reads of a long run's contacts crawl
+                chunks = (CONTACT_CHUNK, *(len(nc.dimensions[n]) for n in dims[1:]))
+            v = nc.createVariable(name, dtype, dims, zlib=False, chunksizes=chunks)
             v.setncatts({**spec.attrs(d), **attrs})
             return v
 

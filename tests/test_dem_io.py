@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import warnings
 
+import netCDF4
 import numpy as np
 import pytest
 import xarray as xr
@@ -21,6 +22,7 @@ from test_dem_stability import head_on
 
 from contracts import TRAJECTORY, validate
 from dem import __version__
+from dem.io import CONTACT_CHUNK
 from dem.simulation import BlowUpError, Simulation
 from micromacro.trajectory import get_frame, read_trajectory, validate_trajectory
 
@@ -103,6 +105,12 @@ def test_trajectory_follows_contract_1(dim, tmp_path):
                 np.testing.assert_array_equal(ds[var].values[sl], c[key], err_msg=f"{k} {key}")
         assert np.any(ds["contact_j"].values < 0)  # wall contacts, j = -1 - wall
         assert ds["contact_j"].values.min() >= -sim.n_walls
+    # every contact variable is stored in chunks of many contacts: netCDF's default, one
+    # contact per chunk, made 1e6 contacts take 24 s to write and 24 s to read (0.2 s now)
+    with netCDF4.Dataset(path) as nc:
+        for name, var in nc.variables.items():
+            if var.dimensions[:1] == ("contact",):
+                assert var.chunking()[0] == CONTACT_CHUNK >= 4096, name
     # micromacro reads and validates it, frame by frame
     ds = read_trajectory(path)
     validate_trajectory(ds)
