@@ -55,6 +55,28 @@ def test_adaptive_circular_footing_converges_to_the_exact_nc():
     assert err[1] < 0.65 * err[0] and err[2] < 0.65 * err[1], err
     assert err[2] < 0.10
     assert a["limit_pressure"] == a["adapt_limit_pressure"][-1]
+    # Aitken's extrapolation of the three limit loads is closer to the exact N_c than the
+    # finest mesh (validation against the closed form; measured -3.0 % against +8.0 %)
+    q_inf = a["limit_pressure_extrapolated"] / 1e4
+    assert abs(q_inf / 5.6916 - 1) < 0.5 * err[2]
+    assert a["adapt_error_estimate"] == pytest.approx(
+        abs(err[2] + 1 - q_inf / 5.6916) / (q_inf / 5.6916)
+    )
+
+
+def test_limit_load_extrapolation_is_exact_for_a_geometric_sequence():
+    """Aitken's delta-squared: q_k = q_inf + C r^k is extrapolated to q_inf exactly (to
+    round-off), with the last member's error |C r^k| / q_inf; two members give the last
+    change, a sequence that does not converge geometrically is not extrapolated."""
+    for r, c in ((0.5, 3.0), (0.3, -2.0), (0.8, 1.0)):
+        q = [10.0 + c * r**k for k in range(4)]
+        q_inf, err = problems.limit_load_extrapolation(q)
+        assert q_inf == pytest.approx(10.0, rel=1e-13)
+        assert err == pytest.approx(abs(c) * r**3 / 10.0, rel=1e-10)
+    assert problems.limit_load_extrapolation([2.0, 1.0]) == (1.0, 1.0)
+    q_inf, err = problems.limit_load_extrapolation([3.0, 2.0, 2.5])  # oscillating
+    assert (q_inf, err) == (2.5, pytest.approx(0.2))
+    assert np.isnan(problems.limit_load_extrapolation([1.0])[1])
 
 
 def test_a_square_footing_is_refused_by_name():

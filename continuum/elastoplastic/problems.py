@@ -24,6 +24,7 @@ the fill prestress (``die``), a tenth of the elastic gravity stress (``slope``).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -427,26 +428,67 @@ def _plastic_work(sol: Solution) -> np.ndarray:
     return np.abs(w) * area
 
 
+def limit_load_extrapolation(q) -> tuple[float, float]:
+    """The limit of a sequence of limit loads ``q`` from successively refined meshes, and
+    the estimated relative error of its last member.
+
+    With three or more members whose last two differences have the same sign and shrink
+    (ratio rho = d_k / d_(k-1) in (0, 0.9)), Aitken's delta-squared estimate of a
+    geometrically converging sequence: q_inf = q_k + d_k rho / (1 - rho), d_k = q_k -
+    q_(k-1) (as Richardson extrapolation does with the convergence rate measured instead of
+    assumed); the error estimate is |q_k - q_inf| / |q_inf|. Otherwise (two members, or no
+    geometric convergence seen yet) q_inf is the last member and the error estimate is the
+    last relative change, |d_k| / |q_k| (one member: NaN, NaN).
+
+    Parameters
+    ----------
+    q : sequence of float
+        Limit loads (any unit), coarsest mesh first.
+
+    Returns
+    -------
+    q_inf : float
+        Extrapolated limit load (the unit of ``q``).
+    error : float
+        Estimated relative error of ``q[-1]`` (dimensionless, >= 0).
+    """
+    q = [float(v) for v in q]
+    if len(q) < 2:
+        return (q[-1] if q else float("nan")), float("nan")
+    d1 = q[-1] - q[-2]
+    if len(q) >= 3:
+        d0 = q[-2] - q[-3]
+        rho = d1 / d0 if d0 != 0 else float("nan")
+        if 0.0 < rho < 0.9:
+            q_inf = q[-1] + d1 * rho / (1.0 - rho)
+            return q_inf, abs(q[-1] - q_inf) / abs(q_inf)
+    return q[-1], abs(d1) / max(abs(q[-1]), 1e-300)
+
+
 def _adaptive_footing(card, kw, mesh, cycles, fraction, tol) -> Solution:
     if not (isinstance(cycles, int) and cycles >= 1):
         raise ValueError(f"adapt_cycles = {cycles!r}: an integer >= 1")
     if not 0.0 < tol < 1.0:
         raise ValueError(f"adapt_tol = {tol!r}: in (0, 1)")
     doerfler_marking(np.ones(1), fraction)  # checks the fraction before any work
-    dofs, qs, walls = [], [], []
+    dofs, qs, walls, cpus, errs = [], [], [], [], []
     for cycle in range(cycles + 1):
+        cpu = time.process_time()
         sol = footing(card, mesh=mesh, **kw)
         ds = sol.dataset
         dofs.append(int(ds.attrs["dofs"]))
         qs.append(float(ds.attrs["limit_pressure"]))
         walls.append(float(ds.attrs["wall_time_s"]))
+        cpus.append(time.process_time() - cpu)
         if not sol.converged:
             break
-        if cycle > 0 and abs(qs[-1] - qs[-2]) <= tol * abs(qs[-1]):
+        errs.append(limit_load_extrapolation(qs)[1])
+        if cycle > 0 and errs[-1] <= tol:
             break
         if cycle == cycles:
             break
         mesh = mesh.refined(doerfler_marking(_plastic_work(sol), fraction))
+    q_inf, err = limit_load_extrapolation(qs)
     ds.attrs.update(
         {
             "adaptive": 1,
@@ -454,6 +496,9 @@ def _adaptive_footing(card, kw, mesh, cycles, fraction, tol) -> Solution:
             "adapt_dofs": dofs,
             "adapt_limit_pressure": qs,
             "adapt_wall_time_s": walls,
+            "adapt_cpu_time_s": cpus,
+            "adapt_error_estimate": err,
+            "limit_pressure_extrapolated": q_inf,
             "adapt_fraction": float(fraction),
             "adapt_tol": float(tol),
         }
@@ -546,10 +591,15 @@ def footing(
         plastic work (Doerfler marking of the element indicator eta_e = sigma : eps_p,
         integrated over the element, at the limit state), refine them (conforming
         red-green-blue bisection, :meth:`skfem.MeshTri.refined`), solve again from the
-        start, until the limit load changes by less than ``adapt_tol`` (relative) between
-        two cycles or after ``adapt_cycles`` refinements. The dataset is that of the last
-        mesh; its attrs ``adapt_dofs``, ``adapt_limit_pressure`` and ``adapt_wall_time_s``
-        list every cycle.
+        start, until the estimated relative error of the limit load is below ``adapt_tol``
+        or after ``adapt_cycles`` refinements. The estimate
+        (:func:`limit_load_extrapolation`) is the last relative change over the first two
+        cycles, then Aitken's extrapolation of the cycles' limit loads, which converge
+        geometrically (each cycle halves the error). The dataset is that of the last mesh
+        (``limit_pressure`` its limit load); its attrs ``adapt_dofs``,
+        ``adapt_limit_pressure``, ``adapt_wall_time_s`` and ``adapt_cpu_time_s`` list every
+        cycle, ``limit_pressure_extrapolated`` is the extrapolated limit (Pa) and
+        ``adapt_error_estimate`` the estimated relative error of ``limit_pressure``.
     mesh : skfem.MeshTri, optional
         The half-domain's mesh instead of :func:`footing_mesh` (x >= 0, the surface at
         y = 0, the footing on 0 <= x <= width / 2 with a node at x = width / 2, the domain
