@@ -84,3 +84,22 @@ def test_a_square_footing_is_refused_by_name():
         problems.footing(_tresca(), shape="square")
     with pytest.raises(ValueError, match="adapt_cycles"):
         problems.footing(_tresca(), adaptive=True, adapt_cycles=0)
+
+
+def test_adaptive_benchmark_runs_at_toy_size(load_script, tmp_path):
+    """benchmarks/bench_footing_adaptive.py --quick on the Tresca strip: uniform P1, uniform
+    P2 and adaptive P2 rows, CPU times cumulative over the adaptive cycles, and the chart."""
+    bench = load_script("benchmarks/bench_footing_adaptive.py")
+    assert bench.main(["--quick", "--cases", "strip0", "--out", str(tmp_path)]) == 0
+    import csv
+
+    rows = list(csv.DictReader(open(tmp_path / "footing_adaptive.csv")))
+    methods = {r["method"] for r in rows}
+    assert methods == {"uniform P1", "uniform P2", "adaptive P2"}
+    ad = [r for r in rows if r["method"] == "adaptive P2"]
+    assert len(ad) == 2 and float(ad[1]["cpu_s"]) > float(ad[0]["cpu_s"])
+    # P2 beats P1 on the same mesh (P1 locks under plastic flow)
+    p1 = [abs(float(r["error"])) for r in rows if r["method"] == "uniform P1"]
+    p2 = [abs(float(r["error"])) for r in rows if r["method"] == "uniform P2"]
+    assert min(p2) < min(p1)
+    assert (tmp_path / "footing_adaptive.png").stat().st_size > 0
