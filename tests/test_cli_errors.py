@@ -69,6 +69,14 @@ def _setup(d: Path) -> None:
     (d / "big.toml").write_text(PROTOCOL.replace("[scene]\ndimension = 2\n", big))
     (d / "bigscene.toml").write_text(BIG_SCENE)
     (d / "wave.toml").write_text(PROTOCOL.replace('"biaxial"\nstrain = 0.01', '"wave"'))
+    preload = 'type = "preloaded"\npreparation_pressure = 10.0'
+    (d / "preload.toml").write_text(
+        PROTOCOL.replace('type = "biaxial"', preload) + "pressure = 20.0\n"
+    )
+    fcc = 'type = "wave"\ngeometry = "lattice"\nlayers = 7'
+    (d / "fcc.toml").write_text(
+        PROTOCOL.replace('type = "biaxial"\nstrain = 0.01', fcc).replace("= 2", "= 3")
+    )
 
 
 BIG_SCENE = """[scene]
@@ -119,6 +127,24 @@ CASES = [
     ("checkpoint-minus", ["run", "p.toml", "--checkpoint-every=-9"], "--checkpoint-every = -9"),
     ("checkpoint-protocol", ["run", "wave.toml", "--checkpoint-every", "9"], "'wave'"),
     ("resume-scene", ["run", "bigscene.toml", "--resume"], "a plain scene: --checkpoint"),
+    # the rules across [protocol] and [scene] (dem.protocols.schema.RUN_RULES)
+    (
+        "rule-preparation-pressure",
+        ["run", "preload.toml"],
+        "preload.toml: protocol.preparation_pressure = 10.0: must be >= scene.pressure = 20.0",
+    ),
+    ("rule-fcc-layers", ["run", "fcc.toml"], "fcc.toml: protocol.layers = 7: must be even"),
+    ("vtk-missing", ["vtk", "missing.nc"], "'missing.nc': no such file"),
+    ("vtk-empty", ["vtk", "empty.nc"], "'empty.nc': the file is empty"),
+    ("vtk-text", ["vtk", "text.nc"], "'text.nc': a text file"),
+    ("vtk-truncated", ["vtk", "trunc.nc"], "'trunc.nc': truncated"),
+    ("vtk-corrupted", ["vtk", "corrupt.nc"], "'corrupt.nc': corrupt"),
+    ("vtk-corrupted-inside", ["vtk", "corrupt2.nc"], "decoding"),
+    ("vtk-series", ["vtk", "ts.nc"], "'ts.nc' is an element-test time series"),
+    ("vtk-out-is-input", ["vtk", "traj.nc", "--out", "traj.nc"], "'traj.nc' is also an input"),
+    ("vtk-out-under-file", ["vtk", "traj.nc", "--out", "a_file/v"], "'a_file' is a file"),
+    ("vtk-frames", ["vtk", "traj.nc", "--frames", "abc"], "not a slice: 'abc'"),
+    ("schema-kind", ["schema", "protocl"], "invalid choice: 'protocl'"),
     ("problem-type", ["solve", "solve.toml"], "footng"),
     ("argparse", ["cg", "traj.nc"], "-o/--output"),
 ]

@@ -105,9 +105,14 @@ def test_axial_peak_windows_agree():
 
 
 def test_preparation_below_test_pressure_is_refused_before_work():
-    cfg = parse({"type": "preloaded", "preparation_pressure": 10.0, "pressure": 20.0, "N": 20})
-    with pytest.raises(ProtocolError, match="preparation_pressure"):
-        preloaded_protocol.PreloadedDriver(cfg)
+    """A rule across the tables (the run's schema): refused when the config is made, also
+    against the scene's default pressure (1e-3 k2 / d_mean^(d-2) = 100 N/m here)."""
+    bad = {"type": "preloaded", "preparation_pressure": 10.0, "pressure": 20.0, "N": 20}
+    with pytest.raises(ProtocolError, match=r"preparation_pressure = 10.0: must be >= scene"):
+        parse(bad)
+    with pytest.raises(ProtocolError, match=r"must be >= scene.pressure = 100.0"):
+        parse({"type": "preloaded", "preparation_pressure": 50.0})
+    assert parse({**bad, "preparation_pressure": 20.0}).protocol.preparation_pressure == 20.0
     with pytest.raises(ProtocolError, match="preparation_pressure"):
         parse({"type": "preloaded", "preparation_pressure": -1.0})
 

@@ -14,7 +14,7 @@ import xarray as xr
 from constitutive.builder import CardBuilder
 from constitutive.card import MaterialCard, Parameter
 from contracts import validate
-from dem.protocols import parse
+from dem.protocols import ProtocolError, parse
 from micromacro.app.cli import main
 from micromacro.app.predict import PredictError, compare, predict
 
@@ -212,8 +212,8 @@ def test_preloaded_extension_unloads_then_reaches_the_mohr_coulomb_extension_pea
     assert ds["time"].values[-1] == pytest.approx(0.03 / (gd / 2), rel=1e-12)
     assert "unloaded isotropically" in ds.attrs["prediction_note"]
     assert "does not say the preparation" in ds.attrs["prediction_note"]
-    with pytest.raises(PredictError, match="preparation_pressure"):
-        predict(card, cfg2d(type="preloaded", preparation_pressure=P0 / 2, strain=0.03), model)
+    with pytest.raises(ProtocolError, match="preparation_pressure"):  # the run's schema
+        cfg2d(type="preloaded", preparation_pressure=P0 / 2, strain=0.03)
 
 
 def test_preloaded_anisotropic_counts_its_reserve_from_the_start_of_the_test():

@@ -285,10 +285,29 @@ BAD_POINTS = [
         {"points": [{"mu": 0.3}, {"mu": -0.1}]},
         ["campaign.points[1]", "scene.mu = -0.1", ">= 0"],
     ),
+    (  # the rules across [protocol] and [scene] (the run's schema), per merged point
+        {
+            "protocol": 'type = "preloaded"\npreparation_pressure = 50.0\n',
+            "sweep": {"pressure": [40.0, 80.0]},
+        },
+        [
+            "campaign.sweep point pressure = 80.0",
+            "protocol.preparation_pressure = 50.0: must be >= scene.pressure = 80.0",
+        ],
+    ),
+    (
+        {
+            "protocol": 'type = "wave"\ngeometry = "lattice"\ndimension = 3\n',
+            "sweep": {"layers": [8, 9]},
+        },
+        ["campaign.sweep point layers = 9", "protocol.layers = 9: must be even for the fcc"],
+    ),
 ]
 
 
-@pytest.mark.parametrize("design, words", BAD_POINTS, ids=["key", "value"])
+@pytest.mark.parametrize(
+    "design, words", BAD_POINTS, ids=["key", "value", "preparation-pressure", "fcc-layers"]
+)
 def test_a_campaign_refuses_a_bad_point_before_it_starts_anything(
     design, words, tmp_path, monkeypatch, capsys
 ):
@@ -307,7 +326,7 @@ def test_a_campaign_refuses_a_bad_point_before_it_starts_anything(
         for p in design["points"]:
             lines.append("[[campaign.points]]\n")
             lines += [f"{k} = {json.dumps(v)}\n" for k, v in p.items()]
-    lines.append('[protocol]\ntype = "biaxial"\nN = 50\n')
+    lines.append("[protocol]\n" + design.get("protocol", 'type = "biaxial"\n') + "N = 50\n")
     f = tmp_path / "bad.toml"
     f.write_text("".join(lines))
     out = tmp_path / "out"

@@ -65,10 +65,11 @@ def _protocol_scene():
 def _protocol():
     """One row per declaration of a ``[protocol]`` key (a key whose range or meaning depends
     on the type has a row for each), with the types that take it and their defaults; then
-    the cross-field rules and the types they apply to."""
+    the cross-field rules and the types they apply to, and the rules across the tables of a
+    run."""
     from contracts.schema import default_text, range_text, type_word, units_of
     from dem.protocols import config
-    from dem.protocols.schema import type_rules
+    from dem.protocols.schema import run_rules, type_rules
 
     rows = [
         "| key | types | type | default | range | units | meaning |",
@@ -105,6 +106,16 @@ def _protocol():
     rows.append("Rules across keys:")
     rows.append("")
     for r, types in rules.items():
+        what = " ".join((r.__doc__ or r.__name__).split()).replace("``", "`")
+        rows.append(f"- {', '.join(types)}: {what}.")
+    across: dict = {}
+    for t, cls in config.TYPES.items():
+        for r in run_rules(cls):
+            across.setdefault(r, []).append(t)
+    rows.append("")
+    rows.append("Rules across `[protocol]` and `[scene]` (checked with the scene's defaults):")
+    rows.append("")
+    for r, types in across.items():
         what = " ".join((r.__doc__ or r.__name__).split()).replace("``", "`")
         rows.append(f"- {', '.join(types)}: {what}.")
     return "\n".join(rows)

@@ -33,7 +33,12 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from contracts.schema import nearest, plain, validate
-from dem.protocols.schema import DISTRIBUTIONS, protocol_schema, scene_schema  # noqa: F401
+from dem.protocols.schema import (  # noqa: F401
+    DISTRIBUTIONS,
+    protocol_schema,
+    run_schema,
+    scene_schema,
+)
 
 
 class ProtocolError(ValueError):
@@ -221,10 +226,22 @@ SCENE_KEYS = frozenset(f.name for f in fields(SceneSpec))
 
 @dataclass(frozen=True)
 class Config:
-    """A validated protocol with its scene."""
+    """A validated protocol with its scene: each table is checked when made, the rules
+    across them (:data:`dem.protocols.schema.RUN_RULES`, e.g. a preloaded test's
+    preparation pressure not below the scene pressure) here, with the scene's defaults
+    filled in; a violation is a :class:`ProtocolError` naming the key and the value."""
 
     protocol: Protocol
     scene: SceneSpec = field(default_factory=SceneSpec)
+
+    def __post_init__(self):
+        if not isinstance(self.protocol, Protocol) or not isinstance(self.scene, SceneSpec):
+            raise ProtocolError(
+                "Config(protocol, scene): must be a Protocol and a SceneSpec, got "
+                f"{type(self.protocol).__name__} and {type(self.scene).__name__}"
+            )
+        run = {"protocol": plain(self.protocol), "scene": plain(self.scene)}
+        validate(run_schema(self.protocol.type), run, error=ProtocolError)
 
     def to_dict(self) -> dict:
         return {"protocol": _clean(asdict(self.protocol)), "scene": _clean(asdict(self.scene))}

@@ -23,7 +23,6 @@ import numpy as np
 
 from contracts.peak import peak_of_curve
 from dem.protocols import build
-from dem.protocols.config import ProtocolError
 from dem.protocols.drivers import lateral_stress_error, register
 from dem.protocols.strain_paths import StrainPath, StrainPathDriver
 
@@ -41,9 +40,10 @@ class Preloaded(StrainPath):
     extension negative), the other axes held at the scene ``pressure``. E.g.
     ``strain = 0.05`` (biaxial compression) or ``strain = -0.03`` (extension / tension).
     ``preparation_pressure`` must not be below the scene pressure (default: the scene
-    pressure itself, no unloading). The strain rate of
-    ``inertial_number`` is that at the preparation pressure (the pressure scale of the contact
-    overlaps and of the adhesion), not at the lower tested one."""
+    pressure itself, no unloading; a rule across the tables of the run,
+    :data:`dem.protocols.schema.RUN_RULES`, refused when the :class:`Config` is made). The
+    strain rate of ``inertial_number`` is that at the preparation pressure (the pressure
+    scale of the contact overlaps and of the adhesion), not at the lower tested one."""
 
     type: str = "preloaded"
     preparation_pressure: float | None = None
@@ -58,15 +58,10 @@ class PreloadedDriver(StrainPathDriver):
     config = Preloaded
 
     def __init__(self, cfg, *args, **kwargs):  # noqa: D107
-        p = cfg.scene.pressure
+        # not below the scene pressure: a rule of the run's schema (checked in Config)
         p_prep = cfg.protocol.preparation_pressure
         if p_prep is None:
-            p_prep = p
-        if p_prep < p:
-            raise ProtocolError(
-                f"protocol.preparation_pressure = {p_prep!r}: must be >= scene.pressure = {p!r} "
-                "(the sample is unloaded to the tested pressure)"
-            )
+            p_prep = cfg.scene.pressure
         super().__init__(cfg, *args, **kwargs)
         self.p_prep = float(p_prep)
         if self.prot.strain_rate is None:  # the inertial number at the preparation pressure

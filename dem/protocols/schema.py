@@ -12,8 +12,13 @@ Every range of ``[protocol]`` is declared here once: the ranges a key has in eve
 walled box's at most 0.5, a tension's of either sign, the cyclic and the wave ``amplitude``)
 in :data:`TYPE_KEYS`, by protocol class, and the cross-field rules in :data:`TYPE_RULES`.
 So each type's model (:func:`protocol_schema`), its JSON Schema and the generated key table
-show them; a protocol's ``check`` keeps only what needs more than its own keys. Units are
-SI; in 2D stresses are N/m and densities kg/m^2.
+show them; a protocol's ``check`` keeps only what needs more than its own keys. The rules
+across the two tables of a run (a key of ``[protocol]`` against one of ``[scene]``) are in
+:data:`RUN_RULES`, by protocol class, checked by the model of a whole run
+(:func:`run_schema`) whenever a :class:`dem.protocols.config.Config` is made: by
+:func:`dem.protocols.config.parse` and ``load`` (``micromacro run``), by a campaign's check of
+its points and by the Python API alike. Units are SI; in 2D stresses are N/m and densities
+kg/m^2.
 """
 
 from __future__ import annotations
@@ -133,7 +138,7 @@ TYPE_KEYS = {
         **_SIGNED,
         "preparation_pressure": key(
             Real | None,
-            "preloaded: pressure of the preparation (not below the scene pressure)",
+            "preloaded: pressure of the preparation (default and at least the scene pressure)",
             STRESS,
             gt=0,
         ),
@@ -161,7 +166,12 @@ TYPE_KEYS = {
             Real, "wave: source velocity over d_mean sqrt(k2 / m_mean)", "1", gt=0, le=0.1
         ),
         "geometry": key(Literal[GEOMETRIES], "wave: the sample"),
-        "layers": key(Integer, "wave: particles (chain) or layers (lattice) along x", "1", ge=6),
+        "layers": key(
+            Integer,
+            "wave: particles (chain) or layers (lattice; even for the 3D fcc) along x",
+            "1",
+            ge=6,
+        ),
         "cross": key(Integer, "wave, lattice: the cross-section in rows or cells", "1", ge=2),
         "copies": key(Integer, "wave, packing: the prepared cell repeated along x", "1", ge=1),
         "compression": key(
@@ -207,6 +217,42 @@ def _stress_target(self):
 
 #: the cross-field rules of a protocol, by its class (a class has its bases' rules)
 TYPE_RULES = {"StrainPath": (_targets_differ,), "Die": (_stress_target,)}
+
+
+def _scene_pressure(scene) -> float:
+    """``scene.pressure`` [Pa; N/m in 2D] of a ``[scene]`` model, its default when not given
+    (that of :class:`dem.protocols.config.SceneSpec`, known before any work)."""
+    if scene.pressure is not None:
+        return scene.pressure
+    from dem.protocols.config import SceneSpec
+
+    return SceneSpec(**scene.model_dump()).pressure
+
+
+def _preparation_not_below(self):
+    """``protocol.preparation_pressure`` (when given) is not below ``scene.pressure`` (the
+    tested pressure, the sample is unloaded to it; its default ``1e-3 k2 / d_mean^(d-2)``
+    when not given)"""
+    p_prep, p = self.protocol.preparation_pressure, _scene_pressure(self.scene)
+    if p_prep is not None and p_prep < p:
+        why = f"must be >= scene.pressure = {p!r} (the sample is unloaded to the tested pressure)"
+        raise rule("protocol.preparation_pressure", p_prep, why)
+    return self
+
+
+def _fcc_layers_even(self):
+    """``geometry = "lattice"`` with ``scene.dimension = 3`` (the fcc crystal, two atomic
+    planes per cubic cell) has an even ``protocol.layers``"""
+    prot = self.protocol
+    if prot.geometry == "lattice" and self.scene.dimension == 3 and prot.layers % 2:
+        why = "must be even for the fcc lattice (geometry = 'lattice', scene.dimension = 3)"
+        raise rule("protocol.layers", prot.layers, why)
+    return self
+
+
+#: the rules across the tables of a run (``[protocol]`` with ``[scene]``), by protocol class
+#: (a class has its bases' rules); keys are named from the file's top (``protocol.layers``)
+RUN_RULES = {"Preloaded": (_preparation_not_below,), "Wave": (_fcc_layers_even,)}
 
 
 def _phi0_range(self):
@@ -255,20 +301,54 @@ def type_rules(cls) -> tuple:
     return tuple(r for base in reversed(cls.__mro__) for r in TYPE_RULES.get(base.__name__, ()))
 
 
+def run_rules(cls) -> tuple:
+    """The rules across ``[protocol]`` and ``[scene]`` of protocol class ``cls``
+    (:data:`RUN_RULES` along its bases)."""
+    return tuple(r for base in reversed(cls.__mro__) for r in RUN_RULES.get(base.__name__, ()))
+
+
+def rule_text(fn) -> str:
+    """One line of a rule's documentation (its docstring), as the docs show it."""
+    return " ".join((fn.__doc__ or fn.__name__).split()).replace("``", "'")
+
+
+def run_schema(type_: str) -> type[Schema]:
+    """The model of a whole run of ``type = type_``: its ``protocol`` and ``scene`` tables
+    (:func:`protocol_schema`, :func:`scene_schema`) and the rules across them
+    (:func:`run_rules`). :class:`dem.protocols.config.Config` validates with it."""
+    from dem.protocols import config
+
+    return _run_schema(config.TYPES[type_], type_)
+
+
+@functools.cache
+def _run_schema(cls, type_: str) -> type[Schema]:
+    from pydantic import create_model, model_validator
+
+    rules = run_rules(cls)
+    return create_model(
+        f"Run_{type_}",
+        __base__=Schema,
+        __doc__=f"a run of type = {type_!r}" + "".join(f"; {rule_text(r)}" for r in rules),
+        __validators__={r.__name__: model_validator(mode="after")(r) for r in rules},
+        protocol=(protocol_schema(type_), field(..., "the element test and its parameters")),
+        scene=(scene_schema(), field(..., "the sample (flat keys)")),
+    )
+
+
 @functools.cache
 def _protocol_schema(cls, type_: str) -> type[Schema]:
     keys = {**type_keys(cls), "type": key(Literal[type_], PROTOCOL_KEYS["type"]["doc"])}
     rules = type_rules(cls)
-    doc = f"[protocol] of type = {type_!r}" + "".join(
-        "; " + " ".join(r.__doc__.split()).replace("``", "'") for r in rules
-    )
+    doc = f"[protocol] of type = {type_!r}" + "".join(f"; {rule_text(r)}" for r in rules)
     return from_dataclass(cls, keys, name=f"Protocol_{type_}", rules=rules, doc=doc)
 
 
 @functools.cache
 def file_schema() -> type[Schema]:
     """The whole protocol file, every type of ``[protocol]`` as one tagged union (for the
-    JSON Schema of editors; :func:`dem.protocols.config.parse` validates by type)."""
+    JSON Schema of editors; :func:`dem.protocols.config.parse` validates by type, and the
+    rules across the tables, named in the description, with :func:`run_schema`)."""
     from typing import Annotated, Union
 
     from pydantic import Field, create_model
@@ -278,9 +358,15 @@ def file_schema() -> type[Schema]:
     tagged(*config.TYPES)
     types = tuple(protocol_schema(t) for t in config.TYPES)
     union = Annotated[Union[types], Field(discriminator="type")]  # noqa: UP007
+    across: dict = {}  # each rule across the tables, with the types it applies to
+    for t, c in config.TYPES.items():
+        for r in run_rules(c):
+            across.setdefault(r, []).append(t)
     return create_model(
         "ProtocolFile",
         __base__=Schema,
+        __doc__="an element-test file; across the tables: "
+        + "; ".join(f"type = {' or '.join(t)}: {rule_text(r)}" for r, t in across.items()),
         protocol=(union, field(..., "the element test and its parameters")),
         scene=(scene_schema() | None, field(None, "the sample (flat keys)")),
     )

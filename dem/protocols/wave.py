@@ -38,7 +38,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from dem.protocols import build
-from dem.protocols.config import Protocol, ProtocolError
+from dem.protocols.config import Protocol
 from dem.protocols.drivers import Driver, register
 from dem.scene import Domain, Particles, Scene
 from dem.simulation import Simulation
@@ -100,7 +100,9 @@ def lattice_sites(geometry: str, dim: int, layers: int, cross: int, a: float):
     nearest-neighbour distance ``a`` (see :class:`Wave`); chain: the cell is 4a wide across
     (periodic, but no particle meets its image).
 
-    Returns ``(positions (N, d), edges (d,), periodic (d,))``."""
+    Returns ``(positions (N, d), edges (d,), periodic (d,))``. The fcc lattice (3D) has
+    ``layers // 2`` cubic cells along x: an even ``layers`` is a rule of the run's schema
+    (:data:`dem.protocols.schema.RUN_RULES`)."""
     if geometry == "chain":
         x = np.zeros((layers, dim))
         x[:, 0] = a * np.arange(layers)
@@ -114,8 +116,6 @@ def lattice_sites(geometry: str, dim: int, layers: int, cross: int, a: float):
         n, j = np.meshgrid(np.arange(layers), np.arange(rows), indexing="ij")
         x = np.stack([a * (n + 0.5 * (j % 2)), h * j], axis=-1).reshape(-1, 2)
         return x, np.array([layers * a, rows * h]), (True, True)
-    if layers % 2:
-        raise ProtocolError(f"protocol.layers = {layers}: must be even for the fcc lattice")
     A = a * math.sqrt(2.0)  # cube edge
     basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
     cells = np.stack(

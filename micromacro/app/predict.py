@@ -123,23 +123,13 @@ UNLOADING_STEPS = 50
 def preparation_pressure(cfg) -> float:
     """The pressure the sample is prepared at: the ``preloaded`` protocol's
     ``preparation_pressure`` (default the scene pressure), else the scene pressure [Pa; N/m
-    in 2D].
-
-    Raises
-    ------
-    PredictError
-        A preparation pressure below the scene (tested) pressure, as the DEM driver refuses.
+    in 2D]. Never below the scene pressure: a rule of the run's schema, refused when the
+    :class:`dem.protocols.config.Config` is made.
     """
     p = float(cfg.scene.pressure)
     if cfg.protocol.type != "preloaded" or cfg.protocol.preparation_pressure is None:
         return p
-    p_prep = float(cfg.protocol.preparation_pressure)
-    if p_prep < p:
-        raise PredictError(
-            f"protocol.preparation_pressure = {p_prep!r}: must be >= scene.pressure = {p!r} "
-            "(the sample is unloaded to the tested pressure)"
-        )
-    return p_prep
+    return float(cfg.protocol.preparation_pressure)
 
 
 def _path_grid(path, outputs, rate):
