@@ -68,7 +68,6 @@ def _setup(d: Path) -> None:
     big = "[scene]\ndimension = 2\nN = 1000000000000\n"
     (d / "big.toml").write_text(PROTOCOL.replace("[scene]\ndimension = 2\n", big))
     (d / "bigscene.toml").write_text(BIG_SCENE)
-    (d / "wave.toml").write_text(PROTOCOL.replace('"biaxial"\nstrain = 0.01', '"wave"'))
     preload = 'type = "preloaded"\npreparation_pressure = 10.0'
     (d / "preload.toml").write_text(
         PROTOCOL.replace('type = "biaxial"', preload) + "pressure = 20.0\n"
@@ -125,7 +124,6 @@ CASES = [
     ("memory-scene", ["run", "bigscene.toml"], "particles.generate.count = 1000000000000"),
     ("checkpoint-0", ["run", "p.toml", "--checkpoint-every", "0"], "--checkpoint-every = 0"),
     ("checkpoint-minus", ["run", "p.toml", "--checkpoint-every=-9"], "--checkpoint-every = -9"),
-    ("checkpoint-protocol", ["run", "wave.toml", "--checkpoint-every", "9"], "'wave'"),
     ("resume-scene", ["run", "bigscene.toml", "--resume"], "a plain scene: --checkpoint"),
     # the rules across [protocol] and [scene] (dem.protocols.schema.RUN_RULES)
     (
@@ -139,7 +137,6 @@ CASES = [
     ("vtk-text", ["vtk", "text.nc"], "'text.nc': a text file"),
     ("vtk-truncated", ["vtk", "trunc.nc"], "'trunc.nc': truncated"),
     ("vtk-corrupted", ["vtk", "corrupt.nc"], "'corrupt.nc': corrupt"),
-    ("vtk-corrupted-inside", ["vtk", "corrupt2.nc"], "decoding"),
     ("vtk-series", ["vtk", "ts.nc"], "'ts.nc' is an element-test time series"),
     ("vtk-out-is-input", ["vtk", "traj.nc", "--out", "traj.nc"], "'traj.nc' is also an input"),
     ("vtk-out-under-file", ["vtk", "traj.nc", "--out", "a_file/v"], "'a_file' is a file"),

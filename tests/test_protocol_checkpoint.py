@@ -145,6 +145,27 @@ def test_resume_refuses_the_checkpoint_of_another_input(tmp_path, monkeypatch, c
     assert (tmp_path / "b" / CHECKPOINT).read_bytes() == before
 
 
+def test_a_protocol_without_checkpoints_refuses_them_before_work(tmp_path):
+    """Every registered protocol checkpoints; a driver that cannot (``checkpointable =
+    False``, as a new protocol starts) refuses ``checkpoint_every`` and ``resume`` when it is
+    made, naming its type, and writes nothing."""
+    import pytest
+
+    from dem.protocols import ProtocolError, parse
+    from dem.protocols.drivers import DRIVERS
+
+    assert all(cls.checkpointable for cls in DRIVERS.values()), DRIVERS
+
+    class NoCheckpoints(DRIVERS["wave"]):
+        checkpointable = False
+
+    cfg = parse({"type": "wave"})
+    for kw in ({"checkpoint_every": 10}, {"resume": True}):
+        with pytest.raises(ProtocolError, match="'wave': this protocol does not checkpoint"):
+            NoCheckpoints(cfg, tmp_path / "x", **kw)
+    assert not (tmp_path / "x").exists()
+
+
 def _same(a: xr.Dataset, b: xr.Dataset, what: str) -> None:
     """Every variable and every attribute but the wall time equal, bit for bit."""
     assert b.sizes == a.sizes and set(b.data_vars) == set(a.data_vars), what
@@ -318,3 +339,39 @@ def test_isotropic_from_the_gas_resumes_bit_for_bit(tmp_path, monkeypatch):
         for stage in ("fast", "rest", "path")
     }
     _resumed_from_kept(tmp_path, monkeypatch, config, 500, wanted)
+
+
+def test_the_wave_resumes_bit_for_bit(tmp_path, monkeypatch):
+    """The wave through a polydisperse triangular lattice (24 x 6 disks at mu = 0, the
+    feature sets of tests/test_waves.py) with ``relax`` and ``trajectory = true``, resumed
+    from a checkpoint between two quenches of the relaxation, from the sample at rest and
+    from two of the run after the pulse (the second with every frame of the finished run
+    already in the file: a killed run leaves frames written after its last checkpoint). The
+    series and the trajectory, whose coarse-grained stations are the wave's signals, equal
+    the uninterrupted run's bit for bit."""
+    config = {"type": "wave", "geometry": "lattice", "layers": 24, "cross": 3, "mu": 0.0}
+    config.update(distribution="monodisperse", polydispersity=0.002, relax=8.0)
+    config.update(duration=16.0, outputs=32, trajectory=True)
+    rows = lambda st: len(st["recorder"]["rows"])  # noqa: E731
+    wanted = {
+        "relax": lambda phase, st: phase == "relax" and st["quenches"] == 2,
+        "started": lambda phase, st: phase == "started",
+        "wave": lambda phase, st: phase == "wave" and 3 < rows(st) < 20,
+        "late": lambda phase, st: phase == "wave" and rows(st) >= 20,
+    }
+    _resumed_from_kept(tmp_path, monkeypatch, config, 120, wanted, late={"late"})
+
+
+def test_the_wave_through_a_packing_resumes_bit_for_bit(tmp_path, monkeypatch):
+    """The wave through the prepared packing repeated twice (60 disks at mu = 0, the
+    preparation of the jamming test's feature set) with ``trajectory = true``: resumed from
+    the preparation (whose trajectory the wave's replaces), from the long sample at rest and
+    from the run after the pulse."""
+    config = {"type": "wave", "geometry": "packing", "copies": 2, "N": 60, "mu": 0.0}
+    config.update(friction_off_while_compressing=False, relax_ratio=1e-2)
+    config.update(duration=10.0, outputs=20, trajectory=True)
+    wanted = {
+        "preparation": lambda phase, st: phase == "prepare" and st["stage"] == "servo",
+        "started": lambda phase, st: phase == "started",
+    }
+    _resumed_from_kept(tmp_path, monkeypatch, config, 300, wanted)

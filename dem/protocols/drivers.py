@@ -379,7 +379,7 @@ class Driver:
             return (
                 "this protocol does not checkpoint yet (these do: isotropic, uniaxial, "
                 "deviatoric, biaxial, isobaric, tension, preloaded, simple_shear, cyclic, "
-                "walled_biaxial, die, prepare)"
+                "walled_biaxial, die, prepare, wave)"
             )
         return None
 

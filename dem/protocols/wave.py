@@ -39,7 +39,7 @@ import numpy as np
 
 from dem.protocols import build
 from dem.protocols.config import Protocol
-from dem.protocols.drivers import Driver, register
+from dem.protocols.drivers import Driver, recorder_state, register, restore_recorder
 from dem.scene import Domain, Particles, Scene
 from dem.simulation import Simulation
 from dem.timeseries import Recorder
@@ -129,9 +129,18 @@ def lattice_sites(geometry: str, dim: int, layers: int, cross: int, a: float):
 @register
 class WaveDriver(Driver):
     """Builds the long sample (:meth:`start`), kicks the source and records the run
-    (:meth:`drive`)."""
+    (:meth:`drive`).
+
+    Checkpoints (``checkpoint_every``): the packing's preparation (phase ``"prepare"``), the
+    quenches of ``relax`` (``"relax"``: the quenches done), the sample at rest
+    (``"started"``) and the run after the pulse (``"wave"``: the source particles, the
+    pulse's start time and step, the sampling interval, the end step and the series so far).
+    A source acts from the pulse's start on: its state at a resume is the elapsed time
+    ``sim.time - t0`` (and step), so a source that acts over time needs nothing more."""
 
     config = Wave
+    checkpointable = True
+    preparation_phases = ("prepare", "relax")
 
     def _contact(self, restitution):
         return build.contact_law(replace(self.spec, restitution=restitution))
@@ -139,9 +148,15 @@ class WaveDriver(Driver):
     def start(self):
         """The long sample at rest (relaxed when ``relax`` > 0): a :class:`Simulation`."""
         prot, spec, d = self.prot, self.spec, self.d
-        if prot.geometry == "packing":
+        at = self.resumed_state("relax")  # resumed between two quenches
+        if at is not None:
+            scene = None
+        elif prot.geometry == "packing":
             sim, _ = self.prepare()
             scene = self._tiled(sim)
+            if self.traj is not None:  # the preparation's: the wave's replaces it (drive)
+                self.traj.close()
+                self.traj = None
         else:
             a = 2.0 * spec.radius * (1.0 - prot.compression)
             x, edges, per = lattice_sites(prot.geometry, d, prot.layers, prot.cross, a)
@@ -159,12 +174,14 @@ class WaveDriver(Driver):
             )
             self.info["layer_spacing"] = a
         if prot.relax > 0:
-            sim = Simulation(scene)
+            sim = Simulation(scene) if at is None else self._resumed_sim
             chunk = max(1, round(2.0 * sim.t_c / sim.dt))
-            for _ in range(max(1, round(prot.relax / 2.0))):  # quench every 2 t_c
+            done = 0 if at is None else int(at["quenches"])
+            for k in range(done, max(1, round(prot.relax / 2.0))):  # quench every 2 t_c
                 sim.v[:] = 0.0
                 sim.w[:] = 0.0
                 sim.run(chunk, chunk=chunk)
+                self.maybe_checkpoint(sim, "relax", lambda k=k: {"quenches": k + 1})
             ek = sim.kinetic_energy() + sim.rotational_energy()
             self.info["relaxed_energy_ratio"] = ek / max(sim.energies()["elastic"], 1e-300)
             sim.v[:] = 0.0
@@ -195,16 +212,16 @@ class WaveDriver(Driver):
     def drive(self, sim):
         """Kick the source and run ``duration`` t_c, sampling ``outputs`` times."""
         prot = self.prot
-        if self.traj is not None:  # a packing's preparation opened one: the wave's replaces it
-            self.traj.close()
-            self.traj = None
-        self._open_traj(sim)
+        at = self.resumed_state("wave")  # resumed in the run after the pulse
+        self._open_traj(sim)  # (a resumed run's is open: the file so far, continued)
         d_mean = 2.0 * float(np.mean(sim.radius))
         m_mean = float(np.mean(sim.mass))
         v0 = prot.amplitude * d_mean * math.sqrt(self.spec.k2 / m_mean)
         length = float(sim.H[0, 0])
         s = sim.positions[:, 0] - sim.origin[0]
-        if prot.geometry == "packing":
+        if at is not None:
+            source = np.asarray(at["source"], dtype=np.int64)
+        elif prot.geometry == "packing":
             source = np.flatnonzero(s < d_mean)
         else:  # the sites at x = 0, whichever side of the boundary relaxation moved them to
             s = (s + 0.5 * length) % length - 0.5 * length
@@ -212,12 +229,29 @@ class WaveDriver(Driver):
         if source.size == 0:
             raise RuntimeError("wave: no particle in the source layer at x = 0")
         rec = Recorder(sim, density=self.spec.density)
-        sim.v[source, 0 if prot.polarisation == "P" else 1] += v0
-        steps = max(prot.outputs, round(prot.duration * sim.t_c / sim.dt))
-        every = max(1, steps // prot.outputs)
-        steps = every * prot.outputs
-        with self.progress_bar(steps, sim) as bar:
-            self.run_steps(sim, steps, rec, every, bar=bar)
+        if at is None:
+            sim.v[source, 0 if prot.polarisation == "P" else 1] += v0
+            steps = max(prot.outputs, round(prot.duration * sim.t_c / sim.dt))
+            every = max(1, steps // prot.outputs)
+            pulse = {"t0": sim.time, "step0": sim.step_count, "every": every}
+            pulse["end"] = sim.step_count + every * prot.outputs
+        else:  # the pulse's start, the sampling and the series are the checkpoint's
+            pulse = {k: at[k] for k in ("t0", "step0", "every", "end")}
+            restore_recorder(rec, at["recorder"])
+        every = int(pulse["every"])
+
+        def state():
+            return {"source": source, **pulse, "recorder": recorder_state(rec)}
+
+        with self.progress_bar(pulse["end"] - pulse["step0"], sim) as bar:
+            self.run_steps(
+                sim,
+                pulse["end"] - sim.step_count,
+                rec,
+                every,
+                callback=lambda s: self.maybe_checkpoint(s, "wave", state),
+                bar=bar,
+            )
         self.info.update(
             {
                 "source_particles": int(source.size),
