@@ -217,7 +217,8 @@ class CardBuilder:
             )
         v = _float(value)
         if v is None:
-            raise CardError(f"parameter {name!r}: value {value!r} is not a finite number")
+            shown = "none" if value is None else repr(float(value))  # not a DataArray's repr
+            raise CardError(f"parameter {name!r}: value {shown} is not a finite number")
         self.parameters[name] = Parameter(
             value=v,
             stderr=_float(stderr),

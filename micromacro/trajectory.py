@@ -832,7 +832,10 @@ def read_trajectory(path: str | os.PathLike, *, chunks=None) -> xr.Dataset:
     ds = open_netcdf(path, what="trajectory", chunks=chunks)
     try:
         check_kind(ds, path, needs="trajectory")
-        validate_trajectory(ds)
+        try:
+            validate_trajectory(ds)
+        except TrajectoryError as e:  # named by its file (check_kind's errors name it)
+            raise TrajectoryError(f"trajectory {str(path)!r}: {e}") from None
     except TrajectoryError:
         ds.close()
         raise

@@ -60,6 +60,12 @@ def _setup(d: Path) -> None:
     bad = bytearray(data)
     bad[len(data) // 3 : len(data) // 3 + 2000] = b"\xff" * 2000  # opens; a coordinate does not
     (d / "corrupt2.nc").write_bytes(bytes(bad))
+    with xr.open_dataset(traj) as ds:  # contract 1 broken: a variable, a unit
+        ds.load().drop_vars("radius").to_netcdf(d / "norad.nc")
+        ds["mass"].attrs["units"] = "furlong"
+        ds.to_netcdf(d / "furlong.nc")
+    with xr.open_dataset(d / "ts.nc") as ds:  # contract 2 broken: no stress
+        ds.load().drop_vars("stress").to_netcdf(d / "nostress.nc")
     (d / "out.nc").write_bytes(b"an earlier output")
     (d / "p.toml").write_text(PROTOCOL)
     (d / "c.toml").write_text('[campaign]\nname = "c"\n[campaign.sweep]\nmu = [0.1, 0.5]\n')
@@ -106,6 +112,10 @@ CASES = [
     ("nc-corrupted", ["cg", "corrupt.nc", "-o", "out.nc", "--average"], "'corrupt.nc': corrupt"),
     ("nc-corrupted-inside", ["cg", "corrupt2.nc", "-o", "out.nc", "--average"], "decoding"),
     ("series-for-trajectory", ["cg", "ts.nc", "-o", "out.nc", "--average"], "'ts.nc' is an el"),
+    ("contract-1-variable", [*CG[:1], "norad.nc", *CG[2:]], "'norad.nc': radius: required"),
+    ("contract-1-units", ["vtk", "furlong.nc"], "'furlong.nc': mass: units 'furlong', expected"),
+    ("contract-2-compare", ["compare", "nostress.nc", "ts.nc"], "'nostress.nc' is not a contr"),
+    ("fit-nan", ["fit", "ts.nc", "--out", "card"], "value nan is not a finite number"),
     ("trajectory-for-fit", ["fit", "traj.nc", "--out", "card"], "'traj.nc' is a trajectory"),
     ("trajectory-for-compare", ["compare", "traj.nc", "ts.nc"], "'traj.nc' is a trajectory"),
     ("fit-missing", ["fit", "missing.nc", "--out", "card"], "'missing.nc' does not exist"),

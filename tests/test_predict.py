@@ -299,7 +299,7 @@ def test_compare_refuses_bad_input_with_one_line_and_exit_code_2(tmp_path, capsy
     far["strain"] = far["strain"] + 1.0
     far.to_netcdf(f_far)
     for args, what in (
-        ([f_dem, f_bad], "model file is not a contract-2 time series: pressure"),
+        ([f_dem, f_bad], f"model file {str(f_bad)!r} is not a contract-2 time series: pressure"),
         ([f_dem, f_other], "different protocols"),
         ([f_dem, f_far], "no overlap"),
         ([f_dem, tmp_path / "missing.nc"], "cannot read the model file"),

@@ -828,6 +828,8 @@ def compare_main(argv=None) -> int:
     ap.add_argument("model", help="model contract-2 time series (micromacro predict)")
     ap.add_argument("--out", default=None, help="folder of compare.png and compare.json")
     args = ap.parse_args(argv)
+    from contracts import ContractError, validate
+
     try:
         dss = []
         for label, f in (("DEM", args.dem), ("model", args.model)):
@@ -835,6 +837,13 @@ def compare_main(argv=None) -> int:
                 dss.append(xr.load_dataset(f))
             except (OSError, ValueError) as e:
                 raise PredictError(f"cannot read the {label} file {f!r}: {e}") from None
+        for label, f, ds in (("DEM", args.dem, dss[0]), ("model", args.model, dss[1])):
+            try:  # named by its file here (compare() names its role only)
+                validate(ds, "timeseries")
+            except ContractError as e:
+                raise PredictError(
+                    f"the {label} file {f!r} is not a contract-2 time series: {e}"
+                ) from None
         res = compare(*dss)
     except PredictError as e:
         return _fail("compare", e)
