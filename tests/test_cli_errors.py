@@ -285,3 +285,87 @@ def test_a_command_ends_with_its_wall_time_and_files(tmp_path, monkeypatch, caps
         p.write_bytes(b"x")
     text = summary(1.34, many, max_files=20).splitlines()  # missing ones are not listed
     assert text[0] == "wall time 1.3 s; wrote 22 files:" and text[-1] == "  ... and 2 more"
+
+
+# ------------------------------------------------------------------ micromacro vtk, mutated
+WRONG_VALUES = [np.nan, np.inf, -1.0, 0.0, 1e300]
+WRONG_INDICES = [-5, 0, 10**6]
+
+
+def _mutated(base: xr.Dataset, data) -> xr.Dataset:
+    """``base`` with one to three random damages, as a hand-edited or foreign file has: a
+    variable deleted or renamed, an element replaced by a bad number, a ``units`` attribute
+    deleted or wrong, a global attribute deleted, a variable stored as float32."""
+    from hypothesis import strategies as st
+
+    ds = base.copy(deep=True)
+    for _ in range(data.draw(st.integers(1, 3))):
+        name = data.draw(st.sampled_from(sorted(map(str, ds.variables))))
+        op = data.draw(st.sampled_from(["drop", "rename", "value", "units", "global", "dtype"]))
+        v = ds[name]
+        if op == "drop":
+            ds = ds.drop_vars(name)
+        elif op == "rename" and name not in ds.dims:
+            ds = ds.rename_vars({name: name + "_"})
+        elif op == "value" and v.size and v.dtype.kind in "fiu":
+            a = v.values.copy()
+            pool = WRONG_VALUES if a.dtype.kind == "f" else WRONG_INDICES
+            a.flat[data.draw(st.integers(0, a.size - 1))] = data.draw(st.sampled_from(pool))
+            ds[name] = (v.dims, a, v.attrs)
+        elif op == "units" and "units" in v.attrs:
+            if data.draw(st.booleans()):
+                del ds[name].attrs["units"]
+            else:
+                ds[name].attrs["units"] = data.draw(st.sampled_from(["furlong", "Pa", ""]))
+        elif op == "global" and ds.attrs:
+            del ds.attrs[data.draw(st.sampled_from(sorted(ds.attrs)))]
+        elif op == "dtype" and v.dtype.kind == "f" and name not in ds.dims:
+            ds[name] = (v.dims, v.values.astype(np.float32), v.attrs)
+    return ds
+
+
+def test_a_mutated_trajectory_gives_frames_or_one_line(tmp_path_factory):
+    """Property (hypothesis): ``micromacro vtk`` on a damaged contract-1 file (see
+    :func:`_mutated`) writes the frames (exit 0) or refuses it with one line (exit 2); any
+    exception is a bug, and every example has a deadline (no hang). The undamaged file gives
+    frames. (Damaged bytes, empty, text, truncated and HDF-corrupted files: the table.)"""
+    import contextlib
+    import io
+
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    d = tmp_path_factory.mktemp("vtk_mutated")
+    with xr.open_dataset(_trajectory(d / "base.nc")) as ds:
+        base = ds.load()
+    seen = {0: 0, 2: 0}
+
+    def vtk(path: Path, out: Path) -> int:
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            code = main(["vtk", str(path), "--out", str(out)])
+        if code == 2:
+            assert err.getvalue().count("\n") == 1, err.getvalue()
+            assert err.getvalue().startswith("micromacro vtk: "), err.getvalue()
+        return code
+
+    assert vtk(d / "base.nc", d / "base_vtk") == 0
+
+    @settings(
+        max_examples=40,
+        deadline=5000,
+        derandomize=True,
+        database=None,
+        suppress_health_check=[HealthCheck.too_slow],
+    )
+    @given(data=st.data())
+    def check(data):
+        k = sum(seen.values())
+        path = d / f"m{k}.nc"
+        _mutated(base, data).to_netcdf(path)
+        code = vtk(path, d / f"m{k}_vtk")
+        assert code in seen, code
+        seen[code] += 1
+
+    check()
+    assert seen[2] > 0  # the damages are seen (measured: 21 of the 40 refused)
