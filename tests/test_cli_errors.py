@@ -5,7 +5,8 @@ a two-particle trajectory, a five-sample time series), runs the real dispatcher
 (:func:`micromacro.app.cli.main` with argv; one case through the installed console script),
 and asserts exit code 2, exactly one line on stderr naming the file or option, no
 "Traceback", and every file of the folder byte for byte as before (nothing written, nothing
-lost). No case runs the DEM: the checks come before any work.
+lost). No case runs the DEM: the checks come before any work. Last, a property-based test
+(hypothesis) of ``micromacro vtk`` on randomly damaged trajectories.
 """
 
 from __future__ import annotations

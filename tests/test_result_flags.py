@@ -5,7 +5,8 @@ The rule (:func:`dem.protocols.drivers.result_flags`) on hand-made series, then 
 tests of 60 disks on the feature set of the other protocol tests: a tension test of a
 non-cohesive sample (lateral stress free, 5 % extension) pulls it apart into a gas, and a
 biaxial test at I = 1e-2 outruns its lateral servo (docs/element-tests.md, "Known
-weaknesses"); the same biaxial test at I = 1e-3 is not flagged.
+weaknesses"); the same biaxial test at I = 1e-3 is not flagged. A fit that did not converge
+is flagged in its card entries.
 """
 
 from __future__ import annotations
@@ -84,3 +85,28 @@ def test_a_servo_that_missed_its_target(tmp_path, monkeypatch, capsys):
     # at I = 1e-3 the servo holds p (errors of a few %): nothing flagged
     slow = run_protocol({**BASE, "type": "biaxial", "strain": 0.02, "inertial_number": 1e-3})
     assert slow.attrs["result_flags"] == "" and slow.attrs["stress_error_rms"] < SERVO_TOLERANCE
+
+
+def test_a_fit_that_did_not_converge_is_flagged():
+    """A fit stopped before convergence (lmfit's evaluation limit) is flagged on every entry
+    it gives, and the flag blocks the entry (``valid`` false); the converged fit of the same
+    exact data (y = 2 exp(-3 x)) recovers its parameters and has no such flag."""
+    from constitutive.builder import quality
+    from constitutive.fitting import fit
+
+    x = np.linspace(0.0, 1.0, 20)
+    y = 2.0 * np.exp(-3.0 * x)
+
+    def decay(x, a, b):
+        return a * np.exp(-b * x)
+
+    start = {"a": 1.0, "b": 0.1}
+    stopped = fit("decay", "a exp(-b x)", decay, {"x": x}, y, start, max_nfev=3)
+    assert not stopped.success
+    assert "did_not_converge" in stopped.fit_flags()
+    q = stopped.assess("b")
+    assert q["valid"] is False and "did_not_converge" in q["flags"]
+    assert quality({"did_not_converge": "stopped"})["valid"] is False  # blocks by itself
+    done = fit("decay", "a exp(-b x)", decay, {"x": x}, y, start)
+    assert done.success and "did_not_converge" not in done.fit_flags()
+    assert done.value("b") == pytest.approx(3.0, rel=1e-6)
