@@ -226,6 +226,28 @@ def test_a_per_type_range_is_refused_with_its_range(type_, key, value, words, el
         assert getattr(parse({"type": other, key: ok}).protocol, key) == ok
 
 
+def test_the_rules_across_the_tables_hold_for_a_config_made_in_python():
+    """The rules across ``[protocol]`` and ``[scene]`` (the run's schema) are checked when a
+    :class:`Config` is made from the dataclasses too, with the scene's defaults; each one
+    only where it applies."""
+    from dem.protocols import ProtocolError
+    from dem.protocols.config import Config, SceneSpec
+    from dem.protocols.preloaded import Preloaded
+    from dem.protocols.wave import Wave
+
+    with pytest.raises(ProtocolError, match=r"preparation_pressure = 10.0: must be >= scene.pr"):
+        Config(Preloaded(preparation_pressure=10.0), SceneSpec(pressure=20.0))
+    with pytest.raises(ProtocolError, match=r"must be >= scene.pressure = 100.0"):
+        Config(Preloaded(preparation_pressure=50.0), SceneSpec())  # 1e-3 k2 / d^0 in 2D
+    assert Config(Preloaded(), SceneSpec(pressure=20.0)).protocol.preparation_pressure is None
+    with pytest.raises(ProtocolError, match=r"^protocol.layers = 7: must be even for the fcc"):
+        Config(Wave(layers=7), SceneSpec(dimension=3))
+    assert Config(Wave(layers=7), SceneSpec(dimension=2)).protocol.layers == 7  # triangular
+    assert Config(Wave(layers=7, geometry="chain"), SceneSpec(dimension=3)).protocol.layers == 7
+    with pytest.raises(ProtocolError, match="must be a Protocol and a SceneSpec"):
+        Config({"type": "wave"}, SceneSpec())
+
+
 def test_every_protocol_key_is_declared_with_its_meaning():
     """Every key of every built-in protocol has a declaration in the schema (its meaning in
     the key table, its range in the JSON Schema), none falls back to its annotation."""
