@@ -14,7 +14,8 @@ is less than one interval plus one control chunk (200 steps) behind the killed p
 The walled box (with ``trajectory = true``: the file is continued), the die and cyclic
 axial loading are resumed from copies of the checkpoints an uninterrupted run wrote, taken
 in each stage (60 disks, the feature sets of the registry, die and modes tests); the walled
-box also from a real SIGKILL.
+box also from a real SIGKILL. So is the wave (a relaxed lattice and a packing, on the
+feature sets of tests/test_waves.py and of the jamming test's preparation).
 """
 
 from __future__ import annotations

@@ -307,7 +307,7 @@ def run_rules(cls) -> tuple:
     return tuple(r for base in reversed(cls.__mro__) for r in RUN_RULES.get(base.__name__, ()))
 
 
-def rule_text(fn) -> str:
+def _rule_text(fn) -> str:
     """One line of a rule's documentation (its docstring), as the docs show it."""
     return " ".join((fn.__doc__ or fn.__name__).split()).replace("``", "'")
 
@@ -329,7 +329,7 @@ def _run_schema(cls, type_: str) -> type[Schema]:
     return create_model(
         f"Run_{type_}",
         __base__=Schema,
-        __doc__=f"a run of type = {type_!r}" + "".join(f"; {rule_text(r)}" for r in rules),
+        __doc__=f"a run of type = {type_!r}" + "".join(f"; {_rule_text(r)}" for r in rules),
         __validators__={r.__name__: model_validator(mode="after")(r) for r in rules},
         protocol=(protocol_schema(type_), field(..., "the element test and its parameters")),
         scene=(scene_schema(), field(..., "the sample (flat keys)")),
@@ -340,7 +340,7 @@ def _run_schema(cls, type_: str) -> type[Schema]:
 def _protocol_schema(cls, type_: str) -> type[Schema]:
     keys = {**type_keys(cls), "type": key(Literal[type_], PROTOCOL_KEYS["type"]["doc"])}
     rules = type_rules(cls)
-    doc = f"[protocol] of type = {type_!r}" + "".join(f"; {rule_text(r)}" for r in rules)
+    doc = f"[protocol] of type = {type_!r}" + "".join(f"; {_rule_text(r)}" for r in rules)
     return from_dataclass(cls, keys, name=f"Protocol_{type_}", rules=rules, doc=doc)
 
 
@@ -366,7 +366,7 @@ def file_schema() -> type[Schema]:
         "ProtocolFile",
         __base__=Schema,
         __doc__="an element-test file; across the tables: "
-        + "; ".join(f"type = {' or '.join(t)}: {rule_text(r)}" for r, t in across.items()),
+        + "; ".join(f"type = {' or '.join(t)}: {_rule_text(r)}" for r, t in across.items()),
         protocol=(union, field(..., "the element test and its parameters")),
         scene=(scene_schema() | None, field(None, "the sample (flat keys)")),
     )
