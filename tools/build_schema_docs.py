@@ -69,7 +69,7 @@ def _protocol():
     run."""
     from contracts.schema import default_text, range_text, type_word, units_of
     from dem.protocols import config
-    from dem.protocols.schema import run_rules, type_rules
+    from dem.protocols.schema import rule_types, run_rules, type_rules
 
     rows = [
         "| key | types | type | default | range | units | meaning |",
@@ -98,26 +98,14 @@ def _protocol():
                 default = "; ".join(f"{t}: {default_text(v)}" for t, v in defaults.items())
         doc = doc.replace("|", "\\|")
         rows.append(f"| `{name}` | {shown} | {kind} | {default} | {bounds} | {units} | {doc} |")
-    rules: dict = {}
-    for t, cls in config.TYPES.items():
-        for r in type_rules(cls):
-            rules.setdefault(r, []).append(t)
-    rows.append("")
-    rows.append("Rules across keys:")
-    rows.append("")
-    for r, types in rules.items():
-        what = " ".join((r.__doc__ or r.__name__).split()).replace("``", "`")
-        rows.append(f"- {', '.join(types)}: {what}.")
-    across: dict = {}
-    for t, cls in config.TYPES.items():
-        for r in run_rules(cls):
-            across.setdefault(r, []).append(t)
-    rows.append("")
-    rows.append("Rules across `[protocol]` and `[scene]` (checked with the scene's defaults):")
-    rows.append("")
-    for r, types in across.items():
-        what = " ".join((r.__doc__ or r.__name__).split()).replace("``", "`")
-        rows.append(f"- {', '.join(types)}: {what}.")
+    for title, rules_of in (
+        ("Rules across keys:", type_rules),
+        ("Rules across `[protocol]` and `[scene]` (checked with the scene's defaults):", run_rules),
+    ):
+        rows += ["", title, ""]
+        for r, types in rule_types(rules_of).items():
+            what = " ".join((r.__doc__ or r.__name__).split()).replace("``", "`")
+            rows.append(f"- {', '.join(types)}: {what}.")
     return "\n".join(rows)
 
 

@@ -307,6 +307,18 @@ def run_rules(cls) -> tuple:
     return tuple(r for base in reversed(cls.__mro__) for r in RUN_RULES.get(base.__name__, ()))
 
 
+def rule_types(rules_of) -> dict:
+    """Every rule of the registered protocol types, with the types it applies to (in
+    registration order): ``rules_of`` is :func:`type_rules` or :func:`run_rules`."""
+    from dem.protocols import config
+
+    out: dict = {}
+    for t, cls in config.TYPES.items():
+        for r in rules_of(cls):
+            out.setdefault(r, []).append(t)
+    return out
+
+
 def _rule_text(fn) -> str:
     """One line of a rule's documentation (its docstring), as the docs show it."""
     return " ".join((fn.__doc__ or fn.__name__).split()).replace("``", "'")
@@ -358,15 +370,13 @@ def file_schema() -> type[Schema]:
     tagged(*config.TYPES)
     types = tuple(protocol_schema(t) for t in config.TYPES)
     union = Annotated[Union[types], Field(discriminator="type")]  # noqa: UP007
-    across: dict = {}  # each rule across the tables, with the types it applies to
-    for t, c in config.TYPES.items():
-        for r in run_rules(c):
-            across.setdefault(r, []).append(t)
     return create_model(
         "ProtocolFile",
         __base__=Schema,
         __doc__="an element-test file; across the tables: "
-        + "; ".join(f"type = {' or '.join(t)}: {_rule_text(r)}" for r, t in across.items()),
+        + "; ".join(
+            f"type = {' or '.join(t)}: {_rule_text(r)}" for r, t in rule_types(run_rules).items()
+        ),
         protocol=(union, field(..., "the element test and its parameters")),
         scene=(scene_schema() | None, field(None, "the sample (flat keys)")),
     )
