@@ -73,6 +73,18 @@ CARD = {
 }
 
 
+def _demo_defaults() -> dict:
+    """The shipped demo configuration as the demo validates it (``[quick]`` taken out)."""
+    from importlib import resources
+
+    doc = tomllib.loads(resources.files("micromacro.app.data").joinpath("demo.toml").read_text())
+    doc.pop("quick", None)
+    return {**doc, "quick": False}
+
+
+DEMO = _demo_defaults()
+
+
 def load_scene(d):
     from dem.scene import Scene
 
@@ -109,6 +121,14 @@ def load_card(d):
     return MaterialCard.from_dict(d)
 
 
+def load_demo(d):
+    from contracts.schema import validate
+    from micromacro.app.demo import DemoError
+    from micromacro.app.schemas import DemoConfig
+
+    return validate(DemoConfig, d, error=DemoError, source="demo.toml")
+
+
 LOADERS = {
     "scene": (load_scene, SCENE),
     "protocol": (load_protocol, PROTOCOL),
@@ -119,6 +139,7 @@ LOADERS = {
     "problem-footing": (load_problem, FOOTING),
     "flow": (load_flow, FLOW),
     "card": (load_card, CARD),
+    "demo": (load_demo, DEMO),
 }
 
 
