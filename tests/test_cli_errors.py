@@ -72,6 +72,7 @@ def _setup(d: Path) -> None:
     (d / "c.toml").write_text('[campaign]\nname = "c"\n[campaign.sweep]\nmu = [0.1, 0.5]\n')
     (d / "solve.toml").write_text('[problem]\ntype = "footng"\n')
     (d / "a_file").write_text("not a folder")
+    (d / "a_dir.nc").mkdir()  # a folder where a file is needed
     big = "[scene]\ndimension = 2\nN = 1000000000000\n"
     (d / "big.toml").write_text(PROTOCOL.replace("[scene]\ndimension = 2\n", big))
     (d / "bigscene.toml").write_text(BIG_SCENE)
@@ -153,6 +154,10 @@ CASES = [
     ("vtk-out-under-file", ["vtk", "traj.nc", "--out", "a_file/v"], "'a_file' is a file"),
     ("vtk-frames", ["vtk", "traj.nc", "--frames", "abc"], "not a slice: 'abc'"),
     ("schema-kind", ["schema", "protocl"], "invalid choice: 'protocl'"),
+    ("input-folder-run", ["run", "a_dir.nc"], "'a_dir.nc' is a folder; give a file"),
+    ("input-folder-vtk", ["vtk", "a_dir.nc"], "'a_dir.nc' is a folder; give a file"),
+    ("input-folder-compare", ["compare", "ts.nc", "a_dir.nc"], "'a_dir.nc' is a folder"),
+    ("input-folder-fit", ["fit", "ts.nc", "a_dir.nc", "--out", "c"], "'a_dir.nc' is a folder"),
     ("problem-type", ["solve", "solve.toml"], "footng"),
     ("argparse", ["cg", "traj.nc"], "-o/--output"),
 ]

@@ -95,6 +95,18 @@ POSITIVE = {
 # the commands' netCDF inputs (every argument ending in .nc that is not an output option's
 # value) and the contract each needs
 NETCDF_INPUTS = {"cg": "trajectory", "fit": "time series", "compare": "time series"}
+# the commands' positional input files, first on the command line (None: every positional
+# argument is one): a folder given there is refused by name
+FILE_ARGUMENTS = {
+    "run": 1,
+    "cg": 1,
+    "vtk": 1,
+    "campaign": 1,
+    "solve": 1,
+    "predict": 2,
+    "compare": 2,
+    "fit": None,
+}
 OUTPUT_FILE_OPTIONS = ("-o", "--output")
 OUTPUT_DIR_OPTIONS = ("--out",)
 # commands whose output folder defaults to the input file's folder (the stem beside it)
@@ -215,6 +227,7 @@ def preflight(command: str, argv: list[str]) -> None:
 
     * every option of :data:`POSITIVE` given for ``command`` is > 0 (``--workers 0``, a
       leading minus);
+    * an input file of :data:`FILE_ARGUMENTS` is not a folder;
     * every existing ``.nc`` argument of a command of :data:`NETCDF_INPUTS` is a readable
       netCDF file (:func:`micromacro.trajectory.open_netcdf`) of the contract the command
       needs (:func:`micromacro.trajectory.check_kind`); a missing one each command names;
@@ -236,6 +249,11 @@ def preflight(command: str, argv: list[str]) -> None:
         for k, a in enumerate(argv)
         if not a.startswith("-") and not (k and argv[k - 1] in outputs)
     ]
+    if command in FILE_ARGUMENTS:
+        n = FILE_ARGUMENTS[command]
+        for path in inputs if n is None else inputs[:n]:
+            if path.is_dir():
+                raise UsageError(f"{str(path)!r} is a folder; give a file")
     needs = NETCDF_INPUTS.get(command)
     if needs is not None:
         from micromacro.trajectory import check_kind, open_netcdf

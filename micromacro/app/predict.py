@@ -781,7 +781,9 @@ def plot_comparison(res, path, labels=("DEM", "model")):
 
 
 def _fail(prog, e) -> int:
-    print(f"micromacro {prog}: {e}", file=sys.stderr)
+    from micromacro.app.cli import one_line
+
+    print(f"micromacro {prog}: {one_line(e)}", file=sys.stderr)
     return 2
 
 
