@@ -158,6 +158,10 @@ CASES = [
     ("input-folder-vtk", ["vtk", "a_dir.nc"], "'a_dir.nc' is a folder; give a file"),
     ("input-folder-compare", ["compare", "ts.nc", "a_dir.nc"], "'a_dir.nc' is a folder"),
     ("input-folder-fit", ["fit", "ts.nc", "a_dir.nc", "--out", "c"], "'a_dir.nc' is a folder"),
+    ("binary-for-toml-run", ["run", "traj.nc"], "'traj.nc' is not a text file (an HDF5"),
+    ("binary-for-toml-campaign", ["campaign", "traj.nc"], "'traj.nc' is not a text file"),
+    ("binary-for-toml-solve", ["solve", "traj.nc"], "'traj.nc' is not a text file"),
+    ("toml-for-netcdf-fit", ["fit", "p.toml", "--out", "c"], "'p.toml': a text file, not a"),
     ("problem-type", ["solve", "solve.toml"], "footng"),
     ("argparse", ["cg", "traj.nc"], "-o/--output"),
 ]

@@ -95,17 +95,19 @@ POSITIVE = {
 # the commands' netCDF inputs (every argument ending in .nc that is not an output option's
 # value) and the contract each needs
 NETCDF_INPUTS = {"cg": "trajectory", "fit": "time series", "compare": "time series"}
-# the commands' positional input files, first on the command line (None: every positional
-# argument is one): a folder given there is refused by name
+# the commands' positional input files, first on the command line, by kind (a string: every
+# positional argument is one): "text" (a TOML or JSON file), "netcdf" (of the contract of
+# NETCDF_INPUTS, whatever its suffix) or "file" (a netCDF or a LAMMPS dump); a folder given
+# for any is refused by name
 FILE_ARGUMENTS = {
-    "run": 1,
-    "cg": 1,
-    "vtk": 1,
-    "campaign": 1,
-    "solve": 1,
-    "predict": 2,
-    "compare": 2,
-    "fit": None,
+    "run": ("text",),
+    "campaign": ("text",),
+    "solve": ("text",),
+    "predict": ("text", "text"),
+    "compare": ("netcdf", "netcdf"),
+    "fit": "netcdf",
+    "cg": ("file",),
+    "vtk": ("file",),
 }
 OUTPUT_FILE_OPTIONS = ("-o", "--output")
 OUTPUT_DIR_OPTIONS = ("--out",)
@@ -222,15 +224,55 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
+def _positionals(argv: list[str]) -> list[Path]:
+    """The arguments that are surely positional: not an option, nor right after one (which
+    may be its value; a positional argument after a flag is left out, never an option's
+    value taken for a file)."""
+    return [
+        Path(a)
+        for k, a in enumerate(argv)
+        if not a.startswith("-")
+        and not (k and argv[k - 1].startswith("-") and "=" not in argv[k - 1])
+    ]
+
+
+def _file_arguments(command: str, inputs: list[Path]) -> list[tuple[Path, str]]:
+    """The positional input files of ``command`` with their kinds (:data:`FILE_ARGUMENTS`)."""
+    kinds = FILE_ARGUMENTS.get(command, ())
+    if isinstance(kinds, str):
+        return [(p, kinds) for p in inputs]
+    return list(zip(inputs, kinds, strict=False))
+
+
+_BINARY = {b"\x89HDF": "an HDF5 (netCDF-4) file", b"CDF": "a netCDF-3 file"}
+
+
+def _text_file(path: Path) -> None:
+    """Refuse a binary file where a TOML or JSON file is needed (its start is read)."""
+    with open(path, "rb") as f:
+        head = f.read(1 << 16)
+    try:
+        head.decode("utf-8")
+    except UnicodeDecodeError as e:
+        if e.start < len(head) - 3:  # not a character cut at the end of what was read
+            what = next((w for sig, w in _BINARY.items() if head.startswith(sig)), None)
+            raise UsageError(
+                f"{str(path)!r} is not a text file ({what or f'byte {e.start} is not UTF-8'}); "
+                "give the TOML (or JSON) input file"
+            ) from None
+
+
 def preflight(command: str, argv: list[str]) -> None:
     """Check a command line before the command starts; raise :class:`UsageError` naming it.
 
     * every option of :data:`POSITIVE` given for ``command`` is > 0 (``--workers 0``, a
       leading minus);
-    * an input file of :data:`FILE_ARGUMENTS` is not a folder;
-    * every existing ``.nc`` argument of a command of :data:`NETCDF_INPUTS` is a readable
-      netCDF file (:func:`micromacro.trajectory.open_netcdf`) of the contract the command
-      needs (:func:`micromacro.trajectory.check_kind`); a missing one each command names;
+    * an input file of :data:`FILE_ARGUMENTS` is not a folder, a TOML or JSON input is a
+      text file;
+    * every existing ``.nc`` argument of a command of :data:`NETCDF_INPUTS` (and every
+      netCDF input of :data:`FILE_ARGUMENTS`, whatever its suffix) is a readable netCDF file
+      (:func:`micromacro.trajectory.open_netcdf`) of the contract the command needs
+      (:func:`micromacro.trajectory.check_kind`); a missing one each command names;
     * an output file (``-o``/``--output``) is none of the inputs and its folder is writable;
       an output folder (``--out``, or the input's folder for ``run`` and ``solve``) can be
       created and written (a path under a regular file, a read-only place).
@@ -249,17 +291,20 @@ def preflight(command: str, argv: list[str]) -> None:
         for k, a in enumerate(argv)
         if not a.startswith("-") and not (k and argv[k - 1] in outputs)
     ]
-    if command in FILE_ARGUMENTS:
-        n = FILE_ARGUMENTS[command]
-        for path in inputs if n is None else inputs[:n]:
-            if path.is_dir():
-                raise UsageError(f"{str(path)!r} is a folder; give a file")
+    netcdf = [p for p in inputs if p.suffix == ".nc" and p.exists()]
+    for path, kind in _file_arguments(command, _positionals(argv)):
+        if path.is_dir():
+            raise UsageError(f"{str(path)!r} is a folder; give a file")
+        if kind == "text" and path.is_file():
+            _text_file(path)
+        elif kind == "netcdf" and path.is_file() and path not in netcdf:
+            netcdf.append(path)
     needs = NETCDF_INPUTS.get(command)
     if needs is not None:
         from micromacro.trajectory import check_kind, open_netcdf
 
         # a missing file: each command names it in its own words (e.g. "the model file")
-        for path in (p for p in inputs if p.suffix == ".nc" and p.exists()):
+        for path in netcdf:
             with open_netcdf(path, what=needs) as ds:
                 check_kind(ds, path, needs=needs)
     for option in OUTPUT_FILE_OPTIONS:
