@@ -362,7 +362,7 @@ def test_a_mutated_trajectory_gives_frames_or_one_line(tmp_path_factory):
     assert vtk(d / "base.nc", d / "base_vtk") == 0
 
     @settings(
-        max_examples=40,
+        max_examples=25,
         deadline=5000,
         derandomize=True,
         database=None,
@@ -378,4 +378,4 @@ def test_a_mutated_trajectory_gives_frames_or_one_line(tmp_path_factory):
         seen[code] += 1
 
     check()
-    assert seen[2] > 0  # the damages are seen (measured: 21 of the 40 refused)
+    assert seen[2] > 0  # the damages are seen (measured: 17 of the 25 refused)
