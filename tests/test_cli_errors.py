@@ -203,6 +203,7 @@ def test_read_only_out_folder(tmp_path, monkeypatch, capsys):
     _setup(tmp_path)
     ro = tmp_path / "ro"
     ro.mkdir()
+    (ro / "traj.nc").write_bytes((tmp_path / "traj.nc").read_bytes())
     ro.chmod(0o500)
     try:
         try:
@@ -215,6 +216,11 @@ def test_read_only_out_folder(tmp_path, monkeypatch, capsys):
         code, err = _run(["run", "p.toml", "--out", "ro/run"], capsys)
         assert code == 2 and len(err.splitlines()) == 1, err
         assert "'ro/run': cannot write there" in err and "Traceback" not in err
+        assert _snapshot(tmp_path) == before
+        # vtk's default folder is beside its input: a read-only one refused before work
+        code, err = _run(["vtk", "ro/traj.nc"], capsys)
+        assert code == 2 and len(err.splitlines()) == 1, err
+        assert "--out (default: beside 'ro/traj.nc')" in err and "cannot write" in err
         assert _snapshot(tmp_path) == before
     finally:
         ro.chmod(0o700)

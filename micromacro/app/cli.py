@@ -111,8 +111,9 @@ FILE_ARGUMENTS = {
 }
 OUTPUT_FILE_OPTIONS = ("-o", "--output")
 OUTPUT_DIR_OPTIONS = ("--out",)
-# commands whose output folder defaults to the input file's folder (the stem beside it)
-OUTPUT_BESIDE_INPUT = ("run", "solve")
+# commands whose output folder defaults to the input file's folder (the stem beside it), with
+# the suffix of that input (None: the first existing file given)
+OUTPUT_BESIDE_INPUT = {"run": ".toml", "solve": ".toml", "vtk": None}
 
 
 # commands that end with their wall time and the files they wrote (:func:`summary`)
@@ -274,7 +275,7 @@ def preflight(command: str, argv: list[str]) -> None:
       (:func:`micromacro.trajectory.open_netcdf`) of the contract the command needs
       (:func:`micromacro.trajectory.check_kind`); a missing one each command names;
     * an output file (``-o``/``--output``) is none of the inputs and its folder is writable;
-      an output folder (``--out``, or the input's folder for ``run`` and ``solve``) can be
+      an output folder (``--out``, or the input's folder for ``run``, ``solve`` and ``vtk``) can be
       created and written (a path under a regular file, a read-only place).
 
     Parameters
@@ -331,9 +332,10 @@ def preflight(command: str, argv: list[str]) -> None:
             if _same_file(out, path):
                 raise UsageError(f"--out {text!r} is also an input; give an output folder")
         _writable_folder(out, "--out")
-    tomls = [p for p in inputs if p.suffix == ".toml" and p.is_file()]
-    if not given and command in OUTPUT_BESIDE_INPUT and tomls:
-        _writable_folder(tomls[0].parent, f"--out (default: beside {str(tomls[0])!r})")
+    suffix = OUTPUT_BESIDE_INPUT.get(command, "")
+    files = [p for p in inputs if p.suffix == (suffix or p.suffix) and p.is_file()]
+    if not given and command in OUTPUT_BESIDE_INPUT and files:
+        _writable_folder(files[0].parent, f"--out (default: beside {str(files[0])!r})")
 
 
 @contextlib.contextmanager
