@@ -5,7 +5,8 @@ a two-particle trajectory, a five-sample time series), runs the real dispatcher
 (:func:`micromacro.app.cli.main` with argv; one case through the installed console script),
 and asserts exit code 2, exactly one line on stderr naming the file or option, no
 "Traceback", and every file of the folder byte for byte as before (nothing written, nothing
-lost). No case runs the DEM: the checks come before any work.
+lost). No case runs the DEM: the checks come before any work. Last, a property-based test
+(hypothesis) of ``micromacro vtk`` on randomly damaged trajectories.
 """
 
 from __future__ import annotations
@@ -60,15 +61,29 @@ def _setup(d: Path) -> None:
     bad = bytearray(data)
     bad[len(data) // 3 : len(data) // 3 + 2000] = b"\xff" * 2000  # opens; a coordinate does not
     (d / "corrupt2.nc").write_bytes(bytes(bad))
+    with xr.open_dataset(traj) as ds:  # contract 1 broken: a variable, a unit
+        ds.load().drop_vars("radius").to_netcdf(d / "norad.nc")
+        ds["mass"].attrs["units"] = "furlong"
+        ds.to_netcdf(d / "furlong.nc")
+    with xr.open_dataset(d / "ts.nc") as ds:  # contract 2 broken: no stress
+        ds.load().drop_vars("stress").to_netcdf(d / "nostress.nc")
     (d / "out.nc").write_bytes(b"an earlier output")
     (d / "p.toml").write_text(PROTOCOL)
     (d / "c.toml").write_text('[campaign]\nname = "c"\n[campaign.sweep]\nmu = [0.1, 0.5]\n')
     (d / "solve.toml").write_text('[problem]\ntype = "footng"\n')
     (d / "a_file").write_text("not a folder")
+    (d / "a_dir.nc").mkdir()  # a folder where a file is needed
     big = "[scene]\ndimension = 2\nN = 1000000000000\n"
     (d / "big.toml").write_text(PROTOCOL.replace("[scene]\ndimension = 2\n", big))
     (d / "bigscene.toml").write_text(BIG_SCENE)
-    (d / "wave.toml").write_text(PROTOCOL.replace('"biaxial"\nstrain = 0.01', '"wave"'))
+    preload = 'type = "preloaded"\npreparation_pressure = 10.0'
+    (d / "preload.toml").write_text(
+        PROTOCOL.replace('type = "biaxial"', preload) + "pressure = 20.0\n"
+    )
+    fcc = 'type = "wave"\ngeometry = "lattice"\nlayers = 7'
+    (d / "fcc.toml").write_text(
+        PROTOCOL.replace('type = "biaxial"\nstrain = 0.01', fcc).replace("= 2", "= 3")
+    )
 
 
 BIG_SCENE = """[scene]
@@ -99,6 +114,10 @@ CASES = [
     ("nc-corrupted", ["cg", "corrupt.nc", "-o", "out.nc", "--average"], "'corrupt.nc': corrupt"),
     ("nc-corrupted-inside", ["cg", "corrupt2.nc", "-o", "out.nc", "--average"], "decoding"),
     ("series-for-trajectory", ["cg", "ts.nc", "-o", "out.nc", "--average"], "'ts.nc' is an el"),
+    ("contract-1-variable", [*CG[:1], "norad.nc", *CG[2:]], "'norad.nc': radius: required"),
+    ("contract-1-units", ["vtk", "furlong.nc"], "'furlong.nc': mass: units 'furlong', expected"),
+    ("contract-2-compare", ["compare", "nostress.nc", "ts.nc"], "'nostress.nc' is not a contr"),
+    ("fit-nan", ["fit", "ts.nc", "--out", "card"], "value nan is not a finite number"),
     ("trajectory-for-fit", ["fit", "traj.nc", "--out", "card"], "'traj.nc' is a trajectory"),
     ("trajectory-for-compare", ["compare", "traj.nc", "ts.nc"], "'traj.nc' is a trajectory"),
     ("fit-missing", ["fit", "missing.nc", "--out", "card"], "'missing.nc' does not exist"),
@@ -117,8 +136,32 @@ CASES = [
     ("memory-scene", ["run", "bigscene.toml"], "particles.generate.count = 1000000000000"),
     ("checkpoint-0", ["run", "p.toml", "--checkpoint-every", "0"], "--checkpoint-every = 0"),
     ("checkpoint-minus", ["run", "p.toml", "--checkpoint-every=-9"], "--checkpoint-every = -9"),
-    ("checkpoint-protocol", ["run", "wave.toml", "--checkpoint-every", "9"], "'wave'"),
     ("resume-scene", ["run", "bigscene.toml", "--resume"], "a plain scene: --checkpoint"),
+    # the rules across [protocol] and [scene] (dem.protocols.schema.RUN_RULES)
+    (
+        "rule-preparation-pressure",
+        ["run", "preload.toml"],
+        "preload.toml: protocol.preparation_pressure = 10.0: must be >= scene.pressure = 20.0",
+    ),
+    ("rule-fcc-layers", ["run", "fcc.toml"], "fcc.toml: protocol.layers = 7: must be even"),
+    ("vtk-missing", ["vtk", "missing.nc"], "'missing.nc': no such file"),
+    ("vtk-empty", ["vtk", "empty.nc"], "'empty.nc': the file is empty"),
+    ("vtk-text", ["vtk", "text.nc"], "'text.nc': a text file"),
+    ("vtk-truncated", ["vtk", "trunc.nc"], "'trunc.nc': truncated"),
+    ("vtk-corrupted", ["vtk", "corrupt.nc"], "'corrupt.nc': corrupt"),
+    ("vtk-series", ["vtk", "ts.nc"], "'ts.nc' is an element-test time series"),
+    ("vtk-out-is-input", ["vtk", "traj.nc", "--out", "traj.nc"], "'traj.nc' is also an input"),
+    ("vtk-out-under-file", ["vtk", "traj.nc", "--out", "a_file/v"], "'a_file' is a file"),
+    ("vtk-frames", ["vtk", "traj.nc", "--frames", "abc"], "not a slice: 'abc'"),
+    ("schema-kind", ["schema", "protocl"], "invalid choice: 'protocl'"),
+    ("input-folder-run", ["run", "a_dir.nc"], "'a_dir.nc' is a folder; give a file"),
+    ("input-folder-vtk", ["vtk", "a_dir.nc"], "'a_dir.nc' is a folder; give a file"),
+    ("input-folder-compare", ["compare", "ts.nc", "a_dir.nc"], "'a_dir.nc' is a folder"),
+    ("input-folder-fit", ["fit", "ts.nc", "a_dir.nc", "--out", "c"], "'a_dir.nc' is a folder"),
+    ("binary-for-toml-run", ["run", "traj.nc"], "'traj.nc' is not a text file (an HDF5"),
+    ("binary-for-toml-campaign", ["campaign", "traj.nc"], "'traj.nc' is not a text file"),
+    ("binary-for-toml-solve", ["solve", "traj.nc"], "'traj.nc' is not a text file"),
+    ("toml-for-netcdf-fit", ["fit", "p.toml", "--out", "c"], "'p.toml': a text file, not a"),
     ("problem-type", ["solve", "solve.toml"], "footng"),
     ("argparse", ["cg", "traj.nc"], "-o/--output"),
 ]
@@ -160,6 +203,7 @@ def test_read_only_out_folder(tmp_path, monkeypatch, capsys):
     _setup(tmp_path)
     ro = tmp_path / "ro"
     ro.mkdir()
+    (ro / "traj.nc").write_bytes((tmp_path / "traj.nc").read_bytes())
     ro.chmod(0o500)
     try:
         try:
@@ -172,6 +216,11 @@ def test_read_only_out_folder(tmp_path, monkeypatch, capsys):
         code, err = _run(["run", "p.toml", "--out", "ro/run"], capsys)
         assert code == 2 and len(err.splitlines()) == 1, err
         assert "'ro/run': cannot write there" in err and "Traceback" not in err
+        assert _snapshot(tmp_path) == before
+        # vtk's default folder is beside its input: a read-only one refused before work
+        code, err = _run(["vtk", "ro/traj.nc"], capsys)
+        assert code == 2 and len(err.splitlines()) == 1, err
+        assert "--out (default: beside 'ro/traj.nc')" in err and "cannot write" in err
         assert _snapshot(tmp_path) == before
     finally:
         ro.chmod(0o700)
@@ -252,3 +301,87 @@ def test_a_command_ends_with_its_wall_time_and_files(tmp_path, monkeypatch, caps
         p.write_bytes(b"x")
     text = summary(1.34, many, max_files=20).splitlines()  # missing ones are not listed
     assert text[0] == "wall time 1.3 s; wrote 22 files:" and text[-1] == "  ... and 2 more"
+
+
+# ------------------------------------------------------------------ micromacro vtk, mutated
+WRONG_VALUES = [np.nan, np.inf, -1.0, 0.0, 1e300]
+WRONG_INDICES = [-5, 0, 10**6]
+
+
+def _mutated(base: xr.Dataset, data) -> xr.Dataset:
+    """``base`` with one to three random damages, as a hand-edited or foreign file has: a
+    variable deleted or renamed, an element replaced by a bad number, a ``units`` attribute
+    deleted or wrong, a global attribute deleted, a variable stored as float32."""
+    from hypothesis import strategies as st
+
+    ds = base.copy(deep=True)
+    for _ in range(data.draw(st.integers(1, 3))):
+        name = data.draw(st.sampled_from(sorted(map(str, ds.variables))))
+        op = data.draw(st.sampled_from(["drop", "rename", "value", "units", "global", "dtype"]))
+        v = ds[name]
+        if op == "drop":
+            ds = ds.drop_vars(name)
+        elif op == "rename" and name not in ds.dims:
+            ds = ds.rename_vars({name: name + "_"})
+        elif op == "value" and v.size and v.dtype.kind in "fiu":
+            a = v.values.copy()
+            pool = WRONG_VALUES if a.dtype.kind == "f" else WRONG_INDICES
+            a.flat[data.draw(st.integers(0, a.size - 1))] = data.draw(st.sampled_from(pool))
+            ds[name] = (v.dims, a, v.attrs)
+        elif op == "units" and "units" in v.attrs:
+            if data.draw(st.booleans()):
+                del ds[name].attrs["units"]
+            else:
+                ds[name].attrs["units"] = data.draw(st.sampled_from(["furlong", "Pa", ""]))
+        elif op == "global" and ds.attrs:
+            del ds.attrs[data.draw(st.sampled_from(sorted(ds.attrs)))]
+        elif op == "dtype" and v.dtype.kind == "f" and name not in ds.dims:
+            ds[name] = (v.dims, v.values.astype(np.float32), v.attrs)
+    return ds
+
+
+def test_a_mutated_trajectory_gives_frames_or_one_line(tmp_path_factory):
+    """Property (hypothesis): ``micromacro vtk`` on a damaged contract-1 file (see
+    :func:`_mutated`) writes the frames (exit 0) or refuses it with one line (exit 2); any
+    exception is a bug, and every example has a deadline (no hang). The undamaged file gives
+    frames. (Damaged bytes, empty, text, truncated and HDF-corrupted files: the table.)"""
+    import contextlib
+    import io
+
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    d = tmp_path_factory.mktemp("vtk_mutated")
+    with xr.open_dataset(_trajectory(d / "base.nc")) as ds:
+        base = ds.load()
+    seen = {0: 0, 2: 0}
+
+    def vtk(path: Path, out: Path) -> int:
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            code = main(["vtk", str(path), "--out", str(out)])
+        if code == 2:
+            assert err.getvalue().count("\n") == 1, err.getvalue()
+            assert err.getvalue().startswith("micromacro vtk: "), err.getvalue()
+        return code
+
+    assert vtk(d / "base.nc", d / "base_vtk") == 0
+
+    @settings(
+        max_examples=25,
+        deadline=5000,
+        derandomize=True,
+        database=None,
+        suppress_health_check=[HealthCheck.too_slow],
+    )
+    @given(data=st.data())
+    def check(data):
+        k = sum(seen.values())
+        path = d / f"m{k}.nc"
+        _mutated(base, data).to_netcdf(path)
+        code = vtk(path, d / f"m{k}_vtk")
+        assert code in seen, code
+        seen[code] += 1
+
+    check()
+    assert seen[2] > 0  # the damages are seen (measured: 17 of the 25 refused)

@@ -73,6 +73,18 @@ CARD = {
 }
 
 
+def _demo_defaults() -> dict:
+    """The shipped demo configuration as the demo validates it (``[quick]`` taken out)."""
+    from importlib import resources
+
+    doc = tomllib.loads(resources.files("micromacro.app.data").joinpath("demo.toml").read_text())
+    doc.pop("quick", None)
+    return {**doc, "quick": False}
+
+
+DEMO = _demo_defaults()
+
+
 def load_scene(d):
     from dem.scene import Scene
 
@@ -109,6 +121,14 @@ def load_card(d):
     return MaterialCard.from_dict(d)
 
 
+def load_demo(d):
+    from contracts.schema import validate
+    from micromacro.app.demo import DemoError
+    from micromacro.app.schemas import DemoConfig
+
+    return validate(DemoConfig, d, error=DemoError, source="demo.toml")
+
+
 LOADERS = {
     "scene": (load_scene, SCENE),
     "protocol": (load_protocol, PROTOCOL),
@@ -119,6 +139,7 @@ LOADERS = {
     "problem-footing": (load_problem, FOOTING),
     "flow": (load_flow, FLOW),
     "card": (load_card, CARD),
+    "demo": (load_demo, DEMO),
 }
 
 
@@ -226,6 +247,28 @@ def test_a_per_type_range_is_refused_with_its_range(type_, key, value, words, el
         assert getattr(parse({"type": other, key: ok}).protocol, key) == ok
 
 
+def test_the_rules_across_the_tables_hold_for_a_config_made_in_python():
+    """The rules across ``[protocol]`` and ``[scene]`` (the run's schema) are checked when a
+    :class:`Config` is made from the dataclasses too, with the scene's defaults; each one
+    only where it applies."""
+    from dem.protocols import ProtocolError
+    from dem.protocols.config import Config, SceneSpec
+    from dem.protocols.preloaded import Preloaded
+    from dem.protocols.wave import Wave
+
+    with pytest.raises(ProtocolError, match=r"preparation_pressure = 10.0: must be >= scene.pr"):
+        Config(Preloaded(preparation_pressure=10.0), SceneSpec(pressure=20.0))
+    with pytest.raises(ProtocolError, match=r"must be >= scene.pressure = 100.0"):
+        Config(Preloaded(preparation_pressure=50.0), SceneSpec())  # 1e-3 k2 / d^0 in 2D
+    assert Config(Preloaded(), SceneSpec(pressure=20.0)).protocol.preparation_pressure is None
+    with pytest.raises(ProtocolError, match=r"^protocol.layers = 7: must be even for the fcc"):
+        Config(Wave(layers=7), SceneSpec(dimension=3))
+    assert Config(Wave(layers=7), SceneSpec(dimension=2)).protocol.layers == 7  # triangular
+    assert Config(Wave(layers=7, geometry="chain"), SceneSpec(dimension=3)).protocol.layers == 7
+    with pytest.raises(ProtocolError, match="must be a Protocol and a SceneSpec"):
+        Config({"type": "wave"}, SceneSpec())
+
+
 def test_every_protocol_key_is_declared_with_its_meaning():
     """Every key of every built-in protocol has a declaration in the schema (its meaning in
     the key table, its range in the JSON Schema), none falls back to its annotation."""
@@ -285,10 +328,29 @@ BAD_POINTS = [
         {"points": [{"mu": 0.3}, {"mu": -0.1}]},
         ["campaign.points[1]", "scene.mu = -0.1", ">= 0"],
     ),
+    (  # the rules across [protocol] and [scene] (the run's schema), per merged point
+        {
+            "protocol": 'type = "preloaded"\npreparation_pressure = 50.0\n',
+            "sweep": {"pressure": [40.0, 80.0]},
+        },
+        [
+            "campaign.sweep point pressure = 80.0",
+            "protocol.preparation_pressure = 50.0: must be >= scene.pressure = 80.0",
+        ],
+    ),
+    (
+        {
+            "protocol": 'type = "wave"\ngeometry = "lattice"\ndimension = 3\n',
+            "sweep": {"layers": [8, 9]},
+        },
+        ["campaign.sweep point layers = 9", "protocol.layers = 9: must be even for the fcc"],
+    ),
 ]
 
 
-@pytest.mark.parametrize("design, words", BAD_POINTS, ids=["key", "value"])
+@pytest.mark.parametrize(
+    "design, words", BAD_POINTS, ids=["key", "value", "preparation-pressure", "fcc-layers"]
+)
 def test_a_campaign_refuses_a_bad_point_before_it_starts_anything(
     design, words, tmp_path, monkeypatch, capsys
 ):
@@ -307,7 +369,7 @@ def test_a_campaign_refuses_a_bad_point_before_it_starts_anything(
         for p in design["points"]:
             lines.append("[[campaign.points]]\n")
             lines += [f"{k} = {json.dumps(v)}\n" for k, v in p.items()]
-    lines.append('[protocol]\ntype = "biaxial"\nN = 50\n')
+    lines.append("[protocol]\n" + design.get("protocol", 'type = "biaxial"\n') + "N = 50\n")
     f = tmp_path / "bad.toml"
     f.write_text("".join(lines))
     out = tmp_path / "out"

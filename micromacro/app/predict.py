@@ -123,23 +123,13 @@ UNLOADING_STEPS = 50
 def preparation_pressure(cfg) -> float:
     """The pressure the sample is prepared at: the ``preloaded`` protocol's
     ``preparation_pressure`` (default the scene pressure), else the scene pressure [Pa; N/m
-    in 2D].
-
-    Raises
-    ------
-    PredictError
-        A preparation pressure below the scene (tested) pressure, as the DEM driver refuses.
+    in 2D]. Never below the scene pressure: a rule of the run's schema, refused when the
+    :class:`dem.protocols.config.Config` is made.
     """
     p = float(cfg.scene.pressure)
     if cfg.protocol.type != "preloaded" or cfg.protocol.preparation_pressure is None:
         return p
-    p_prep = float(cfg.protocol.preparation_pressure)
-    if p_prep < p:
-        raise PredictError(
-            f"protocol.preparation_pressure = {p_prep!r}: must be >= scene.pressure = {p!r} "
-            "(the sample is unloaded to the tested pressure)"
-        )
-    return p_prep
+    return float(cfg.protocol.preparation_pressure)
 
 
 def _path_grid(path, outputs, rate):
@@ -791,7 +781,9 @@ def plot_comparison(res, path, labels=("DEM", "model")):
 
 
 def _fail(prog, e) -> int:
-    print(f"micromacro {prog}: {e}", file=sys.stderr)
+    from micromacro.app.cli import one_line
+
+    print(f"micromacro {prog}: {one_line(e)}", file=sys.stderr)
     return 2
 
 
@@ -838,6 +830,8 @@ def compare_main(argv=None) -> int:
     ap.add_argument("model", help="model contract-2 time series (micromacro predict)")
     ap.add_argument("--out", default=None, help="folder of compare.png and compare.json")
     args = ap.parse_args(argv)
+    from contracts import ContractError, validate
+
     try:
         dss = []
         for label, f in (("DEM", args.dem), ("model", args.model)):
@@ -845,6 +839,13 @@ def compare_main(argv=None) -> int:
                 dss.append(xr.load_dataset(f))
             except (OSError, ValueError) as e:
                 raise PredictError(f"cannot read the {label} file {f!r}: {e}") from None
+        for label, f, ds in (("DEM", args.dem, dss[0]), ("model", args.model, dss[1])):
+            try:  # named by its file here (compare() names its role only)
+                validate(ds, "timeseries")
+            except ContractError as e:
+                raise PredictError(
+                    f"the {label} file {f!r} is not a contract-2 time series: {e}"
+                ) from None
         res = compare(*dss)
     except PredictError as e:
         return _fail("compare", e)
