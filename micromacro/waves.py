@@ -26,7 +26,13 @@ rectangular window, the plain mean square). Likewise the one-sided time spectrum
 of the signal (:math:`\Delta f = 1 / (N_t \Delta t)` in Hz).
 
 :func:`line_fields` coarse-grains a contract-1 trajectory onto a line of points along the
-propagation axis (averaged over the cross-section), the input of these transforms.
+propagation axis (averaged over the cross-section), the input of these transforms;
+:func:`layer_displacement` gives the mean displacement of the particles in slabs along it
+(no kernel: the displacement field of long waves). For a monochromatic source,
+:func:`lock_in` reads a station's complex amplitude at the source frequency, with the
+convention ``u(t) = c + Re(A exp(-i omega t))``: a wave ``U cos(k x - omega t)`` has
+``A(x) = U exp(+i k x)``, so the phase of A grows by k per metre along the direction of
+travel, and an evanescent field's |A| falls as ``exp(-kappa x)``.
 """
 
 from __future__ import annotations
@@ -291,6 +297,131 @@ def arrival_time(
         return float(t[0])
     f0, f1 = a[m - 1], a[m]
     return float(t[m - 1] + (fraction * top - f0) / (f1 - f0) * (t[m] - t[m - 1]))
+
+
+def lock_in(signal, time, frequency: float, start: float | None = None, end: float | None = None):
+    r"""Complex amplitude of a signal at a known frequency (a lock-in amplifier): the least
+    squares fit of :math:`u(t) = c + a\cos\omega t + b\sin\omega t` over the samples with
+    ``start <= t <= end``, returned as :math:`A = a + i b`, so that
+    :math:`u \approx c + \mathrm{Re}(A e^{-i\omega t})` (see the module text).
+
+    Parameters
+    ----------
+    signal : array_like, shape (nt,) or (nt, n)
+        One station's signal, or ``n`` stations' as columns (any units).
+    time : array_like, shape (nt,)
+        Sample times [s] (need not be equally spaced).
+    frequency : float
+        The frequency f [Hz] (omega = 2 pi f), e.g. a vibrating source's.
+    start, end : float, optional
+        The window [s] (default: all samples); it should hold whole periods of the steady
+        state (the fit is exact for a pure tone on any window of more than half a period,
+        but a transient inside the window biases it).
+
+    Returns
+    -------
+    complex or ndarray of complex, shape (n,)
+        A in the signal's units: ``abs(A)`` the amplitude, ``angle(A)`` the phase [rad].
+    """
+    u = np.asarray(signal, float)
+    t = np.asarray(time, float)
+    if u.ndim not in (1, 2) or u.shape[0] != t.size or t.ndim != 1:
+        raise ValueError(
+            f"signal, time: need shapes (nt,) or (nt, n) and (nt,), got {u.shape}, {t.shape}"
+        )
+    if not (np.isfinite(frequency) and frequency > 0):
+        raise ValueError(f"frequency = {frequency!r}: must be a number > 0")
+    keep = np.ones(t.size, bool)
+    if start is not None:
+        keep &= t >= start
+    if end is not None:
+        keep &= t <= end
+    omega = 2.0 * math.pi * frequency
+    tk = t[keep]
+    if tk.size < 4 or omega * np.ptp(tk) < math.pi:
+        raise ValueError(
+            f"start, end = {start!r}, {end!r}: the window needs at least 4 samples and half a "
+            f"period (has {tk.size} samples over {np.ptp(tk) if tk.size else 0.0:.4g} s)"
+        )
+    basis = np.stack([np.ones_like(tk), np.cos(omega * tk), np.sin(omega * tk)], axis=1)
+    coef = np.linalg.lstsq(basis, u[keep], rcond=None)[0]
+    return coef[1] + 1j * coef[2]
+
+
+def layer_displacement(trajectory, layers: int, *, axis: int = 0) -> xr.DataArray:
+    """Mean displacement of the particles in equal slabs along ``axis`` over the frames of a
+    contract-1 trajectory: the displacement field of a wave along that axis (no kernel).
+
+    Parameters
+    ----------
+    trajectory : path
+        Contract-1 netCDF file (any DEM; the cell must be rectangular and fixed).
+    layers : int
+        Slabs of equal thickness ``h = length / layers`` along ``axis``, centred on
+        ``origin + j h`` (j = 0 ... layers - 1; slab 0 is centred on the cell's origin, the
+        wave protocol's source, and wraps around the periodic boundary); a particle belongs
+        to the slab of its centre in frame 0.
+    axis : int
+        The propagation axis (0: x).
+
+    Returns
+    -------
+    xarray.DataArray
+        ``displacement`` [m] on dims ``time``, the axis' name (the slabs' centres [m]) and
+        ``spatial`` (the displacement's components): the mean over the slab's particles of
+        ``x(t) - x(0)``, unwrapped frame to frame by the minimum image along periodic axes
+        (a particle moves less than half the cell between frames). ``particles`` (the slab's
+        count) is a coordinate; an empty slab is NaN.
+    """
+    from micromacro.trajectory import read_trajectory
+
+    if isinstance(layers, bool) or not isinstance(layers, int | np.integer) or layers < 1:
+        raise ValueError(f"layers = {layers!r}: must be an integer >= 1")
+    with read_trajectory(trajectory) as ds:
+        x = ds["position"].values
+        cell = ds["cell"].values[0]
+        per = ds["periodic"].values.astype(bool) if "periodic" in ds else np.ones(x.shape[2], bool)
+        origin = (
+            np.asarray(ds["cell_origin"].values, float) if "cell_origin" in ds else 0.0 * cell[0]
+        )
+        time = ds["time"].values
+    d = x.shape[2]
+    if not 0 <= axis < d:
+        raise ValueError(f"axis = {axis!r}: must be in [0, {d - 1}]")
+    if np.max(np.abs(cell - np.diag(np.diag(cell)))) > 1e-12 * np.max(np.abs(cell)):
+        raise ValueError("trajectory: the cell must be rectangular for slabs along an axis")
+    edges = np.diag(cell)
+    step = np.diff(x, axis=0)
+    for a in range(d):
+        if per[a]:
+            step[..., a] -= edges[a] * np.round(step[..., a] / edges[a])
+    u = np.concatenate([np.zeros_like(x[:1]), np.cumsum(step, axis=0)])
+    h = edges[axis] / layers
+    s = (x[0, :, axis] - origin[axis] + 0.5 * h) % edges[axis]
+    slab = np.minimum((s / h).astype(int), layers - 1)
+    count = np.bincount(slab, minlength=layers)
+    out = np.stack(
+        [
+            np.stack([np.bincount(slab, u[f, :, a], layers) for a in range(d)], -1)
+            for f in range(len(time))
+        ]
+    )
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = out / count[None, :, None]
+    name = AXES[axis]
+    centres = origin[axis] + h * np.arange(layers)
+    return xr.DataArray(
+        out,
+        dims=("time", name, "spatial"),
+        coords={
+            "time": _coord("time", time, "s", "time"),
+            name: _coord(name, centres, "m", f"slab centre along {name}"),
+            "spatial": ("spatial", list(AXES[:d])),
+            "particles": (name, count, {"units": "1", "long_name": "particles in the slab"}),
+        },
+        name="displacement",
+        attrs={"units": "m", "long_name": "mean particle displacement since the first frame"},
+    )
 
 
 def _progress(items, show: bool):

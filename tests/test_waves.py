@@ -13,6 +13,7 @@ from micromacro.waves import (
     chain_dispersion,
     dispersion_ridge,
     line_fields,
+    lock_in,
     power_spectrum,
     space_time_power,
 )
@@ -79,6 +80,21 @@ def test_time_spectrum_peak_and_bad_input():
         arrival_time(u[:, 0], t, 0)
 
 
+def test_lock_in_recovers_a_tone_exactly():
+    """Exact identity: for u = c + U cos(k x - omega t) the lock-in amplitude on any window of
+    more than half a period, unevenly sampled, is U exp(i k x) (the module's convention)."""
+    rng = np.random.default_rng(2)
+    t = np.sort(rng.uniform(0.0, 1.0, 300))
+    f, k, x = 7.3, 2.0, np.array([0.0, 0.4, 1.1])
+    u = 0.5 + 2.0 * np.cos(k * x[None, :] - 2 * np.pi * f * t[:, None])
+    A = lock_in(u, t, f, start=0.21, end=0.83)
+    np.testing.assert_allclose(A, 2.0 * np.exp(1j * k * x), rtol=1e-12)
+    with pytest.raises(ValueError, match="the window needs at least 4 samples and half a"):
+        lock_in(u, t, f, start=0.5, end=0.52)
+    with pytest.raises(ValueError, match="frequency = 0: must be a number > 0"):
+        lock_in(u, t, 0)
+
+
 def test_wave_protocol_input_errors():
     with pytest.raises(ProtocolError, match=r"protocol.geometry = 'tube': must be one of"):
         parse({"type": "wave", "geometry": "tube"})
@@ -88,6 +104,14 @@ def test_wave_protocol_input_errors():
         parse({"type": "wave", "layers": 4})
     with pytest.raises(ProtocolError, match=r"protocol.amplitude = 0.5: must be <= 0.1"):
         parse({"type": "wave", "amplitude": 0.5})
+    with pytest.raises(ProtocolError, match=r"protocol.frequency: source = 'vibrating' needs"):
+        parse({"type": "wave", "source": "vibrating"})
+    with pytest.raises(ProtocolError, match=r"protocol.ramp = 0: must be > 0"):
+        parse({"type": "wave", "source": "vibrating", "frequency": 1e3, "ramp": 0})
+    cfg = {"type": "wave", "geometry": "chain", "source": "vibrating", "frequency": 1e6}
+    drv = Driver(parse({**cfg, "mu": 0.0, "distribution": "monodisperse", "duration": 1.0}))
+    with pytest.raises(ProtocolError, match=r"protocol.frequency = 1000000.0: the period is"):
+        drv.drive(drv.start())
 
 
 @pytest.fixture(scope="module")
@@ -213,3 +237,67 @@ def test_polydisperse_lattice_relaxes_to_rest_before_the_pulse():
     # some of its particles across the periodic boundary (a bug found by the benchmark)
     drv.drive(sim)
     assert drv.info["source_particles"] == 3
+
+
+def vibrated_chain(tmp_path, ratio, layers, duration_tau, ramp):
+    """A pre-compressed chain (linear, frictionless, undamped) with its particle at x = 0
+    vibrating along x at ``ratio`` times the cut-off omega_max = 2 sqrt(k_n/m): the lock-in
+    amplitudes of the particles' displacements over the source's, at stations n a."""
+    from micromacro.waves import layer_displacement
+
+    base = {"type": "wave", "geometry": "chain", "layers": layers, "mu": 0.0}
+    base.update(distribution="monodisperse", source="vibrating", trajectory=True, ramp=ramp)
+    spec = parse({**base, "frequency": 1.0}).scene
+    m = spec.density * math.pi * spec.radius**2
+    tau = math.sqrt(m / spec.k2)
+    f = ratio * 2.0 / tau / (2 * math.pi)
+    tc = math.pi * tau / math.sqrt(2)
+    cfg = {**base, "frequency": f, "duration": duration_tau * tau / tc}
+    ds = run_protocol({**cfg, "outputs": int(4 * duration_tau)}, out_dir=tmp_path)
+    assert ds["coordination_number"].values.min() == 2.0  # no contact opened
+    u = layer_displacement(tmp_path / "trajectory.nc", layers)
+    return ds, u["time"].values, u.sel(spatial="x").values, f, tau
+
+
+def test_vibrated_chain_below_the_cutoff_travels_at_the_phase_speed(tmp_path):
+    """Validation: a chain driven at omega = 0.8 omega_max carries the source's displacement
+    amplitude unchanged (the exact solution u_n = U cos(k a n - omega t) of the sites n >= 1
+    with site 0 prescribed) with the phase lag per site k a = 2 arcsin(omega / omega_max) =
+    1.8546 (phase speed 0.863 a sqrt(k_n/m), against 1 at long wavelengths). Lock-in over the
+    steady state at stations 1 to 8 of 48 (8 sqrt(m/k_n) after the ramp and the front at the
+    group speed cos(k a/2) = 0.6, before the wave from the other side): amplitude within 2 %
+    (measured 0.994-0.998), the fitted phase per site within 0.3 % (measured 1.8527,
+    -0.10 %; the Verlet integrator's own dispersion accounts for -0.03 %)."""
+    layers, ratio = 48, 0.8
+    ds, t, ux, f, tau = vibrated_chain(tmp_path, ratio, layers, 70.0, 3.0)
+    U = ds.attrs["source_displacement_amplitude"]
+    ka, vg = 2 * math.asin(ratio), math.sqrt(1 - ratio**2)
+    ramp = 3.0 / f
+    n = np.arange(0, 9)
+    A = np.array(
+        [lock_in(ux[:, j], t, f, ramp + j * tau / vg + 8 * tau, (layers - j) * tau / vg) for j in n]
+    )
+    np.testing.assert_allclose(np.abs(A) / U, 1.0, atol=0.02)
+    slope = np.polyfit(n, np.unwrap(np.angle(A)), 1)[0]
+    assert slope == pytest.approx(ka, rel=3e-3)
+
+
+def test_vibrated_chain_above_the_cutoff_decays_from_site_to_site(tmp_path):
+    """Validation: driven at omega = 1.5 omega_max the chain does not propagate: the site
+    amplitudes fall as (-1)^n exp(-kappa n), cosh(kappa / 2) = omega / omega_max
+    (e^-kappa = 0.1459). With a 10-cycle ramp the ratios of the lock-in amplitudes of sites
+    1/0 and 2/1 are within 1 % of -e^-kappa (measured -0.1461, -0.1460; the Verlet
+    integrator's dispersion, sin(omega dt/2)/(dt/2) for omega, accounts for +0.2 %), and
+    a quarter of the chain away (8 sites: e^-8kappa = 2e-7) the amplitude is below 1e-3 of
+    the source's (regression guard; measured 2.3e-4: what the 10-cycle ramp leaks below the
+    cut-off, which then propagates)."""
+    layers, ratio = 32, 1.5
+    ds, t, ux, f, tau = vibrated_chain(tmp_path, ratio, layers, 30.0, 10.0)
+    U = ds.attrs["source_displacement_amplitude"]
+    A = np.array([lock_in(ux[:, j], t, f, 10.0 / f + 2 * tau) for j in range(3)])
+    assert A[0] / U == pytest.approx(1j, abs=1e-9)  # the prescribed source, exactly
+    decay = math.exp(-2 * math.acosh(ratio))
+    np.testing.assert_allclose((A[1:] / A[:-1]).real, -decay, rtol=0.01)
+    np.testing.assert_allclose((A[1:] / A[:-1]).imag, 0.0, atol=0.01 * decay)
+    far = abs(lock_in(ux[:, layers // 4], t, f, 10.0 / f + 2 * tau)) / U
+    assert far < 1e-3, far

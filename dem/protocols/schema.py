@@ -69,6 +69,7 @@ SCENE_KEYS = {
 
 GEOMETRIES = ("chain", "lattice", "packing")  # wave
 POLARISATIONS = ("P", "S")  # wave
+SOURCES = ("pulse", "vibrating")  # wave
 CONTROLS = ("strain", "stress")  # die
 CYCLIC_MODES = ("axial", "shear")  # cyclic
 STARTS = ("prepared", "gas")  # isotropic
@@ -179,6 +180,9 @@ TYPE_KEYS = {
             le=0.5,
         ),
         "polarisation": key(Literal[POLARISATIONS], "wave: source velocity along x (P) or y (S)"),
+        "source": key(Literal[SOURCES], "wave: a velocity pulse or a wall vibrating at frequency"),
+        "frequency": key(Real | None, "wave, vibrating source: its frequency f", "Hz", gt=0),
+        "ramp": key(Real, "wave, vibrating source: cycles of its smooth ramp-up", "1", gt=0),
         "duration": key(Real, "wave: run after the pulse", "t_c", gt=0),
         "wave_restitution": key(Real, "wave: normal restitution during the run", "1", gt=0, le=1),
         "relax": key(Real, "wave: relaxation before the pulse (0: none)", "t_c", ge=0),
@@ -205,8 +209,19 @@ def _stress_target(self):
     return self
 
 
+def _source_frequency(self):
+    """``source = "vibrating"`` needs a ``frequency``"""
+    if self.source == "vibrating" and self.frequency is None:
+        raise rule("frequency", None, "source = 'vibrating' needs a frequency")
+    return self
+
+
 #: the cross-field rules of a protocol, by its class (a class has its bases' rules)
-TYPE_RULES = {"StrainPath": (_targets_differ,), "Die": (_stress_target,)}
+TYPE_RULES = {
+    "StrainPath": (_targets_differ,),
+    "Die": (_stress_target,),
+    "Wave": (_source_frequency,),
+}
 
 
 def _phi0_range(self):

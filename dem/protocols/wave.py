@@ -23,6 +23,22 @@ of a chain or lattice opens. The contacts then have the restitution ``wave_resti
 restitution, setting the velocities to zero every 2 t_c (a quench: a polydisperse lattice
 is not in equilibrium as built), and ends at rest.
 
+``source = "vibrating"`` drives the same source layer instead as a vibrating wall: its
+particles move rigidly with the prescribed displacement
+``u(t) = (v_0 / omega) s(t / T_r) sin(omega t)`` along x (P) or y (S), omega = 2 pi
+``frequency``, where s is the C-infinity smooth step from 0 to 1 over the ramp
+``T_r = ramp / frequency`` (``s(x) = g(x) / (g(x) + g(1 - x))``, ``g(x) = exp(-1/x)``): its
+spectrum falls off faster than any power of omega - omega_0, so the ramp launches no
+broadband transient and a source above a cut-off launches no propagating wave. ``v_0`` is
+the same velocity as the pulse's (``amplitude``): the peak velocity once ramped up, about
+the strain the wave carries. The source particles' velocities (their rotation held at zero)
+are those of the displacement's secant over every chunk of at most 1/32 period, so the
+displacement is exact at the chunks' ends. A steady monochromatic wave then runs both ways
+from x = 0; below the chain's cut-off ``omega_max = 2 sqrt(k/m)`` it travels with the phase
+speed of ``omega = omega_max |sin(k a / 2)|``, above it decays from site to site
+(``cosh(kappa / 2) = omega / omega_max``). :func:`micromacro.waves.lock_in` reads the
+amplitude and phase of a station's signal at the source frequency.
+
 The test writes ``outputs`` equally spaced frames over ``duration`` contact durations: the
 contract-2 time series of the whole sample, and with ``trajectory = true`` the contract-1
 trajectory (one frame per sample by default) that :func:`micromacro.waves.line_fields`
@@ -66,8 +82,15 @@ class Wave(Protocol):
         Chain, lattice: Delta a of the radii ``radius (1 + Delta a u)``.
     polarisation : {"P", "S"}
         The source's velocity along x (longitudinal) or y (transverse).
+    source : {"pulse", "vibrating"}
+        A velocity pulse at t = 0 or a wall vibrating at ``frequency`` (module text).
+    frequency : float, optional
+        Vibrating source: its frequency f [Hz] (omega = 2 pi f); required for it.
+    ramp : float
+        Vibrating source: cycles of its smooth ramp-up ``T_r f``.
     amplitude : float
-        Source velocity over ``d_mean sqrt(k2 / m_mean)`` (about the pulse's strain).
+        Source velocity over ``d_mean sqrt(k2 / m_mean)`` (about the pulse's strain; the
+        vibrating source's peak velocity).
     duration : float
         Length of the run after the pulse [contact durations t_c].
     wave_restitution : float
@@ -87,6 +110,9 @@ class Wave(Protocol):
     compression: float = 1e-3
     polydispersity: float = 0.0
     polarisation: str = "P"
+    source: str = "pulse"
+    frequency: float | None = None
+    ramp: float = 3.0
     amplitude: float = 1e-4
     duration: float = 100.0
     wave_restitution: float = 1.0
@@ -124,6 +150,50 @@ def lattice_sites(geometry: str, dim: int, layers: int, cross: int, a: float):
     ).reshape(-1, 3)
     x = (A * (cells[:, None, :] + basis[None, :, :])).reshape(-1, 3)
     return x, np.array([layers // 2 * A, cross * A, cross * A]), (True, True, True)
+
+
+def smooth_step(x):
+    """The C-infinity step from 0 (x <= 0) to 1 (x >= 1): ``g(x) / (g(x) + g(1 - x))`` with
+    ``g(x) = exp(-1/x)`` for x > 0, else 0 (every derivative is 0 at both ends)."""
+    x = np.clip(np.asarray(x, float), 0.0, 1.0)
+    with np.errstate(divide="ignore"):
+        g0 = np.where(x > 0, np.exp(-1.0 / np.where(x > 0, x, 1.0)), 0.0)
+        g1 = np.where(x < 1, np.exp(-1.0 / np.where(x < 1, 1.0 - x, 1.0)), 0.0)
+    return g0 / (g0 + g1)
+
+
+def vibrating_displacement(t, velocity: float, frequency: float, ramp: float):
+    """The vibrating source's displacement [m] at times ``t`` [s]:
+    ``(v_0 / omega) s(t f / ramp) sin(omega t)``, omega = 2 pi f (see the module text)."""
+    t = np.asarray(t, float)
+    omega = 2.0 * math.pi * frequency
+    return velocity / omega * smooth_step(t * frequency / ramp) * np.sin(omega * t)
+
+
+class _Vibrator:
+    """Moves the source particles (prescribed: ``sim.fixed``) with the vibrating
+    displacement, the secant velocity over each coming chunk (a callback of
+    :meth:`Driver.run_steps` between chunks; the next chunk's length follows
+    :meth:`Simulation.run`'s rule: at most ``chunk`` steps, ending at the sampling every
+    ``every`` steps and at the end)."""
+
+    def __init__(self, sim, source, axis, velocity, frequency, ramp, chunk, every, steps):
+        self.source, self.axis, self.chunk, self.every = source, axis, chunk, every
+        self.args = (velocity, frequency, ramp)
+        self.t0, self.end = sim.time, sim.step_count + steps
+        sim.fixed[source] = 1
+        sim.v[source] = 0.0
+        sim.w[source] = 0.0
+        self(sim)
+
+    def __call__(self, sim):
+        k = sim.step_count
+        n = min(self.chunk, self.every - k % self.every, self.end - k)
+        if n <= 0:
+            return
+        t = sim.time - self.t0
+        u0, u1 = vibrating_displacement([t, t + n * sim.dt], *self.args)
+        sim.v[self.source, self.axis] = (u1 - u0) / (n * sim.dt)
 
 
 @register
@@ -212,12 +282,28 @@ class WaveDriver(Driver):
         if source.size == 0:
             raise RuntimeError("wave: no particle in the source layer at x = 0")
         rec = Recorder(sim, density=self.spec.density)
-        sim.v[source, 0 if prot.polarisation == "P" else 1] += v0
+        axis = 0 if prot.polarisation == "P" else 1
         steps = max(prot.outputs, round(prot.duration * sim.t_c / sim.dt))
         every = max(1, steps // prot.outputs)
+        vib, chunk = None, None
+        if prot.source == "pulse":
+            sim.v[source, axis] += v0
+        else:
+            chunk = self._vibrating_chunk(sim)
+            every = chunk * max(1, round(every / chunk))
         steps = every * prot.outputs
+        if prot.source == "vibrating":
+            f, ramp = prot.frequency, prot.ramp
+            vib = _Vibrator(sim, source, axis, v0, f, ramp, chunk, every, steps)
+            self.info.update(
+                {
+                    "source_frequency": f,
+                    "source_displacement_amplitude": v0 / (2.0 * math.pi * f),
+                    "ramp_time": ramp / f,
+                }
+            )
         with self.progress_bar(steps, sim) as bar:
-            self.run_steps(sim, steps, rec, every, bar=bar)
+            self.run_steps(sim, steps, rec, every, callback=vib, chunk=chunk, bar=bar)
         self.info.update(
             {
                 "source_particles": int(source.size),
@@ -227,6 +313,19 @@ class WaveDriver(Driver):
                 "mean_mass": m_mean,
                 "sample_interval": every * sim.dt,
                 "chain_speed": d_mean * math.sqrt(self.spec.k2 / m_mean),
+                "chain_cutoff_frequency": math.sqrt(self.spec.k2 / m_mean) / math.pi,
+                "source": prot.source,
             }
         )
         return sim, rec
+
+    def _vibrating_chunk(self, sim) -> int:
+        """Steps per velocity update of the vibrating source (at most 1/32 period); refuses a
+        frequency the time step does not resolve (fewer than 10 steps per period)."""
+        period = 1.0 / self.prot.frequency
+        if period < 10.0 * sim.dt:
+            raise ProtocolError(
+                f"protocol.frequency = {self.prot.frequency!r}: the period is fewer than 10 "
+                f"time steps (dt = {sim.dt:.4g} s): at most {0.1 / sim.dt:.4g} Hz"
+            )
+        return max(1, int(period / (32.0 * sim.dt)))
