@@ -38,7 +38,10 @@ from micromacro.waves import (
     arrival_time,
     chain_dispersion,
     dispersion_ridge,
+    layer_displacement,
     line_fields,
+    lock_in,
+    mode_frequency,
     power_spectrum,
     space_time_power,
 )
@@ -264,6 +267,320 @@ def part_packing(work, quick):
     return out
 
 
+# ------------------------------------------------------------------- shared sample runs
+def tiled_sample(cfg: dict):
+    """The wave protocol's sample of ``cfg`` (prepared and tiled once): a Scene."""
+    return Driver(parse({**cfg, "type": "wave"})).start().scene
+
+
+def run_on(scene, cfg: dict, workdir: Path):
+    """Run the wave protocol of ``cfg`` on a copy of the sample ``scene`` (no new
+    preparation) with a trajectory; returns (timeseries, trajectory path)."""
+    from dem.simulation import Simulation
+
+    out = workdir / f"run{len(list(workdir.iterdir()))}"
+    drv = Driver(parse({**cfg, "type": "wave", "trajectory": True}), out_dir=out)
+    drv.start = lambda: Simulation(scene)
+    return drv.run(), out / "trajectory.nc"
+
+
+def mode_speeds(u, t, x, modes, c_max):
+    """Phase speeds 2 pi f_n / k_n [m/s] of the spatial modes n of u (time, x), by
+    :func:`mode_frequency` below the frequency of the speed ``c_max``."""
+    L = x.size * (x[1] - x[0])
+    return [mode_frequency(u, t, x, n, fmax=c_max * n / L) * L / n for n in modes]
+
+
+# -------------------------------------------------------------------------- transmission
+def part_transmission(work, quick):
+    """Vibrating source: the amplitude at stations over the source's against frequency, for
+    the chain (closed form: 1 below omega_max, exp(-kappa n) above) and a disordered 2D
+    packing (P, slab-mean displacement)."""
+    out = {"chain": [], "packing": []}
+    layers = 64 if quick else 128
+    ratios = (0.4, 0.8, 1.2) if quick else (0.2, 0.4, 0.6, 0.8, 0.9, 0.95, 1.05, 1.2, 1.5)
+    stations = (1, 2, 4, 8) if quick else (1, 2, 4, 8, 16)
+    base = dict(geometry="chain", layers=layers, mu=0.0, dimension=2)
+    base.update(distribution="monodisperse", source="vibrating")
+    spec = parse({**base, "type": "wave", "frequency": 1.0}).scene
+    m = spec.density * math.pi * spec.radius**2
+    tau = math.sqrt(m / K2)
+    tc = math.pi * tau / math.sqrt(2)
+    for r in ratios:
+        f = r / (math.pi * tau)  # omega = r omega_max
+        ramp = 3.0 if r < 1 else 16.0  # above the cut-off: a longer ramp leaks less below it
+        ramp_t = ramp / f
+        vg = math.sqrt(1 - r * r) if r < 1 else None
+        # anything from the other side of the periodic chain arrives after (layers - n) tau
+        # (the long-wave speed is the largest group speed)
+        # (the protocol rounds the run down to whole sampling intervals: 10 % more)
+        dur = 1.1 * (layers - max(stations)) * tau if vg else ramp_t + 40 * tau
+        cfg = {**base, "frequency": f, "duration": dur / tc, "outputs": int(3 * dur / tau)}
+        cfg["ramp"] = ramp
+        ds, traj = run_on_fresh(cfg, work)
+        u = layer_displacement(traj, layers)
+        t, ux = u["time"].values, u.sel(spatial="x").values
+        U = ds.attrs["source_displacement_amplitude"]
+        row = {"omega_over_omega_max": r, "stations": list(stations), "ramp_cycles": ramp}
+
+        def amp(n, t1, t2, ux=ux, t=t, f=f):
+            t2 = min(t2, float(t[-1]))
+            return lock_in(ux[:, n], t, f, t1, t2) if t2 > t1 + 1.0 / f else complex("nan")
+
+        # after the ramp and the front (at the group speed), for at least a period
+        A = np.array(
+            [
+                amp(n, ramp_t + (n * tau / vg + 8 * tau if vg else 4 * tau), (layers - n) * tau)
+                for n in stations
+            ]
+        )
+        row["amplitude"] = [float(abs(a) / U) for a in A]
+        row["closed_form"] = [1.0 if r < 1 else math.exp(-2 * math.acosh(r) * n) for n in stations]
+        if r < 1:  # the phase lag per site over the consecutive sites 0 ... 8, one window
+            n = np.arange(0, 9)
+            a8 = np.array([amp(j, ramp_t + 8 * tau / vg + 8 * tau, (layers - 8) * tau) for j in n])
+            if np.all(np.isfinite(a8)):
+                row["phase_per_site"] = float(np.polyfit(n, np.unwrap(np.angle(a8)), 1)[0])
+            row["phase_per_site_closed_form"] = 2 * math.asin(r)
+        row["coordination_min"] = float(ds["coordination_number"].values.min())
+        out["chain"].append(row)
+        print("transmission chain", row, flush=True)
+
+    # disordered packing, P: slab-mean x-displacement at X = 5, 10, 20 mean diameters
+    N, copies = (100, 3) if quick else (400, 4)
+    pbase = dict(dimension=2, N=N, mu=0.0, seed=1, geometry="packing", copies=copies)
+    scene = tiled_sample(pbase)
+    d_mean = 2.0 * float(np.mean(scene.particles.radius))
+    m_mean = float(np.mean(scene.particles.masses()))
+    f_chain = math.sqrt(K2 / m_mean) / math.pi
+    length = float(scene.domain.matrix[0, 0])
+    n_slabs = int(round(length / d_mean))
+    h = length / n_slabs
+    c_est = d_mean * math.sqrt(K2 / m_mean)  # the chain's speed: about the P speed
+    from dem.simulation import Simulation
+
+    tc_p = Simulation(scene).t_c
+    prat = (0.2, 0.6, 1.0) if quick else (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2)
+    xs = (5, 10, 20) if not quick else (3, 6)
+    for r in prat:
+        f = r * f_chain
+        ramp_t = 3.0 / f
+        dur = ramp_t + (length - min(xs) * h) / c_est
+        cfg = {**pbase, "source": "vibrating", "frequency": f, "ramp": 3.0}
+        cfg.update(duration=dur / tc_p, outputs=int(min(2000, max(200, 16 * dur * f))))
+        ds, traj = run_on(scene, cfg, work)
+        u = layer_displacement(traj, n_slabs)
+        t, ux = u["time"].values, u.sel(spatial="x").values
+        U = ds.attrs["source_displacement_amplitude"]
+        amps = []
+        for X in xs:
+            t1 = ramp_t + X * h / c_est + 1.0 / f
+            t2 = ramp_t + (length - X * h) / c_est
+            t2 = min(t2, float(t[-1]))
+            amps.append(
+                float(abs(lock_in(ux[:, X], t, f, t1, t2)) / U) if t2 > t1 + 1.0 / f else None
+            )
+        row = {"f_over_f_chain": r, "stations_diameters": list(xs), "amplitude": amps}
+        out["packing"].append(row)
+        print("transmission packing", row, flush=True)
+    out["packing_f_chain_hz"] = f_chain
+    out["packing_particles"] = int(scene.particles.count)
+    return out
+
+
+def run_on_fresh(cfg, work):
+    out = work / f"run{len(list(work.iterdir()))}"
+    ds = Driver(parse({**cfg, "type": "wave", "trajectory": True}), out_dir=out).run()
+    return ds, out / "trajectory.nc"
+
+
+def plot_transmission(res, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    rows = res["chain"]
+    r = np.array([q["omega_over_omega_max"] for q in rows])
+    rr = np.linspace(0.05, max(r.max(), 1.6), 400)
+    for k, n in enumerate(rows[0]["stations"]):
+        a = [q["amplitude"][k] for q in rows]
+        (line,) = ax[0].semilogy(r, a, "o", ms=4, label=f"site {n}")
+        cf = np.where(rr < 1, 1.0, np.exp(-2 * np.arccosh(np.maximum(rr, 1)) * n))
+        ax[0].semilogy(rr, cf, "-", lw=0.7, color=line.get_color())
+    ax[0].axvline(1.0, color="k", lw=0.5)
+    ax[0].set(xlabel="omega / omega_max", ylabel="|A_n| / U", title="chain (lines: closed form)")
+    ax[0].set_ylim(1e-9, 3)
+    ax[0].legend(fontsize=8)
+    rows = res["packing"]
+    r = [q["f_over_f_chain"] for q in rows]
+    for k, X in enumerate(rows[0]["stations_diameters"]):
+        a = [q["amplitude"][k] if q["amplitude"][k] is not None else np.nan for q in rows]
+        ax[1].semilogy(r, a, "o-", ms=4, label=f"x = {X} d")
+    ax[1].axvline(1.0, color="k", lw=0.5)
+    ax[1].set(
+        xlabel="f / f_max of the chain (mean mass)",
+        ylabel="|A(x)| / U (slab-mean u_x)",
+        title="disordered 2D packing, P",
+    )
+    ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------- 3D packing
+def part_packing3d(work, quick):
+    """A weakly polydisperse frictionless 3D packing tiled along x: P and S speeds at the
+    lowest wavenumbers (mode_frequency of the slab-mean displacement) against the moduli."""
+    from micromacro.app.probes import dem_moduli
+
+    N, copies = (150, 3) if quick else (500, 4)
+    base = dict(dimension=3, N=N, mu=0.0, seed=1, geometry="packing", copies=copies)
+    base.update(distribution="uniform", ratio=1.2)
+    drv = Driver(parse({**base, "type": "wave"}))
+    sim, _ = drv.prepare()
+    t0 = time.perf_counter()
+    mod = dem_moduli(sim)
+    t_mod = time.perf_counter() - t0
+    rho = float(np.sum(sim.mass) / sim.volume)
+    Cp, Ca = mod["probe"], mod["affine"]
+    out = {
+        "particles_cell": N,
+        "copies": copies,
+        "distribution": "uniform radii in [r, 1.2 r]",
+        "volume_fraction": drv.info["prepared_volume_fraction"],
+        "pressure": drv.info["prepared_pressure"],
+        "bulk_density": rho,
+        "time_moduli_s": t_mod,
+        **{k: mod[k] for k in ("K_probe", "G_probe", "K_affine", "G_affine")},
+        "C_probe_xxxx": float(Cp[0, 0, 0, 0]),
+        "C_probe_xyxy": float(Cp[0, 1, 0, 1]),
+        "C_probe_xzxz": float(Cp[0, 2, 0, 2]),
+    }
+    out["predicted_speed"] = {
+        "P_probe_isotropic": math.sqrt((mod["K_probe"] + 4 * mod["G_probe"] / 3) / rho),
+        "P_affine_isotropic": math.sqrt((mod["K_affine"] + 4 * mod["G_affine"] / 3) / rho),
+        "P_probe_xxxx": math.sqrt(Cp[0, 0, 0, 0] / rho),
+        "S_probe_isotropic": math.sqrt(mod["G_probe"] / rho),
+        "S_affine_isotropic": math.sqrt(mod["G_affine"] / rho),
+        "S_probe_xyxy": math.sqrt(Cp[0, 1, 0, 1] / rho),
+        "P_affine_xxxx": math.sqrt(Ca[0, 0, 0, 0] / rho),
+        "S_affine_xyxy": math.sqrt(Ca[0, 1, 0, 1] / rho),
+    }
+    print(out, flush=True)
+    scene = drv._tiled(sim)
+    d_mean = float(2 * np.mean(sim.radius))
+    length = float(scene.domain.matrix[0, 0])
+    n_slabs = int(round(length / d_mean))
+    runs = {"P": (60.0, 300), "S": (60.0, 300)} if quick else {"P": (150.0, 600), "S": (400.0, 800)}
+    for pol in ("P", "S"):
+        dur, nout = runs[pol]
+        cfg = {**base, "polarisation": pol, "duration": dur, "outputs": nout}
+        t0 = time.perf_counter()
+        ds, traj = run_on(scene, cfg, work)
+        u = layer_displacement(traj, n_slabs)
+        comp = u.sel(spatial="x" if pol == "P" else "y").values
+        t, x = u["time"].values, u["x"].values
+        c_max = 2.0 * out["predicted_speed"][f"{pol}_affine_isotropic"]
+        out[f"{pol}_speed_modes"] = mode_speeds(comp, t, x, (1, 2, 3), c_max)
+        P = space_time_power(comp, t, x)
+        r = dispersion_ridge(P)
+        out[f"{pol}_speed_ridge"] = [float(v) for v in (r.values / r["wavenumber"].values)[:3]]
+        out[f"{pol}_frequency_bin_over_omega_k1"] = float(
+            np.diff(P["angular_frequency"].values)[0] / r.values[0]
+        )
+        out[f"{pol}_time_s"] = time.perf_counter() - t0
+        out[f"{pol}_coordination_min"] = float(ds["coordination_number"].values.min())
+        print(pol, out[f"{pol}_speed_modes"], out[f"{pol}_speed_ridge"], flush=True)
+    return out
+
+
+# ------------------------------------------------------------------------ 2D S-wave gap
+def part_sgap(work, quick):
+    """The 2D frictionless packing of ``packing``: what sets the S speed's gap to the probed
+    C_xyxy. The probe's relaxation and amplitude, rattlers in rho, and the S speed by
+    mode_frequency (no FFT bin) against the wavenumber (copies 2, 4, 8) and amplitude."""
+    from micromacro.app.probes import dem_strain_probe
+
+    N = 100 if quick else 400
+    base = dict(dimension=2, N=N, mu=0.0, seed=1, geometry="packing")
+    drv = Driver(parse({**base, "type": "wave"}))
+    sim, _ = drv.prepare()
+    vol = sim.volume
+    c = sim.contacts()
+    pair = (c["j"] >= 0) & (c["overlap"] > 0)
+    I, J = c["i"][pair], c["j"][pair]
+    ratt = np.zeros(sim.N, bool)
+    while True:  # rattlers: fewer than d + 1 = 3 contacts with non-rattlers, iterated
+        live = ~ratt[I] & ~ratt[J]
+        cnt = np.bincount(I[live], minlength=sim.N) + np.bincount(J[live], minlength=sim.N)
+        new = ratt | (cnt < 3)
+        if new.sum() == ratt.sum():
+            break
+        ratt = new
+    out = {
+        "rho": float(np.sum(sim.mass) / vol),
+        "rho_nonrattler": float(np.sum(sim.mass[~ratt]) / vol),
+        "rattler_fraction": float(ratt.mean()),
+        "stress": sim.stress().tolist(),
+        "prepared_ek_over_el": float(
+            (sim.kinetic_energy() + sim.rotational_energy()) / sim.energies()["elastic"]
+        ),
+    }
+    ref = sim.copy_state()
+
+    def probe(amp, **kw):
+        ap = dem_strain_probe(sim, **kw)
+        res = {}
+        for name, (a, b) in {"C_xyxy": (0, 1), "C_xxxx": (0, 0)}.items():
+            e = np.zeros((2, 2))
+            e[a, b] = e[b, a] = amp
+            ds_ = ap(e) - ap(-e)
+            res[name] = float(ds_[a, b] / (2 * amp * (2 if a != b else 1)))
+        sim.restore_state(ref)
+        return res
+
+    out["probe"] = []
+    tight = dict(tol=1e-12, max_steps=400000)
+    settings = [(1e-5, {})] if quick else [(1e-5, {}), (1e-5, tight), (1e-6, tight), (1e-4, tight)]
+    for amp, kw in settings:
+        t0 = time.perf_counter()
+        out["probe"].append({"amplitude": amp, **kw, **probe(amp, **kw)})
+        out["probe"][-1]["time_s"] = time.perf_counter() - t0
+        print("sgap probe", out["probe"][-1], flush=True)
+    runs = (
+        [(4, 1e-4, 600.0)]
+        if quick
+        else [(4, 1e-4, 600.0), (2, 1e-4, 400.0), (4, 1e-5, 600.0), (8, 1e-4, 1000.0)]
+    )
+    out["waves"] = []
+    scenes = {}
+    length_cell = float(sim.H[0, 0])
+    d_mean = float(2 * np.mean(sim.radius))
+    for copies, amp, dur in runs:
+        if copies not in scenes:
+            scenes[copies] = Driver(parse({**base, "type": "wave", "copies": copies}))._tiled(sim)
+        cfg = {**base, "copies": copies, "polarisation": "S", "amplitude": amp}
+        cfg.update(duration=dur, outputs=int(dur))
+        t0 = time.perf_counter()
+        ds, traj = run_on(scenes[copies], cfg, work)
+        n_slabs = int(round(copies * length_cell / d_mean))
+        u = layer_displacement(traj, n_slabs)
+        t, x = u["time"].values, u["x"].values
+        speeds = mode_speeds(u.sel(spatial="y").values, t, x, (1, 2, 3, 4), 4.0)
+        row = {"copies": copies, "amplitude": amp, "duration_tc": dur}
+        row["wavelength_cells"] = [copies / n for n in (1, 2, 3, 4)]
+        row["S_speed_modes"] = speeds
+        row["coordination_min"] = float(ds["coordination_number"].values.min())
+        row["coordination_max"] = float(ds["coordination_number"].values.max())
+        row["time_s"] = time.perf_counter() - t0
+        out["waves"].append(row)
+        print("sgap wave", row, flush=True)
+    return out
+
+
 # --------------------------------------------------------------------------- polydispersity
 def part_poly(work, quick):
     deltas = (0.0, 0.002) if quick else (0.0, 0.0005, 0.001, 0.002, 0.005)
@@ -407,7 +724,11 @@ def write_md(res, path):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--parts", nargs="+", default=["chain", "lattice", "packing", "poly"])
+    ap.add_argument(
+        "--parts",
+        nargs="+",
+        default=["chain", "lattice", "packing", "poly", "transmission", "packing3d", "sgap"],
+    )
     ap.add_argument("--quick", action="store_true", help="toy sizes")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args(argv)
@@ -429,6 +750,13 @@ def main(argv=None):
         if "poly" in args.parts:
             res["poly"], spectra = part_poly(work, args.quick)
             plot_poly(res["poly"], spectra, out / f"waves_polydispersity{tag}.png")
+        if "transmission" in args.parts:
+            res["transmission"] = part_transmission(work, args.quick)
+            plot_transmission(res["transmission"], out / f"waves_transmission{tag}.png")
+        if "packing3d" in args.parts:
+            res["packing3d"] = part_packing3d(work, args.quick)
+        if "sgap" in args.parts:
+            res["sgap"] = part_sgap(work, args.quick)
     res_path.write_text(json.dumps(res, indent=1))
     write_md(res, out / f"waves{tag}.md")
     print((out / f"waves{tag}.md").read_text())

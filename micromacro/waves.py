@@ -348,6 +348,67 @@ def lock_in(signal, time, frequency: float, start: float | None = None, end: flo
     return coef[1] + 1j * coef[2]
 
 
+def mode_frequency(field, time, x, mode: int, fmax: float, fmin: float = 0.0) -> float:
+    r"""Frequency [Hz] of the spatial Fourier mode ``mode`` of a field on a periodic line:
+    the frequency over ``fmin < f <= fmax`` of the least-squares fit
+    :math:`c + a\cos 2\pi f t + b\sin 2\pi f t` (as :func:`lock_in`'s) with the smallest
+    residual, to the real and imaginary parts of the mode's complex amplitude
+    :math:`a(t) = \sum_n u(t, x_n) e^{-i k x_n}`, :math:`k = 2\pi\,` ``mode`` / L (on a
+    grid of 2000 frequencies, then refined three times around the best).
+
+    Unlike :func:`dispersion_ridge`, whose resolution is the bin ``1 / (N_t \Delta t)``,
+    this resolves the frequency of one dominant tone far below the bin (a least-squares
+    fit): the long-wavelength speed ``2 pi f / k`` of a pulse from a record of a few periods.
+    Near-degenerate tones closer than a bin are not separated.
+
+    Parameters
+    ----------
+    field : array_like, shape (nt, nx)
+        The field at ``time`` (rows) and ``x`` (columns), e.g. :func:`layer_displacement`.
+    time : array_like, shape (nt,)
+        Frame times [s].
+    x : array_like, shape (nx,)
+        Equally spaced positions [m] over the periodic length L = nx dx.
+    mode : int
+        The mode number n >= 1 (wavenumber 2 pi n / L).
+    fmax, fmin : float
+        The frequency band searched [Hz], 0 <= fmin < fmax.
+    """
+    u = np.asarray(field, float)
+    xs = np.asarray(x, float)
+    if u.ndim != 2 or xs.shape != (u.shape[1],):
+        raise ValueError(f"field, x: need shapes (nt, nx) and (nx,), got {u.shape}, {xs.shape}")
+    if isinstance(mode, bool) or not isinstance(mode, int | np.integer) or mode < 1:
+        raise ValueError(f"mode = {mode!r}: must be an integer >= 1")
+    if not 0 <= fmin < fmax:
+        raise ValueError(f"fmin, fmax = {fmin!r}, {fmax!r}: need 0 <= fmin < fmax")
+    dx = _spacing(xs, "x")
+    k = 2.0 * math.pi * mode / (xs.size * dx)
+    a = u @ np.exp(-1j * k * (xs - xs[0]))
+    parts = np.stack([a.real, a.imag], axis=1)
+
+    t = np.asarray(time, float)
+    if t.shape != (u.shape[0],):
+        raise ValueError(f"time: shape {t.shape} does not match field rows {u.shape[0]}")
+
+    def misfit(f):  # residual of the least-squares fit c + a cos + b sin, both parts
+        w = 2.0 * math.pi * f
+        basis = np.stack([np.ones_like(t), np.cos(w * t), np.sin(w * t)], axis=1)
+        r = parts - basis @ np.linalg.lstsq(basis, parts, rcond=None)[0]
+        return float(np.sum(r**2))
+
+    def power(f):
+        return -misfit(f)
+
+    grid = np.linspace(fmin, fmax, 2001)[1:]
+    for _ in range(3):
+        p = [power(f) for f in grid]
+        m = int(np.argmax(p))
+        lo, hi = grid[max(m - 1, 0)], grid[min(m + 1, grid.size - 1)]
+        grid = np.linspace(lo, hi, 41)
+    return float(grid[int(np.argmax([power(f) for f in grid]))])
+
+
 def layer_displacement(trajectory, layers: int, *, axis: int = 0) -> xr.DataArray:
     """Mean displacement of the particles in equal slabs along ``axis`` over the frames of a
     contract-1 trajectory: the displacement field of a wave along that axis (no kernel).

@@ -14,6 +14,7 @@ from micromacro.waves import (
     dispersion_ridge,
     line_fields,
     lock_in,
+    mode_frequency,
     power_spectrum,
     space_time_power,
 )
@@ -264,22 +265,24 @@ def test_vibrated_chain_below_the_cutoff_travels_at_the_phase_speed(tmp_path):
     amplitude unchanged (the exact solution u_n = U cos(k a n - omega t) of the sites n >= 1
     with site 0 prescribed) with the phase lag per site k a = 2 arcsin(omega / omega_max) =
     1.8546 (phase speed 0.863 a sqrt(k_n/m), against 1 at long wavelengths). Lock-in over the
-    steady state at stations 1 to 8 of 48 (8 sqrt(m/k_n) after the ramp and the front at the
-    group speed cos(k a/2) = 0.6, before the wave from the other side): amplitude within 2 %
-    (measured 0.994-0.998), the fitted phase per site within 0.3 % (measured 1.8527,
-    -0.10 %; the Verlet integrator's own dispersion accounts for -0.03 %)."""
-    layers, ratio = 48, 0.8
-    ds, t, ux, f, tau = vibrated_chain(tmp_path, ratio, layers, 70.0, 3.0)
+    steady state at sites 0 to 8 of 96, one window (10 sqrt(m/k_n) after the ramp and the
+    front at site 8, travelling at the group speed cos(k a/2) = 0.6; before anything from the
+    other side, at most at the long-wave speed): amplitude within 1 % (measured 0.9995 to
+    1.0020), the fitted phase per site within 0.1 % (measured 1.8539, -0.04 %; the Verlet
+    integrator's own dispersion accounts for -0.03 %). A window that ends later, when the
+    ramp's low frequencies from the other side (at the long-wave speed) have arrived, gives
+    amplitudes off by 3 % and the phase by 0.3 %."""
+    layers, ratio = 96, 0.8
+    ds, t, ux, f, tau = vibrated_chain(tmp_path, ratio, layers, 80.0, 3.0)
     U = ds.attrs["source_displacement_amplitude"]
     ka, vg = 2 * math.asin(ratio), math.sqrt(1 - ratio**2)
-    ramp = 3.0 / f
     n = np.arange(0, 9)
-    A = np.array(
-        [lock_in(ux[:, j], t, f, ramp + j * tau / vg + 8 * tau, (layers - j) * tau / vg) for j in n]
-    )
-    np.testing.assert_allclose(np.abs(A) / U, 1.0, atol=0.02)
+    # one window for all stations: after the ramp and the front at station 8, before anything
+    # from the other side (at most the long-wave speed a sqrt(k_n/m): 88 sqrt(m/k_n))
+    A = lock_in(ux[:, n], t, f, 3.0 / f + 8 * tau / vg + 10 * tau)
+    np.testing.assert_allclose(np.abs(A) / U, 1.0, atol=0.01)
     slope = np.polyfit(n, np.unwrap(np.angle(A)), 1)[0]
-    assert slope == pytest.approx(ka, rel=3e-3)
+    assert slope == pytest.approx(ka, rel=1e-3)
 
 
 def test_vibrated_chain_above_the_cutoff_decays_from_site_to_site(tmp_path):
@@ -301,3 +304,19 @@ def test_vibrated_chain_above_the_cutoff_decays_from_site_to_site(tmp_path):
     np.testing.assert_allclose((A[1:] / A[:-1]).imag, 0.0, atol=0.01 * decay)
     far = abs(lock_in(ux[:, layers // 4], t, f, 10.0 / f + 2 * tau)) / U
     assert far < 1e-3, far
+
+
+def test_mode_frequency_resolves_a_tone_far_below_the_bin():
+    """Exact identity up to the search grid: a standing wave cos(k_2 x) cos(omega t) on a
+    periodic line, 1.3 periods long (the FFT bin is 77 % of omega), plus a weaker mode 1,
+    gives mode 2's frequency to 1e-6."""
+    t = np.linspace(0.0, 1.3, 200)
+    x = np.arange(40) * 0.05
+    L = 2.0
+    f2 = 1.0
+    u = np.cos(2 * np.pi * 2 * x / L)[None, :] * np.cos(2 * np.pi * f2 * t)[:, None]
+    u += 0.3 * np.cos(2 * np.pi * x / L)[None, :] * np.sin(2 * np.pi * 0.61 * t + 0.4)[:, None]
+    assert mode_frequency(u, t, x, 2, fmax=5.0) == pytest.approx(f2, rel=1e-6)
+    assert mode_frequency(u, t, x, 1, fmax=5.0) == pytest.approx(0.61, rel=1e-6)
+    with pytest.raises(ValueError, match="mode = 0: must be an integer >= 1"):
+        mode_frequency(u, t, x, 0, fmax=5.0)

@@ -289,8 +289,9 @@ class WaveDriver(Driver):
         if prot.source == "pulse":
             sim.v[source, axis] += v0
         else:
-            chunk = self._vibrating_chunk(sim)
-            every = chunk * max(1, round(every / chunk))
+            chunk = min(self._vibrating_chunk(sim), every)
+            while every % chunk:  # a divisor of the sampling interval: chunks of equal length
+                chunk -= 1
         steps = every * prot.outputs
         if prot.source == "vibrating":
             f, ramp = prot.frequency, prot.ramp
