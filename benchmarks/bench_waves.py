@@ -431,28 +431,51 @@ def plot_transmission(res, path):
 
 
 # ---------------------------------------------------------------------- 3D packing
+def quench(sim, tc_count: float) -> float:
+    """Zero the velocities every 2 t_c for ``tc_count`` contact durations (the scene's
+    damping between); returns the kinetic over elastic energy at the end."""
+    chunk = max(1, round(2.0 * sim.t_c / sim.dt))
+    for _ in range(max(1, round(tc_count / 2.0))):
+        sim.v[:] = 0.0
+        sim.w[:] = 0.0
+        sim.run(chunk, chunk=chunk)
+    ek = sim.kinetic_energy() + sim.rotational_energy()
+    return float(ek / sim.energies()["elastic"])
+
+
 def part_packing3d(work, quick):
     """A weakly polydisperse frictionless 3D packing tiled along x: P and S speeds at the
-    lowest wavenumbers (mode_frequency of the slab-mean displacement) against the moduli."""
+    lowest wavenumbers (mode_frequency of the slab-mean displacement) against the moduli.
+    The prepared state is quenched first and probed with a tight relaxation (the default
+    probe of this soft packing gave a negative C_xyxy: see docs/waves.md)."""
     from micromacro.app.probes import dem_moduli
 
-    N, copies = (150, 3) if quick else (500, 4)
+    N, copies = (150, 3) if quick else (300, 4)
     base = dict(dimension=3, N=N, mu=0.0, seed=1, geometry="packing", copies=copies)
     base.update(distribution="uniform", ratio=1.2)
     drv = Driver(parse({**base, "type": "wave"}))
     sim, _ = drv.prepare()
+    quenched = quench(sim, 200.0)
+    ref = sim.copy_state()  # the probes leave sim strained: restored after them
     t0 = time.perf_counter()
-    mod = dem_moduli(sim)
+    mod = dem_moduli(sim, tol=1e-12, max_steps=100000)
     t_mod = time.perf_counter() - t0
+    sim.restore_state(ref)
     rho = float(np.sum(sim.mass) / sim.volume)
     Cp, Ca = mod["probe"], mod["affine"]
+
+    def speed(c):
+        return math.sqrt(c / rho) if c > 0 else float("nan")
+
     out = {
         "particles_cell": N,
         "copies": copies,
         "distribution": "uniform radii in [r, 1.2 r]",
         "volume_fraction": drv.info["prepared_volume_fraction"],
         "pressure": drv.info["prepared_pressure"],
+        "quenched_energy_ratio": quenched,
         "bulk_density": rho,
+        "probe": "amplitude 1e-5, tol 1e-12, max_steps 100000, after the quench",
         "time_moduli_s": t_mod,
         **{k: mod[k] for k in ("K_probe", "G_probe", "K_affine", "G_affine")},
         "C_probe_xxxx": float(Cp[0, 0, 0, 0]),
@@ -460,14 +483,15 @@ def part_packing3d(work, quick):
         "C_probe_xzxz": float(Cp[0, 2, 0, 2]),
     }
     out["predicted_speed"] = {
-        "P_probe_isotropic": math.sqrt((mod["K_probe"] + 4 * mod["G_probe"] / 3) / rho),
-        "P_affine_isotropic": math.sqrt((mod["K_affine"] + 4 * mod["G_affine"] / 3) / rho),
-        "P_probe_xxxx": math.sqrt(Cp[0, 0, 0, 0] / rho),
-        "S_probe_isotropic": math.sqrt(mod["G_probe"] / rho),
-        "S_affine_isotropic": math.sqrt(mod["G_affine"] / rho),
-        "S_probe_xyxy": math.sqrt(Cp[0, 1, 0, 1] / rho),
-        "P_affine_xxxx": math.sqrt(Ca[0, 0, 0, 0] / rho),
-        "S_affine_xyxy": math.sqrt(Ca[0, 1, 0, 1] / rho),
+        "P_probe_isotropic": speed(mod["K_probe"] + 4 * mod["G_probe"] / 3),
+        "P_affine_isotropic": speed(mod["K_affine"] + 4 * mod["G_affine"] / 3),
+        "P_probe_xxxx": speed(Cp[0, 0, 0, 0]),
+        "S_probe_isotropic": speed(mod["G_probe"]),
+        "S_affine_isotropic": speed(mod["G_affine"]),
+        "S_probe_xyxy": speed(Cp[0, 1, 0, 1]),
+        "S_probe_xzxz": speed(Cp[0, 2, 0, 2]),
+        "P_affine_xxxx": speed(Ca[0, 0, 0, 0]),
+        "S_affine_xyxy": speed(Ca[0, 1, 0, 1]),
     }
     print(out, flush=True)
     scene = drv._tiled(sim)
@@ -579,6 +603,35 @@ def part_sgap(work, quick):
         out["waves"].append(row)
         print("sgap wave", row, flush=True)
     return out
+
+
+def part_sgap_relax(work, quick):
+    """The S wave of ``sgap`` (copies 4) on a sample quenched before the pulse (``relax``:
+    the tiled packing's residual motion removed), against the unrelaxed one."""
+    N = 100 if quick else 400
+    base = dict(dimension=2, N=N, mu=0.0, seed=1, geometry="packing", copies=4)
+    rows = []
+    for relax in (200.0,) if not quick else (20.0,):
+        cfg = {**base, "polarisation": "S", "amplitude": 1e-5, "relax": relax}
+        cfg.update(duration=600.0, outputs=600)
+        t0 = time.perf_counter()
+        out = work / f"run{len(list(work.iterdir()))}"
+        drv = Driver(parse({**cfg, "type": "wave", "trajectory": True}), out_dir=out)
+        ds = drv.run()
+        d_mean = ds.attrs["mean_diameter"]
+        n_slabs = int(round(ds.attrs["sample_length"] / d_mean))
+        u = layer_displacement(out / "trajectory.nc", n_slabs)
+        t, x = u["time"].values, u["x"].values
+        row = {"relax_tc": relax, "amplitude": 1e-5, "copies": 4}
+        row["relaxed_energy_ratio"] = ds.attrs.get("relaxed_energy_ratio")
+        row["S_speed_modes"] = mode_speeds(u.sel(spatial="y").values, t, x, (1, 2, 3, 4), 4.0)
+        row["coordination_min"] = float(ds["coordination_number"].values.min())
+        row["coordination_max"] = float(ds["coordination_number"].values.max())
+        row["kinetic_energy_start"] = float(ds["kinetic_energy"].values[0])
+        row["time_s"] = time.perf_counter() - t0
+        rows.append(row)
+        print("sgap relax", row, flush=True)
+    return rows
 
 
 # --------------------------------------------------------------------------- polydispersity
@@ -719,6 +772,108 @@ def write_md(res, path):
                 f"{r['relaxed_energy_ratio']:.2e} |"
             )
         lines.append("")
+    if "transmission" in res:
+        tr = res["transmission"]
+        st = tr["chain"][0]["stations"]
+        lines += [
+            "## Transmission (vibrating source)",
+            "",
+            "Chain: lock-in amplitude of site n over the source's (closed form in brackets: 1 "
+            "below omega_max, exp(-kappa n) above), and the phase lag per site (closed form "
+            "2 arcsin(omega/omega_max)).",
+            "",
+            "| omega/omega_max | " + " | ".join(f"site {n}" for n in st) + " | phase/site |",
+            "|---" * (len(st) + 2) + "|",
+        ]
+        for r in tr["chain"]:
+            ph = r.get("phase_per_site")
+            phs = f"{ph:.4f} ({r['phase_per_site_closed_form']:.4f})" if ph else "-"
+            lines.append(
+                f"| {r['omega_over_omega_max']:g} | "
+                + " | ".join(
+                    f"{a:.3g} ({c:.3g})"
+                    for a, c in zip(r["amplitude"], r["closed_form"], strict=True)
+                )
+                + f" | {phs} |"
+            )
+        xs = tr["packing"][0]["stations_diameters"]
+        lines += [
+            "",
+            f"Disordered 2D packing ({tr['packing_particles']} disks, P): slab-mean u_x "
+            "amplitude over the source's, f over the chain's cut-off of the mean mass "
+            f"({tr['packing_f_chain_hz']:.4g} Hz).",
+            "",
+            "| f/f_max | " + " | ".join(f"x = {X} d" for X in xs) + " |",
+            "|---" * (len(xs) + 1) + "|",
+        ]
+        for r in tr["packing"]:
+            lines.append(
+                f"| {r['f_over_f_chain']:g} | "
+                + " | ".join("-" if a is None else f"{a:.3g}" for a in r["amplitude"])
+                + " |"
+            )
+        lines.append("")
+    if "packing3d" in res:
+        p = res["packing3d"]
+        pr = p["predicted_speed"]
+        lines += [
+            "## Disordered packing (3D, frictionless, weakly polydisperse)",
+            "",
+            f"N = {p['particles_cell']} x {p['copies']} copies ({p['distribution']}), phi = "
+            f"{p['volume_fraction']:.4f}, p = {p['pressure']:.4g} Pa; K probe {p['K_probe']:.4g}, "
+            f"G probe {p['G_probe']:.4g}, K affine {p['K_affine']:.4g}, G affine "
+            f"{p['G_affine']:.4g} Pa; C_xxxx, C_xyxy, C_xzxz probed {p['C_probe_xxxx']:.4g}, "
+            f"{p['C_probe_xyxy']:.4g}, {p['C_probe_xzxz']:.4g} Pa ({p['probe']}; quenched to "
+            f"E_kin/E_el {p['quenched_energy_ratio']:.2g}); rho {p['bulk_density']:.4g} kg/m^3.",
+            "",
+            "| wave | modes k1, k2, k3 [m/s] | ridge k1, k2, k3 | probed, isotropic "
+            "| probed C_xxxx / C_xyxy | affine, isotropic |",
+            "|---|---|---|---|---|---|",
+        ]
+        for pol, iso, dirn, aff in (
+            ("P", "P_probe_isotropic", "P_probe_xxxx", "P_affine_isotropic"),
+            ("S", "S_probe_isotropic", "S_probe_xyxy", "S_affine_isotropic"),
+        ):
+            ms = ", ".join(f"{v:.4g}" for v in p[f"{pol}_speed_modes"])
+            rs = ", ".join(f"{v:.4g}" for v in p[f"{pol}_speed_ridge"])
+            lines.append(
+                f"| {pol} | {ms} | {rs} | {pr[iso]:.4g} | {pr[dirn]:.4g} | {pr[aff]:.4g} |"
+            )
+        lines.append("")
+    if "sgap" in res:
+        g = res["sgap"]
+        lines += [
+            "## The 2D S-wave gap",
+            "",
+            f"rho {g['rho']:.5g} kg/m^2 (without the {100 * g['rattler_fraction']:.1f} % "
+            f"rattlers {g['rho_nonrattler']:.5g}); prepared E_kin/E_el "
+            f"{g['prepared_ek_over_el']:.2g}.",
+            "",
+            "| probe amplitude | tol | max steps | C_xyxy | C_xxxx | S speed sqrt(C_xyxy/rho) "
+            "| time [s] |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for q in g["probe"]:
+            lines.append(
+                f"| {q['amplitude']:g} | {q.get('tol', 1e-8):g} | {q.get('max_steps', 20000)} | "
+                f"{q['C_xyxy']:.5g} | {q['C_xxxx']:.5g} | "
+                f"{math.sqrt(q['C_xyxy'] / g['rho']):.4g} | {q['time_s']:.0f} |"
+            )
+        lines += [
+            "",
+            "| copies | amplitude | duration [t_c] | S speed of modes 1-4 [m/s] "
+            "| wavelengths [cells] | Z min, max |",
+            "|---|---|---|---|---|---|",
+        ]
+        for w in g["waves"]:
+            lines.append(
+                f"| {w['copies']} | {w['amplitude']:g} | {w['duration_tc']:g} | "
+                + ", ".join(f"{v:.4g}" for v in w["S_speed_modes"])
+                + " | "
+                + ", ".join(f"{v:.3g}" for v in w["wavelength_cells"])
+                + f" | {w['coordination_min']:.3f}, {w['coordination_max']:.3f} |"
+            )
+        lines.append("")
     path.write_text("\n".join(lines))
 
 
@@ -727,7 +882,16 @@ def main(argv=None):
     ap.add_argument(
         "--parts",
         nargs="+",
-        default=["chain", "lattice", "packing", "poly", "transmission", "packing3d", "sgap"],
+        default=[
+            "chain",
+            "lattice",
+            "packing",
+            "poly",
+            "transmission",
+            "packing3d",
+            "sgap",
+            "sgap_relax",
+        ],
     )
     ap.add_argument("--quick", action="store_true", help="toy sizes")
     ap.add_argument("--out", default=str(RESULTS))
@@ -757,6 +921,8 @@ def main(argv=None):
             res["packing3d"] = part_packing3d(work, args.quick)
         if "sgap" in args.parts:
             res["sgap"] = part_sgap(work, args.quick)
+        if "sgap_relax" in args.parts:
+            res["sgap_relax"] = part_sgap_relax(work, args.quick)
     res_path.write_text(json.dumps(res, indent=1))
     write_md(res, out / f"waves{tag}.md")
     print((out / f"waves{tag}.md").read_text())

@@ -1,4 +1,4 @@
-"""``type = "wave"``: a small-amplitude pulse through a long sample (sound propagation).
+"""``type = "wave"``: a pulse or a vibrating wall at x = 0 of a long sample (sound propagation).
 
 The sample is long along x and periodic along every axis it fills: a pre-compressed chain
 (``geometry = "chain"``: a row of disks or spheres along x, free across), a regular lattice
