@@ -356,16 +356,19 @@ def part_transmission(work, quick):
     length = float(scene.domain.matrix[0, 0])
     n_slabs = int(round(length / d_mean))
     h = length / n_slabs
-    c_est = d_mean * math.sqrt(K2 / m_mean)  # the chain's speed: about the P speed
+    # the chain's speed bounds the packing's wave speeds from above (nothing arrives from the
+    # other side sooner); the P front arrives at about half of it (measured: 5.1 m/s)
+    c_fast = d_mean * math.sqrt(K2 / m_mean)
+    c_slow = 0.5 * c_fast
     from dem.simulation import Simulation
 
     tc_p = Simulation(scene).t_c
-    prat = (0.2, 0.6, 1.0) if quick else (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2)
-    xs = (5, 10, 20) if not quick else (3, 6)
+    prat = (0.2, 0.6, 1.0) if quick else (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2)
+    xs = (4, 8, 16) if not quick else (3, 6)
     for r in prat:
         f = r * f_chain
         ramp_t = 3.0 / f
-        dur = ramp_t + (length - min(xs) * h) / c_est
+        dur = ramp_t + (length - min(xs) * h) / c_fast
         cfg = {**pbase, "source": "vibrating", "frequency": f, "ramp": 3.0}
         cfg.update(duration=dur / tc_p, outputs=int(min(2000, max(200, 16 * dur * f))))
         ds, traj = run_on(scene, cfg, work)
@@ -374,8 +377,8 @@ def part_transmission(work, quick):
         U = ds.attrs["source_displacement_amplitude"]
         amps = []
         for X in xs:
-            t1 = ramp_t + X * h / c_est + 1.0 / f
-            t2 = ramp_t + (length - X * h) / c_est
+            t1 = ramp_t + X * h / c_slow + 1.0 / f
+            t2 = ramp_t + (length - X * h) / c_fast
             t2 = min(t2, float(t[-1]))
             amps.append(
                 float(abs(lock_in(ux[:, X], t, f, t1, t2)) / U) if t2 > t1 + 1.0 / f else None
