@@ -48,6 +48,11 @@ from micromacro.waves import (
 
 RESULTS = Path(__file__).resolve().parent / "results"
 K2 = 1.0e5  # the scene default normal stiffness [N/m]
+#: the predicted speeds of a packing's tables: (wave, isotropic probe, directional probe, affine)
+PREDICTIONS = (
+    ("P", "P_probe_isotropic", "P_probe_xxxx", "P_affine_isotropic"),
+    ("S", "S_probe_isotropic", "S_probe_xyxy", "S_affine_isotropic"),
+)
 
 
 def run_wave(cfg: dict, workdir: Path, points_per_layer: int = 2, across: int = 1, width=None):
@@ -743,10 +748,7 @@ def write_md(res, path):
             "| probed C_xxxx / C_xyxy | affine |",
             "|---|---|---|---|---|---|",
         ]
-        for pol, iso, dirn, aff in (
-            ("P", "P_probe_isotropic", "P_probe_xxxx", "P_affine_isotropic"),
-            ("S", "S_probe_isotropic", "S_probe_xyxy", "S_affine_isotropic"),
-        ):
+        for pol, iso, dirn, aff in PREDICTIONS:
             ks = ", ".join(f"{v:.4g}" for v in p[f"{pol}_speed_ridge"])
             lines.append(
                 f"| {pol} | {ks} | "
@@ -833,10 +835,7 @@ def write_md(res, path):
             "| probed C_xxxx / C_xyxy | affine, isotropic |",
             "|---|---|---|---|---|---|",
         ]
-        for pol, iso, dirn, aff in (
-            ("P", "P_probe_isotropic", "P_probe_xxxx", "P_affine_isotropic"),
-            ("S", "S_probe_isotropic", "S_probe_xyxy", "S_affine_isotropic"),
-        ):
+        for pol, iso, dirn, aff in PREDICTIONS:
             ms = ", ".join(f"{v:.4g}" for v in p[f"{pol}_speed_modes"])
             rs = ", ".join(f"{v:.4g}" for v in p[f"{pol}_speed_ridge"])
             lines.append(
