@@ -21,6 +21,7 @@ feature sets of tests/test_waves.py and of the jamming test's preparation).
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -376,3 +377,24 @@ def test_the_wave_through_a_packing_resumes_bit_for_bit(tmp_path, monkeypatch):
         "started": lambda phase, st: phase == "started",
     }
     _resumed_from_kept(tmp_path, monkeypatch, config, 300, wanted)
+
+
+def test_the_vibrating_wave_resumes_bit_for_bit(tmp_path, monkeypatch):
+    """A chain driven by the vibrating source (the feature set of tests/test_waves.py's
+    vibrated chain) resumed from a checkpoint during the ramp and from one after it equals
+    the uninterrupted run bit for bit: the source layer's motion follows from the source's
+    start time and the step alone, so nothing else needs saving."""
+    config = {"type": "wave", "geometry": "chain", "layers": 24, "mu": 0.0}
+    config.update(distribution="monodisperse", source="vibrating", ramp=2.0)
+    config.update(frequency=3.0, duration=12.0, outputs=24)
+    from dem.protocols import parse
+
+    spec = parse({**config}).scene
+    m = spec.density * math.pi * spec.radius**2
+    config["frequency"] = 0.5 * 2.0 * math.sqrt(spec.k2 / m) / (2 * math.pi)  # 0.5 omega_max
+    rows = lambda st: len(st["recorder"]["rows"])  # noqa: E731
+    wanted = {
+        "ramp": lambda phase, st: phase == "wave" and 2 < rows(st) < 6,
+        "steady": lambda phase, st: phase == "wave" and rows(st) >= 14,
+    }
+    _resumed_from_kept(tmp_path, monkeypatch, config, 40, wanted)

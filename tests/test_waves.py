@@ -13,6 +13,8 @@ from micromacro.waves import (
     chain_dispersion,
     dispersion_ridge,
     line_fields,
+    lock_in,
+    mode_frequency,
     power_spectrum,
     space_time_power,
 )
@@ -79,6 +81,21 @@ def test_time_spectrum_peak_and_bad_input():
         arrival_time(u[:, 0], t, 0)
 
 
+def test_lock_in_recovers_a_tone_exactly():
+    """Exact identity: for u = c + U cos(k x - omega t) the lock-in amplitude on any window of
+    more than half a period, unevenly sampled, is U exp(i k x) (the module's convention)."""
+    rng = np.random.default_rng(2)
+    t = np.sort(rng.uniform(0.0, 1.0, 300))
+    f, k, x = 7.3, 2.0, np.array([0.0, 0.4, 1.1])
+    u = 0.5 + 2.0 * np.cos(k * x[None, :] - 2 * np.pi * f * t[:, None])
+    A = lock_in(u, t, f, start=0.21, end=0.83)
+    np.testing.assert_allclose(A, 2.0 * np.exp(1j * k * x), rtol=1e-12)
+    with pytest.raises(ValueError, match="the window needs at least 4 samples and half a"):
+        lock_in(u, t, f, start=0.5, end=0.52)
+    with pytest.raises(ValueError, match="frequency = 0: must be a number > 0"):
+        lock_in(u, t, 0)
+
+
 def test_wave_protocol_input_errors():
     with pytest.raises(ProtocolError, match=r"protocol.geometry = 'tube': must be one of"):
         parse({"type": "wave", "geometry": "tube"})
@@ -88,6 +105,14 @@ def test_wave_protocol_input_errors():
         parse({"type": "wave", "layers": 4})
     with pytest.raises(ProtocolError, match=r"protocol.amplitude = 0.5: must be <= 0.1"):
         parse({"type": "wave", "amplitude": 0.5})
+    with pytest.raises(ProtocolError, match=r"protocol.frequency: source = 'vibrating' needs"):
+        parse({"type": "wave", "source": "vibrating"})
+    with pytest.raises(ProtocolError, match=r"protocol.ramp = 0: must be > 0"):
+        parse({"type": "wave", "source": "vibrating", "frequency": 1e3, "ramp": 0})
+    cfg = {"type": "wave", "geometry": "chain", "source": "vibrating", "frequency": 1e6}
+    drv = Driver(parse({**cfg, "mu": 0.0, "distribution": "monodisperse", "duration": 1.0}))
+    with pytest.raises(ProtocolError, match=r"protocol.frequency = 1000000.0: the period is"):
+        drv.drive(drv.start())
 
 
 @pytest.fixture(scope="module")
@@ -213,3 +238,85 @@ def test_polydisperse_lattice_relaxes_to_rest_before_the_pulse():
     # some of its particles across the periodic boundary (a bug found by the benchmark)
     drv.drive(sim)
     assert drv.info["source_particles"] == 3
+
+
+def vibrated_chain(tmp_path, ratio, layers, duration_tau, ramp):
+    """A pre-compressed chain (linear, frictionless, undamped) with its particle at x = 0
+    vibrating along x at ``ratio`` times the cut-off omega_max = 2 sqrt(k_n/m): the lock-in
+    amplitudes of the particles' displacements over the source's, at stations n a."""
+    from micromacro.waves import layer_displacement
+
+    base = {"type": "wave", "geometry": "chain", "layers": layers, "mu": 0.0}
+    base.update(distribution="monodisperse", source="vibrating", trajectory=True, ramp=ramp)
+    spec = parse({**base, "frequency": 1.0}).scene
+    m = spec.density * math.pi * spec.radius**2
+    tau = math.sqrt(m / spec.k2)
+    f = ratio * 2.0 / tau / (2 * math.pi)
+    tc = math.pi * tau / math.sqrt(2)
+    cfg = {**base, "frequency": f, "duration": duration_tau * tau / tc}
+    ds = run_protocol({**cfg, "outputs": int(4 * duration_tau)}, out_dir=tmp_path)
+    assert ds["coordination_number"].values.min() == 2.0  # no contact opened
+    u = layer_displacement(tmp_path / "trajectory.nc", layers)
+    return ds, u["time"].values, u.sel(spatial="x").values, f, tau
+
+
+def test_vibrated_chain_below_the_cutoff_travels_at_the_phase_speed(tmp_path):
+    """Validation: a chain driven at omega = 0.8 omega_max carries the source's displacement
+    amplitude unchanged (the exact solution u_n = U cos(k a n - omega t) of the sites n >= 1
+    with site 0 prescribed) with the phase lag per site k a = 2 arcsin(omega / omega_max) =
+    1.8546 (phase speed 0.863 a sqrt(k_n/m), against 1 at long wavelengths). Lock-in over the
+    steady state at sites 0 to 8 of 96, one window (10 sqrt(m/k_n) after the ramp and the
+    front at site 8, travelling at the group speed cos(k a/2) = 0.6; before anything from the
+    other side, at most at the long-wave speed): amplitude within 1 % (measured 0.9995 to
+    1.0020), the fitted phase per site within 0.1 % (measured 1.8539, -0.04 %; the Verlet
+    integrator's own dispersion accounts for -0.03 %). A window that ends later, when the
+    ramp's low frequencies from the other side (at the long-wave speed) have arrived, gives
+    amplitudes off by 3 % and the phase by 0.3 %."""
+    layers, ratio = 96, 0.8
+    ds, t, ux, f, tau = vibrated_chain(tmp_path, ratio, layers, 80.0, 3.0)
+    U = ds.attrs["source_displacement_amplitude"]
+    ka, vg = 2 * math.asin(ratio), math.sqrt(1 - ratio**2)
+    n = np.arange(0, 9)
+    # one window for all stations: after the ramp and the front at station 8, before anything
+    # from the other side (at most the long-wave speed a sqrt(k_n/m): 88 sqrt(m/k_n))
+    A = lock_in(ux[:, n], t, f, 3.0 / f + 8 * tau / vg + 10 * tau)
+    np.testing.assert_allclose(np.abs(A) / U, 1.0, atol=0.01)
+    slope = np.polyfit(n, np.unwrap(np.angle(A)), 1)[0]
+    assert slope == pytest.approx(ka, rel=1e-3)
+
+
+def test_vibrated_chain_above_the_cutoff_decays_from_site_to_site(tmp_path):
+    """Validation: driven at omega = 1.5 omega_max the chain does not propagate: the site
+    amplitudes fall as (-1)^n exp(-kappa n), cosh(kappa / 2) = omega / omega_max
+    (e^-kappa = 0.1459). With a 10-cycle ramp the ratios of the lock-in amplitudes of sites
+    1/0 and 2/1 are within 1 % of -e^-kappa (measured -0.1461, -0.1460; the Verlet
+    integrator's dispersion, sin(omega dt/2)/(dt/2) for omega, accounts for +0.2 %), and
+    a quarter of the chain away (8 sites: e^-8kappa = 2e-7) the amplitude is below 1e-3 of
+    the source's (regression guard; measured 2.3e-4: what the 10-cycle ramp leaks below the
+    cut-off, which then propagates)."""
+    layers, ratio = 32, 1.5
+    ds, t, ux, f, tau = vibrated_chain(tmp_path, ratio, layers, 30.0, 10.0)
+    U = ds.attrs["source_displacement_amplitude"]
+    A = np.array([lock_in(ux[:, j], t, f, 10.0 / f + 2 * tau) for j in range(3)])
+    assert A[0] / U == pytest.approx(1j, abs=1e-9)  # the prescribed source, exactly
+    decay = math.exp(-2 * math.acosh(ratio))
+    np.testing.assert_allclose((A[1:] / A[:-1]).real, -decay, rtol=0.01)
+    np.testing.assert_allclose((A[1:] / A[:-1]).imag, 0.0, atol=0.01 * decay)
+    far = abs(lock_in(ux[:, layers // 4], t, f, 10.0 / f + 2 * tau)) / U
+    assert far < 1e-3, far
+
+
+def test_mode_frequency_resolves_a_tone_far_below_the_bin():
+    """Exact identity up to the search grid: a standing wave cos(k_2 x) cos(omega t) on a
+    periodic line, 1.3 periods long (the FFT bin is 77 % of omega), plus a weaker mode 1,
+    gives mode 2's frequency to 1e-6."""
+    t = np.linspace(0.0, 1.3, 200)
+    x = np.arange(40) * 0.05
+    L = 2.0
+    f2 = 1.0
+    u = np.cos(2 * np.pi * 2 * x / L)[None, :] * np.cos(2 * np.pi * f2 * t)[:, None]
+    u += 0.3 * np.cos(2 * np.pi * x / L)[None, :] * np.sin(2 * np.pi * 0.61 * t + 0.4)[:, None]
+    assert mode_frequency(u, t, x, 2, fmax=5.0) == pytest.approx(f2, rel=1e-6)
+    assert mode_frequency(u, t, x, 1, fmax=5.0) == pytest.approx(0.61, rel=1e-6)
+    with pytest.raises(ValueError, match="mode = 0: must be an integer >= 1"):
+        mode_frequency(u, t, x, 0, fmax=5.0)
