@@ -40,3 +40,25 @@ def test_probes_equal_affine_moduli_on_a_hexagonal_lattice(mu):
     assert ca[0, 0] == pytest.approx(ca[0, 1] + 2 * ca[2, 2], rel=1e-9)
     assert m["K_probe"] == pytest.approx(m["K_affine"], rel=2e-3)
     assert m["G_probe"] == pytest.approx(m["G_affine"], rel=2e-3)
+    assert m["probe_relaxed"] and m["probe_energy_ratio"] <= 1e-12
+
+
+def test_a_probe_that_does_not_relax_is_reported():
+    """A probe stopped by max_steps before its energy ratio fell below tol gives moduli that
+    are not the relaxed ones: dem_moduli warns (ProbeNotRelaxedWarning, naming max_steps,
+    tol and the ratio) and says so in its result. An undamped lattice never relaxes."""
+    from micromacro.app.probes import ProbeNotRelaxedWarning
+
+    spacing = 1e-3
+    x, box = lattice("hexagonal", (6, 6), spacing)
+    r = 0.5 * spacing * (1 + 1e-4)
+    scene = Scene(
+        Particles(np.full(len(x), r), x, density=2500.0),
+        Contact(LinearNormal(stiffness=1e4, restitution=0.3)),
+        Domain(lo=(0.0, 0.0), hi=tuple(box)),
+    )
+    sim = Simulation(scene)
+    sim.run(10)
+    with pytest.warns(ProbeNotRelaxedWarning, match=r"max_steps = 200 without relaxing"):
+        m = dem_moduli(sim, amplitude=1e-6, tol=1e-30, max_steps=200)
+    assert not m["probe_relaxed"] and m["probe_energy_ratio"] > 1e-30

@@ -17,15 +17,28 @@ residual stress fluctuations of the reference state (relax it first).
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from micromacro.moduli import affine_stiffness, isotropic_moduli, probe_stiffness
+
+
+class ProbeNotRelaxedWarning(UserWarning):
+    """A strain probe reached ``max_steps`` before its kinetic energy fell below ``tol``
+    times the elastic energy: its stress, and so the moduli, are not the relaxed ones (on a
+    soft disordered packing the shear modulus comes out too high, by 20 % measured on 400
+    frictionless disks with the defaults)."""
 
 
 def dem_strain_probe(
     sim, *, ramp_steps: int = 50, tol: float = 1e-8, max_steps: int = 20000, chunk: int = 200
 ):
     """A ``apply_strain(e) -> sigma`` callable for :func:`micromacro.moduli.probe_stiffness`.
+
+    The callable's attribute ``relaxation`` lists, per call, ``(steps, ratio, relaxed)``:
+    the relaxation steps run, the final (kinetic + rotational) / elastic energy ratio and
+    whether it fell below ``tol`` (else ``max_steps`` stopped it).
 
     Parameters
     ----------
@@ -65,16 +78,19 @@ def dem_strain_probe(
         sim.set_velocity_gradient(-e / (ramp_steps * sim.dt))
         sim.run(ramp_steps, chunk=ramp_steps)
         sim.set_velocity_gradient(np.zeros((d, d)))
-        done = 0
+        done, ratio = 0, float("inf")
         while done < max_steps:
             sim.run(chunk, chunk=chunk)
             done += chunk
             ek = sim.kinetic_energy() + sim.rotational_energy()
-            if ek <= tol * max(elastic_energy(), 1e-300):
+            ratio = ek / max(elastic_energy(), 1e-300)
+            if ratio <= tol:
                 break
+        apply_strain.relaxation.append((done, float(ratio), bool(ratio <= tol)))
         out = sim.stress()
         return 0.5 * (out + out.T)
 
+    apply_strain.relaxation = []
     return apply_strain
 
 
@@ -98,10 +114,32 @@ def dem_affine_stiffness(sim) -> np.ndarray:
 def dem_moduli(sim, amplitude: float = 1e-5, **probe_options) -> dict:
     """Bulk and shear moduli of a DEM state by strain probes and by the affine estimate.
 
-    Returns ``{"probe": C, "affine": C_aff, "K_probe", "G_probe", "K_affine", "G_affine"}``
-    (tensors (d, d, d, d); moduli in Pa, N/m in 2D; compression positive).
+    Returns ``{"probe": C, "affine": C_aff, "K_probe", "G_probe", "K_affine", "G_affine",
+    "probe_relaxed", "probe_energy_ratio"}`` (tensors (d, d, d, d); moduli in Pa, N/m in 2D;
+    compression positive; ``probe_relaxed``: every probe relaxed below ``tol``,
+    ``probe_energy_ratio``: the largest final kinetic / elastic energy ratio of the probes).
+    ``probe_options`` go to :func:`dem_strain_probe` (``tol``, ``max_steps``, ...).
+
+    Warns
+    -----
+    ProbeNotRelaxedWarning
+        A probe ran ``max_steps`` without relaxing below ``tol``: the probed moduli are
+        not the relaxed ones (raise ``max_steps``; on 400 frictionless disks C_xyxy fell
+        by 17 % from the default 20,000 steps to 400,000 at ``tol = 1e-12``).
     """
-    c_probe = probe_stiffness(dem_strain_probe(sim, **probe_options), sim.dim, amplitude)
+    apply_strain = dem_strain_probe(sim, **probe_options)
+    c_probe = probe_stiffness(apply_strain, sim.dim, amplitude)
+    steps, ratios, relaxed = zip(*apply_strain.relaxation, strict=True)
+    if not all(relaxed):
+        tol = probe_options.get("tol", 1e-8)
+        warnings.warn(
+            f"dem_moduli: {relaxed.count(False)} of {len(relaxed)} strain probes ran "
+            f"max_steps = {max(steps)} without relaxing to tol = {tol:g} (worst kinetic / "
+            f"elastic energy ratio {max(ratios):.3g}): the probed moduli are not the relaxed "
+            "ones; give a larger max_steps",
+            ProbeNotRelaxedWarning,
+            stacklevel=2,
+        )
     c_aff = dem_affine_stiffness(sim)
     mp = isotropic_moduli(c_probe)
     ma = isotropic_moduli(c_aff)
@@ -112,4 +150,6 @@ def dem_moduli(sim, amplitude: float = 1e-5, **probe_options) -> dict:
         "G_probe": mp["shear_modulus"],
         "K_affine": ma["bulk_modulus"],
         "G_affine": ma["shear_modulus"],
+        "probe_relaxed": all(relaxed),
+        "probe_energy_ratio": max(ratios),
     }
