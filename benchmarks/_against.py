@@ -9,7 +9,8 @@ script for both sides: only the packages under test differ. Each child prints on
 
 Used by ``bench_continuum_ep.py``, ``bench_continuum_flow.py`` and
 ``bench_dem_throughput.py`` (``--against REV``); ``bench_dem_ab.py`` takes
-:func:`export_revision` from here, and the benchmarks' reports :func:`cpu_model`.
+:func:`export_revision` from here, and the benchmarks' reports :func:`cpu_model` and
+:func:`machine`.
 """
 
 from __future__ import annotations
@@ -40,6 +41,37 @@ def cpu_model() -> str:
     except OSError:  # pragma: no cover - not Linux
         pass
     return platform.processor() or "unknown"
+
+
+#: The SIMD flags a report names (present or absent) beside its figures.
+SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512vl", "avx512bw", "avx512dq")
+
+
+def cpu_flags() -> list[str]:
+    """Which of :data:`SIMD_FLAGS` the CPU has (``/proc/cpuinfo``; empty elsewhere)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                have = set(line.split(":", 1)[1].split())
+                return [f for f in SIMD_FLAGS if f in have]
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    return []
+
+
+def machine() -> str:
+    """One line naming the machine a figure was measured on: CPU model, logical CPUs, the
+    SIMD flags present (and avx512f absent, when it is), and the CPU LLVM compiles the Numba
+    kernels for."""
+    try:
+        import llvmlite.binding as ll
+
+        target = ll.get_host_cpu_name()
+    except (ImportError, AttributeError):  # pragma: no cover
+        target = "?"
+    flags = cpu_flags()
+    simd = " ".join(flags) + ("" if "avx512f" in flags else " (no avx512f)")
+    return f"{cpu_model()}, {os.cpu_count()} logical CPUs, {simd.strip()}, LLVM target {target}"
 
 
 def export_revision(rev, dest, packages=("continuum", "constitutive")):

@@ -61,11 +61,20 @@ from dem.packing import random_gas
 class Params:
     """One benchmark scene: a dense periodic packing of frictional spheres (or disks).
 
-    3D: radii uniform in ``[0.9, 1.1] r`` (r = 0.5 mm), density 2500 kg/m^3, volume fraction
-    0.62. 2D: bidisperse disks (r and 1.4 r, half each), density 2.5 kg/m^2 (2500 kg/m^3 times
-    a 1 mm thickness), area fraction 0.82. Linear spring kn = 1000 N/m with the normal damping
-    per unit mass that gives e_n = 0.5 for two mean particles; kt = 2/7 kn, gamma_t = gamma_n / 2;
-    mu = 0.5; skin 0.4 r_min; dt = t_c / 50 of the two lightest particles.
+    Defaults (the sheared polydisperse scene, SI units): 3D radii uniform in
+    ``[1 - spread, 1 + spread] r`` (r = 0.5 mm, spread 0.1), density 2500 kg/m^3; 2D
+    bidisperse disks (r and 1.4 r, half each), density 2.5 kg/m^2 (2500 kg/m^3 times a 1 mm
+    thickness). Linear spring kn = 1000 N/m with the normal damping per unit mass that gives
+    e_n = 0.5 for two mean particles (or ``gamma_n`` [1/s] given); kt = 2/7 kn,
+    gamma_t = gamma_n / 2; mu = 0.5; skin ``skin_over_rmin`` r_min (0.4); dt = t_c / 50 of the
+    two lightest particles (or ``timestep`` [s] given).
+
+    The packing (:func:`build_packing`) is compressed under a pressure servo towards
+    ``pressure`` [Pa; N/m in 2D] with the strain rate capped, and stops at that pressure or at
+    the volume fraction ``phi``, whichever comes first (``phi`` is a cap, not a promise);
+    ``prep_mu`` is the friction coefficient during that compression (None: ``mu``; 0: a
+    frictionless compression, for a dense random packing near random close packing).
+    ``shear_rate`` [1/s] is the benchmark run's simple shear (0: a static packing).
     """
 
     dim: int = 3
@@ -78,14 +87,27 @@ class Params:
     mu: float = 0.5
     shear_rate: float = 1.0
     seed: int = 2024
+    spread: float = 0.1
+    pressure: float = 15.0e3
+    prep_mu: float | None = None
+    gamma_n_given: float | None = None
+    timestep: float | None = None
+    skin_over_rmin: float = 0.4
 
     @property
     def radii_rule(self) -> str:
-        return "uniform 0.9-1.1 r" if self.dim == 3 else "bidisperse r, 1.4 r"
+        if self.dim == 2:
+            return "bidisperse r, 1.4 r"
+        if self.spread == 0:
+            return "monodisperse"
+        return f"uniform {1 - self.spread:g}-{1 + self.spread:g} r"
 
     def radii(self, rng: np.random.Generator) -> np.ndarray:
         if self.dim == 3:
-            return rng.uniform(0.9 * self.radius, 1.1 * self.radius, self.n)
+            if self.spread == 0:
+                return np.full(self.n, self.radius)
+            lo, hi = (1.0 - self.spread) * self.radius, (1.0 + self.spread) * self.radius
+            return rng.uniform(lo, hi, self.n)
         big = np.arange(self.n) % 2 == 1
         return np.where(big, 1.4 * self.radius, self.radius)
 
@@ -102,7 +124,10 @@ class Params:
 
     @property
     def gamma_n(self) -> float:
-        """Normal damping per unit mass [1/s] giving ``restitution`` for two mean particles."""
+        """Normal damping per unit mass [1/s]: the given one, or the one giving
+        ``restitution`` for two mean particles."""
+        if self.gamma_n_given is not None:
+            return self.gamma_n_given
         r = self.radius * (1.0 if self.dim == 3 else 1.2)
         meff = 0.5 * float(self.mass(r))
         return linear_damping_factor(self.restitution) * math.sqrt(self.kn / meff)
@@ -116,19 +141,70 @@ class Params:
         return 0.5 * self.gamma_n
 
     def skin(self, radius) -> float:
-        return 0.4 * float(np.min(radius))
+        return self.skin_over_rmin * float(np.min(radius))
 
     def dt(self, radius) -> float:
-        """t_c / 50 for two particles of the smallest radius, with the actual damping."""
+        """The given ``timestep``, or t_c / 50 for two particles of the smallest radius, with
+        the actual damping."""
+        if self.timestep is not None:
+            return self.timestep
         meff = 0.5 * float(self.mass(np.min(radius)))
         eta = 0.5 * self.gamma_n
         return math.pi / math.sqrt(self.kn / meff - eta**2) / 50.0
 
 
 def params(dim: int = 3, n: int = 10_000, **kw) -> Params:
-    """The benchmark scene in ``dim`` dimensions: volume fraction 0.62 in 3D, 0.82 in 2D."""
+    """The sheared polydisperse scene in ``dim`` dimensions: compressed to 15 kPa or volume
+    fraction 0.62 in 3D, 6 N/m or area fraction 0.82 in 2D (whichever first)."""
     kw.setdefault("phi", 0.62 if dim == 3 else 0.82)
+    kw.setdefault("pressure", 15.0e3 if dim == 3 else 6.0)
     return Params(dim=dim, n=n, **kw)
+
+
+def static_mono(n: int = 10_000, **kw) -> Params:
+    """The static monodisperse scene of issue 15, reduced units (d = 1, density 1): N spheres
+    of diameter 1, ``gran/hooke/history`` kn = 2e5, kt = 2/7 kn, gamma_n = 50, gamma_t = 25,
+    mu = 0.5, dt = 1e-4, skin 0.1 d; prepared by a frictionless compression to p = 500
+    (volume fraction about 0.64), then relaxed with friction at fixed volume; not sheared."""
+    base = dict(
+        dim=3,
+        n=n,
+        radius=0.5,
+        density=1.0,
+        phi=0.66,
+        kn=2.0e5,
+        mu=0.5,
+        shear_rate=0.0,
+        spread=0.0,
+        pressure=500.0,
+        prep_mu=0.0,
+        gamma_n_given=50.0,
+        timestep=1.0e-4,
+        skin_over_rmin=0.2,
+    )
+    base.update(kw)
+    return Params(**base)
+
+
+#: The compare part's scenes: name -> (Params factory of (n, dim), description).
+SCENES = {
+    "sheared_poly_3d": (
+        lambda n: params(3, n),
+        "3D sheared polydisperse (SI, r 0.45-0.55 mm, 15 kPa / phi <= 0.62, 1/s shear)",
+    ),
+    "static_mono_3d": (
+        lambda n: static_mono(n),
+        "3D static monodisperse (reduced units, d = 1, p ~ 500, phi ~ 0.64)",
+    ),
+    "static_poly_3d": (
+        lambda n: params(3, n, shear_rate=0.0),
+        "3D static polydisperse (the sheared scene's packing, not sheared)",
+    ),
+    "sheared_bidisperse_2d": (
+        lambda n: params(2, n),
+        "2D sheared bidisperse disks (SI, 6 N/m / phi <= 0.82, 1/s shear)",
+    ),
+}
 
 
 def default_cache() -> Path:
@@ -192,6 +268,91 @@ def dem_scene(pk: dict, p: Params, contact: str = "frictional", scene_module=Non
     return sm.Scene(parts, c, dom, **kw)
 
 
+#: Largest overlap / radius (of the smaller of the two) a built packing may hold: 3/4 of the
+#: engine's blow-up limit (``Scene.max_overlap`` = 0.2).
+MAX_PACKING_OVERLAP = 0.15
+
+
+def max_overlap(pk: dict) -> float:
+    """Largest overlap over the smaller radius of the two, among all touching pairs of
+    packing ``pk`` (orthogonal cells only; minimum image)."""
+    from scipy.spatial import cKDTree
+
+    box = np.diag(np.asarray(pk["H"], float))
+    x = (pk["s"] % 1.0) * box
+    r = pk["radius"]
+    pairs = cKDTree(x, boxsize=box).query_pairs(2 * r.max(), output_type="ndarray")
+    if pairs.size == 0:
+        return 0.0
+    dx = x[pairs[:, 1]] - x[pairs[:, 0]]
+    dx -= box * np.round(dx / box)
+    ri, rj = r[pairs[:, 0]], r[pairs[:, 1]]
+    ov = (ri + rj - np.linalg.norm(dx, axis=1)) / np.minimum(ri, rj)
+    return float(max(ov.max(), 0.0))
+
+
+def _compress(sim, p: Params, rate: float, vs: float, chunk: int, progress: bool) -> dict:
+    """Compress ``sim`` isotropically under a pressure servo: every axis's strain rate is
+    ``-gain (p.pressure - sigma_aa)`` clipped to ``+-rate`` [1/s], ``gain = rate /
+    p.pressure``, so the gas is compressed at the capped rate and the rate falls to zero as the
+    pressure nears its target (it expands the cell past it). Stops when the pressure has been
+    within 5 % of its target at the end of 3 successive chunks of ``chunk`` steps, or when
+    the volume fraction reaches its cap ``p.phi`` (the last chunk is cut so as not to pass
+    it at the capped rate). Every chunk's largest overlap is checked; a compression that
+    passes ``MAX_PACKING_OVERLAP`` or does not settle is an error."""
+    d = p.dim
+    for a in range(d):
+        sim.set_stress_control(a, p.pressure, rate / p.pressure, rate)
+    phi0 = vs / sim.volume
+    n_est = math.log(p.phi / phi0) / (d * rate * sim.dt)  # steps at the capped rate
+    max_steps = int(20 * n_est) + 20 * chunk
+    settled, steps, why = 0, 0, None
+    while why is None:
+        # steps to the volume-fraction cap at the capped rate (the servo is never faster), so
+        # a chunk cannot pass the cap; within one step of it the compression stops
+        n_cap = math.log(p.phi / (vs / sim.volume)) / (d * rate * sim.dt)
+        n = max(0, min(chunk, int(n_cap)))
+        sim.run(n, progress=False)
+        steps += n
+        phi = vs / sim.volume
+        pres = float(np.trace(sim.stress())) / d
+        ov = max_overlap(_state(sim))
+        if progress:
+            print(f"compression step {steps}: phi {phi:.4f}, p {pres:.4g}, max overlap/r {ov:.3g}")
+        if ov > MAX_PACKING_OVERLAP:
+            raise RuntimeError(
+                f"packing compression: largest overlap / radius {ov:.3g} > "
+                f"{MAX_PACKING_OVERLAP} at phi {phi:.4f}, p {pres:.4g} (target {p.pressure:g})"
+            )
+        settled = settled + 1 if abs(pres / p.pressure - 1.0) <= 0.05 else 0
+        if settled >= 3:
+            why = "pressure"
+        elif math.log(p.phi / phi) / (d * rate * sim.dt) < 1.0:
+            why = "phi cap"
+        elif steps > max_steps:
+            raise RuntimeError(
+                f"packing compression did not settle at p = {p.pressure:g} in {steps} steps "
+                f"(phi {phi:.4f}, p {pres:.4g})"
+            )
+    sim.release_stress_control()
+    sim.set_velocity_gradient(np.zeros((d, d)))
+    return {"steps": steps, "stopped_by": why, "pressure": pres}
+
+
+def _state(sim) -> dict:
+    """The packing dict of a running simulation (the scene's particle order)."""
+    order = sim.to_scene_order
+    return {
+        "s": order(sim.s),
+        "H": sim.H.copy(),
+        "origin": sim.origin.copy(),
+        "radius": order(sim.radius),
+        "mass": order(sim.mass),
+        "v": order(sim.v),
+        "w": order(sim.w),
+    }
+
+
 def build_packing(
     p: Params,
     cache: Path | None = None,
@@ -199,13 +360,32 @@ def build_packing(
     relax: int = 20_000,
     fast: bool = False,
 ) -> dict:
-    """Dense packing for ``p``: random gas at phi 0.3 (0.45 in 2D), compressed by
-    ``L = -rate I`` (2 % strain per 1000 steps) to ``p.phi`` with the frictional benchmark law,
-    relaxed at fixed volume for ``relax`` steps (``fast``: 2 % per 300 steps, for smoke tests).
+    """Dense packing for ``p``: random gas at phi 0.3 (0.25 for equal spheres, 0.45 in 2D),
+    compressed under a
+    pressure servo with the strain rate capped at 2 % per 1000 steps per axis (``fast``: per
+    300 steps, for smoke tests) until the pressure settles at ``p.pressure`` or the volume
+    fraction reaches ``p.phi`` (friction ``p.prep_mu`` meanwhile), then relaxed at fixed
+    volume for ``relax`` steps with the benchmark law.
+
+    What it guarantees on any CPU (each checked on the state, not assumed from the
+    trajectory): the compression stops on a criterion it cannot pass by more than the servo's
+    5 % band or one step of the capped rate, the largest overlap / radius stays below
+    ``MAX_PACKING_OVERLAP`` (checked after every chunk of the compression and on the returned
+    state; else ``RuntimeError``), and the returned pressure is positive. Why the former
+    builder (a fixed strain to phi = 0.62) could fail: the frictional packing jams somewhere
+    near phi 0.55-0.58, where exactly depends on the (chaotic) history, and the remaining
+    strain to 0.62 was imposed whatever the stress: the overlaps it built grew with the
+    distance from jamming (largest overlap / radius 0.147 at N = 1e4 on one machine, against
+    the engine's 0.2 blow-up limit).
 
     Returns a dict with reduced positions ``s``, cell ``H``, ``origin``, ``radius``, ``mass``,
-    peculiar velocities ``v``, angular velocities ``w``; cached as ``.npz`` in ``cache``.
+    peculiar velocities ``v``, angular velocities ``w``, and ``pressure``, ``phi``,
+    ``max_overlap``, ``compression_steps``, ``compression_pressure`` (at its end),
+    ``stopped_by`` (0: pressure, 1: phi cap),
+    ``build_seconds``; cached as ``.npz`` in ``cache``.
     """
+    from dataclasses import replace
+
     from dem.simulation import Simulation
 
     cache = default_cache() if cache is None else Path(cache)
@@ -214,7 +394,7 @@ def build_packing(
         + f"_r{relax}"
         + ("_fast" if fast else "")
     )
-    path = cache / f"packing_{key}.npz"
+    path = cache / f"packing2_{key}.npz"
     if path.exists():
         with np.load(path) as z:
             return {k: z[k] for k in z.files}
@@ -222,7 +402,8 @@ def build_packing(
     r = p.radii(rng)
     m = p.mass(r)
     vs = np.sum(np.pi * r**2) if p.dim == 2 else np.sum(4.0 / 3.0 * np.pi * r**3)
-    phi0 = 0.45 if p.dim == 2 else 0.3
+    # random sequential insertion of equal spheres stalls near 0.3: start those at 0.25
+    phi0 = 0.45 if p.dim == 2 else (0.25 if p.spread == 0 else 0.3)
     box = np.full(p.dim, (vs / phi0) ** (1.0 / p.dim))
     t0 = time.perf_counter()
     x = random_gas(r, box, rng)
@@ -233,32 +414,27 @@ def build_packing(
         "radius": r,
         "mass": m,
     }
-    sim = Simulation(dem_scene(pk, p, "frictional"), dt=p.dt(r))
+    mu0 = p.mu if p.prep_mu is None else p.prep_mu
+    prep, law = replace(p, mu=mu0), ("frictional" if mu0 > 0 else "frictionless")
+    sim = Simulation(dem_scene(pk, prep, law), dt=p.dt(r))
     rate = 0.02 / (p.dt(r) * (300 if fast else 1000))  # 2 % strain per 1000 steps per axis
-    n_comp = int(math.ceil(math.log(p.phi / phi0) / (p.dim * rate * sim.dt)))
-    sim.set_velocity_gradient(-rate * np.eye(p.dim))
-    sim.run(n_comp, progress=progress)
-    # land exactly on the target fraction, then relax at fixed volume
-    sim.set_velocity_gradient(np.zeros((p.dim, p.dim)))
-    scale = (vs / p.phi / sim.volume) ** (1.0 / p.dim)
-    # the engine keeps its particles in its own (Morton) order: back to the scene's, where
-    # the radii and masses are
-    order = sim.to_scene_order
-    pk = {
-        "s": order(sim.s),
-        "H": sim.H * scale,
-        "origin": sim.origin.copy(),
-        "radius": r,
-        "mass": m,
-        "v": order(sim.v),
-        "w": order(sim.w),
-    }
+    comp = _compress(sim, p, rate, vs, 100 if fast else 250, progress)
+    pk = _state(sim)
     sim = Simulation(dem_scene(pk, p, "frictional"), dt=p.dt(r))
     sim.run(relax, progress=progress)
-    order = sim.to_scene_order
-    pk.update(s=order(sim.s), H=sim.H.copy(), v=order(sim.v), w=order(sim.w))
+    pk = _state(sim)
     pk["pressure"] = np.array(np.trace(sim.stress()) / p.dim)
+    pk["phi"] = np.array(vs / sim.volume)
+    pk["max_overlap"] = np.array(max_overlap(pk))
+    pk["compression_steps"] = np.array(comp["steps"])
+    pk["compression_pressure"] = np.array(comp["pressure"])
+    pk["stopped_by"] = np.array(0 if comp["stopped_by"] == "pressure" else 1)
     pk["build_seconds"] = np.array(time.perf_counter() - t0)
+    if not (pk["max_overlap"] <= MAX_PACKING_OVERLAP and pk["pressure"] > 0):
+        raise RuntimeError(
+            f"packing after relaxation: largest overlap / radius {float(pk['max_overlap']):.3g}"
+            f" (limit {MAX_PACKING_OVERLAP}), pressure {float(pk['pressure']):.4g}"
+        )
     tmp = path.with_suffix(".tmp.npz")
     np.savez(tmp, **pk)
     os.replace(tmp, path)
@@ -489,6 +665,15 @@ def run_lammps_timed(script: str, workdir: Path, cores: int = 1, timeout: float 
         "builds": int(builds.group(1)) if builds else -1,
         "neighbors": int(nneigh.group(1)) if nneigh else -1,
     }
+    # LAMMPS' own breakdown of the timed run: "Pair | min | avg | max | %varavg | %total"
+    brk = {}
+    for m in re.finditer(r"^(Pair|Neigh|Comm|Output|Modify|Other)\s*\|(.*)$", last, re.M):
+        cols = [c.strip() for c in m.group(2).split("|")]
+        try:
+            brk[m.group(1)] = float(cols[-1])
+        except (ValueError, IndexError):
+            pass
+    out["breakdown"] = brk
     if thermo:
         step, _, ke, press, pxy, mtot = thermo[-1]
         out.update(ke=float(ke), press=float(press), pxy=float(pxy), mass=float(mtot))

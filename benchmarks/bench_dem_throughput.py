@@ -1,12 +1,16 @@
-"""DEM throughput: our engine against LAMMPS on the same dense, slowly sheared packing.
+"""DEM throughput: our engine against LAMMPS on the same dense packings.
 
-1. ``compare``: 10,000 frictional spheres (3D, volume fraction 0.62) and 10,000 disks (2D,
-   area fraction 0.82), linear spring-dashpot + tangential spring with Coulomb friction
-   (mu = 0.5), simple shear at 1/s; ours (one thread: the engine is serial) against LAMMPS
-   ``pair gran/hooke/history`` on 1 and 2 cores, from the same state, with the same stiffness,
+1. ``compare``: the scenes of ``_lammps_scenes.SCENES`` (``--scenes``, those of ``--dims``):
+   10,000 frictional polydisperse spheres in SI units sheared at 1/s, the same packing
+   static, 10,000 monodisperse spheres in reduced units, static (issue 15's scene), and
+   10,000 bidisperse disks sheared at 1/s; linear spring-dashpot + tangential spring with
+   Coulomb friction (mu = 0.5); ours on 1 and 2 threads against LAMMPS ``pair
+   gran/hooke/history`` on 1 and 2 cores, from the same state, with the same stiffness,
    damping, dt and skin (see ``_lammps_scenes.py``). Each figure is the best of 3 timed runs
    of >= ``--seconds`` (default 10 s) after a warm-up; the load the other processes put on the
-   machine during each run is recorded.
+   machine during each run is recorded, LAMMPS' own time breakdown (Pair, Neigh, Comm,
+   Modify, Output, Other) is printed, and the machine (CPU model, SIMD flags, LLVM target)
+   is printed beside every table and written into every row.
 2. ``scaling``: ns per particle-step and peak memory per particle for N = 1e3 .. 1e6 (tiled
    copies of a 1000-particle packing, particle order shuffled), each N in a fresh subprocess
    (``ru_maxrss`` minus that of a 1000-particle run).
@@ -22,6 +26,7 @@ Usage::
 
     python benchmarks/bench_dem_throughput.py                 # everything (~8 min)
     python benchmarks/bench_dem_throughput.py --parts compare --seconds 10
+    python benchmarks/bench_dem_throughput.py --parts compare --scenes static_mono_3d
     python benchmarks/bench_dem_throughput.py --quick         # toy sizes, seconds (smoke test)
     python benchmarks/bench_dem_throughput.py --against main --repeats 5   # before/after
 
@@ -52,7 +57,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _lammps_scenes as S  # noqa: E402
-from _against import against  # noqa: E402
+from _against import against, machine  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 HERE = Path(__file__).resolve()
@@ -118,12 +123,21 @@ def measure_ours(args) -> dict:
     """Child of ``--against``: ns per particle-step (CPU time, one thread) of the engine on
     ``PYTHONPATH``, on the compare scenes (packings from the parent's cache)."""
     out = {}
-    for dim in args.dims_t:
-        p = S.params(dim, args.n)
+    for name, p in scene_params(args):
         pk = S.build_packing(p, progress=False, relax=args.relax, fast=args.quick)
         for contact in AGAINST_CONTACTS:
             r = time_ours(pk, p, args.seconds, args.warmup, contact, clock=time.process_time)
-            out[f"{dim}D {contact} N={p.n} ns/p-step"] = 1e9 / r["rate"]
+            out[f"{name} {contact} N={p.n} ns/p-step"] = 1e9 / r["rate"]
+    return out
+
+
+def scene_params(args) -> list[tuple[str, S.Params]]:
+    """The compare scenes picked by ``--scenes`` and ``--dims``: (name, parameters)."""
+    out = []
+    for name in args.scenes_t:
+        p = S.SCENES[name][0](args.n)
+        if p.dim in args.dims_t:
+            out.append((name, p))
     return out
 
 
@@ -131,13 +145,13 @@ def part_against(args, lines, rows):
     """The engine of git revision ``args.against`` against this checkout's, in one run: the
     compare scenes (frictional and frictionless, one thread, CPU time), ``args.repeats``
     alternating rounds of one process per side; medians and minima per side."""
-    for dim in args.dims_t:  # both sides start from the same cached packings
-        S.build_packing(
-            S.params(dim, args.n), progress=not args.quick, relax=args.relax, fast=args.quick
-        )
+    for _, p in scene_params(args):  # both sides start from the same cached packings
+        S.build_packing(p, progress=not args.quick, relax=args.relax, fast=args.quick)
     extra = [
         "--dims",
         args.dims,
+        "--scenes",
+        args.scenes,
         "--n",
         str(args.n),
         "--seconds",
@@ -153,11 +167,11 @@ def part_against(args, lines, rows):
     _log(
         lines,
         f"\n== engine at {args.against} (old) against this checkout (new), "
-        f"{args.repeats} alternating rounds, CPU time",
+        f"{args.repeats} alternating rounds, CPU time; {machine()}",
     )
     _log(
         lines,
-        f"{'scene':<36}{'old median':>12}{'new median':>12}{'old min':>10}"
+        f"{'scene':<52}{'old median':>12}{'new median':>12}{'old min':>10}"
         f"{'new min':>10}{'new/old med':>13}{'new/old min':>13}",
     )
     for k, (o, n) in table.items():
@@ -165,7 +179,7 @@ def part_against(args, lines, rows):
         ln = min(r[k] for r in runs["new"])
         _log(
             lines,
-            f"{k:<36}{o:>12.1f}{n:>12.1f}{lo:>10.1f}{ln:>10.1f}{n / o:>13.3f}{ln / lo:>13.3f}",
+            f"{k:<52}{o:>12.1f}{n:>12.1f}{lo:>10.1f}{ln:>10.1f}{n / o:>13.3f}{ln / lo:>13.3f}",
         )
         rows.append(
             {
@@ -178,6 +192,7 @@ def part_against(args, lines, rows):
                 "new_over_old_median": round(n / o, 4),
                 "new_over_old_min": round(ln / lo, 4),
                 "rounds": args.repeats,
+                "machine": machine(),
             }
         )
 
@@ -218,15 +233,19 @@ def best_of(fn, repeats: int, quiet_wait: float, max_others: float = 0.3, max_tr
 
 def part_compare(args, lines, rows):
     have_lammps = S.find_lammps() is not None and not args.no_lammps
-    for dim in args.dims_t:
-        p = S.params(dim, args.n)
+    where = machine()
+    for name, p in scene_params(args):
+        dim = p.dim
         pk = S.build_packing(p, progress=not args.quick, relax=args.relax, fast=args.quick)
         nc, ov = S.contact_count(pk)
+        phi = float(pk["phi"])
         _log(
             lines,
-            f"\n== {dim}D, N = {p.n}, phi = {p.phi}, contacts/particle = {2 * nc / p.n:.2f}, "
-            f"mean overlap/r = {ov:.3g}, dt = {p.dt(pk['radius']):.4g} s, "
-            f"shear rate = {p.shear_rate} 1/s",
+            f"\n== {name}: {S.SCENES[name][1]}\n   N = {p.n}, phi = {phi:.4f}, packing pressure "
+            f"= {float(pk['pressure']):.4g}, contacts/particle = {2 * nc / p.n:.2f}, mean "
+            f"overlap/r = {ov:.3g}, largest = {float(pk['max_overlap']):.3g}, dt = "
+            f"{p.dt(pk['radius']):.4g}, skin = {p.skin(pk['radius']):.4g}, shear rate = "
+            f"{p.shear_rate}\n   machine: {where}",
         )
         res = {}
         best, runs = best_of(
@@ -275,8 +294,10 @@ def part_compare(args, lines, rows):
             )
             rows.append(
                 {
+                    "scene": name,
                     "dim": dim,
                     "n": p.n,
+                    "phi": round(phi, 5),
                     "code": code,
                     "cores": cores,
                     "mode": b.get("mode", "numba-serial"),
@@ -291,8 +312,16 @@ def part_compare(args, lines, rows):
                     "loadavg_1min": round(b["loadavg"], 2),
                     "all_rates": "/".join(f"{r['rate']:.0f}" for r in runs),
                     "all_others": loads,
+                    "machine": where,
                 }
             )
+        for label, (b, _, code, _) in res.items():
+            if code == "lammps" and b.get("breakdown"):
+                _log(
+                    lines,
+                    f"{label} time breakdown (% of its loop): "
+                    + ", ".join(f"{k} {v:.1f}" for k, v in b["breakdown"].items()),
+                )
         if ref1:
             o = res["ours 1 thread"][0]
             _log(
@@ -541,6 +570,11 @@ def main(argv=None) -> int:
     ap.add_argument("--scaling-points", type=int, default=None, help="default 4 (quick 2)")
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--dims", default="3,2", help="dimensions for compare/scaling/jit")
+    ap.add_argument(
+        "--scenes",
+        default=",".join(S.SCENES),
+        help=f"compare/--against scenes, of {', '.join(S.SCENES)} (those of --dims)",
+    )
     ap.add_argument("--base-n", type=int, default=1000, help="packing tiled for the scaling")
     ap.add_argument("--relax", type=int, default=20_000, help="relaxation steps of a packing")
     ap.add_argument("--worker", type=int, default=0, help=argparse.SUPPRESS)
@@ -555,6 +589,10 @@ def main(argv=None) -> int:
     ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     args.dims_t = tuple(int(d) for d in args.dims.split(","))
+    args.scenes_t = tuple(s for s in args.scenes.split(",") if s)
+    bad = [s for s in args.scenes_t if s not in S.SCENES]
+    if bad:
+        ap.error(f"--scenes: unknown {', '.join(bad)} (known: {', '.join(S.SCENES)})")
     if args.measure:  # child process of --against: one JSON line
         print(json.dumps(measure_ours(args)))
         return 0
@@ -576,7 +614,8 @@ def main(argv=None) -> int:
     parts = set(args.parts.split(","))
     head = (
         f"DEM throughput benchmark; {os.cpu_count()} CPUs, load average at start "
-        f"{os.getloadavg()[0]:.2f}; quick={args.quick}; {S.engine_version()}"
+        f"{os.getloadavg()[0]:.2f}; quick={args.quick}; {S.engine_version()}\n"
+        f"machine: {machine()}"
     )
     if args.against:
         parts = {"against"}

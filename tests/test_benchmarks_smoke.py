@@ -127,6 +127,39 @@ def test_tiling_keeps_every_contact_and_shuffles():
     assert not np.allclose(t["s"][:n], pk["s"] / [2, 3, 1])
 
 
+@pytest.mark.parametrize("target", [2.0e3, 1.0e6])
+def test_packing_compression_stops_at_its_pressure_or_its_fraction_cap(tmp_path, target):
+    """The benchmark packing's compression (a pressure servo with the strain rate capped)
+    stops at whichever of its criteria comes first and passes neither: at 2 kPa (reached
+    below phi = 0.62) the pressure settles within the servo's 5 % band; at 1 MPa with the cap
+    at phi = 0.55 (below jamming: the pressure stays far from 1 MPa) the volume fraction lands
+    on the cap from below, within one step of the capped rate. Either way the largest overlap
+    stays below MAX_PACKING_OVERLAP. These are properties of the returned state, so they hold
+    on any CPU."""
+    p = S.params(3, 120, pressure=target, phi=0.62 if target < 1e5 else 0.55)
+    pk = S.build_packing(p, cache=tmp_path, progress=False, relax=200, fast=True)
+    phi = float(pk["phi"])
+    one_step = 3 * 0.02 / 300  # volumetric strain of one step at the capped rate (fast)
+    assert 0 < float(pk["max_overlap"]) <= S.MAX_PACKING_OVERLAP
+    assert float(pk["pressure"]) > 0
+    if target < 1e5:
+        assert int(pk["stopped_by"]) == 0
+        assert abs(float(pk["compression_pressure"]) / target - 1) <= 0.05
+        assert phi < p.phi
+    else:
+        assert int(pk["stopped_by"]) == 1
+        assert p.phi * (1 - 1.01 * one_step) <= phi <= p.phi * (1 + 1e-12)
+        assert float(pk["compression_pressure"]) < 0.1 * target
+
+
+def test_packing_compression_refuses_a_state_past_its_overlap_limit(tmp_path, monkeypatch):
+    """The overlap check is live: with the limit set below what a jammed packing holds, the
+    build stops with an error naming the overlap instead of returning the packing."""
+    monkeypatch.setattr(S, "MAX_PACKING_OVERLAP", 1e-3)
+    with pytest.raises(RuntimeError, match="largest overlap / radius"):
+        S.build_packing(S.params(3, 120), cache=tmp_path, progress=False, relax=10, fast=True)
+
+
 def _rows(path: Path):
     with open(path) as fh:
         return list(csv.DictReader(fh))
@@ -135,6 +168,7 @@ def _rows(path: Path):
 def test_benchmark_scripts_run_at_toy_size(tmp_path, monkeypatch):
     """Each script at toy size (one shared kernel + one collision kernel; LAMMPS off)."""
     monkeypatch.setenv("MICROMACRO_BENCH_CACHE", str(tmp_path / "cache"))
+    import _against
     import bench_dem_accuracy
     import bench_dem_features
     import bench_dem_throughput
@@ -142,10 +176,16 @@ def test_benchmark_scripts_run_at_toy_size(tmp_path, monkeypatch):
     out = tmp_path / "results"
     args = ["--quick", "--no-lammps", "--dims", "3", "--out", str(out)]
     args += ["--parts", "compare,scaling", "--scaling-points", "1"]
+    args += ["--scenes", "sheared_poly_3d,static_poly_3d"]  # one packing, one kernel
     assert bench_dem_throughput.main(args) == 0
     rows = _rows(out / "dem_throughput.csv")
-    assert [(r["code"], int(r["cores"])) for r in rows] == [("ours", 1), ("ours", 2)]
+    assert [(r["scene"], r["code"], int(r["cores"])) for r in rows] == [
+        (s, "ours", c) for s in ("sheared_poly_3d", "static_poly_3d") for c in (1, 2)
+    ]
     assert float(rows[0]["particle_steps_per_s"]) > 0
+    # the machine beside every figure: the CPU model and its SIMD flags
+    assert all(_against.cpu_model() in r["machine"] and "avx512f" in r["machine"] for r in rows)
+    assert "machine: " in (out / "dem_throughput_3d.txt").read_text()
     assert len(_rows(out / "dem_scaling.csv")) == 1
     assert (out / "dem_scaling.png").stat().st_size > 0
 
