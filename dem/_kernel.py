@@ -51,6 +51,7 @@ PX = True
 PY = True
 PZ = True
 DEFORM = False
+ORTHO = False  # the cell and its velocity gradient are diagonal for the whole run
 ENERGY = False
 FASTMATH = True
 THREADED = False

@@ -76,6 +76,7 @@ class Features:
     PY: bool = True
     PZ: bool = True
     DEFORM: bool = False
+    ORTHO: bool = False  # cell and velocity gradient diagonal: per-axis minimum image
     ENERGY: bool = False
     FASTMATH: bool = True
     THREADED: bool = False  # forces on several threads (numba.get_num_threads())

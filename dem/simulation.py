@@ -25,7 +25,7 @@ import math
 import os
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -312,6 +312,7 @@ class Simulation:
                 x_max = math.sqrt(2.0 * n.stiffness / float(self.mass.min())) * dt
                 self.prm[P.DC0 : P.DC2 + 1] = _dashpot_calibration(float(n.restitution), x_max)
         self.kernel = get_kernel(self.features)
+        self._kernel_ortho = None  # the diagonal-cell kernel, imported when first used
         # walls (in the kernel frame: relative to the origin)
         W = len(scene.walls)
         self.n_walls = W
@@ -500,9 +501,31 @@ class Simulation:
                 numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
         p, cell, walls, lists, out = self._records()
-        return self.kernel.run(
+        return self._run_kernel().run(
             nsteps, self.dt, need_build, 1 if record else 0, p, cell, walls, lists, self.prm, out
         )
+
+    #: Runs of at least this many particles use the diagonal-cell kernel (``ORTHO``) while the
+    #: cell and its velocity gradient are diagonal; smaller ones keep the general kernel, so
+    #: a short run does not compile a second kernel for its feature set (about 15-60 s)
+    ortho_min_particles = 2000
+
+    def _run_kernel(self):
+        """The kernel for the next run: the ``ORTHO`` specialisation of the scene's features
+        when the cell ``H`` and its velocity gradient ``L`` are diagonal (the stress servo only
+        sets diagonal entries, and ``dH/dt = L H`` keeps a diagonal cell diagonal, so they stay
+        so through the run) and the run has at least :attr:`ortho_min_particles` particles;
+        else the general kernel. The two agree to round-off, not to the last bit: the zero
+        off-diagonal products add exact zeros, but fastmath reassociation rounds the shorter
+        expressions differently (1 ulp in a step, then the usual growth)."""
+        if self.N < self.ortho_min_particles:
+            return self.kernel
+        H, L = self.H, self.L
+        if np.count_nonzero(H - np.diag(np.diag(H))) or np.count_nonzero(L - np.diag(np.diag(L))):
+            return self.kernel
+        if self._kernel_ortho is None:
+            self._kernel_ortho = get_kernel(replace(self.features, ORTHO=True))
+        return self._kernel_ortho
 
     def _records(self) -> tuple[Particles, Cell, Walls, Lists, Output]:
         """The kernel's records (:mod:`dem.layout`) over this simulation's arrays (no copies:

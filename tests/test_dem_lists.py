@@ -222,3 +222,47 @@ def test_sheared_cell_is_remapped_past_half_tilt(dim):
     steps = int(1.0 / rate / sim.dt)
     tilts = check_sheared_contacts(sim, steps, 20, bound_tilt=True)
     assert min(tilts) < 0 < max(tilts), tilts  # flipped from +1/2 to -1/2
+
+
+def test_diagonal_cell_kernel_reproduces_the_general_one():
+    """The diagonal-cell specialisation (``ORTHO``: branch vectors, displacements and the
+    drift per axis, no matrix products), which a run of at least
+    ``Simulation.ortho_min_particles`` particles takes while the cell and its velocity
+    gradient are diagonal, gives the general kernel's trajectory through a static stretch and
+    an isotropic stress-controlled compression (the servo sets only diagonal entries): the
+    same list builds, every array within TOL = 1e-8 of its largest magnitude, the bound the
+    golden trajectories use for a kernel that rounds differently (fastmath reassociation
+    rounds the shorter expressions differently: measured 1 ulp in positions, at most 3e-10
+    of the largest angular velocity after 300 steps). A shear makes the run take the general
+    kernel."""
+    rng = np.random.default_rng(11)
+    r, x, v, box = lattice_packing(3, CELLS[3], rng)
+    w = rotations(rng, len(r), 3, 1.0)
+    sims = []
+    for min_n in (10**9, 0):  # the general kernel, then the specialisation
+        sim = Simulation(periodic_scene(r, x, v, box, e=0.5, mu=0.3, damping_ratio=0.5, w=w))
+        sim.ortho_min_particles = min_n
+        sims.append(sim)
+    general, ortho = sims
+    assert general._run_kernel() is general.kernel
+    assert ortho._run_kernel().ORTHO and not general.kernel.ORTHO
+    p0 = float(np.trace(general.stress())) / 3
+    for sim in sims:
+        sim.run(150)
+        for a in range(3):  # compress towards twice the pressure, at most 1e-4 per step
+            rate = 1e-4 / sim.dt
+            sim.set_stress_control(a, 2 * p0, rate / p0, rate)
+        sim.run(150)
+    tol = 1e-8
+    for name in ("s", "v", "w", "f", "tq", "H", "L"):
+        a, b = getattr(general, name), getattr(ortho, name)
+        assert np.abs(a - b).max() <= tol * np.abs(a).max(), name
+    sig_g, sig_o = general.stress(), ortho.stress()
+    assert np.abs(sig_g - sig_o).max() <= tol * np.abs(sig_g).max()
+    assert general.list_builds == ortho.list_builds
+    assert np.trace(ortho.stress()) / 3 > 1.2 * p0  # it did compress
+    L = np.zeros((3, 3))
+    L[0, 1] = 1.0
+    ortho.release_stress_control()
+    ortho.set_velocity_gradient(L)
+    assert ortho._run_kernel() is ortho.kernel

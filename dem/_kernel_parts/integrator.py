@@ -11,6 +11,7 @@ from dem._kernel import (
     E_XW,
     ENERGY,
     GRAVITY,
+    ORTHO,
     P_GX,
     PX,
     PY,
@@ -94,11 +95,16 @@ def _first_half(lo, hi, s, v, w, f, tq, f_prev, dv, mass, inertia, fixed, Hinv, 
             f[i, a] = 0.0
         for a in range(ROT):
             tq[i, a] = 0.0
-        for a in range(DIM):
-            ds = 0.0
-            for b in range(DIM):
-                ds += Hinv[a, b] * v[i, b]
-            s[i, a] += ds * dt
+        if ORTHO:
+            for a in range(DIM):
+                ds = Hinv[a, a] * v[i, a]
+                s[i, a] += ds * dt
+        else:
+            for a in range(DIM):
+                ds = 0.0
+                for b in range(DIM):
+                    ds += Hinv[a, b] * v[i, b]
+                s[i, a] += ds * dt
         if PX:
             s[i, 0] -= np.floor(s[i, 0])
         if PY:

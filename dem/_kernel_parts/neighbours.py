@@ -18,6 +18,7 @@ from dem._kernel import (
     I_WALL_PAIRS,
     NL_OVERFLOW,
     NORMAL,
+    ORTHO,
     PX,
     PY,
     PZ,
@@ -321,6 +322,14 @@ def _moved2(i, s, s_ref, H):
     d2 = 0.0
     if DIM == 3:
         d2 = _min_image(s[i, 2] - s_ref[i, 2], PZ)
+    if ORTHO:
+        x0 = H[0, 0] * d0
+        x1 = H[1, 1] * d1
+        dd = x0 * x0 + x1 * x1
+        if DIM == 3:
+            x2 = H[2, 2] * d2
+            dd += x2 * x2
+        return dd
     dd = 0.0
     for a in range(DIM):
         xa = H[a, 0] * d0 + H[a, 1] * d1

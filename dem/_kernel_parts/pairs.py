@@ -15,6 +15,7 @@ from dem._kernel import (
     E_XW,
     ENERGY,
     NEN,
+    ORTHO,
     P_RVDW,
     PX,
     PY,
@@ -88,9 +89,14 @@ def _rows(lo, hi, p, f, tq, H, L, pairs, prm, dt, band, en, sig, rec, vir, rec_f
             d2 = 0.0
             if DIM == 3:
                 d2 = _min_image(s[j, 2] - si2, PZ)
-            lx = h00 * d0 + h01 * d1 + h02 * d2
-            ly = h10 * d0 + h11 * d1 + h12 * d2
-            lz = h20 * d0 + h21 * d1 + h22 * d2
+            if ORTHO:  # a diagonal cell: the branch vector per axis
+                lx = h00 * d0
+                ly = h11 * d1
+                lz = h22 * d2
+            else:
+                lx = h00 * d0 + h01 * d1 + h02 * d2
+                ly = h10 * d0 + h11 * d1 + h12 * d2
+                lz = h20 * d0 + h21 * d1 + h22 * d2
             r2 = lx * lx + ly * ly + lz * lz
             rsum = ri + radius[j]
             cut = rsum + reach
@@ -115,7 +121,11 @@ def _rows(lo, hi, p, f, tq, H, L, pairs, prm, dt, band, en, sig, rec, vir, rec_f
             vrz = 0.0
             if DIM == 3:
                 vrz = viz - v[j, 2]
-            if DEFORM:
+            if DEFORM and ORTHO:
+                vrx -= l00 * lx
+                vry -= l11 * ly
+                vrz -= l22 * lz
+            elif DEFORM:
                 vrx -= l00 * lx + l01 * ly + l02 * lz
                 vry -= l10 * lx + l11 * ly + l12 * lz
                 vrz -= l20 * lx + l21 * ly + l22 * lz
