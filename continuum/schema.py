@@ -212,10 +212,10 @@ def _step_keys(linear_methods) -> dict:
 def step_schema() -> type[Schema]:
     """``[solver]`` of the elasto-plastic problems (from :class:`StepControl`)."""
     from continuum.elastoplastic import StepControl
-    from continuum.elastoplastic.fem import LINEAR_METHODS
+    from continuum.elastoplastic.fem import NEWTON_LINEAR_METHODS
     from contracts.schema import from_dataclass
 
-    return from_dataclass(StepControl, _step_keys(LINEAR_METHODS), name="StepControl")
+    return from_dataclass(StepControl, _step_keys(NEWTON_LINEAR_METHODS), name="StepControl")
 
 
 @functools.cache

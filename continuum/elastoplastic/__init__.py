@@ -7,14 +7,18 @@ stresses and loads positive in compression, as the rest of the project does.
 from continuum.assembly import csr_pattern
 from continuum.elastoplastic.fem import (
     AUTO_DIRECT_MAX,
+    KRYLOV_NEWTON_MIN,
     Discretisation,
     Loading,
+    NewtonKrylov,
     Result,
     SolverFailure,
     State,
     StepControl,
+    forcing_term,
     linear_solve,
     rigid_body_modes,
+    sa_preconditioner,
     solve,
     solve_linear,
 )
@@ -34,6 +38,7 @@ from continuum.elastoplastic.point import BoxIncremental, PointPath, Step, drive
 
 __all__ = [
     "AUTO_DIRECT_MAX",
+    "KRYLOV_NEWTON_MIN",
     "MODELS",
     "STATE_COLUMNS",
     "BoxIncremental",
@@ -43,6 +48,7 @@ __all__ = [
     "LinearElastic",
     "Loading",
     "MohrCoulomb",
+    "NewtonKrylov",
     "PlasticState",
     "PointPath",
     "Result",
@@ -53,10 +59,12 @@ __all__ = [
     "csr_pattern",
     "drive",
     "elastic_moduli",
+    "forcing_term",
     "isotropic_stiffness",
     "linear_solve",
     "model_from_card",
     "rigid_body_modes",
+    "sa_preconditioner",
     "solve",
     "solve_linear",
 ]

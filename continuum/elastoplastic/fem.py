@@ -10,6 +10,8 @@ axisymmetry.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
 import time
 import warnings
@@ -232,10 +234,15 @@ class StepControl:
     sub-steps its increment (``model.substeps(eps, state)``, the anisotropic one) is not
     asked for an iterate that needs more than ``max_substeps`` sub-steps at a point (a
     diverging Newton iterate would cost millions): the iterate counts as failed and the
-    step is cut. ``linear`` is the method of :func:`linear_solve` for Newton's systems
-    (default ``"direct"``, SuperLU, which takes the non-symmetric tangents as they are); a
-    model's tangent counts as symmetric only when it says ``tangent_symmetric = True``, so
-    ``"auto"`` and ``"gmres"`` solve the others with AMG-preconditioned GMRES.
+    step is cut. ``linear`` is the solver of Newton's systems: ``"direct"`` (SuperLU,
+    which takes the non-symmetric tangents as they are); ``"krylov"``, the inexact
+    Newton-Krylov method of :class:`NewtonKrylov` (CG for a symmetric tangent, GMRES for
+    the others, preconditioned by AMG built once on the elastic stiffness, each system
+    solved only to the Eisenstat-Walker forcing term :func:`forcing_term`); ``"auto"``
+    (default), ``"krylov"`` above :data:`KRYLOV_NEWTON_MIN` free DOFs and ``"direct"``
+    below; or ``"amg"``, ``"cg"``, ``"gmres"``, the methods of :func:`linear_solve` to a
+    relative residual of 1e-12 with a hierarchy rebuilt on every tangent. A model's
+    tangent counts as symmetric only when it says ``tangent_symmetric = True``.
 
     Newton's first iterate of a step is, with ``extrapolate`` (default), the secant
     predictor: the last converged displacement increment scaled to the new load
@@ -265,7 +272,7 @@ class StepControl:
     tol: float = 1e-9
     line_search: int = 8
     max_substeps: int = 2000
-    linear: str = "direct"
+    linear: str = "auto"
     extrapolate: bool = True
 
     def __post_init__(self):
@@ -290,6 +297,9 @@ class Result:
     constitutive model solved with (the writers ask it to name its internal variables).
     ``newton_iterations`` counts the iterations of the converged steps only; ``cuts`` is
     the number of failed attempts (each cost up to ``max_iter`` iterations more).
+    ``linear`` says how Newton's systems were solved: ``method`` (``"auto"`` resolved)
+    and, for ``"krylov"``, the :attr:`NewtonKrylov.stats` of the run (Krylov iterations of
+    every attempt, failed ones included; hierarchies built; wall times).
     """
 
     disc: Discretisation
@@ -301,6 +311,7 @@ class Result:
     newton_iterations: int = 0
     model: object = None
     cuts: int = 0
+    linear: dict = field(default_factory=dict)
 
 
 def _lu_solve(A, b):
@@ -333,24 +344,88 @@ def _guarded_update(model, max_substeps):
     return update
 
 
-def _newton(disc, model, load, state, lam, ctl, free, du_pred=None):
-    """One load step from ``state`` to ``lam``. Returns (State, iterations, residual) or
-    raises FloatingPointError.
+class NewtonSystems:
+    """Newton's linear systems of one :func:`solve` run: the tangent restricted to the free
+    DOFs, and its solver (``StepControl.linear``).
 
-    The first iterate is the linearised predictor: the increment of the prescribed
-    displacements is spread into the free DOFs with the tangent of the last converged
-    state (so a prescribed jump is not first seen by the return mapping as a kink in the
-    elements next to the driven boundary).
+    The restriction ``K[free][:, free]`` is found once, as a map from the slots of the
+    assembled CSR data (whose pattern never changes) to those of the restricted matrix, so
+    each Newton iteration copies ``nnz`` numbers instead of slicing a sparse matrix twice.
+    ``linear = "auto"`` is ``"krylov"`` above :data:`KRYLOV_NEWTON_MIN` free DOFs and
+    ``"direct"`` below.
+
+    Parameters
+    ----------
+    disc : Discretisation
+    model : constitutive model
+    free : ndarray of int
+    linear : str
+        One of :data:`NEWTON_LINEAR_METHODS`.
+
+    Attributes
+    ----------
+    method : str
+        The method used (``"auto"`` resolved).
+    krylov : NewtonKrylov or None
+        The Krylov solver and its statistics (``method = "krylov"``).
+    """
+
+    def __init__(self, disc, model, free, linear="direct"):
+        if linear not in NEWTON_LINEAR_METHODS:
+            raise ValueError(f"linear = {linear!r}: use one of {list(NEWTON_LINEAR_METHODS)}")
+        self.disc, self.free = disc, np.asarray(free)
+        self.method = linear
+        if linear == "auto":
+            self.method = "krylov" if self.free.size > KRYLOV_NEWTON_MIN else "direct"
+        self.symmetric = bool(getattr(model, "tangent_symmetric", False))
+        self.krylov = NewtonKrylov(disc, model, self.free) if self.method == "krylov" else None
+        self._map = None
+        self._rbm = None
+
+    def restrict(self, K):
+        """``K[free][:, free]`` as CSR (sorted indices)."""
+        if self._map is None or self._map[0] != K.nnz:
+            T = sp.csr_matrix(
+                (np.arange(1.0, K.nnz + 1.0), K.indices, K.indptr), shape=K.shape, copy=True
+            )
+            T = T[self.free][:, self.free].tocsr()
+            T.sort_indices()
+            slots = T.data.astype(np.int64) - 1
+            self._map = (K.nnz, slots, T.indices, T.indptr, T.shape)
+        _, slots, indices, indptr, shape = self._map
+        return sp.csr_matrix((K.data[slots], indices, indptr), shape=shape)
+
+    def solve(self, A, b, eta=1e-12):
+        """``A x = b``; the Krylov method stops at ``|b - A x| <= eta |b|``, the others
+        solve exactly (SuperLU, or the iterative methods of :func:`linear_solve` to
+        1e-12)."""
+        if self.method == "direct":
+            return _lu_solve(A, b)
+        if self.method == "krylov":
+            return self.krylov.solve(A, b, eta)
+        if self._rbm is None and self.method in ("amg", "gmres"):
+            self._rbm = rigid_body_modes(self.disc, self.free)
+        return linear_solve(
+            A, b, self.method, symmetric=self.symmetric, near_nullspace=self._rbm, rtol=1e-12
+        )[0]
+
+
+def _newton(disc, model, load, state, lam, ctl, free, du_pred=None, systems=None):
+    """One load step from ``state`` to ``lam``. Returns (State, iterations, residual) or
+    raises FloatingPointError (or SolverFailure, a RuntimeError).
+
+    The first iterate is the secant predictor ``du_pred`` when given, else the linearised
+    predictor: the increment of the prescribed displacements is spread into the free DOFs
+    with the tangent of the last converged state (so a prescribed jump is not first seen
+    by the return mapping as a kink in the elements next to the driven boundary). The
+    Krylov method (``systems.method == "krylov"``) solves each system only to the
+    Eisenstat-Walker forcing term (:func:`forcing_term`).
     """
     f_ext = load.f_ext(disc.N, lam)
     update = _guarded_update(model, ctl.max_substeps)
-    sym = bool(getattr(model, "tangent_symmetric", False))
-
-    def lin(A, b):
-        if ctl.linear == "direct":
-            return _lu_solve(A, b)
-        rbm = rigid_body_modes(disc, free) if ctl.linear in ("auto", "amg", "gmres") else None
-        return linear_solve(A, b, ctl.linear, symmetric=sym, near_nullspace=rbm, rtol=1e-12)[0]
+    if systems is None:
+        systems = NewtonSystems(disc, model, free, ctl.linear)
+    lin = systems.solve
 
     u = state.u.copy()
     target = np.zeros(disc.N)
@@ -366,7 +441,7 @@ def _newton(disc, model, load, state, lam, ctl, free, du_pred=None):
         K0 = disc.stiffness(D0)
         r0 = disc.internal_force(sig0) - f_ext + K0 @ du_c
         u[cons] = target[cons]
-        du = lin(K0[free][:, free], -r0[free])
+        du = lin(systems.restrict(K0), -r0[free], ETA_MAX)
         if np.all(np.isfinite(du)):
             u[free] += du
 
@@ -377,6 +452,7 @@ def _newton(disc, model, load, state, lam, ctl, free, du_pred=None):
         return sig, D, q, R
 
     sig, D, q, R = evaluate(u)
+    rn_prev = eta = None
     for it in range(1, ctl.max_iter + 1):
         ref = max(np.linalg.norm(R + f_ext), np.linalg.norm(f_ext), 1e-300)
         rn = np.linalg.norm(R[free])
@@ -384,9 +460,10 @@ def _newton(disc, model, load, state, lam, ctl, free, du_pred=None):
             raise FloatingPointError("non-finite residual")
         if rn <= ctl.tol * ref:
             return State(u, q, sig, lam), it - 1, rn / ref
+        eta = forcing_term(rn, rn_prev, eta, ctl.tol * ref)
+        rn_prev = rn
         K = disc.stiffness(D)
-        Kff = K[free][:, free]
-        du = lin(Kff, -R[free])
+        du = lin(systems.restrict(K), -R[free], eta)
         if not np.all(np.isfinite(du)):
             raise FloatingPointError("singular tangent")
         # backtracking line search on the residual norm
@@ -455,6 +532,7 @@ def solve(
         state = State.initial(disc, model)
     constrained = np.union1d(load.fixed, load.driven)
     free = np.setdiff1d(np.arange(disc.N), constrained)
+    systems = NewtonSystems(disc, model, free, ctl.linear)
     history = []
     lam0 = state.lam
     span = lam_end - lam0
@@ -487,7 +565,7 @@ def solve(
             # secant predictor: the last converged increment, scaled to this step
             du_pred = (state.u - prev.u) * ((lam - state.lam) / (state.lam - prev.lam))
         try:
-            new, it, res = _newton(disc, model, load, state, lam, ctl, free, du_pred)
+            new, it, res = _newton(disc, model, load, state, lam, ctl, free, du_pred, systems)
         except (FloatingPointError, np.linalg.LinAlgError, RuntimeError) as e:
             cuts += 1
             dlam *= ctl.cut
@@ -513,9 +591,11 @@ def solve(
             dlam = math.copysign(min(abs(dlam) * ctl.grow, ctl.max_step * abs(span)), span)
     if bar is not None:
         bar.close()
-    return Result(
-        disc, state, converged, message, history, time.perf_counter() - t0, total_it, model, cuts
-    )
+    linear = {"method": systems.method}
+    if systems.krylov is not None:
+        linear.update(systems.krylov.stats)
+    wall = time.perf_counter() - t0
+    return Result(disc, state, converged, message, history, wall, total_it, model, cuts, linear)
 
 
 #: ``method = "auto"`` solves systems up to this many unknowns with SuperLU and larger
@@ -525,6 +605,9 @@ def solve(
 AUTO_DIRECT_MAX = 150_000
 
 LINEAR_METHODS = ("auto", "direct", "amg", "cg", "gmres")
+#: ``StepControl.linear``: the methods of :func:`linear_solve` and ``"krylov"``, the inexact
+#: Newton-Krylov method with the elastic AMG preconditioner (:class:`NewtonKrylov`)
+NEWTON_LINEAR_METHODS = ("auto", "direct", "krylov", "amg", "cg", "gmres")
 
 
 def rigid_body_modes(disc: Discretisation, dofs: np.ndarray | None = None) -> np.ndarray:
@@ -550,6 +633,271 @@ def rigid_body_modes(disc: Discretisation, dofs: np.ndarray | None = None) -> np
     B[disc.ux, 2] = -X[1, disc.ux]
     B[disc.uy, 2] = X[0, disc.uy]
     return B if dofs is None else B[dofs]
+
+
+def sa_preconditioner(A, near_nullspace=None, *, symmetric: bool = True):
+    """One V-cycle of pyamg's smoothed-aggregation AMG as a scipy ``LinearOperator``.
+
+    Parameters
+    ----------
+    A : scipy.sparse matrix, (n, n)
+        The matrix the hierarchy is built on (for Newton's systems the elastic stiffness,
+        reused as the preconditioner of later tangents).
+    near_nullspace : ndarray (n, k), optional
+        Aggregation candidates (:func:`rigid_body_modes` for elasticity); default the
+        constant vector.
+    symmetric : bool
+        ``True``: symmetric strength, energy-minimising prolongation by CG, symmetric
+        Gauss-Seidel smoothing (an SPD preconditioner for CG). ``False``: evolution
+        strength and GMRES-smoothed prolongation for a non-symmetric ``A``.
+
+    Returns
+    -------
+    scipy.sparse.linalg.LinearOperator
+        ``M ~ A^-1``; its ``levels`` attribute is the number of levels of the hierarchy.
+    """
+    import pyamg
+
+    A = sp.csr_matrix(A)
+    if symmetric:
+        kw = {
+            "symmetry": "hermitian",
+            "strength": ("symmetric", {"theta": 0.0}),
+            "smooth": ("energy", {"krylov": "cg", "maxiter": 2}),
+        }
+    else:
+        kw = {
+            "symmetry": "nonsymmetric",
+            "strength": ("evolution", {"k": 2, "proj_type": "D_A", "symmetrize_measure": False}),
+            "smooth": ("energy", {"krylov": "gmres", "maxiter": 2}),
+        }
+    # sparse LU on the coarsest level: pyamg's default dense pseudo-inverse goes through
+    # multithreaded BLAS, which stalls on a busy machine
+    ml = pyamg.smoothed_aggregation_solver(
+        A, B=near_nullspace, max_coarse=500, coarse_solver="splu", **kw
+    )
+    M = ml.aspreconditioner(cycle="V")
+    M.levels = len(ml.levels)
+    return M
+
+
+#: ``StepControl(linear="auto")`` solves Newton's systems of more than this many free DOFs
+#: with the inexact AMG-preconditioned Krylov method (``"krylov"``), smaller ones with
+#: SuperLU. The value is the elastic crossover (:data:`AUTO_DIRECT_MAX`); on the plastic
+#: footing (benchmarks/bench_continuum_scale.py) SuperLU was still the faster at 1.3e4 and
+#: 3e4 DOFs, and larger plastic runs were not measured against each other.
+KRYLOV_NEWTON_MIN = 150_000
+
+#: Eisenstat-Walker forcing terms of the inexact Newton method (choice 2 of Eisenstat &
+#: Walker 1996, SIAM J. Sci. Comput. 17, 16): ``eta_k = GAMMA (|R_k| / |R_k-1|)^ALPHA``,
+#: safeguarded by ``GAMMA eta_k-1^ALPHA`` when that exceeds 0.1, capped at ``ETA_MAX``, and
+#: never tighter than needed for Newton's tolerance (``0.5 tol |f| / |R_k|``).
+EW_GAMMA, EW_ALPHA, ETA_MAX = 0.9, 2.0, 1e-2
+#: a Newton iteration that reduces the residual by less than this factor tightens the
+#: forcing term tenfold (see :func:`forcing_term`)
+STALL = 0.5
+
+
+def forcing_term(rn, rn_prev, eta_prev, target):
+    """Relative tolerance of the next Krylov solve of an inexact Newton iteration.
+
+    Parameters
+    ----------
+    rn : float
+        Residual norm of this iterate.
+    rn_prev, eta_prev : float or None
+        Residual norm and forcing term of the previous iteration (None on the first
+        iteration of a load step: ``ETA_MAX``).
+    target : float
+        Residual norm at which Newton stops (``tol * |f|``, the same units as ``rn``).
+
+    Returns
+    -------
+    float
+        ``eta`` in ``[min(ETA_MAX, 0.5 target / rn), ETA_MAX]``: the Krylov solve stops at
+        ``|R + K du| <= eta |R|``.
+    """
+    if rn_prev is None or eta_prev is None or not rn_prev > 0:
+        eta = ETA_MAX
+    elif rn > STALL * rn_prev:
+        # Newton is not in its region of fast convergence (a plastic zone still changing):
+        # there the forcing term of choice 2 would stay at its cap and the inexact steps
+        # stall Newton; tighten instead
+        eta = 0.1 * eta_prev
+    else:
+        eta = EW_GAMMA * (rn / rn_prev) ** EW_ALPHA
+        guard = EW_GAMMA * eta_prev**EW_ALPHA
+        if guard > 0.1:
+            eta = max(eta, guard)
+    eta = max(eta, 0.5 * target / max(rn, 1e-300))
+    return float(min(eta, ETA_MAX))
+
+
+_BLAS_THREADS = (
+    ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+    ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+    ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+    ("openblas_get_num_threads", "openblas_set_num_threads"),
+)
+
+
+@contextlib.contextmanager
+def _one_blas_thread():
+    """Run the block with the loaded OpenBLAS libraries on one thread (Linux; elsewhere a
+    no-op). The Krylov loops make thousands of small BLAS calls (dot products, norms);
+    multithreaded OpenBLAS wakes its threads for each, which on a busy machine made the
+    iterations of a 1.3e4-DOF system 20 times slower (measured: 107 CG iterations in 3.5 s
+    CPU instead of 0.3 s)."""
+    restore = []
+    try:
+        with open("/proc/self/maps") as fh:
+            paths = {ln.split()[-1] for ln in fh if "openblas" in ln.lower() and ".so" in ln}
+    except OSError:
+        paths = set()
+    for path in sorted(paths):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for get, set_ in _BLAS_THREADS:
+            if hasattr(lib, get) and hasattr(lib, set_):
+                n = int(getattr(lib, get)())
+                getattr(lib, set_)(1)
+                restore.append((getattr(lib, set_), n))
+                break
+    try:
+        yield
+    finally:
+        for set_, n in restore:
+            set_(n)
+
+
+class NewtonKrylov:
+    """Newton's linear systems by an AMG-preconditioned Krylov method, the preconditioner
+    built once on the elastic stiffness and reused.
+
+    The hierarchy (:func:`sa_preconditioner`, the rigid-body modes as near null space) is
+    built on the elastic stiffness restricted to the free DOFs (``model._elastic_stiffness()``
+    when the model has one, else the first tangent it is given) and kept across Newton
+    iterations and load steps. A symmetric tangent (``model.tangent_symmetric``, e.g.
+    associated Mohr-Coulomb or Tresca) is solved by conjugate gradients, a non-symmetric
+    one by restarted GMRES(30). When a solve needs more than ``rebuild_factor`` times the
+    iterations per decade of residual reduction of the first solves (the elastic
+    preconditioner no longer fits the plastic tangent), the hierarchy is rebuilt on the
+    current tangent; a solve that does not converge is retried once on a rebuilt
+    hierarchy and then raises :class:`SolverFailure` (the step is cut).
+
+    Parameters
+    ----------
+    disc : Discretisation
+    model : constitutive model
+    free : ndarray of int
+        Free DOFs (the rows of the systems).
+    maxiter : int
+        Krylov iterations per solve.
+    rebuild_factor : float
+        Iteration growth that triggers a rebuild.
+
+    Attributes
+    ----------
+    stats : dict
+        ``solves``, ``iterations`` (Krylov, all solves), ``max_iterations`` (of one
+        solve), ``setups`` (hierarchies built),
+        ``setup_s`` and ``solve_s`` (wall s), ``levels``, ``method`` ("cg" or "gmres").
+    """
+
+    def __init__(self, disc, model, free, *, maxiter: int = 400, rebuild_factor: float = 3.0):
+        self.disc, self.free = disc, free
+        self.symmetric = bool(getattr(model, "tangent_symmetric", False))
+        De = getattr(model, "_elastic_stiffness", None)
+        self._De = De() if callable(De) else None
+        self.maxiter, self.rebuild_factor = int(maxiter), float(rebuild_factor)
+        self.rbm = None  # the rigid-body modes at the free DOFs, with the first hierarchy
+        self.M = None
+        self.rate = None  # iterations per decade of the first solves
+        self.fresh = False  # the hierarchy was built on this very matrix
+        self.stats = {
+            "method": "cg" if self.symmetric else "gmres",
+            "solves": 0,
+            "iterations": 0,
+            "max_iterations": 0,
+            "setups": 0,
+            "setup_s": 0.0,
+            "solve_s": 0.0,
+            "levels": 0,
+        }
+
+    def _build(self, A, symmetric=True):
+        t0 = time.perf_counter()
+        if self.rbm is None:
+            self.rbm = rigid_body_modes(self.disc, self.free)
+        with _one_blas_thread():
+            self.M = sa_preconditioner(A, self.rbm, symmetric=symmetric)
+        self.stats["setups"] += 1
+        self.stats["setup_s"] += time.perf_counter() - t0
+        self.stats["levels"] = self.M.levels
+
+    def _krylov(self, A, b, eta):
+        count = [0]
+
+        def cb(_):
+            count[0] += 1
+
+        t0 = time.perf_counter()
+        with _one_blas_thread():
+            x, code = self._iterate(A, b, eta, cb)
+        self.stats["solve_s"] += time.perf_counter() - t0
+        self.stats["iterations"] += count[0]
+        self.stats["max_iterations"] = max(self.stats["max_iterations"], count[0])
+        return x, count[0], code == 0
+
+    def _iterate(self, A, b, eta, cb):
+        if self.symmetric:
+            x, code = spla.cg(A, b, rtol=eta, M=self.M, maxiter=self.maxiter, callback=cb)
+        else:
+            x, code = spla.gmres(
+                A,
+                b,
+                rtol=eta,
+                M=self.M,
+                restart=30,
+                maxiter=max(self.maxiter // 30, 1),
+                callback=cb,
+                callback_type="pr_norm",
+            )
+        return x, code
+
+    def solve(self, A, b, eta):
+        """``x`` with ``|b - A x| <= eta |b|`` (A the tangent on the free DOFs)."""
+        if self.M is None:
+            if self._De is not None:
+                K = self.disc.stiffness(self._De)
+                self._build(K[self.free][:, self.free])
+            else:
+                self._build(A)
+        self.stats["solves"] += 1
+        x, its, ok = self._krylov(A, b, eta)
+        decades = max(-math.log10(max(eta, 1e-300)), 1.0)
+        rate = its / decades
+        if ok and self.rate is None:
+            if its >= 3:  # a solve of one or two iterations says nothing of the rate
+                self.rate = rate
+        elif (not ok or rate > self.rebuild_factor * self.rate) and not self.fresh:
+            # the elastic (or an old) hierarchy no longer fits: rebuild on this tangent
+            self._build(A, self.symmetric)
+            self.fresh = True
+            if not ok:
+                x, its, ok = self._krylov(A, b, eta)
+            return self._done(x, its, ok, eta)
+        self.fresh = False
+        return self._done(x, its, ok, eta)
+
+    def _done(self, x, its, ok, eta):
+        if not ok:
+            raise SolverFailure(
+                f"{self.stats['method']} did not reach rtol = {eta:.3g} in {its} iterations"
+            )
+        return x
 
 
 def linear_solve(
@@ -623,34 +971,10 @@ def linear_solve(
         return x, info
     A = sp.csr_matrix(A)
     if method == "gmres":
-        import pyamg
-
-        ml = pyamg.smoothed_aggregation_solver(
-            A,
-            B=near_nullspace,
-            symmetry="nonsymmetric",
-            strength=("evolution", {"k": 2, "proj_type": "D_A", "symmetrize_measure": False}),
-            smooth=("energy", {"krylov": "gmres", "maxiter": 2}),
-            max_coarse=500,
-            coarse_solver="splu",
-        )
-        M = ml.aspreconditioner(cycle="V")
+        M = sa_preconditioner(A, near_nullspace, symmetric=False)
         maxiter = 200 if maxiter is None else maxiter
     elif method == "amg":
-        import pyamg
-
-        ml = pyamg.smoothed_aggregation_solver(
-            A,
-            B=near_nullspace,
-            symmetry="hermitian",
-            strength=("symmetric", {"theta": 0.0}),
-            smooth=("energy", {"krylov": "cg", "maxiter": 2}),
-            max_coarse=500,
-            # sparse LU on the coarsest level: pyamg's default dense pseudo-inverse goes
-            # through multithreaded BLAS, which stalls on a busy machine
-            coarse_solver="splu",
-        )
-        M = ml.aspreconditioner(cycle="V")
+        M = sa_preconditioner(A, near_nullspace, symmetric=True)
         maxiter = 500 if maxiter is None else maxiter
     else:
         dinv = 1.0 / A.diagonal()

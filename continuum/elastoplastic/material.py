@@ -236,6 +236,11 @@ class LinearElastic(PlasticState):
     def _elastic_stiffness(self):
         return self.D
 
+    @property
+    def tangent_symmetric(self) -> bool:
+        """Whether ``D`` is symmetric (a stiffness from an energy is)."""
+        return bool(np.allclose(self.D, np.asarray(self.D).T, rtol=1e-12, atol=0.0))
+
     def _return_map(self, eps, eps_p, alpha):
         sig = (eps - eps_p) @ self.D.T
         Dt = np.broadcast_to(self.D, eps.shape[:-1] + (4, 4))
@@ -248,6 +253,12 @@ class Frictional(PlasticState):
 
     def _elastic_stiffness(self):
         return isotropic_stiffness(self.K, self.G)
+
+    @property
+    def tangent_symmetric(self) -> bool:
+        """Associated flow (``psi == phi``) has a symmetric consistent tangent (CG solves
+        Newton's systems); non-associated flow does not (GMRES)."""
+        return self.psi == self.phi
 
     def reduced(self, F: float):
         """The model with strength reduced by ``F`` (Griffiths & Lane): ``c / F``,

@@ -1,0 +1,156 @@
+"""The inexact Newton-Krylov route of the elasto-plastic solver (StepControl.linear =
+"krylov"): the same load curve and limit load as SuperLU, no stall of the elastic AMG
+preconditioner on the plastic tangent, the forcing terms, the restriction of the tangent."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import skfem as fe
+
+from constitutive.card import MaterialCard, Parameter
+from continuum.elastoplastic import (
+    KRYLOV_NEWTON_MIN,
+    Discretisation,
+    MohrCoulomb,
+    StepControl,
+    forcing_term,
+)
+from continuum.elastoplastic import fem as F
+from continuum.elastoplastic import problems as P
+from continuum.schema import ConfigError
+
+
+def soil(phi_deg, psi_deg=None):
+    psi = phi_deg if psi_deg is None else psi_deg
+    return MaterialCard(
+        {
+            "youngs_modulus": Parameter(1e7, units="Pa"),
+            "poisson_ratio": Parameter(0.3),
+            "cohesion": Parameter(1e4, units="Pa"),
+            "friction_angle": Parameter(math.radians(phi_deg), units="rad"),
+            "dilatancy_angle": Parameter(math.radians(psi), units="rad"),
+        },
+        name="soil",
+    )
+
+
+@pytest.fixture(scope="module")
+def footings():
+    """P2 rough strip footing, h = B/10 at the edge (2150 DOFs), to the plateau of the load
+    curve, SuperLU and Krylov."""
+    out = {}
+    for phi in (0, 30):
+        for lin in ("direct", "krylov"):
+            out[phi, lin] = P.footing(
+                soil(phi), h_edge=0.1, h_far=0.5, settlement=0.1, control={"linear": lin}
+            )
+    return out
+
+
+@pytest.mark.parametrize("phi", [0, 30])
+def test_krylov_and_direct_give_the_same_load_curve_and_limit_load(footings, phi):
+    """Each step converges to the Newton tolerance (residual 1e-9 of the force) whichever
+    way its systems are solved, so with the same steps the load curves agree to that
+    tolerance (times the conditioning near the limit): the limit load to 1e-7."""
+    a, b = footings[phi, "direct"], footings[phi, "krylov"]
+    assert a.converged and b.converged
+    assert b.result.linear["method"] == "cg"  # associated flow: a symmetric tangent
+    qa, qb = a.dataset["pressure"].values, b.dataset["pressure"].values
+    assert len(qa) == len(qb)
+    np.testing.assert_allclose(qb, qa, rtol=1e-7, atol=0)
+    assert b.dataset.attrs["bearing_ratio"] == pytest.approx(
+        a.dataset.attrs["bearing_ratio"], rel=1e-7
+    )
+    # and that limit load is Prandtl's within the error of this coarse mesh
+    nc = P.prandtl_nc(math.radians(phi))
+    assert nc * 0.99 <= b.dataset.attrs["bearing_ratio"] <= nc * 1.08
+
+
+@pytest.mark.parametrize("phi", [0, 30])
+def test_elastic_amg_does_not_stall_on_the_plastic_tangent_near_the_limit(footings, phi):
+    """The preconditioner is built on the elastic stiffness and kept; near the limit load the
+    tangent has lost its shear stiffness in the plastic zone. Newton still needs the
+    iterations of the exact solves (inexactness costs at most 2 per run), no step is cut,
+    and no Krylov solve runs out of iterations (400). The Krylov counts are regression
+    guards from this code's own runs, which show the preconditioner degrading: measured
+    58 (phi = 0) and 95 (30 deg) CG iterations per system on average, at most 164 and
+    354 (the elastic block of bench_continuum_ep.py needs 25 to a residual of 1e-8)."""
+    a, b = footings[phi, "direct"], footings[phi, "krylov"]
+    lin = b.result.linear
+    assert b.result.cuts == a.result.cuts == 0
+    assert b.result.newton_iterations <= a.result.newton_iterations + 2
+    assert lin["solves"] >= b.result.newton_iterations
+    assert lin["max_iterations"] < 400
+    assert lin["iterations"] / lin["solves"] < {0: 80, 30: 120}[phi]
+    # the hierarchy is reused: at most one set-up for every two systems
+    assert lin["setups"] <= lin["solves"] // 2 + 1
+
+
+def test_non_associated_flow_takes_gmres_and_matches_superlu():
+    """psi < phi: the consistent tangent is not symmetric (CG would be wrong); GMRES with
+    the elastic AMG gives SuperLU's load curve."""
+    c = soil(30, 10)
+    assert not P._build_model(c, "mohr-coulomb").tangent_symmetric
+    runs = [
+        P.footing(c, h_edge=0.25, h_far=1.0, settlement=0.05, plateau=0, control={"linear": lin})
+        for lin in ("direct", "krylov")
+    ]
+    assert runs[1].result.linear["method"] == "gmres"
+    qa, qb = (r.dataset["pressure"].values for r in runs)
+    assert len(qa) == len(qb)
+    np.testing.assert_allclose(qb, qa, rtol=1e-7, atol=0)
+
+
+def test_consistent_tangent_is_symmetric_for_associated_flow_only():
+    rng = np.random.default_rng(3)
+    eps = rng.normal(scale=3e-3, size=(200, 4))
+    for psi, sym in ((30, True), (0, False)):
+        m = MohrCoulomb(8.3e6, 3.8e6, 1e4, math.radians(30), math.radians(psi))
+        assert m.tangent_symmetric is sym
+        _, D, _ = m.update(eps, m.initial_state(200))
+        asym = np.abs(D - D.swapaxes(1, 2)).max() / np.abs(D).max()
+        assert (asym < 1e-12) if sym else (asym > 1e-3)
+
+
+def test_forcing_term_is_eisenstat_walker_choice_two():
+    g, a, top = F.EW_GAMMA, F.EW_ALPHA, F.ETA_MAX
+    # first iteration of a step: the cap
+    assert forcing_term(1.0, None, None, 1e-12) == top
+    # fast convergence: gamma (r_k / r_k-1)^alpha, the previous eta small (no safeguard)
+    eta = forcing_term(1e-3, 1e-1, 1e-4, 1e-15)
+    assert eta == pytest.approx(g * (1e-3 / 1e-1) ** a)
+    # safeguard: gamma eta_prev^alpha when that exceeds 0.1
+    assert forcing_term(1e-3, 1e-1, 0.5, 1e-15) == pytest.approx(min(g * 0.5**a, top))
+    # no over-solving of the last iteration: 0.5 target / r_k
+    assert forcing_term(1e-6, 1.0, 1e-4, 1e-8) == pytest.approx(min(0.5 * 1e-8 / 1e-6, top))
+
+
+def test_restricted_tangent_equals_scipy_slicing():
+    m = fe.MeshTri.init_tensor(np.linspace(0, 1, 5), np.linspace(0, 1, 4))
+    d = Discretisation(m, 2)
+    free = np.setdiff1d(np.arange(d.N), d.dofs_where(lambda x, y: y < 1e-12, 1))
+    sysm = F.NewtonSystems(d, None, free, "direct")
+    rng = np.random.default_rng(0)
+    for _ in range(2):  # the map is found once, then reused
+        D = rng.normal(size=(d.nqp, 4, 4))
+        K = d.stiffness(D)
+        A = sysm.restrict(K)
+        ref = K[free][:, free]
+        assert A.shape == ref.shape
+        assert abs(A - ref).max() == 0.0
+
+
+def test_auto_takes_krylov_above_the_threshold_only():
+    m = fe.MeshTri.init_tensor(np.linspace(0, 1, 3), np.linspace(0, 1, 3))
+    d = Discretisation(m, 1)
+    model = MohrCoulomb(8.3e6, 3.8e6, 1e4, 0.0, 0.0)
+    small = F.NewtonSystems(d, model, np.arange(5), "auto")
+    assert small.method == "direct"
+    big = F.NewtonSystems(d, model, np.arange(KRYLOV_NEWTON_MIN + 1), "auto")
+    assert big.method == "krylov"
+    assert StepControl().linear == "auto"
+    with pytest.raises(ConfigError, match="solver.linear"):
+        StepControl(linear="bicg")
