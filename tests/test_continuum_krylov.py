@@ -24,17 +24,16 @@ from continuum.schema import ConfigError
 
 
 def soil(phi_deg, psi_deg=None):
+    """E = 1e7 Pa, nu = 0.3, c = 1e4 Pa, phi and psi (default phi) in degrees."""
     psi = phi_deg if psi_deg is None else psi_deg
-    return MaterialCard(
-        {
-            "youngs_modulus": Parameter(1e7, units="Pa"),
-            "poisson_ratio": Parameter(0.3),
-            "cohesion": Parameter(1e4, units="Pa"),
-            "friction_angle": Parameter(math.radians(phi_deg), units="rad"),
-            "dilatancy_angle": Parameter(math.radians(psi), units="rad"),
-        },
-        name="soil",
-    )
+    values = {
+        "youngs_modulus": (1e7, "Pa"),
+        "poisson_ratio": (0.3, "1"),
+        "cohesion": (1e4, "Pa"),
+        "friction_angle": (math.radians(phi_deg), "rad"),
+        "dilatancy_angle": (math.radians(psi), "rad"),
+    }
+    return MaterialCard({k: Parameter(v, units=u) for k, (v, u) in values.items()}, name="soil")
 
 
 @pytest.fixture(scope="module")
@@ -116,6 +115,8 @@ def test_consistent_tangent_is_symmetric_for_associated_flow_only():
 
 
 def test_forcing_term_is_eisenstat_walker_choice_two():
+    """Choice 2 of Eisenstat & Walker (1996) with its safeguard, the cap, the stall rule and
+    the floor, value by value."""
     g, a, top = F.EW_GAMMA, F.EW_ALPHA, F.ETA_MAX
     # first iteration of a step: the cap
     assert forcing_term(1.0, None, None, 1e-12) == top
@@ -124,6 +125,9 @@ def test_forcing_term_is_eisenstat_walker_choice_two():
     assert eta == pytest.approx(g * (1e-3 / 1e-1) ** a)
     # safeguard: gamma eta_prev^alpha when that exceeds 0.1
     assert forcing_term(1e-3, 1e-1, 0.5, 1e-15) == pytest.approx(min(g * 0.5**a, top))
+    # Newton stalling (less than the STALL reduction): tenfold tighter
+    assert forcing_term(0.8, 1.0, 1e-2, 1e-15) == pytest.approx(1e-3)
+    assert F.STALL == 0.5
     # no over-solving of the last iteration: 0.5 target / r_k
     assert forcing_term(1e-6, 1.0, 1e-4, 1e-8) == pytest.approx(min(0.5 * 1e-8 / 1e-6, top))
 
@@ -154,3 +158,13 @@ def test_auto_takes_krylov_above_the_threshold_only():
     assert StepControl().linear == "auto"
     with pytest.raises(ConfigError, match="solver.linear"):
         StepControl(linear="bicg")
+
+
+def test_scale_benchmark_meshes_hit_their_dof_targets(load_script):
+    """benchmarks/bench_continuum_scale.py counts P2 DOFs as two per vertex and per edge
+    (exact for the vector P2 basis) to find the mesh of a target size."""
+    mod = load_script("benchmarks/bench_continuum_scale.py")
+    h, mesh = mod.mesh_for(5e3)
+    n = Discretisation(mesh, 2).N
+    assert n == mod.p2_dofs(mesh)
+    assert abs(n / 5e3 - 1) < 0.05 and 0 < h < 0.2
