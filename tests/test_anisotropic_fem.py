@@ -224,13 +224,18 @@ def test_gmres_amg_solves_the_non_symmetric_tangent():
 
 
 def test_newton_with_gmres_equals_newton_with_lu():
+    """Exact GMRES, and the inexact Newton-Krylov GMRES with the AMG of the first tangent
+    (the model has no elastic stiffness of its own), give SuperLU's footing curve."""
     c = card()
     q = []
-    for lin in ("direct", "gmres"):
+    for lin in ("direct", "gmres", "krylov"):
         sol = footing(c, "anisotropic", 0.005, 0.25, surcharge=P0, control={"linear": lin})
         assert sol.converged
         q.append(sol.dataset.pressure.values)
+        if lin == "krylov":
+            assert sol.result.linear["method"] == "gmres"
     assert np.allclose(q[0], q[1], rtol=1e-8, atol=0)
+    assert np.allclose(q[0], q[2], rtol=1e-7, atol=0)
 
 
 def test_footing_geostatic_stress_is_balanced():

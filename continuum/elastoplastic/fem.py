@@ -873,8 +873,8 @@ class NewtonKrylov:
             if self._De is not None:
                 K = self.disc.stiffness(self._De)
                 self._build(K[self.free][:, self.free])
-            else:
-                self._build(A)
+            else:  # e.g. the anisotropic model: its first tangent, as it is
+                self._build(A, self.symmetric)
         self.stats["solves"] += 1
         x, its, ok = self._krylov(A, b, eta)
         decades = max(-math.log10(max(eta, 1e-300)), 1.0)
