@@ -838,9 +838,10 @@ def write(
         ] + [f"- {k}: {', '.join(f)}" for k, f in bad.items()]
     write_text_atomic(out / "report.md", "\n".join(lines) + "\n")
     if bad and not allow_invalid:
+        # one line, every invalid entry with why (the report lists them too)
         raise CardError(
-            f"refusing to write an invalid card to {path} (--allow-invalid writes it flagged):\n"
-            + "\n".join(f"  {k}: " + "; ".join(f.values()) for k, f in bad.items())
+            f"refusing to write an invalid card to {path} (--allow-invalid writes it flagged): "
+            + " | ".join(f"{k}: " + "; ".join(f.values()) for k, f in bad.items())
         )
     return path
 

@@ -160,7 +160,8 @@ def test_pure_noise_is_refused_and_flagged(tmp_path, capsys):
     assert "rows with non-finite values dropped before fitting: 1 (noise:mu_of_I: 1)" in cap.out
     err = cap.err
     assert "refusing to write an invalid card" in err and "--allow-invalid" in err
-    lines = [ln.strip() for ln in err.splitlines()[1:]]
+    assert len(err.strip().splitlines()) == 1  # one line: every invalid entry with why
+    lines = [ln.strip() for ln in err.strip().split("flagged): ", 1)[1].split(" | ")]
     named = {ln.split(":")[0] for ln in lines}
     assert {"mu_s", "mu_2", "I_0"} <= named
     assert any(ln.startswith("mu_2:") and "reduced chi-square" in ln for ln in lines)
