@@ -144,6 +144,7 @@ def test_chain_dispersion_against_the_closed_form(chain):
     coordination number stays 2."""
     ds, f = chain
     assert ds["coordination_number"].values.min() == 2.0
+    assert "inertial_number_achieved" not in ds.attrs  # nothing is sheared
     a, m, kn = ds.attrs["layer_spacing"], ds.attrs["mean_mass"], 1e5
     sxx = f["stress"].sel(i="x", j="x").values
     P = space_time_power(sxx, f["time"].values, f["x"].values)

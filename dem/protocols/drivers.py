@@ -664,6 +664,10 @@ class Driver:
         the final simulation and the :class:`dem.timeseries.Recorder` of the time series."""
         raise NotImplementedError(f"{type(self).__name__}.drive")
 
+    #: the test deforms the sample at a rate, so its achieved inertial number is a result
+    #: (:meth:`summarise`); ``False`` for a protocol without one (the wave)
+    sheared: bool = True
+
     @classmethod
     def results(cls, ds, cfg: Config, late: slice) -> dict:
         """Scalar results of this protocol from its time series ``ds`` (at least 3 samples):
@@ -680,7 +684,7 @@ class Driver:
             return out
         I = ds["inertial_number"].values[1:]
         I = I[np.isfinite(I)]
-        if I.size:
+        if I.size and cls.sheared:
             out["inertial_number_achieved"] = float(np.median(I))
         late = slice(max(1, n // 5), None)  # after the transient: the first 20 % excluded
         out.update(cls.results(ds, cfg, late))

@@ -210,6 +210,7 @@ class WaveDriver(Driver):
 
     config = Wave
     checkpointable = True
+    sheared = False  # no imposed rate: no achieved inertial number
     preparation_phases = ("prepare", "relax")
 
     def _contact(self, restitution):
