@@ -70,14 +70,31 @@ class SplitBottom(Schema):
     """``[problem]`` of ``type = "split_bottom"``: the split-bottom shear cell."""
 
     type: Literal["split_bottom"] = field(..., "the problem")
+    geometry: Literal["axisymmetric", "linear"] = field(
+        "axisymmetric",
+        "axisymmetric (r, z) cell, or linear (x, z): two bottom halves sliding along y",
+    )
     split_radius: Real = field(0.085, "radius R_s of the split in the bottom", "m", gt=0)
     outer_radius: Real = field(0.12, "radius of the outer wall (> split_radius)", "m", gt=0)
     fill_height: Real = field(0.025, "filling height H", "m", gt=0)
     angular_velocity: Real = field(0.05, "rotation rate Omega of the outer part", "rad/s", gt=0)
+    width: Real = field(
+        0.1, "linear: period L_x across the splits (splits at x = 0 and L_x/2)", "m", gt=0
+    )
+    velocity: Real = field(0.01, "linear: relative velocity V of the halves (+-V/2)", "m/s", gt=0)
     card: Text | None = field(None, "material card JSON, relative to the TOML (or --card)")
 
     @model_validator(mode="after")
     def _radii(self):
+        other = {
+            "linear": ("split_radius", "outer_radius", "angular_velocity"),
+            "axisymmetric": ("width", "velocity"),
+        }[self.geometry]
+        for k in other:
+            if k in self.model_fields_set:
+                raise rule(k, getattr(self, k), f"is not a key of geometry = {self.geometry!r}")
+        if self.geometry == "linear":
+            return self
         if not self.outer_radius > self.split_radius:
             raise rule(
                 "outer_radius",
@@ -111,7 +128,7 @@ class FlowMesh(Schema):
     grading: Real = field(
         2.0, "inclined plane: node clustering toward the free surface", "1", gt=0, le=4
     )
-    nr: Integer = field(64, "split bottom: elements along r", "1", gt=0)
+    nr: Integer = field(64, "split bottom: elements along r (linear: along x)", "1", gt=0)
     nz: Integer = field(20, "split bottom: elements along z", "1", gt=0)
     band_fraction: Real = field(
         0.7, "split bottom: fraction of the r elements in 0.5 R_s < r < 1.08 R_s", "1", ge=0, lt=1

@@ -451,31 +451,142 @@ def inclined_plane(cfg: dict, rheology: MuI, amplitude: float, progress=None) ->
     return xr.Dataset(data, coords=coords, attrs=extra)
 
 
-def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> xr.Dataset:
-    """Steady split-bottom shear cell, axisymmetric (r, z), azimuthal flow only.
+def _mirrored_mesh(xh, z):
+    """The tensor triangulation of ``[0, x_max] x [z]`` and its mirror image about ``x = 0``,
+    one mesh (nodes at ``x = 0`` shared): mirror-symmetric, so that an odd problem has an odd
+    discrete solution (a tensor mesh's diagonals all lean one way)."""
+    half = fem.MeshTri.init_tensor(xh, z)
+    p, t = half.p, half.t
+    right = np.flatnonzero(p[0] > 0)
+    index = np.arange(p.shape[1])
+    index[right] = p.shape[1] + np.arange(right.size)
+    pm = np.column_stack([p, p[:, right] * np.array([[-1.0], [1.0]])])
+    tm = index[t][[0, 2, 1]]  # mirrored, reordered to keep the triangles counter-clockwise
+    return fem.MeshTri(pm, np.column_stack([t, tm]))
 
-    Unknown: the angular velocity ``omega(r, z) = u_theta / r``; shear rate
-    ``gamma_dot = r |grad omega|``; torque balance ``div(eta r^3 grad omega) = 0``. Boundary
-    conditions: ``omega = 0`` on the bottom disk ``r < R_s``, ``omega = Omega`` on the bottom
-    ring ``r > R_s`` and the outer wall (``Omega/2`` at the split node), stress-free surface
-    ``z = H`` and axis. Pressure ``P = phi rho_s g (H - z)``. The surface profile is fitted
-    with ``omega/Omega = (1 + erf((r - R_c)/W))/2`` and compared with Fenistein & van Hecke,
+
+def _linear_split_dataset(v: dict) -> xr.Dataset:
+    """The dataset of the linear split bottom, from :func:`split_bottom`'s local variables."""
+    X, st, H, V, rheology = v["X"], v["st"], v["H"], v["V"], v["rheology"]
+    top, asm, m, g = v["top"], v["asm"], v["m"], v["g"]
+    Pn = v["pressure"](X)
+    gam_n = _project(asm, v["gam"])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        I_n = np.where(Pn > 0, gam_n * rheology.particle_diameter / np.sqrt(Pn / v["rho"]), np.nan)
+    coords = {
+        "x": ("dof", X[0], _attrs("m", "coordinate across the split (split at x = 0)")),
+        "z": ("dof", X[1], _attrs("m", "height above the bottom of the DOF")),
+        "x_surface": ("x_surface", X[0, top], _attrs("m", "x along the free surface")),
+    }
+    data = {
+        "velocity": ("dof", st.u, _attrs("m s-1", "velocity v_y along the split")),
+        "shear_rate": ("dof", gam_n, _attrs("s-1", "shear rate |grad v_y| (L2 projection)")),
+        "pressure": (
+            "dof",
+            Pn,
+            _attrs("Pa", "pressure of the layer's weight, positive in compression"),
+        ),
+        "inertial_number": (
+            "dof",
+            I_n,
+            _attrs("1", "inertial number I = gamma_dot d / sqrt(P/rho_s)"),
+        ),
+        "well_posed": (
+            "dof",
+            _project(asm, v["ok_q"].astype(float)) > 0.5,
+            _attrs("1", "True where mu(I) is well-posed (Barker et al. 2015) or not flowing"),
+        ),
+        "surface_velocity": (
+            "x_surface",
+            st.u[top] / V,
+            _attrs("1", "v_y / V along the free surface"),
+        ),
+        "cells": (
+            ("cell", "vertex"),
+            v["mesh"].t.T.astype(np.int32),
+            _attrs("1", "triangle vertex indices into the first DOFs (P1 mesh)"),
+        ),
+    }
+    if g is not None:
+        data["fluidity"] = ("dof", g, _attrs("s-1", "granular fluidity g = gamma_dot / mu"))
+    wp = v["wp"]
+    attrs = {
+        "problem": "split_bottom",
+        "geometry": "linear",
+        "model": m["name"],
+        "element_order": v["me"]["order"],
+        "dofs": v["basis"].N,
+        "newton_iterations": st.iterations,
+        "wall_time_s": v["wall"],
+        "width_m": v["Lx"],
+        "velocity_m_s-1": V,
+        "fill_height_m": H,
+        "band_centre_m": v["Rc"],
+        "band_width_m": v["W"],
+        "band_width_over_H23_d13": v["W"] / (H ** (2 / 3) * rheology.particle_diameter ** (1 / 3)),
+        "regularisation_shear_rate_s-1": v["delta"],
+        "well_posed_window_I": list(map(float, wp["window"])),
+        "ill_posed_fraction": wp["fraction"],
+        "cell_inertial_number_range": wp.get("cell_I", [np.nan, np.nan]),
+    }
+    if g is not None:
+        attrs["nonlocal_amplitude"] = v["amplitude"]
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> xr.Dataset:
+    """Steady split-bottom shear cell: axisymmetric (r, z), or linear (x, z); one velocity
+    component, along the split.
+
+    ``geometry = "axisymmetric"``: unknown the angular velocity ``omega(r, z) = u_theta / r``;
+    shear rate ``gamma_dot = r |grad omega|``; torque balance ``div(eta r^3 grad omega) = 0``.
+    Boundary conditions: ``omega = 0`` on the bottom disk ``r < R_s``, ``omega = Omega`` on
+    the bottom ring ``r > R_s`` and the outer wall (``Omega/2`` at the split node),
+    stress-free surface ``z = H`` and axis. The surface profile is fitted with
+    ``omega/Omega = (1 + erf((r - R_c)/W))/2`` and compared with Fenistein & van Hecke,
     ``(R_s - R_c)/R_s = (H/R_s)^{5/2}``.
+
+    ``geometry = "linear"``: a layer periodic along x (period ``width`` L_x) on a bottom whose
+    half ``0 <= x < L_x/2`` slides at ``+V/2`` along y and the other at ``-V/2`` (``velocity``
+    V); unknown ``v_y(x, z)``, ``gamma_dot = |grad v_y|``, ``div(eta grad v_y) = 0``. The
+    periodic two-split cell is odd about each split and even about ``x = +-L_x/4``, so it is
+    solved exactly on ``-L_x/4 <= x <= L_x/4`` (the split at x = 0) with zero shear stress on
+    the sides, on a mesh mirror-symmetric about the split (``mesh.nr`` elements along x, made
+    even). The surface profile is fitted with ``v_y / V = erf((x - x_c)/W) / 2``; ``x_c`` is 0
+    by symmetry.
+
+    Both: pressure ``P = phi rho_s g (H - z)``, stress-free surface ``z = H``.
     """
     p, m, me, so = cfg["problem"], cfg["model"], cfg["mesh"], cfg["solver"]
-    Rs, Ro, H, Om = p["split_radius"], p["outer_radius"], p["fill_height"], p["angular_velocity"]
+    linear = p.get("geometry", "axisymmetric") == "linear"
+    H = p["fill_height"]
     phi, G, rho = m["volume_fraction"], m["gravity"], rheology.density
-    rate = Om * Rs / H  # reference shear rate
+    if linear:
+        Lx, V = p["width"], p["velocity"]
+        Rs, Ro, Om = 0.0, 0.25 * Lx, V  # the split at x = 0, the side at L_x / 4
+        rate = V / H
+        nh = max(1, -(-me["nr"] // 2))
+        mesh = _mirrored_mesh(np.linspace(0.0, Ro, nh + 1), np.linspace(0, H, me["nz"] + 1))
+    else:
+        Rs, Ro, Om = p["split_radius"], p["outer_radius"], p["angular_velocity"]
+        rate = Om * Rs / H  # reference shear rate
+        mesh = fem.MeshTri.init_tensor(
+            _radial_nodes(Rs, Ro, me["nr"], me["band_fraction"]),
+            np.linspace(0, H, me["nz"] + 1),
+        )
     delta = m["regularisation"] * rate
-    mesh = fem.MeshTri.init_tensor(
-        _radial_nodes(Rs, Ro, me["nr"], me["band_fraction"]), np.linspace(0, H, me["nz"] + 1)
-    )
     basis = fem.Basis(mesh, _element(2, me["order"]), intorder=2 * me["order"] + 2)
     X = basis.doflocs
     tolx = 1e-9 * Ro
-    fixed = np.flatnonzero((X[1] < tolx) | (X[0] > Ro - tolx))
-    rf = X[0, fixed]
-    val = np.where(rf > Rs + tolx, Om, np.where(rf < Rs - tolx, 0.0, 0.5 * Om))
+    if linear:
+        fixed = np.flatnonzero(X[1] < tolx)
+        val = 0.5 * V * np.sign(np.where(np.abs(X[0, fixed]) < tolx, 0.0, X[0, fixed]))
+        c = lambda x: np.ones_like(x[0])
+    else:
+        fixed = np.flatnonzero((X[1] < tolx) | (X[0] > Ro - tolx))
+        rf = X[0, fixed]
+        val = np.where(rf > Rs + tolx, Om, np.where(rf < Rs - tolx, 0.0, 0.5 * Om))
+        c = lambda x: x[0]
     pressure = lambda x: phi * rho * G * (H - x[1])
     t0 = time.perf_counter()
     if m["name"] == "local":
@@ -483,8 +594,8 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
             basis,
             rheology,
             pressure,
-            lambda x: x[0],
-            lambda x: x[0],
+            c,
+            c,
             lambda x: np.zeros_like(x[0]),
             fixed,
             val,
@@ -500,8 +611,8 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
             rheology,
             amplitude,
             pressure,
-            lambda x: x[0],
-            lambda x: x[0],
+            c,
+            c,
             lambda x: np.zeros_like(x[0]),
             fixed,
             val,
@@ -518,10 +629,10 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
 
     x = np.asarray(basis.global_coordinates())
     asm = Assembler.scalar(basis)
-    gam = x[0] * np.sqrt(np.sum(asm.gather(st.u)[..., :2] ** 2, axis=-1))
+    gam = c(x) * np.sqrt(np.sum(asm.gather(st.u)[..., :2] ** 2, axis=-1))
     Pq = pressure(x)
     if m["name"] == "local":
-        I_e, _, gam_e, vol_e = cell_inertial_number(rheology, gam, Pq, basis.dx * x[0], delta)
+        I_e, _, gam_e, vol_e = cell_inertial_number(rheology, gam, Pq, basis.dx * c(x), delta)
         ok_e, wp = check_well_posed(rheology, I_e, gam_e > 10 * delta, vol_e, so["ill_posed"])
         ok_q = np.repeat(ok_e[:, None], gam.shape[1], axis=1)
         wp["cell_I"] = _flowing_range(I_e, gam_e > 10 * delta)
@@ -533,6 +644,9 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
 
     top = np.flatnonzero(X[1] > H - tolx)
     top = top[np.argsort(X[0, top])]
+    if linear:
+        Rc, W = fit_shear_band(X[0, top], 0.5 + st.u[top] / V, 0.0, 0.1 * H)
+        return _linear_split_dataset(locals())
     Rc, W = fit_shear_band(X[0, top], st.u[top] / Om, Rs, 0.1 * H)
     Pn = pressure(X)
     gam_n = _project(asm, gam)
