@@ -2,13 +2,12 @@
 
     python benchmarks/scene_validation.py SCENE [--quick] [--out DIR] [--seed S]
 
-SCENE is one of ``die``, ``chute``, ``split-bottom`` (the last is not implemented yet and
-says so). Each scene is one function that runs the DEM scene, fits a card from a
-*different* DEM campaign (element tests in a periodic cell), solves the continuum problem
-with that card and returns a :class:`SceneResult`; :func:`report` writes the comparison
-(``scene_<name>[_quick].csv``, ``_curves.csv``, ``.md``, ``.png`` in the output folder,
-default ``benchmarks/results``) and prints, as the last line, the scene's DEM-continuum
-error and both wall times.
+SCENE is one of ``die``, ``chute``, ``split-bottom``. Each scene is one function that runs
+the DEM scene, fits a card from a *different* DEM campaign (element tests in a periodic
+cell), solves the continuum problem with that card and returns a :class:`SceneResult`;
+:func:`report` writes the comparison (``scene_<name>[_quick].csv``, ``_curves.csv``,
+``.md``, ``.png`` in the output folder, default ``benchmarks/results``) and prints, as the
+last line, the scene's DEM-continuum error and both wall times.
 
 **die** (uniaxial compaction, loading and unloading):
 
@@ -48,6 +47,19 @@ error and both wall times.
    depth and angle, local mu(I) and the nonlocal model (default amplitude A).
 4. Compared: velocity and pressure profiles, the surface velocity. Last line: the
    relative error of the surface velocity at the middle angle, in %.
+
+**split-bottom** (the linear split-bottom cell, 3D; :func:`scene_split_bottom`):
+
+1. Card: a campaign of 3D periodic simple-shear tests at controlled pressure (the layers'
+   mid-depth one) over imposed inertial numbers, fitted as the chute's.
+2. DEM: :func:`run_split_bottom`, a layer on a square lattice of fixed spheres whose two
+   halves slide at +-V/2 along the split (:func:`split_bottom_scene`; periodic along and
+   across the split, two splits), to a detected steady state, then the time-averaged
+   coarse-grained v_y(x, z) and its surface profile fitted with erf((x - x_c)/W).
+3. Continuum: the split bottom of :mod:`continuum.flow.problems` with ``geometry =
+   "linear"`` at the DEM layer's depth, width, velocity and gravity, local and nonlocal.
+4. Compared: band centre and width at each filling height, W ~ H^n. Last line: the
+   nonlocal model's width error and the band centre error in % of the cell width.
 """
 
 from __future__ import annotations
@@ -889,10 +901,514 @@ def scene_chute(quick: bool, seed: int, work: Path, sizes: dict | None = None) -
     )
 
 
+# ------------------------------------------------------------------------------ split bottom
+SPLIT_MU = CHUTE_MU
+#: rigidity at the base, k / (P_base d): the gravity of each layer is set from it (a deeper
+#: layer gets a smaller g), so every filling height has the same contact overlaps there
+SPLIT_RIGIDITY = 2000.0
+#: nominal inertial number of the whole layer, (V / H) d / sqrt(P_base / rho_s): sets V
+SPLIT_INERTIAL_NUMBER = 1e-3
+SPLIT_SIZES = {
+    True: dict(
+        width=24,
+        length=4,
+        heights=(5.0,),
+        window=25.0,
+        min_windows=6,
+        max_windows=12,
+        block=3,
+        tol=0.1,
+        average=6,
+        samples=10,
+        fit_N=100,
+        fit_strain=1.0,
+        fit_outputs=40,
+        fit_seeds=1,
+    ),
+    False: dict(
+        width=40,
+        length=6,
+        heights=(5.0, 8.0, 12.0, 16.0, 20.0),
+        window=25.0,
+        min_windows=20,
+        max_windows=200,
+        block=10,
+        tol=0.05,
+        average=40,
+        samples=10,
+        fit_N=200,
+        fit_strain=2.0,
+        fit_outputs=40,
+        fit_seeds=2,
+    ),
+}
+#: the card's simple-shear inertial numbers (imposed), as the chute's
+SPLIT_CARD_INERTIAL_NUMBERS = CHUTE_INERTIAL_NUMBERS
+SPLIT_MODELS = ("local", "nonlocal")
+
+
+def split_bottom_scene(width: int, length: int, height: float, seed: int):
+    """A 3D layer of spheres on a rough base split in two halves that slide past each other.
+
+    The base is a square lattice of ``width`` x ``length`` touching fixed spheres of the mean
+    radius (``fixed``: they move at their prescribed velocity), so the cell is ``width`` by
+    ``length`` mean diameters, periodic along x (across the split) and y (along it). Base
+    spheres with ``x < L_x / 2`` move at ``+V/2`` along y, the others at ``-V/2``: two splits,
+    at ``x = 0`` and ``x = L_x / 2``, whose bands are centred on them by symmetry. The
+    flowing spheres (the card campaign's size mix and contact law, friction ``SPLIT_MU``)
+    fill ``height`` mean diameters at volume fraction 0.6; they start on a loose lattice
+    above the base and settle. Gravity ``-g`` along z with ``g`` such that the base's
+    pressure ``0.6 rho_s g H`` is ``k / (SPLIT_RIGIDITY d)``; ``V`` such that
+    ``(V / H) d / sqrt(P_base / rho_s) = SPLIT_INERTIAL_NUMBER`` (quasi-static). A
+    frictionless floor below the base, a frictionless lid far above the surface and a
+    rolling resistance of zero lever (``mu_r = 0``) put the scene on the kernel of the 3D
+    walled, frictional, gravity beds of the DEM tests.
+
+    Returns ``(scene, info)``, info: ``base_top`` (z of the base's crests, m), ``period``
+    (``(L_x, L_y)``, m), ``mean_diameter`` (m), ``n_base``, ``velocity`` (``V``, m/s),
+    ``gravity`` (m/s^2), ``fill_height`` (target ``H``, m), ``density`` (rho_s, kg/m^3).
+    """
+    from dem.protocols import build
+    from dem.protocols.config import SceneSpec
+    from dem.scene import Contact, Domain, Particles, Resistance, Scene, Wall
+
+    if width < 4 or width % 2 or length < 2:
+        raise ValueError(
+            f"split bottom: width = {width!r} must be even and >= 4, length = {length!r} >= 2"
+        )
+    if not height >= 1.0:
+        raise ValueError(f"split bottom: height = {height!r} must be >= 1 mean diameter")
+    spec0 = SceneSpec(dimension=3, mu=SPLIT_MU, seed=seed)
+    rb = 0.5 * spec0.mean_diameter
+    d = 2.0 * rb
+    Lx, Ly = d * width, d * length
+    H = height * d
+    phi = 0.6
+    r_probe = build.radii(SceneSpec(dimension=3, N=1000, seed=seed), np.random.default_rng(0))
+    v_mean = float(np.mean(4.0 / 3.0 * np.pi * r_probe**3))
+    N = int(round(phi * Lx * Ly * H / v_mean))
+    spec = SceneSpec(dimension=3, N=N, mu=SPLIT_MU, seed=seed)
+    rng = np.random.default_rng(seed)
+    r = build.radii(spec, rng)
+    p_base = spec.k2 / (SPLIT_RIGIDITY * d)
+    gravity = p_base / (phi * spec.density * H)
+    V = SPLIT_INERTIAL_NUMBER * H / d * np.sqrt(p_base / spec.density)
+    zb = 1.5 * rb  # base centres; the floor (z = 0) is half a radius below them
+    ix, iy = np.meshgrid(np.arange(width), np.arange(length), indexing="ij")
+    xb = np.column_stack([(ix.ravel() + 0.5) * d, (iy.ravel() + 0.5) * d, np.full(ix.size, zb)])
+    nb = len(xb)
+    a = 2.05 * float(r.max())
+    nx, ny = max(1, int(Lx // a)), max(1, int(Ly // a))
+    k = np.arange(N)
+    xf = np.column_stack(
+        [
+            (k % nx + 0.5) * Lx / nx,
+            ((k // nx) % ny + 0.5) * Ly / ny,
+            zb + rb + 0.6 * a + (k // (nx * ny)) * a,
+        ]
+    )
+    top = float(xf[:, 2].max()) + 4 * a
+    v = np.zeros((nb + N, 3))
+    v[:nb, 1] = np.where(xb[:, 0] < 0.5 * Lx, 0.5 * V, -0.5 * V)
+    v[nb:] = rng.normal(0.0, 0.01 * V, (N, 3))
+    fixed = np.zeros(nb + N, bool)
+    fixed[:nb] = True
+    law = build.contact_law(spec)
+    contact = Contact(
+        law.normal, law.friction, Resistance(mu=0.0, stiffness=spec.kr_over_k2 * spec.k2)
+    )
+    scene = Scene(
+        Particles(
+            np.concatenate([np.full(nb, rb), r]),
+            np.vstack([xb, xf]),
+            density=spec.density,
+            velocity=v,
+            fixed=fixed,
+        ),
+        contact,
+        Domain(lo=(0.0, 0.0, 0.0), hi=(Lx, Ly, top), periodic=(True, True, False)),
+        walls=(
+            Wall(normal=(0.0, 0.0, 1.0), position=0.0, friction=False),
+            Wall(normal=(0.0, 0.0, -1.0), position=-top, friction=False),
+        ),
+        gravity=(0.0, 0.0, -gravity),
+        track_energy=True,
+        seed=seed,
+    )
+    info = dict(
+        base_top=zb + rb,
+        period=(Lx, Ly),
+        mean_diameter=d,
+        n_base=nb,
+        velocity=V,
+        gravity=gravity,
+        fill_height=H,
+        density=spec.density,
+        N=N,
+    )
+    return scene, info
+
+
+def split_band_fit(x, v, V, Lx):
+    """Fit the two bands of a surface profile ``v(x)`` (m/s along the split, x in
+    ``[0, L_x)``, m) of the two-split cell with ``+-(V/2) erf((x - x_c)/W)``.
+
+    Band 0 (split at ``x = 0``, ``v`` from ``-V/2`` to ``+V/2``) is fitted on
+    ``[-L_x/4, L_x/4)`` (the profile wrapped), band 1 (split at ``L_x/2``, ``+V/2`` to
+    ``-V/2``) on ``[L_x/4, 3 L_x/4)``; with :func:`continuum.flow.problems.fit_shear_band`
+    on ``(1 +- 2 v / V) / 2``. Returns ``((x_c0, W0), (x_c1, W1))``, x_c as the offset from
+    its split (m, positive towards +x), W in m."""
+    from continuum.flow.problems import fit_shear_band
+
+    x = np.asarray(x, float)
+    v = np.asarray(v, float)
+    xw = np.where(x >= 0.75 * Lx, x - Lx, x)
+    s0 = xw < 0.25 * Lx
+    s1 = ~s0
+    b0 = fit_shear_band(xw[s0], 0.5 + v[s0] / V, 0.0, 0.1 * Lx)
+    c1, w1 = fit_shear_band(x[s1], 0.5 - v[s1] / V, 0.5 * Lx, 0.1 * Lx)
+    return b0, (c1 - 0.5 * Lx, w1)
+
+
+def run_split_bottom(width, length, height, seed, s: dict) -> dict:
+    """Run the split-bottom cell to steady state, then time-average its velocity field.
+
+    Steady state as in :func:`run_chute`: the flowing spheres' kinetic energy is sampled
+    every window of ``s["window"]`` sqrt(d/g); steady when the mean over the last
+    ``s["block"]`` windows differs from the mean over the ``s["block"]`` before them by
+    less than ``s["tol"]`` (relative), after at least ``s["min_windows"]``; ``steady``
+    False after ``s["max_windows"]``. Then ``s["average"]`` windows with ``s["samples"]``
+    frames each are coarse-grained (Lucy kernel, w = d/2, grid d/2 along x, d/4 along z,
+    one cell of d along y, averaged along y).
+
+    Returns a dict: ``x`` (m), ``z`` (height above the base's crests, m), ``vy`` (``(x, z)``,
+    m/s), ``volume_fraction`` (``(x, z)``), ``pressure`` (``(z,)``, tr(sigma)/3, Pa,
+    compression positive, mean over x), ``surface_x``, ``surface_velocity`` (v_y at
+    ``z_s = h - d/2``), ``depth`` (h = flowing volume / (L_x L_y phi_bulk), m), the two bands'
+    ``centre_offset`` and ``width`` (:func:`split_band_fit`, m), ``inertial_number`` (at the
+    split, mid-depth: ``V / (sqrt(pi) W) d / sqrt(P / rho_s)``, the erf's slope), ``steady``,
+    ``steady_time`` (s), ``kinetic_energy`` (J per window), ``seconds`` (wall time), and
+    the scene's ``velocity``, ``gravity``, ``mean_diameter``, ``period``, ``N``.
+    """
+    from dem.simulation import Simulation
+    from micromacro.cg import CoarseGrainer, Grid
+
+    t0 = time.perf_counter()
+    scene, info = split_bottom_scene(width, length, height, seed)
+    sim = Simulation(scene)
+    d, g, V = info["mean_diameter"], info["gravity"], info["velocity"]
+    nb = info["n_base"]
+    Lx, Ly = info["period"]
+    mflow = sim.mass[nb:, None]
+    ke_flow = lambda: float(0.5 * np.sum(mflow * sim.v[nb:] ** 2))
+    steps = max(1, int(round(s["window"] * np.sqrt(d / g) / sim.dt)))
+    ke, steady, change, m = [], False, np.nan, s["block"]
+    for k in range(s["max_windows"]):
+        sim.run(steps)
+        ke.append(ke_flow())
+        if k + 1 >= max(s["min_windows"], 2 * m):
+            a, b = np.mean(ke[-2 * m : -m]), np.mean(ke[-m:])
+            change = abs(b - a) / max(b, 1e-300)
+            if change < s["tol"]:
+                steady = True
+                break
+    t_steady = sim.time
+    top = float(sim.positions[:, 2].max()) + d
+    grid = Grid.box(
+        (0.0, 0.0, 0.0),
+        (Lx, Ly, top),
+        (int(round(Lx / (0.5 * d))), max(1, int(round(Ly / d))), int(top / (0.25 * d))),
+    )
+    cg = CoarseGrainer(grid, "lucy", 0.5 * d)
+    sub = max(1, steps // s["samples"])
+    ke_avg, first = [], True
+    for _ in range(s["average"]):
+        for _ in range(s["samples"]):
+            sim.run(sub)
+            fr = _frame(sim, info)
+            fr.periodic = np.array([True, True, False])
+            cg.compute(fr, reset=first)
+            first = False
+        ke_avg.append(ke_flow())
+    f = cg.fields.mean("y")
+    x = f["x"].values
+    z = f["z"].values - info["base_top"]
+    vy = f["velocity"].values[..., 1]  # (x, z)
+    phi = f["volume_fraction"].values
+    sig = f["stress"].values
+    p = np.mean(np.trace(sig, axis1=-2, axis2=-1), axis=0) / 3.0
+    vol = float(np.sum(4.0 / 3.0 * np.pi * scene.particles.radius[nb:] ** 3))
+    h = vol / (Lx * Ly * 0.6)
+    for _ in range(3):
+        core = (z > 0.25 * h) & (z < 0.75 * h)
+        phi_b = float(np.mean(phi[:, core]))
+        h = vol / (Lx * Ly * phi_b)
+    zs = h - 0.5 * d
+    us = np.array([np.interp(zs, z, vy[i]) for i in range(len(x))])
+    (c0, w0), (c1, w1) = split_band_fit(x, us, V, Lx)
+    w = 0.5 * (w0 + w1)
+    p_mid = float(np.interp(0.5 * h, z, p))
+    I = V / (np.sqrt(np.pi) * w) * d / np.sqrt(max(p_mid, 1e-300) / info["density"])
+    return dict(
+        x=x,
+        z=z,
+        vy=vy,
+        volume_fraction=phi,
+        pressure=p,
+        surface_x=x,
+        surface_velocity=us,
+        depth=h,
+        phi_bulk=phi_b,
+        centre_offset=(c0, c1),
+        width=(w0, w1),
+        inertial_number=I,
+        steady=steady,
+        steady_time=t_steady,
+        steady_change=change,
+        kinetic_energy=np.array(ke),
+        kinetic_energy_average=np.array(ke_avg),
+        windows=len(ke),
+        dt=sim.dt,
+        seconds=time.perf_counter() - t0,
+        velocity=V,
+        gravity=g,
+        mean_diameter=d,
+        particle_density=info["density"],
+        period=(Lx, Ly),
+        N=info["N"],
+        n_base=nb,
+    )
+
+
+def power_law_fit(H, W):
+    """Least-squares ``log W = log c + n log H``; returns ``(n, its standard error, c)``
+    (nan errors below three points)."""
+    lx, ly = np.log(np.asarray(H, float)), np.log(np.asarray(W, float))
+    A = np.column_stack([np.ones_like(lx), lx])
+    coef, res, *_ = np.linalg.lstsq(A, ly, rcond=None)
+    n_pts = len(lx)
+    if n_pts < 3:
+        return float(coef[1]), float("nan"), float(np.exp(coef[0]))
+    s2 = float(np.sum((ly - A @ coef) ** 2)) / (n_pts - 2)
+    cov = s2 * np.linalg.inv(A.T @ A)
+    return float(coef[1]), float(np.sqrt(cov[1, 1])), float(np.exp(coef[0]))
+
+
 def scene_split_bottom(
     quick: bool, seed: int, work: Path, sizes: dict | None = None
 ) -> SceneResult:
-    raise SceneNotImplemented("scene 'split-bottom' is not implemented yet (issue 14, scene 2)")
+    """The linear split-bottom cell (issue 14, scene 2); ``sizes`` overrides entries of
+    ``SPLIT_SIZES``.
+
+    1. Card: a campaign of 3D periodic simple-shear tests at the controlled pressure of the
+       DEM layers' mid-depth (half the base's ``k / (SPLIT_RIGIDITY d)``) over the imposed
+       inertial numbers ``SPLIT_CARD_INERTIAL_NUMBERS``, fitted with
+       :func:`constitutive.pipeline.analyse` (mu(I), the solid fraction).
+    2. DEM: :func:`run_split_bottom` at each filling height of ``sizes["heights"]`` (in mean
+       diameters), the surface profile's two bands fitted (:func:`split_band_fit`).
+    3. Continuum: :func:`continuum.flow.problems.solve`, the split bottom with ``geometry =
+       "linear"`` at the DEM layer's depth, cell width, velocity and gravity, local mu(I)
+       and nonlocal (``SPLIT_MODELS``, default amplitude A: the card has none).
+    4. Compared: the band's centre (the continuum's is on the split by symmetry) and width
+       at the surface; the widths against ``W ~ H^n`` (:func:`power_law_fit`; Fenistein and
+       van Hecke: n = 2/3). Last line: the nonlocal model's width error against the DEM's
+       and the band centre error, the DEM's largest offset from its split, in % of the cell
+       width, at the middle height.
+    """
+    from continuum.flow.problems import solve as flow_solve
+    from dem.protocols.config import SceneSpec
+
+    s = {**SPLIT_SIZES[quick], **(sizes or {})}
+    spec = SceneSpec(dimension=3, mu=SPLIT_MU)
+    p_card = 0.5 * spec.k2 / (SPLIT_RIGIDITY * spec.mean_diameter)
+    fit_protocol = dict(
+        type="simple_shear",
+        dimension=3,
+        N=s["fit_N"],
+        mu=SPLIT_MU,
+        strain=s["fit_strain"],
+        pressure=p_card,
+        pressure_control=True,
+        outputs=s["fit_outputs"],
+    )
+    print(
+        f"card: {len(SPLIT_CARD_INERTIAL_NUMBERS)} 3D simple-shear tests at p = {p_card:.4g} "
+        f"Pa, N = {s['fit_N']}, {s['fit_seeds']} seed(s)",
+        flush=True,
+    )
+    inputs = dict(particle_density=spec.density, particle_diameter=spec.mean_diameter)
+    card, t_card = fit_card(
+        fit_protocol,
+        SPLIT_CARD_INERTIAL_NUMBERS,
+        s["fit_seeds"],
+        work,
+        sweep="inertial_number",
+        inputs=inputs,
+    )
+    mu_s, mu_2, I_0 = (float(card[k]) for k in ("mu_s", "mu_2", "I_0"))
+    rows, curves, notes, t_dem, t_cont = [], {}, [], 0.0, float("nan")
+    widths = {"DEM": [], **{m: [] for m in SPLIT_MODELS}}
+    Hs, centre_err, width_err = [], {}, {}
+    mid = s["heights"][len(s["heights"]) // 2]
+    for height in s["heights"]:
+        print(
+            f"DEM split bottom, H = {height:g} d, cell {s['width']} x {s['length']} d",
+            flush=True,
+        )
+        dem = run_split_bottom(s["width"], s["length"], height, seed, s)
+        t_dem += dem["seconds"]
+        d, Lx, V = dem["mean_diameter"], dem["period"][0], dem["velocity"]
+        tag = f"H={height:g}d"
+        c0, c1 = dem["centre_offset"]
+        w0, w1 = dem["width"]
+        W = 0.5 * (w0 + w1)
+        centre_err[height] = 100.0 * max(abs(c0), abs(c1)) / Lx
+        Hs.append(dem["depth"])
+        widths["DEM"].append(W)
+        rows.append(
+            dict(
+                source=f"DEM {tag}",
+                fill_height_over_d=dem["depth"] / d,
+                particles=dem["N"],
+                velocity=V,
+                gravity=dem["gravity"],
+                phi_bulk=dem["phi_bulk"],
+                centre_offset_0_over_d=c0 / d,
+                centre_offset_1_over_d=c1 / d,
+                width_0_over_d=w0 / d,
+                width_1_over_d=w1 / d,
+                width_over_d=W / d,
+                inertial_number=dem["inertial_number"],
+                steady=int(dem["steady"]),
+                steady_time=dem["steady_time"],
+                wall_seconds=dem["seconds"],
+            )
+        )
+        if not dem["steady"]:
+            notes.append(
+                f"DEM {tag}: not steady after {dem['windows']} windows (block change "
+                f"{dem['steady_change']:.3g} > tol {s['tol']})"
+            )
+        xs = dem["surface_x"]
+        curves[f"DEM {tag}"] = {
+            "x": np.where(xs >= 0.75 * Lx, xs - Lx, xs),
+            "surface_velocity_over_V": dem["surface_velocity"] / V,
+        }
+        for model in SPLIT_MODELS:
+            cfg = {
+                "problem": {
+                    "type": "split_bottom",
+                    "geometry": "linear",
+                    "fill_height": float(dem["depth"]),
+                    "width": float(Lx),
+                    "velocity": float(V),
+                },
+                "model": {"name": model, "gravity": float(dem["gravity"])},
+                "mesh": {"nr": 64, "nz": 20},
+                "solver": {"ill_posed": "flag"},
+            }
+            label = f"continuum {model} {tag}"
+            try:
+                t0 = time.perf_counter()
+                c = flow_solve(cfg, card)
+                dt = time.perf_counter() - t0
+            except Exception as e:  # recorded: no convergence, ...
+                notes.append(f"{label}: {type(e).__name__}: {e}"[:300])
+                rows.append(dict(source=label, error=f"{type(e).__name__}: {e}"[:200]))
+                widths[model].append(np.nan)
+                continue
+            Wc = float(c.attrs["band_width_m"])
+            widths[model].append(Wc)
+            err_w = 100.0 * (Wc / W - 1.0)
+            if model == "nonlocal":
+                width_err[height] = err_w
+            if height == mid and model == "local":
+                t_cont = dt
+            rows.append(
+                dict(
+                    source=label,
+                    fill_height_over_d=dem["depth"] / d,
+                    centre_offset_0_over_d=float(c.attrs["band_centre_m"]) / d,
+                    width_over_d=Wc / d,
+                    width_error_pct=err_w,
+                    centre_error_pct_of_cell=100.0
+                    * max(abs(c0), abs(c1), abs(float(c.attrs["band_centre_m"])))
+                    / Lx,
+                    ill_posed_fraction=float(c.attrs["ill_posed_fraction"]),
+                    wall_seconds=dt,
+                )
+            )
+            curves[label] = {
+                "x": c["x_surface"].values,
+                "surface_velocity_over_V": c["surface_velocity"].values,
+            }
+    for src, ws in widths.items():
+        ok = np.isfinite(ws)
+        if ok.sum() >= 2:
+            n, dn, _ = power_law_fit(np.array(Hs)[ok], np.array(ws)[ok])
+            notes.append(
+                f"{src} band width W ~ H^n over H/d = {min(Hs) / d:.3g}-{max(Hs) / d:.3g}: "
+                f"n = {n:.3f} +- {dn:.3f} (Fenistein and van Hecke: 2/3)"
+            )
+    notes.insert(
+        0,
+        f"card: mu_s = {mu_s:.4g}, mu_2 = {mu_2:.4g}, I_0 = {I_0:.4g}, solid fraction "
+        f"{float(card['solid_fraction']):.4g}, from 3D simple shear at p = {p_card:.4g} Pa, "
+        f"I = {min(SPLIT_CARD_INERTIAL_NUMBERS):g}-{max(SPLIT_CARD_INERTIAL_NUMBERS):g} "
+        "(imposed). Band centres are offsets from their splits (x = 0 and L_x/2, DEM) or "
+        "from the split (continuum, x = 0 by symmetry); the DEM's surface profile is v_y at "
+        "z = h - d/2 above the base's crests, the continuum's at z = h.",
+    )
+    d_plot = d
+
+    def plot(fig):
+        axs = fig.subplots(1, 2)
+        for name, cv in curves.items():
+            k = [f"H={h:g}d" for h in s["heights"]].index(name.split()[-1])
+            ls = "o" if name.startswith("DEM") else ("--" if "local " in name else ":")
+            if "nonlocal" in name:
+                ls = "-"
+            axs[0].plot(
+                cv["x"] / d_plot, cv["surface_velocity_over_V"], ls, color=f"C{k}", ms=3, label=name
+            )
+        axs[0].set_xlim(-0.25 * Lx / d_plot, 0.25 * Lx / d_plot)
+        axs[0].set_xlabel("x / d (split at 0)")
+        axs[0].set_ylabel("surface v_y / V")
+        for src, mk in (("DEM", "o"), ("local", "s"), ("nonlocal", "^")):
+            axs[1].loglog(np.array(Hs) / d_plot, np.array(widths[src]) / d_plot, mk, label=src)
+        Hg = np.geomspace(min(Hs), max(Hs), 20) / d_plot
+        w_ref = widths["DEM"][0] / d_plot
+        axs[1].loglog(Hg, w_ref * (Hg / (Hs[0] / d_plot)) ** (2 / 3), "k--", label="H^(2/3)")
+        axs[1].set_xlabel("H / d")
+        axs[1].set_ylabel("W / d (surface)")
+        for ax in axs:
+            ax.legend(fontsize=6)
+        fig.suptitle(
+            f"linear split bottom, 3D DEM, cell {s['width']} x {s['length']} d; card from "
+            f"{len(SPLIT_CARD_INERTIAL_NUMBERS)} simple-shear tests (N = {s['fit_N']}); "
+            f"{cpu_model()}"
+        )
+
+    from constitutive import pipeline
+
+    return SceneResult(
+        name="split-bottom",
+        rows=rows,
+        curves=curves,
+        error=(
+            f"band width error (nonlocal vs DEM, H = {mid:g} d) "
+            f"{width_err.get(mid, float('nan')):+.0f} %; band centre error (DEM offset from "
+            "the split, the continuum's being on it) in % of the cell width",
+            centre_err.get(mid, float("nan")),
+        ),
+        dem_seconds=t_dem,
+        continuum_seconds=t_cont,
+        card_seconds=t_card,
+        plot=plot,
+        notes=notes,
+        card_table=pipeline.card_table(card),
+        card=card,
+    )
 
 
 RUNNERS = {"die": scene_die, "chute": scene_chute, "split-bottom": scene_split_bottom}

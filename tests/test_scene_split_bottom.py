@@ -85,3 +85,45 @@ def test_keys_of_the_other_geometry_are_refused(geometry, key, value):
     cfg = {"problem": {"type": "split_bottom", "geometry": geometry, key: value}}
     with pytest.raises(ConfigError, match=f"problem.{key}"):
         solve(cfg, CARD)
+
+
+# ------------------------------------------------------------------------------ DEM
+# The DEM cell at toy size: 12 x 4 mean diameters, H = 5 d (254 spheres on 48 fixed ones),
+# 3 windows of 5 sqrt(d/g) (no steady-state wait: the band is not developed at this
+# size and time, so nothing about its width is asserted), then one window coarse-grained.
+# Kernel: the 3D walled frictional gravity bed with rolling resistance and energy tracking
+# of tests/test_dem_input.py and tests/test_dem_conservation.py.
+DEM_TOY = dict(window=5.0, min_windows=3, max_windows=3, block=1, tol=0.0, average=1, samples=5)
+
+
+@pytest.fixture(scope="module")
+def dem():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import scene_validation as sv
+
+    return sv.run_split_bottom(12, 4, 5.0, 0, DEM_TOY)
+
+
+def test_dem_grains_on_the_base_follow_their_half(dem):
+    """At the first layer above the base's crests (z = d/2), in the middle of each half
+    (x = L_x/4 and 3 L_x/4, a quarter cell from both splits), the coarse-grained v_y has
+    the sign of that half's base and is above 0.2 V/2: the grains in the base's pockets
+    are carried along. (Below 1.5 V/2: a five-frame average of a settling layer fluctuates;
+    measured 1.18 V/2 at one place, a regression guard.)"""
+    x, z, vy, V = dem["x"], dem["z"], dem["vy"], dem["velocity"]
+    d, Lx = dem["mean_diameter"], dem["period"][0]
+    k = np.argmin(np.abs(z - 0.5 * d))
+    for xq, sign in ((0.25 * Lx, 1.0), (0.75 * Lx, -1.0)):
+        v = sign * vy[np.argmin(np.abs(x - xq)), k] / (0.5 * V)
+        assert 0.2 < v < 1.5, (xq, v)
+
+
+def test_dem_surface_velocity_is_bounded_and_odd(dem):
+    """At the surface |v_y| <= V/2 (+ 0.1 V: the layer does not outrun the bottom) and the
+    mean over the period within 0.05 V of 0 (the two halves are mirror images)."""
+    V, u = dem["velocity"], dem["surface_velocity"]
+    assert np.nanmax(np.abs(u)) < 0.6 * V  # the layer's surface, z = h - d/2
+    assert abs(np.mean(u)) < 0.05 * V

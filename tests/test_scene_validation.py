@@ -103,12 +103,6 @@ def test_report_files_and_last_line(die):
     assert (out / "scene_die_toy.md").read_text().rstrip().endswith(last)
 
 
-@pytest.mark.parametrize("scene", ["split-bottom"])
-def test_other_scenes_say_not_implemented(scene, capsys):
-    assert sv.main([scene, "--quick"]) == 2
-    assert "not implemented yet" in capsys.readouterr().err
-
-
 def test_unknown_scene_is_refused():
     with pytest.raises(SystemExit):
         sv.main(["hopper"])
