@@ -12,23 +12,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
+from test_continuum_flow import CARD, D  # glass beads as fitted by Henann & Kamrin (2013)
 
-from constitutive.card import MaterialCard, Parameter
 from continuum.flow import solve
-
-# glass beads as fitted by Henann & Kamrin (2013)
-MU_S, B, I0, D, RHO = 0.3819, 0.9377, 0.279, 1.5e-3, 2450.0
-CARD = MaterialCard(
-    {
-        "mu_s": Parameter(MU_S, model="mu(I)"),
-        "mu_2": Parameter(MU_S + B * I0, model="mu(I)"),
-        "I_0": Parameter(I0, model="mu(I)"),
-        "particle_density": Parameter(RHO, units="kg m-3"),
-        "solid_fraction": Parameter(0.6),
-        "particle_diameter": Parameter(D, units="m"),
-    },
-    name="glass beads",
-)
 
 
 def linear(model, H, V=0.01, nr=32, nz=10):
