@@ -465,22 +465,17 @@ def _mirrored_mesh(xh, z):
     return fem.MeshTri(pm, np.column_stack([t, tm]))
 
 
-def _linear_split_dataset(v: dict) -> xr.Dataset:
-    """The dataset of the linear split bottom, from :func:`split_bottom`'s local variables."""
-    X, st, H, V, rheology = v["X"], v["st"], v["H"], v["V"], v["rheology"]
-    top, asm, m, g = v["top"], v["asm"], v["m"], v["g"]
-    Pn = v["pressure"](X)
-    gam_n = _project(asm, v["gam"])
+def _band_fields(asm, gam, Pn, rheology: MuI, ok_q, mesh, shear_rate_name: str) -> dict:
+    """The split bottom's DOF fields of both geometries: shear rate (L2 projection of the
+    quadrature values ``gam``), pressure ``Pn`` at the DOFs, inertial number, well-posedness
+    mask, the P1 cells."""
+    gam_n = _project(asm, gam)
     with np.errstate(divide="ignore", invalid="ignore"):
-        I_n = np.where(Pn > 0, gam_n * rheology.particle_diameter / np.sqrt(Pn / v["rho"]), np.nan)
-    coords = {
-        "x": ("dof", X[0], _attrs("m", "coordinate across the split (split at x = 0)")),
-        "z": ("dof", X[1], _attrs("m", "height above the bottom of the DOF")),
-        "x_surface": ("x_surface", X[0, top], _attrs("m", "x along the free surface")),
-    }
-    data = {
-        "velocity": ("dof", st.u, _attrs("m s-1", "velocity v_y along the split")),
-        "shear_rate": ("dof", gam_n, _attrs("s-1", "shear rate |grad v_y| (L2 projection)")),
+        I_n = np.where(
+            Pn > 0, gam_n * rheology.particle_diameter / np.sqrt(Pn / rheology.density), np.nan
+        )
+    return {
+        "shear_rate": ("dof", gam_n, _attrs("s-1", shear_rate_name)),
         "pressure": (
             "dof",
             Pn,
@@ -493,18 +488,41 @@ def _linear_split_dataset(v: dict) -> xr.Dataset:
         ),
         "well_posed": (
             "dof",
-            _project(asm, v["ok_q"].astype(float)) > 0.5,
+            _project(asm, ok_q.astype(float)) > 0.5,
             _attrs("1", "True where mu(I) is well-posed (Barker et al. 2015) or not flowing"),
+        ),
+        "cells": (
+            ("cell", "vertex"),
+            mesh.t.T.astype(np.int32),
+            _attrs("1", "triangle vertex indices into the first DOFs (P1 mesh)"),
+        ),
+    }
+
+
+def _linear_split_dataset(v: dict) -> xr.Dataset:
+    """The dataset of the linear split bottom, from :func:`split_bottom`'s local variables."""
+    X, st, H, V, rheology = v["X"], v["st"], v["H"], v["V"], v["rheology"]
+    top, asm, m, g = v["top"], v["asm"], v["m"], v["g"]
+    coords = {
+        "x": ("dof", X[0], _attrs("m", "coordinate across the split (split at x = 0)")),
+        "z": ("dof", X[1], _attrs("m", "height above the bottom of the DOF")),
+        "x_surface": ("x_surface", X[0, top], _attrs("m", "x along the free surface")),
+    }
+    data = {
+        "velocity": ("dof", st.u, _attrs("m s-1", "velocity v_y along the split")),
+        **_band_fields(
+            asm,
+            v["gam"],
+            v["pressure"](X),
+            rheology,
+            v["ok_q"],
+            v["mesh"],
+            "shear rate |grad v_y| (L2 projection)",
         ),
         "surface_velocity": (
             "x_surface",
             st.u[top] / V,
             _attrs("1", "v_y / V along the free surface"),
-        ),
-        "cells": (
-            ("cell", "vertex"),
-            v["mesh"].t.T.astype(np.int32),
-            _attrs("1", "triangle vertex indices into the first DOFs (P1 mesh)"),
         ),
     }
     if g is not None:
@@ -648,10 +666,6 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
         Rc, W = fit_shear_band(X[0, top], 0.5 + st.u[top] / V, 0.0, 0.1 * H)
         return _linear_split_dataset(locals())
     Rc, W = fit_shear_band(X[0, top], st.u[top] / Om, Rs, 0.1 * H)
-    Pn = pressure(X)
-    gam_n = _project(asm, gam)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        I_n = np.where(Pn > 0, gam_n * rheology.particle_diameter / np.sqrt(Pn / rho), np.nan)
     coords = {
         "r": ("dof", X[0], _attrs("m", "radial coordinate of the DOF")),
         "z": ("dof", X[1], _attrs("m", "height above the bottom of the DOF")),
@@ -668,31 +682,13 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
             _attrs("rad s-1", "angular velocity omega = u_theta / r"),
         ),
         "velocity": ("dof", st.u * X[0], _attrs("m s-1", "azimuthal velocity u_theta")),
-        "shear_rate": ("dof", gam_n, _attrs("s-1", "shear rate r |grad omega| (L2 projection)")),
-        "pressure": (
-            "dof",
-            Pn,
-            _attrs("Pa", "pressure of the layer's weight, positive in compression"),
-        ),
-        "inertial_number": (
-            "dof",
-            I_n,
-            _attrs("1", "inertial number I = gamma_dot d / sqrt(P/rho_s)"),
-        ),
-        "well_posed": (
-            "dof",
-            _project(asm, ok_q.astype(float)) > 0.5,
-            _attrs("1", "True where mu(I) is well-posed (Barker et al. 2015) or not flowing"),
+        **_band_fields(
+            asm, gam, pressure(X), rheology, ok_q, mesh, "shear rate r |grad omega| (L2 projection)"
         ),
         "surface_angular_velocity": (
             "r_surface",
             st.u[top] / Om,
             _attrs("1", "omega / Omega along the free surface"),
-        ),
-        "cells": (
-            ("cell", "vertex"),
-            mesh.t.T.astype(np.int32),
-            _attrs("1", "triangle vertex indices into the first DOFs (P1 mesh)"),
         ),
     }
     if g is not None:
