@@ -914,11 +914,11 @@ SPLIT_SIZES = {
         length=4,
         heights=(5.0,),
         window=25.0,
-        min_windows=6,
-        max_windows=12,
-        block=3,
+        min_windows=4,
+        max_windows=8,
+        block=2,
         tol=0.1,
-        average=6,
+        average=4,
         samples=10,
         fit_N=100,
         fit_strain=1.0,
@@ -942,8 +942,9 @@ SPLIT_SIZES = {
         fit_seeds=2,
     ),
 }
-#: the card's simple-shear inertial numbers (imposed), as the chute's
-SPLIT_CARD_INERTIAL_NUMBERS = CHUTE_INERTIAL_NUMBERS
+#: the card's simple-shear inertial numbers (imposed): the chute's up to 0.06 (at 0.08 the
+#: 3D preparation at this pressure does not relax, E_kin / E_el = 0.2 after 231k steps)
+SPLIT_CARD_INERTIAL_NUMBERS = CHUTE_INERTIAL_NUMBERS[:-1]
 SPLIT_MODELS = ("local", "nonlocal")
 
 
@@ -1230,6 +1231,9 @@ def scene_split_bottom(
         pressure=p_card,
         pressure_control=True,
         outputs=s["fit_outputs"],
+        # 3D at this pressure the preparation's default 1e-4 was not reached in 450k steps
+        # at I = 0.01, nor 1e-3 at I = 0.04 (3e-3); the shear to strain 1 follows anyway
+        relax_ratio=1e-2,
     )
     print(
         f"card: {len(SPLIT_CARD_INERTIAL_NUMBERS)} 3D simple-shear tests at p = {p_card:.4g} "

@@ -113,3 +113,18 @@ def test_dem_surface_velocity_is_bounded_and_odd(dem):
     V, u = dem["velocity"], dem["surface_velocity"]
     assert np.nanmax(np.abs(u)) < 0.6 * V  # the layer's surface, z = h - d/2
     assert abs(np.mean(u)) < 0.05 * V
+
+
+@pytest.mark.parametrize(
+    "width, length, height, name",
+    [(11, 4, 5.0, "width"), (12, 1, 5.0, "length"), (12, 4, 0.5, "height")],
+)
+def test_bad_cell_is_refused_by_name(width, length, height, name):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import scene_validation as sv
+
+    with pytest.raises(ValueError, match=name):
+        sv.split_bottom_scene(width, length, height, 0)
