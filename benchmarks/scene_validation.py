@@ -1309,7 +1309,7 @@ def scene_split_bottom(
                 },
                 "model": {"name": model, "gravity": float(dem["gravity"])},
                 "mesh": {"nr": 64, "nz": 20},
-                "solver": {"ill_posed": "flag"},
+                "solver": {"ill_posed": "flag", "max_iter": 300},
             }
             label = f"continuum {model} {tag}"
             try:
@@ -1326,7 +1326,7 @@ def scene_split_bottom(
             err_w = 100.0 * (Wc / W - 1.0)
             if model == "nonlocal":
                 width_err[height] = err_w
-            if height == mid and model == "local":
+            if height == mid and model == "nonlocal":  # the headline's model
                 t_cont = dt
             rows.append(
                 dict(
