@@ -38,7 +38,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output netCDF file")
     p.add_argument("--local", help="LAMMPS local dump of contacts (with an atom dump)")
     p.add_argument("--local-columns", help='JSON map, e.g. {"i": "c_pp[1]", ...}')
-    p.add_argument("--dim", type=int, default=3, help="dimension of a LAMMPS dump (2 or 3)")
+    p.add_argument(
+        "--dim", type=int, default=3, choices=(2, 3), help="dimension of a LAMMPS dump (2 or 3)"
+    )
     p.add_argument("--dt", type=float, help="time step of a LAMMPS dump without ITEM: TIME (s)")
     p.add_argument(
         "--velocity-gradient",
@@ -158,6 +160,13 @@ def main(argv: list[str] | None = None) -> int:
                 upper = hi if args.upper is None else np.asarray(args.upper, float)
                 if lower.shape != (d,) or upper.shape != (d,):
                     print(f"micromacro cg: --lower/--upper: need {d} values", file=sys.stderr)
+                    return 2
+                if not np.all(upper > lower):
+                    print(
+                        f"micromacro cg: --upper {' '.join(map(str, upper))} must exceed "
+                        f"--lower {' '.join(map(str, lower))} on every axis (m)",
+                        file=sys.stderr,
+                    )
                     return 2
                 grid = Grid.box(lower, upper, n, centred=True)
             opts = {"contact_point": args.contact_point, "threads": args.threads}

@@ -80,7 +80,10 @@ class Grid:
             if a.size > 1:
                 h = np.diff(a)
                 if np.any(h <= 0) or np.ptp(h) > 1e-9 * abs(h.mean()) + 1e-300:
-                    raise ValueError(f"grid: axis {name} must be uniformly increasing")
+                    raise ValueError(
+                        f"grid: axis {name} must be uniformly increasing, got "
+                        f"{a[0]:g}, {a[1]:g}, ... {a[-1]:g}"
+                    )
         object.__setattr__(self, "axes", axes)
 
     @property
