@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from constitutive.card import CardError, MaterialCard
+from continuum.elastoplastic._return_map import mohr_coulomb_return_map, projections
 from continuum.elastoplastic.anisotropic import Anisotropic
 
 #: the columns of the state of :class:`LinearElastic`, :class:`DruckerPrager` and
@@ -425,7 +426,11 @@ class MohrCoulomb(Frictional):
     Return mapping in principal stresses to the main plane, to either edge (two active
     planes) or to the apex, and the consistent tangent assembled from the principal
     tangent with the spectral derivative of an isotropic tensor function (de Souza Neto,
-    Peric & Owen 2008, section 8.2 and appendix A).
+    Peric & Owen 2008, section 8.2 and appendix A). :meth:`update` runs the compiled
+    kernel :func:`continuum.elastoplastic._return_map.mohr_coulomb_return_map` (one Numba
+    loop over the points, the closed-form eigen-decomposition of the plane-strain strain
+    tensor); the vectorised NumPy version is kept as its reference
+    (``_return_map_numpy``, equal to round-off).
 
     Parameters
     ----------
@@ -457,35 +462,26 @@ class MohrCoulomb(Frictional):
         sf, sp = math.sin(self.phi), math.sin(self.psi)
         cc = 2.0 * self.c * math.cos(self.phi)
         De = np.full((3, 3), K - 2.0 * G / 3.0) + 2.0 * G * np.eye(3)
-        # normals of the three planes adjacent to the sextant s1 >= s2 >= s3
-        n_main = np.array([1 + sf, 0.0, -(1 - sf)])
-        N_main = np.array([1 + sp, 0.0, -(1 - sp)])
-        n_b = np.array([1 + sf, -(1 - sf), 0.0])  # plane (1,2): edge s2 = s3
-        N_b = np.array([1 + sp, -(1 - sp), 0.0])
-        n_c = np.array([0.0, 1 + sf, -(1 - sf)])  # plane (2,3): edge s1 = s2
-        N_c = np.array([0.0, 1 + sp, -(1 - sp)])
+        # the returns to the main plane and the two edges (its planes and their flows)
+        nn, DeN, Ai, Dproj = projections(K, G, sf, sp)
         n = st.shape[0]
         out = st.copy()
         Dp = np.broadcast_to(De, (n, 3, 3)).copy()
         kind = np.zeros(n, dtype=np.int8)
-        f = st @ n_main - cc
+        f = st @ nn[0, :, 0] - cc
         tol = 1e-12 * (np.abs(st).sum(axis=1) + cc) + 1e-300
         yl = np.flatnonzero(f > tol)
         if yl.size == 0:
             return out, Dp, kind
 
-        def project(idx, normals, flows):
-            nn = np.stack(normals, axis=1)  # (3, m)
-            NN = np.stack(flows, axis=1)
-            A = nn.T @ De @ NN  # (m, m)
-            Ai = np.linalg.inv(A)
-            ftr = st[idx] @ nn - cc  # (k, m)
-            dg = ftr @ Ai.T
-            s = st[idx] - dg @ (De @ NN).T
-            Dproj = De - De @ NN @ Ai @ nn.T @ De
-            return s, dg, Dproj
+        def project(idx, r):
+            m = 1 if r == 0 else 2  # active planes
+            ftr = st[idx] @ nn[r, :, :m] - cc  # (k, m)
+            dg = ftr @ Ai[r, :m, :m].T
+            s = st[idx] - dg @ DeN[r, :, :m].T
+            return s, dg, Dproj[r]
 
-        s, dg, Dm = project(yl, [n_main], [N_main])
+        s, dg, Dm = project(yl, 0)
         ok = (s[:, 0] >= s[:, 1]) & (s[:, 1] >= s[:, 2])
         i_ok = yl[ok]
         out[i_ok], Dp[i_ok], kind[i_ok] = s[ok], Dm, 1
@@ -495,14 +491,11 @@ class MohrCoulomb(Frictional):
         # which edge: the main-plane return overshoots s1 (-> s1 = s2) or s3 (-> s2 = s3)
         over1 = s[~ok][:, 1] > s[~ok][:, 0]
         apex = []
-        for sel, planes, flows, code in (
-            (over1, [n_main, n_c], [N_main, N_c], 2),
-            (~over1, [n_main, n_b], [N_main, N_b], 3),
-        ):
+        for sel, code in ((over1, 2), (~over1, 3)):
             idx = rest[sel]
             if idx.size == 0:
                 continue
-            s2, dg2, De2 = project(idx, planes, flows)
+            s2, dg2, De2 = project(idx, code - 1)
             good = np.all(dg2 >= 0.0, axis=1) & (s2[:, 0] >= s2[:, 2])
             if self.phi > 0:
                 good &= s2.mean(axis=1) <= self.c / math.tan(self.phi)
@@ -518,6 +511,38 @@ class MohrCoulomb(Frictional):
         return out, Dp, kind
 
     def _return_map(self, eps, eps_p, alpha):
+        sig, Dt, eps_p_new, alpha_new, _ = self._return_map_kinds(eps, eps_p, alpha)
+        return sig, Dt, eps_p_new, alpha_new
+
+    def _return_map_kinds(self, eps, eps_p, alpha):
+        """The compiled return mapping (:func:`mohr_coulomb_return_map`, one Numba loop
+        over the points), with the return type of each point (0 elastic, 1 plane, 2 edge
+        s1 = s2, 3 edge s2 = s3, 4 apex) after ``sigma, D, eps_p, alpha``."""
+        K, G = self.K, self.G
+        De4 = isotropic_stiffness(K, G)
+        sf = math.sin(self.phi)
+        tresca = not self.phi > 0
+        apex = 0.0 if tresca else self.c / math.tan(self.phi)
+        sig, Dt, eps_p_new, alpha_new, kind = mohr_coulomb_return_map(
+            np.ascontiguousarray(eps, dtype=float),
+            np.ascontiguousarray(eps_p, dtype=float),
+            np.ascontiguousarray(alpha, dtype=float),
+            De4,
+            np.linalg.inv(De4),
+            float(K),
+            float(G),
+            2.0 * self.c * math.cos(self.phi),
+            apex,
+            tresca,
+            *projections(K, G, sf, math.sin(self.psi)),
+        )
+        if np.any(kind < 0):
+            raise FloatingPointError("Tresca (phi = 0) return failed to find an edge")
+        return sig, Dt, eps_p_new, alpha_new, kind
+
+    def _return_map_numpy(self, eps, eps_p, alpha):
+        """The vectorised NumPy return mapping: the reference of the compiled
+        :meth:`_return_map` (same decisions and formulas), for tests and benchmarks."""
         K, G = self.K, self.G
         De4 = isotropic_stiffness(K, G)
         ee = _tensor(eps - eps_p, 0.5)
