@@ -43,8 +43,8 @@ from tqdm.auto import tqdm  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _against import cpu_model  # noqa: E402
+from bench_continuum_steps import card  # noqa: E402  (the same c-phi soil)
 
-from constitutive.card import MaterialCard, Parameter  # noqa: E402
 from continuum.elastoplastic import problems as P  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -54,20 +54,6 @@ CASES = {
     "strip30": dict(phi=30.0, shape="strip"),
     "circ0": dict(phi=0.0, shape="circular"),
 }
-
-
-def card(phi_deg: float) -> MaterialCard:
-    phi = math.radians(phi_deg)
-    return MaterialCard(
-        {
-            "youngs_modulus": Parameter(1e7, units="Pa"),
-            "poisson_ratio": Parameter(0.3),
-            "cohesion": Parameter(1e4, units="Pa"),
-            "friction_angle": Parameter(phi, units="rad"),
-            "dilatancy_angle": Parameter(phi, units="rad"),
-        },
-        name=f"c-phi {phi_deg:g} deg",
-    )
 
 
 def _solve(case, mesh, order):
