@@ -116,7 +116,21 @@ def main(argv=None) -> int:
     ap.add_argument("--cycles", type=int, default=6, help="adaptive cycles at most")
     ap.add_argument("--target", type=float, default=4e-3, help="adaptive: stop below this error")
     ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument(
+        "--combine",
+        type=Path,
+        nargs="+",
+        help="only merge the footing_adaptive.csv of these folders (runs of single --cases, "
+        "e.g. in parallel) into one report in --out",
+    )
     args = ap.parse_args(argv)
+    if args.combine:
+        rows = []
+        for folder in args.combine:
+            with open(folder / "footing_adaptive.csv", newline="") as f:
+                rows += [_parsed(r) for r in csv.DictReader(f)]
+        cases = list(dict.fromkeys(r["case"] for r in rows))
+        return report(rows, cases, args.out, rows[0]["cpu_model"])
     if args.quick:
         args.max_dofs, args.cycles = 4e3, 1
     start = P.footing_mesh(1.0, 0.1, 0.6)
@@ -131,7 +145,23 @@ def main(argv=None) -> int:
         r["error"] = r["q"] / r["ref"] - 1
         qe = r.get("q_extrapolated", float("nan"))
         r["error_extrapolated"] = qe / r["ref"] - 1 if math.isfinite(qe) else float("nan")
-    cpu = cpu_model()
+    return report(rows, args.cases, args.out, cpu_model())
+
+
+def _parsed(r: dict) -> dict:
+    """A row of footing_adaptive.csv with its numbers as numbers."""
+    out = dict(r)
+    for k in ("dofs", "newton", "steps"):
+        out[k] = int(r[k])
+    for k in ("error", "error_extrapolated", "error_estimate", "cpu_s", "wall_s"):
+        out[k] = float(r[k]) if r.get(k) not in (None, "") else float("nan")
+    out["converged"] = r["converged"] == "True"
+    return out
+
+
+def report(rows: list[dict], cases: list[str], out: Path, cpu: str) -> int:
+    """Write footing_adaptive.csv, .txt and .png of ``rows`` into ``out``."""
+    args = argparse.Namespace(out=out, cases=cases)
     args.out.mkdir(parents=True, exist_ok=True)
     keys = ["case", "method", "dofs", "error", "error_extrapolated", "error_estimate"]
     keys += ["cpu_s", "wall_s", "newton", "steps", "converged"]
