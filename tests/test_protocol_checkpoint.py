@@ -213,8 +213,12 @@ def _resumed_from_kept(tmp_path, monkeypatch, config, every, wanted, late=()):
         traj = read_checkpoint_extra(out / CHECKPOINT).get("trajectory")
         if name in late:
             shutil.copy(tmp_path / "a" / "trajectory.nc", out / traj["file"])
+        # a checkpoint the killed run was writing when it was killed: the resumed run removes
+        # it (and keeps the trajectory the checkpoint continues)
+        (out / f"{CHECKPOINT}.0badf00d.tmp").write_bytes(b"half a checkpoint")
         b = run_protocol(config, out, checkpoint_every=every, resume=True)
         assert not (out / CHECKPOINT).exists()
+        assert not list(out.glob("*.tmp")), name
         _same(a, b, name)
         _same(a, _series(tmp_path / "a" / "timeseries.nc"), "written")
         if traj is not None:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from contracts.atomic import write_atomic
+from contracts.atomic import stray_temporaries, write_atomic
 from contracts.peak import PEAK_STRAIN_WINDOW, peak_of_curve
 from dem import __version__
 from dem.io import TrajectoryWriter
@@ -433,6 +433,7 @@ class Driver:
         checkpoint of another input is refused (:class:`ProtocolError`)."""
         path = self.checkpoint_path
         if not path.exists():
+            self._remove_strays(keep=())
             return None
         st = _decode(read_checkpoint_extra(path))
         if st.get("format") != "micromacro-protocol-checkpoint":
@@ -452,7 +453,17 @@ class Driver:
         self.resumed = st
         self._traj_at = st.get("trajectory")
         self._saved_at = (sim, sim.step_count)
+        # the killed run's half-written files (a checkpoint or an output it was writing when
+        # killed) go; the trajectory the checkpoint continues stays
+        self._remove_strays(keep=() if self._traj_at is None else (self._traj_at["file"],))
         return sim
+
+    def _remove_strays(self, keep) -> None:
+        """Remove the temporary files a killed run left in :attr:`out_dir` (its own folder,
+        which no other process writes into), but those named in ``keep``."""
+        for p in stray_temporaries(self.checkpoint_path.parent, recursive=False):
+            if p.name not in keep:
+                p.unlink(missing_ok=True)
 
     def _engine_scene(self, sim) -> str:
         """JSON of the scene ``sim`` was made from (that of the original run after a resume)."""
