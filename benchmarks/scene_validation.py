@@ -66,6 +66,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 import tempfile
 import time
@@ -122,7 +123,10 @@ def fit_card(
     middle of any other sweep; ``inputs``: exact entries added to the card, e.g.
     ``particle_density``); returns ``(card, seconds)``: the sum of the runs' own wall
     times (their ``wall_time`` attrs, so that runs found in ``work`` and reused count as
-    well) and the fit's."""
+    well) and the fit's. The runs are kept in a folder of ``work`` named by a digest of the
+    protocol and the sweep, so a run is reused only for the same campaign."""
+    import hashlib
+
     import xarray as xr
 
     from constitutive import extract, pipeline
@@ -136,6 +140,8 @@ def fit_card(
         seed=0,
         retries=0,
     )
+    key = json.dumps([protocol, sweep, [float(p) for p in pressures], seeds], sort_keys=True)
+    work = work / f"card-{hashlib.sha256(key.encode()).hexdigest()[:12]}"
     runs_dir = work / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     for run in camp.runs():
@@ -158,6 +164,23 @@ def fit_card(
         builder.add(key, value, 0.0, model="input (exact)")
     card = builder.build()
     return card, dem_seconds + time.perf_counter() - t0
+
+
+def _mu_i_card(protocol: dict, inertial_numbers, spec, seeds: int, work: Path, unit: str):
+    """The mu(I) card of a flow scene: :func:`fit_card` over the imposed inertial numbers of
+    the simple-shear ``protocol`` at its controlled pressure (in ``unit``), with the particle
+    density and diameter of ``spec`` (a ``SceneSpec``) as exact inputs; returns ``(card,
+    seconds, (mu_s, mu_2, I_0))``."""
+    print(
+        f"card: {len(inertial_numbers)} {protocol['dimension']}D simple-shear tests at p = "
+        f"{protocol['pressure']:.4g} {unit}, N = {protocol['N']}, {seeds} seed(s)",
+        flush=True,
+    )
+    inputs = dict(particle_density=spec.density, particle_diameter=spec.mean_diameter)
+    card, seconds = fit_card(
+        protocol, inertial_numbers, seeds, work, sweep="inertial_number", inputs=inputs
+    )
+    return card, seconds, tuple(float(card[k]) for k in ("mu_s", "mu_2", "I_0"))
 
 
 # ------------------------------------------------------------------------------ die
@@ -702,22 +725,10 @@ def scene_chute(quick: bool, seed: int, work: Path, sizes: dict | None = None) -
         pressure_control=True,
         outputs=s["fit_outputs"],
     )
-    print(
-        f"card: {len(CHUTE_INERTIAL_NUMBERS)} simple-shear tests at p = {CHUTE_PRESSURE} N/m, "
-        f"N = {s['fit_N']}, {s['fit_seeds']} seed(s)",
-        flush=True,
-    )
     spec = SceneSpec(dimension=2, mu=CHUTE_MU, pressure=CHUTE_PRESSURE)
-    inputs = dict(particle_density=spec.density, particle_diameter=spec.mean_diameter)
-    card, t_card = fit_card(
-        fit_protocol,
-        CHUTE_INERTIAL_NUMBERS,
-        s["fit_seeds"],
-        work,
-        sweep="inertial_number",
-        inputs=inputs,
+    card, t_card, (mu_s, mu_2, I_0) = _mu_i_card(
+        fit_protocol, CHUTE_INERTIAL_NUMBERS, spec, s["fit_seeds"], work, "N/m"
     )
-    mu_s, mu_2, I_0 = (float(card[k]) for k in ("mu_s", "mu_2", "I_0"))
     rows, curves, notes, t_dem, t_cont = [], {}, [], 0.0, float("nan")
     errors = {}
     for angle in s["angles"]:
@@ -1235,21 +1246,9 @@ def scene_split_bottom(
         # at I = 0.01, nor 1e-3 at I = 0.04 (3e-3); the shear to strain 1 follows anyway
         relax_ratio=1e-2,
     )
-    print(
-        f"card: {len(SPLIT_CARD_INERTIAL_NUMBERS)} 3D simple-shear tests at p = {p_card:.4g} "
-        f"Pa, N = {s['fit_N']}, {s['fit_seeds']} seed(s)",
-        flush=True,
+    card, t_card, (mu_s, mu_2, I_0) = _mu_i_card(
+        fit_protocol, SPLIT_CARD_INERTIAL_NUMBERS, spec, s["fit_seeds"], work, "Pa"
     )
-    inputs = dict(particle_density=spec.density, particle_diameter=spec.mean_diameter)
-    card, t_card = fit_card(
-        fit_protocol,
-        SPLIT_CARD_INERTIAL_NUMBERS,
-        s["fit_seeds"],
-        work,
-        sweep="inertial_number",
-        inputs=inputs,
-    )
-    mu_s, mu_2, I_0 = (float(card[k]) for k in ("mu_s", "mu_2", "I_0"))
     rows, curves, notes, t_dem, t_cont = [], {}, [], 0.0, float("nan")
     widths = {"DEM": [], **{m: [] for m in SPLIT_MODELS}}
     Hs, centre_err, width_err = [], {}, {}

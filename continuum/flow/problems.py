@@ -465,16 +465,16 @@ def _mirrored_mesh(xh, z):
     return fem.MeshTri(pm, np.column_stack([t, tm]))
 
 
-def _band_fields(asm, gam, Pn, rheology: MuI, ok_q, mesh, shear_rate_name: str) -> dict:
+def _band_fields(asm, gam, Pn, rheology: MuI, ok_q, mesh, shear_rate_name: str, g=None) -> dict:
     """The split bottom's DOF fields of both geometries: shear rate (L2 projection of the
     quadrature values ``gam``), pressure ``Pn`` at the DOFs, inertial number, well-posedness
-    mask, the P1 cells."""
+    mask, the P1 cells, and the nonlocal model's fluidity ``g`` at the DOFs when given."""
     gam_n = _project(asm, gam)
     with np.errstate(divide="ignore", invalid="ignore"):
         I_n = np.where(
             Pn > 0, gam_n * rheology.particle_diameter / np.sqrt(Pn / rheology.density), np.nan
         )
-    return {
+    fields = {
         "shear_rate": ("dof", gam_n, _attrs("s-1", shear_rate_name)),
         "pressure": (
             "dof",
@@ -497,6 +497,9 @@ def _band_fields(asm, gam, Pn, rheology: MuI, ok_q, mesh, shear_rate_name: str) 
             _attrs("1", "triangle vertex indices into the first DOFs (P1 mesh)"),
         ),
     }
+    if g is not None:
+        fields["fluidity"] = ("dof", g, _attrs("s-1", "granular fluidity g = gamma_dot / mu"))
+    return fields
 
 
 def _linear_split_dataset(v: dict) -> xr.Dataset:
@@ -518,6 +521,7 @@ def _linear_split_dataset(v: dict) -> xr.Dataset:
             v["ok_q"],
             v["mesh"],
             "shear rate |grad v_y| (L2 projection)",
+            g,
         ),
         "surface_velocity": (
             "x_surface",
@@ -525,8 +529,6 @@ def _linear_split_dataset(v: dict) -> xr.Dataset:
             _attrs("1", "v_y / V along the free surface"),
         ),
     }
-    if g is not None:
-        data["fluidity"] = ("dof", g, _attrs("s-1", "granular fluidity g = gamma_dot / mu"))
     wp = v["wp"]
     attrs = {
         "problem": "split_bottom",
@@ -683,7 +685,14 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
         ),
         "velocity": ("dof", st.u * X[0], _attrs("m s-1", "azimuthal velocity u_theta")),
         **_band_fields(
-            asm, gam, pressure(X), rheology, ok_q, mesh, "shear rate r |grad omega| (L2 projection)"
+            asm,
+            gam,
+            pressure(X),
+            rheology,
+            ok_q,
+            mesh,
+            "shear rate r |grad omega| (L2 projection)",
+            g,
         ),
         "surface_angular_velocity": (
             "r_surface",
@@ -691,8 +700,6 @@ def split_bottom(cfg: dict, rheology: MuI, amplitude: float, progress=None) -> x
             _attrs("1", "omega / Omega along the free surface"),
         ),
     }
-    if g is not None:
-        data["fluidity"] = ("dof", g, _attrs("s-1", "granular fluidity g = gamma_dot / mu"))
     Rc_fvh = fenistein_centre(H, Rs)
     attrs = {
         "problem": "split_bottom",
