@@ -33,7 +33,6 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 import skfem as fe
-from scipy.sparse.linalg import spsolve
 
 __all__ = ["Assembler", "csr_pattern"]
 
@@ -309,11 +308,14 @@ class Assembler:
         """L2 projection onto the basis of a scalar assembler's value row.
 
         ``values`` (ne, nq) at the quadrature points; solves ``M x = int values phi dx`` with
-        the mass matrix ``M`` (SuperLU), as ``skfem.CellBasis.project`` does.
+        the mass matrix ``M`` (SuperLU, :func:`continuum.linalg.lu_solve`), as
+        ``skfem.CellBasis.project`` does.
         """
         k = self.k
         D = np.zeros((k, k))
         D[-1, -1] = 1.0
         s = np.zeros((self.ne, self.nq, k))
         s[:, :, -1] = values
-        return spsolve(self.matrix(D), self.vector(s))
+        from continuum.linalg import lu_solve
+
+        return lu_solve(self.matrix(D), self.vector(s))

@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import skfem as fem
-from scipy.sparse.linalg import spsolve
 
 from continuum.assembly import Assembler
+from continuum.linalg import lu_solve
 
 from .rheology import MuI
 
@@ -97,7 +97,8 @@ def _qp(asm, u):
 
 
 def _solve_condensed(J, R, free):
-    """Newton step with Dirichlet DOFs held; rows and columns equilibrated (max-norm)."""
+    """Newton step with Dirichlet DOFs held; rows and columns equilibrated (max-norm), solved
+    by :func:`continuum.linalg.lu_solve`."""
     from scipy.sparse import diags
 
     A = J[free][:, free].tocsr()
@@ -106,7 +107,7 @@ def _solve_condensed(J, R, free):
     dc = 1.0 / np.maximum(abs(A).max(axis=0).toarray().ravel(), 1e-300)
     A = (A @ diags(dc)).tocsc()
     du = np.zeros(R.shape[0])
-    du[free] = dc * spsolve(A, -dr * R[free])
+    du[free] = dc * lu_solve(A, -dr * R[free])
     return du
 
 
@@ -375,7 +376,7 @@ def solve_nonlocal(
     K = _momentum_matrix(sysm.asm, w * P / g_scale * c2, None, gu)
     F = _flux_form(sysm.asm, 0 * P, gu, w * f)
     rhs = F - K @ u
-    u[free_u] = spsolve(K[free_u][:, free_u].tocsc(), rhs[free_u])
+    u[free_u] = lu_solve(K[free_u][:, free_u], rhs[free_u])
 
     state = FlowState(z[:N].copy(), g_scale * np.exp(z[N:]))
 
