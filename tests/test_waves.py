@@ -220,6 +220,64 @@ def test_triangular_lattice_speeds_from_its_elastic_constants(tmp_path, pol, spe
     assert cij / (rho * c0**2) == pytest.approx(speed2, rel=1e-6)
 
 
+@pytest.mark.parametrize("pol, speed2", [("P", 1.0), ("S", 0.5)])
+def test_fcc_lattice_speeds_from_its_elastic_constants(tmp_path, pol, speed2):
+    """Validation (closed form): the frictionless fcc crystal with its cube axes along x, y,
+    z (nearest-neighbour springs k_n, spacing a, cube edge A = a sqrt 2) has C_xxxx = 1 and
+    C_xyxy = 1/2 of rho a^2 k_n / m, so long P and S waves along x run at c0 and c0 / sqrt 2,
+    c0 = a sqrt(k_n / m). Its modes along x are exact: with the bond's normal stiffness
+    k_n and, for the compressed bond, the transverse stiffness k_p = -k_n delta / a
+    (delta = d - a the overlap), omega^2 = (1 - cos(k A / 2)) c / m with c = 4 (k_n + k_p)
+    (P) and 2 k_n + 6 k_p (S): the long-wave limit of that is the elastic constants' speed,
+    and at k1 the lattice's dispersion lowers it by 0.64 %. The velocity Verlet integrator
+    runs at (2 / dt) arcsin(omega dt / 2).
+
+    16 atomic planes x 2 x 2 cubic cells (128 spheres, the 3D feature set of the jamming
+    and triaxial tests in test_protocols_modes.py), 30 t_c, 60 outputs: ``mode_frequency``
+    of the slab-mean displacement (one slab per plane) at modes 1 to 4 (k A / 4 = pi n /
+    16, 4 to 21 periods) equals that frequency within 1e-6 (measured 1.3e-8, the fit's
+    frequency grid). Each term is resolved: without k_p the frequency at k1 is off by
+    5e-4 (P) and 1.5e-3 (S), without the integrator's dispersion by 2.5e-5 and 1.3e-5
+    (3.3e-4 and 1.6e-4 at mode 4). The speed 2 pi f / k at k1 is the elastic constants'
+    speed within 1 % (measured -0.69 % (P), -0.79 % (S): the lattice's dispersion and
+    k_p), and ``affine_stiffness`` of the run's contacts (k_t = 0) equals those constants
+    to 1e-6."""
+    from micromacro.moduli import affine_stiffness
+    from micromacro.waves import layer_displacement
+
+    cfg = {"type": "wave", "geometry": "lattice", "dimension": 3, "layers": 16, "cross": 2}
+    cfg.update(mu=0.0, distribution="monodisperse", polarisation=pol, duration=30.0)
+    drv = Driver(parse({**cfg, "outputs": 60, "trajectory": True}), out_dir=tmp_path)
+    ds = drv.run()
+    a, m, dt = ds.attrs["layer_spacing"], ds.attrs["mean_mass"], drv.sim.dt
+    k_n = 1e5
+    k_p = -k_n * (2 * drv.spec.radius - a) / a
+    stiff = 4 * (k_n + k_p) if pol == "P" else 2 * k_n + 6 * k_p
+    A, L = a * math.sqrt(2), 8 * a * math.sqrt(2)
+    assert ds.attrs["sample_length"] == pytest.approx(L, rel=1e-12)
+    u = layer_displacement(tmp_path / "trajectory.nc", 16)
+    comp = u.sel(spatial="x" if pol == "P" else "y").values
+    t, x = u["time"].values, u["x"].values
+    c0 = a * math.sqrt(k_n / m)
+    for n in (1, 2, 3, 4):
+        k = 2 * math.pi * n / L
+        w = math.sqrt(stiff / m * (1 - math.cos(k * A / 2)))
+        w = 2 / dt * math.asin(w * dt / 2)  # velocity Verlet
+        f = mode_frequency(
+            comp, t, x, n, fmax=1.7 * w / (2 * math.pi), fmin=0.6 * w / (2 * math.pi)
+        )
+        assert 2 * math.pi * f == pytest.approx(w, rel=1e-6), n
+        if n == 1:
+            assert 2 * math.pi * f / k / c0 == pytest.approx(math.sqrt(speed2), rel=0.01)
+    assert ds["coordination_number"].values.min() == 12.0  # no contact opened
+    c = drv.sim.contacts()
+    pair = (c["j"] >= 0) & (c["overlap"] > 0)
+    C = affine_stiffness(c["branch"][pair], k_n, 0.0, drv.sim.volume)
+    rho = ds.attrs["sample_particles"] * m / drv.sim.volume
+    cij = C[0, 0, 0, 0] if pol == "P" else C[0, 1, 0, 1]
+    assert cij / (rho * c0**2) == pytest.approx(speed2, rel=1e-6)
+
+
 def test_polydisperse_lattice_relaxes_to_rest_before_the_pulse():
     """A polydisperse lattice is out of balance as built; ``relax`` quenches it. Regression
     guard (a bound from this code's output: 1.3e-10 measured at 50 t_c, Delta a = 0.002
