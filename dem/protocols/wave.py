@@ -13,7 +13,7 @@ and contacts with ``Delta a`` above ``compression`` may open).
 
 At t = 0 the source, the particles of the first layer (centres within a quarter diameter
 of x = 0, the cell's origin, across the periodic boundary; the slab of one mean diameter
-above it in a packing), get the velocity
+above it in a packing, without its rattlers), get the velocity
 ``v_0 = amplitude d_mean sqrt(k2 / m_mean)`` along x (``polarisation = "P"``) or along y
 (``"S"``); the pulse (a delta in time: a broad band of frequencies) runs both ways along x
 from x = 0 and meets itself at x = L/2. ``amplitude`` is about the strain the pulse carries
@@ -290,10 +290,16 @@ class WaveDriver(Driver):
         v0 = prot.amplitude * d_mean * math.sqrt(self.spec.k2 / m_mean)
         length = float(sim.H[0, 0])
         s = sim.positions[:, 0] - sim.origin[0]
+        left_out = 0  # rattlers of the source slab, not kicked
         if at is not None:
             source = np.asarray(at["source"], dtype=np.int64)
+            left_out = int(at.get("rattlers_left_out", 0))
         elif prot.geometry == "packing":
-            source = np.flatnonzero(s < d_mean)
+            # the slab without its rattlers: a kicked rattler flies on at v_0 (a drift of
+            # its slab's mean displacement that grows as v_0 t), not carried by the wave
+            slab, rat = s < d_mean, self._rattlers(sim)
+            source = np.flatnonzero(slab & ~rat)
+            left_out = int(np.count_nonzero(slab & rat))
         else:  # the sites at x = 0, whichever side of the boundary relaxation moved them to
             s = (s + 0.5 * length) % length - 0.5 * length
             source = np.flatnonzero(np.abs(s) < 0.25 * d_mean)
@@ -332,7 +338,8 @@ class WaveDriver(Driver):
             )
 
         def state():
-            return {"source": source, **pulse, "recorder": recorder_state(rec)}
+            out = {"source": source, "rattlers_left_out": left_out, **pulse}
+            return {**out, "recorder": recorder_state(rec)}
 
         def control(s):
             if vib is not None:
@@ -352,6 +359,7 @@ class WaveDriver(Driver):
         self.info.update(
             {
                 "source_particles": int(source.size),
+                "source_rattlers_left_out": left_out,
                 "source_velocity": v0,
                 "sample_length": length,
                 "sample_particles": int(sim.N),
@@ -363,6 +371,17 @@ class WaveDriver(Driver):
             }
         )
         return sim, rec
+
+    def _rattlers(self, sim) -> np.ndarray:
+        """Rattler mask of ``sim``'s contact network (:func:`dem.timeseries.rattlers`:
+        fewer than d + 1 contacts frictionless, 2 frictional, iterated); the count is the
+        attr ``source_rattlers_left_out`` (those of the source slab)."""
+        from dem.timeseries import is_frictional, rattlers
+
+        c = sim.contacts()
+        pair = (c["j"] >= 0) & (c["overlap"] > 0)
+        fric = is_frictional(sim.scene.contact)
+        return rattlers(c["i"][pair], c["j"][pair], sim.N, sim.dim, frictional=fric)
 
     def _vibrating_chunk(self, sim) -> int:
         """Steps per velocity update of the vibrating source (at most 1/32 period); refuses a
