@@ -12,6 +12,12 @@
 4. ``poly``: weakly polydisperse triangular lattices (radii r (1 + Delta a u)): the power
    spectrum of sigma_xx at a station and its fraction above half the chain's largest
    frequency, against Delta a.
+5. ``transmission``, ``packing3d``, ``sgap``, ``sgap_relax``: see their docstrings.
+6. ``s3d_waves``: why the 3D packing's S wave ran at half the probed speed (the tiled
+   sample's instability, the source's rattler, the amplitude, the polarisation) and the P
+   and S speeds of the sample minimised as a whole against its own probed moduli (about 15
+   min). ``s3d_probe`` (not run by default, about an hour): the probe of the quenched cell
+   against its relaxation steps.
 
 Writes ``benchmarks/results/waves.json`` (every number), ``waves.md`` (the tables),
 ``waves_chain.png`` and ``waves_polydispersity.png``. ``--quick``: toy sizes (seconds).
@@ -47,6 +53,7 @@ from micromacro.waves import (
 )
 
 RESULTS = Path(__file__).resolve().parent / "results"
+KEEP = None  #: --keep DIR: parts that support it save their raw arrays there
 K2 = 1.0e5  # the scene default normal stiffness [N/m]
 #: the predicted speeds of a packing's tables: (wave, isotropic probe, directional probe, affine)
 PREDICTIONS = (
@@ -529,6 +536,350 @@ def part_packing3d(work, quick):
     return out
 
 
+def minimise(sim, tc_count: float, check: float = 0.25) -> int:
+    """Quenched dynamics: run ``tc_count`` contact durations in chunks of ``check`` t_c and
+    zero the velocities whenever the kinetic energy fell over the last chunk (past a
+    maximum of the motion along the forces); returns the number of quenches. Unlike
+    :func:`quench` (velocities zeroed every 2 t_c, whatever the motion), the soft modes
+    accelerate freely between quenches, so it reaches force balance."""
+    n = max(1, round(check * sim.t_c / sim.dt))
+    prev, zeros = 0.0, 0
+    for _ in range(int(round(tc_count / check))):
+        sim.run(n, chunk=n)
+        ek = sim.kinetic_energy() + sim.rotational_energy()
+        if ek < prev:
+            sim.v[:] = 0.0
+            sim.w[:] = 0.0
+            zeros += 1
+            ek = 0.0
+        prev = ek
+    return zeros
+
+
+def force_imbalance(sim) -> float:
+    """The largest net contact force on a particle over the mean contact force."""
+    c = sim.contacts()
+    pair = (c["j"] >= 0) & (c["overlap"] > 0)
+    net = np.zeros((sim.N, sim.dim))
+    np.add.at(net, c["i"][pair], c["force"][pair])
+    np.add.at(net, c["j"][pair], -c["force"][pair])
+    mean = np.mean(np.linalg.norm(c["force"][pair], axis=1))
+    return float(np.max(np.linalg.norm(net, axis=1)) / mean)
+
+
+def released(sim, tc_count: float = 100.0) -> float:
+    """The largest kinetic / elastic energy ratio of ``sim`` released at rest for
+    ``tc_count`` t_c (sampled every 10 t_c; the state is restored after)."""
+    st = sim.copy_state()
+    sim.v[:] = 0.0
+    sim.w[:] = 0.0
+    n = round(10.0 * sim.t_c / sim.dt)
+    worst = 0.0
+    for _ in range(max(1, round(tc_count / 10.0))):
+        sim.run(n, chunk=n)
+        ek = sim.kinetic_energy() + sim.rotational_energy()
+        worst = max(worst, ek / sim.energies()["elastic"])
+    sim.restore_state(st)
+    return float(worst)
+
+
+def prepared_3d(quick):
+    """The 3D packing of ``packing3d`` (prepared, quenched 200 t_c): (base config, driver,
+    simulation, the state's record)."""
+    N = 150 if quick else 300
+    base = dict(dimension=3, N=N, mu=0.0, seed=1, geometry="packing")
+    base.update(distribution="uniform", ratio=1.2)
+    drv = Driver(parse({**base, "type": "wave"}))
+    sim, _ = drv.prepare()
+    ratio = quench(sim, 200.0)
+    return base, drv, sim, {"quench_tc": 200.0, "quench_energy_ratio": ratio, **at_rest(sim)}
+
+
+def at_rest(sim) -> dict:
+    """The state's force balance: its largest net force over the mean contact force and
+    its kinetic / elastic energy released for 100 t_c (velocities zeroed first)."""
+    sim.v[:] = 0.0
+    sim.w[:] = 0.0
+    return {"force_imbalance": force_imbalance(sim), "released_energy_ratio": released(sim)}
+
+
+def minimised_3d(sim) -> dict:
+    """Minimise the quenched 3D packing ``sim`` for 800 t_c in place; its record."""
+    zeros = minimise(sim, 800.0)
+    return {"minimise_tc": 800.0, "minimise_quenches": zeros, **at_rest(sim)}
+
+
+def relaxation_history(sim, ref, strain, *, ramp_steps=50, max_steps=1000000, chunk=2000):
+    """The strain probe of ``dem_strain_probe`` (ramp ``strain`` over ``ramp_steps``, then
+    relax at fixed cell), recording the stress and the kinetic / elastic energy ratio every
+    ``chunk`` steps up to ``max_steps``: (steps (n,), stress (n, d, d), ratio (n,))."""
+    d = sim.dim
+    sim.restore_state(ref)
+    sim.set_velocity_gradient(-np.asarray(strain, float) / (ramp_steps * sim.dt))
+    sim.run(ramp_steps, chunk=ramp_steps)
+    sim.set_velocity_gradient(np.zeros((d, d)))
+    steps, stress, ratio = [], [], []
+    done = 0
+    while done < max_steps:
+        sim.run(chunk, chunk=chunk)
+        done += chunk
+        s = sim.stress()
+        steps.append(done)
+        stress.append(0.5 * (s + s.T))
+        ek = sim.kinetic_energy() + sim.rotational_energy()
+        ratio.append(ek / max(sim.energies()["elastic"], 1e-300))
+    sim.restore_state(ref)
+    return np.array(steps), np.array(stress), np.array(ratio)
+
+
+def part_s3d_probe(work, quick):
+    """The 3D packing's probed stiffness against the relaxation time (the quenched cell of
+    ``packing3d``): C_xyxy, C_xzxz and C_xxxx from +-1e-5 probes relaxed up to 1e6 steps
+    (the stress recorded every 2000 steps), the steps at which the energy ratio first
+    falls below 1e-8 and 1e-12 (the probe's stopping rule), and ``dem_moduli`` with tol
+    1e-12, max_steps 1e5 (as ``packing3d`` ran it) and its flags. About 20 min per
+    component on one core."""
+    from micromacro.app.probes import dem_moduli
+
+    base, drv, sim, rec = prepared_3d(quick)
+    ref = sim.copy_state()
+    rho = float(np.sum(sim.mass) / sim.volume)
+    amp, max_steps = 1e-5, (40000 if quick else 1000000)
+    marks = [m for m in (20000, 50000, 100000, 200000, 400000, 1000000) if m <= max_steps]
+    out = {"state": rec, "bulk_density": rho, "amplitude": amp, "max_steps": max_steps}
+    out["components"] = {}
+    for name, (a, b) in {"xyxy": (0, 1), "xzxz": (0, 2), "xxxx": (0, 0)}.items():
+        t0 = time.perf_counter()
+        e = np.zeros((3, 3))
+        e[a, b] = e[b, a] = amp
+        runs = [relaxation_history(sim, ref, sg * e, max_steps=max_steps) for sg in (1, -1)]
+        steps = runs[0][0]
+        C = (runs[0][1][:, a, b] - runs[1][1][:, a, b]) / (2 * amp * (2 if a != b else 1))
+        ratio = np.maximum(runs[0][2], runs[1][2])
+        every = max(1, steps.size // 100)
+        row = {"steps": steps[::every].tolist(), "C": C[::every].tolist()}
+        row["ratio"] = ratio[::every].tolist()
+        row["C_at"] = {str(m): float(C[np.searchsorted(steps, m)]) for m in marks}
+        for tol in (1e-8, 1e-12):
+            below = np.flatnonzero(ratio <= tol)
+            row[f"first_below_{tol:g}"] = int(steps[below[0]]) if below.size else None
+        row["time_s"] = time.perf_counter() - t0
+        out["components"][name] = row
+        print("s3d probe", name, row["C_at"], row["first_below_1e-08"], flush=True)
+    t0 = time.perf_counter()
+    mod = dem_moduli(sim, tol=1e-12, max_steps=20000 if quick else 100000)
+    sim.restore_state(ref)
+    Cp = mod["probe"]
+    out["dem_moduli"] = {
+        "tol": 1e-12,
+        "max_steps": 20000 if quick else 100000,
+        "C_xxxx": float(Cp[0, 0, 0, 0]),
+        "C_xyxy": float(Cp[0, 1, 0, 1]),
+        "C_xzxz": float(Cp[0, 2, 0, 2]),
+        "probe_relaxed": bool(mod["probe_relaxed"]),
+        "probe_energy_ratio": float(mod["probe_energy_ratio"]),
+        "time_s": time.perf_counter() - t0,
+    }
+    print("s3d dem_moduli", out["dem_moduli"], flush=True)
+    return out
+
+
+def swapped_yz(sim):
+    """The prepared state ``sim`` mirrored through y = z (coordinates (x, z, y)): what
+    :meth:`Driver._tiled` needs of it, so that an S pulse along y shears the original z."""
+    from types import SimpleNamespace
+
+    perm = [0, 2, 1]
+    return SimpleNamespace(
+        H=sim.H[perm][:, perm],
+        positions=sim.positions[:, perm],
+        radius=sim.radius,
+        mass=sim.mass,
+        origin=np.asarray(sim.origin)[perm],
+    )
+
+
+def tiled_scene(base, sim, copies: int, damped: bool = False):
+    """``sim``'s packing repeated ``copies`` times along x: a Scene, its contacts undamped
+    (the wave's) or with the scene's restitution (``damped``, for minimising)."""
+    cfg = {**base, "type": "wave", "copies": copies, "relax": 1.0 if damped else 0.0}
+    return Driver(parse(cfg))._tiled(sim)
+
+
+def growth(scene, tc_count: float = 400.0, kick: float = 1e-9, seed: int = 0) -> dict:
+    """Stability of a state at rest: ``scene`` (undamped) with random velocities of
+    ``kick`` [m/s] run ``tc_count`` t_c; the kinetic energy every 50 t_c [J] and the largest
+    particle displacement at the end over the mean diameter. A stable state keeps its
+    kinetic energy; an unstable one (a saddle of the energy) grows it exponentially."""
+    from dem.simulation import Simulation
+
+    sim = Simulation(scene)
+    sim.v[:] = kick * np.random.default_rng(seed).standard_normal(sim.v.shape)
+    x0 = sim.positions.copy()
+    n = round(50.0 * sim.t_c / sim.dt)
+    ek = [float(sim.kinetic_energy())]
+    for _ in range(max(1, round(tc_count / 50.0))):
+        sim.run(n, chunk=n)
+        ek.append(float(sim.kinetic_energy()))
+    dx = sim.positions - x0
+    dx -= np.diag(sim.H) * np.round(dx / np.diag(sim.H))
+    d_mean = float(2 * np.mean(sim.radius))
+    return {
+        "kinetic_energy": ek,
+        "growth": ek[-1] / ek[0],
+        "max_displacement_over_d": float(np.abs(dx).max() / d_mean),
+    }
+
+
+def probe_history(sim, components, max_steps: int, amp: float = 1e-5) -> dict:
+    """C_abab [Pa] of ``sim`` by +-``amp`` probes (:func:`relaxation_history`) at 20k, 50k
+    and 100k steps of relaxation (up to ``max_steps``), with the final energy ratio."""
+    ref = sim.copy_state()
+    out = {}
+    for name, (a, b) in components.items():
+        e = np.zeros((3, 3))
+        e[a, b] = e[b, a] = amp
+        runs = [relaxation_history(sim, ref, sg * e, max_steps=max_steps) for sg in (1, -1)]
+        steps = runs[0][0]
+        dsig = (runs[0][1] - runs[1][1]) / (2 * amp * (2 if a != b else 1))  # C_ij,ab
+        C = dsig[:, a, b]
+        marks = [m for m in (10000, 20000, 50000, 100000, 200000, 400000) if m <= steps[-1]]
+        out[name] = {str(m): float(C[np.searchsorted(steps, m)]) for m in marks}
+        out[name]["final_energy_ratio"] = float(max(runs[0][2][-1], runs[1][2][-1]))
+        out[name]["C_ij_final"] = dsig[-1].tolist()  # C_ij,ab for every ij at the end
+    return out
+
+
+def s3d_wave(scene, base, copies, pol, dur, nout, amp, work, length, d_mean, t_c):
+    """One pulse through the sample ``scene``: mode speeds 1-4 [m/s] of the slab-mean
+    displacement along the pulse, each mode's amplitude per unit ``amplitude`` [m] and the
+    other components' share of it."""
+    cfg = {**base, "copies": copies, "polarisation": pol, "duration": dur, "outputs": nout}
+    cfg["amplitude"] = amp
+    t0 = time.perf_counter()
+    ds, traj = run_on(scene, cfg, work)
+    u = layer_displacement(traj, int(round(length / d_mean)))
+    t, x = u["time"].values, u["x"].values
+    along = "x" if pol == "P" else "y"
+    modes = (1, 2, 3, 4)
+    row = {"copies": copies, "polarisation": pol, "duration_tc": dur, "outputs": nout}
+    row["amplitude"] = amp
+    row["wavelength_diameters"] = [length / d_mean / n for n in modes]
+    c_max = 300.0 if pol == "S" else 600.0
+    row["speed_modes"] = mode_speeds(u.sel(spatial=along).values, t, x, modes, c_max)
+    # the slab-mean velocity: its spectrum is the displacement's times omega^2, so the
+    # packing's slow (soft, non-affine) motion does not outweigh the wave
+    vel = np.gradient(u.sel(spatial=along).values, t, axis=0)
+    row["speed_modes_velocity"] = mode_speeds(vel, t, x, modes, c_max)
+    k = 2 * np.pi * np.asarray(modes) / length
+    phase = np.exp(-1j * np.outer(x - x[0], k))
+    amps = {c: np.abs(u.sel(spatial=c).values @ phase).max(0) for c in "xyz"}
+    # linear in the pulse for a sample at rest: the same for every amplitude
+    row["mode_amplitude_per_amplitude"] = (amps[along] / amp).tolist()
+    for c in "xyz":
+        if c != along:
+            row[f"mode_share_{c}"] = (amps[c] / amps[along]).tolist()
+    row["periods_mode1"] = float(t[-1] * row["speed_modes"][0] / length)
+    row["coordination_min"] = float(ds["coordination_number"].values.min())
+    row["source_particles"] = int(ds.attrs["source_particles"])
+    row["source_rattlers_left_out"] = int(ds.attrs["source_rattlers_left_out"])
+    row["time_s"] = time.perf_counter() - t0
+    if KEEP is not None:  # the slab displacements, for a closer look
+        name = f"s3d_{copies}_{pol}_{int(dur)}_{amp:g}_{len(list(KEEP.iterdir()))}.npz"
+        np.savez(KEEP / name, t=t, x=x, u=u.values, t_c=t_c, L=length)
+    print("s3d wave", row, flush=True)
+    return row
+
+
+def part_s3d_waves(work, quick):
+    """Why the 3D packing's S wave ran at half the probed speed: the tiled sample is not
+    at rest. The prepared cell (quenched 200 t_c, then minimised 800 t_c) is stable alone
+    but its copies 2 and 4 along x are unstable (``growth``: a kick of 1e-9 m/s grows
+    exponentially); minimised as a whole (1500 t_c), the 4- and 8-copy samples are stable.
+    On them: the probed C_xxxx, C_xyxy, C_xzxz of the 4-copy sample, and P and S pulses
+    (S along y, and along z on the sample mirrored through y = z) with mode speeds 1-4;
+    a 1000 times weaker pulse checks that the sample is at rest (the same amplitudes per
+    unit pulse)."""
+    from dem.simulation import Simulation
+
+    base, drv, sim, rec = prepared_3d(quick)
+    out = {"quenched": rec, "minimised_cell": minimised_3d(sim)}
+    d_mean = float(2 * np.mean(sim.radius))
+    length_cell = float(sim.H[0, 0])
+    rho = float(np.sum(sim.mass) / sim.volume)
+    out.update(bulk_density=rho, t_c=float(sim.t_c), cell_length_diameters=length_cell / d_mean)
+    out["density_times_phi"] = drv.spec.density * drv.info["prepared_volume_fraction"]
+    tc_run = 200.0 if quick else 400.0
+    out["growth_of_copies"] = {}
+    for copies in (1, 2) if quick else (1, 2, 4):
+        g = growth(tiled_scene(base, sim, copies), tc_run)
+        out["growth_of_copies"][str(copies)] = g
+        print(
+            "s3d growth, cell copies", copies, g["growth"], g["max_displacement_over_d"], flush=True
+        )
+    tc_min, tc_max = (300.0, 1500.0) if quick else (500.0, 5000.0)
+    samples = (2,) if quick else (4,)
+    out["samples"] = {}
+    for copies in samples:
+        t0 = time.perf_counter()
+        big = Simulation(tiled_scene(base, sim, copies, damped=True))
+        big.v[:] = 1e-9 * np.random.default_rng(1).standard_normal(big.v.shape)  # a seed
+        row = {"minimise_tc": 0.0, "minimise_quenches": 0}
+        while row["minimise_tc"] < tc_max:  # blocks of tc_min until in force balance
+            row["minimise_quenches"] += minimise(big, tc_min)
+            row["minimise_tc"] += tc_min
+            row.update(at_rest(big))
+            print("s3d minimising", copies, row, flush=True)
+            # in force balance can still be a saddle the seed has not left yet: 3 blocks
+            # at least, and stable when kicked
+            if row["force_imbalance"] < 1e-9 and row["minimise_tc"] >= 3 * tc_min:
+                row["growth_after"] = growth(tiled_scene(base, big, 1), tc_run)
+                if row["growth_after"]["growth"] < 10.0:
+                    break
+        scene = tiled_scene(base, big, 1)
+        row["time_minimise_s"] = time.perf_counter() - t0
+        print("s3d sample", copies, row, flush=True)
+        length = copies * length_cell
+        rho_s = float(np.sum(big.mass) / big.volume)
+        if copies == samples[0]:
+            t0 = time.perf_counter()
+            comps = {"xyxy": (0, 1), "xzxz": (0, 2), "xxxx": (0, 0)}
+            row["probe"] = probe_history(big, comps, 20000 if quick else 100000)
+            row["probe_time_s"] = time.perf_counter() - t0
+            last = str(100000 if not quick else 20000)
+            cp = {k: v[last] for k, v in row["probe"].items()}
+            row["predicted_speed"] = {
+                f"{pol}_{c}": math.sqrt(cp[c] / rho_s) if cp[c] > 0 else float("nan")
+                for pol, c in (("P", "xxxx"), ("S", "xyxy"), ("S", "xzxz"))
+            }
+            # Christoffel's y-z block for k along x: [[C_xyxy, C_xyxz], [C_xzxy, C_xzxz]]
+            cyz = 0.5 * (
+                row["probe"]["xyxy"]["C_ij_final"][0][2] + row["probe"]["xzxz"]["C_ij_final"][0][1]
+            )
+            block = np.array([[cp["xyxy"], cyz], [cyz, cp["xzxz"]]])
+            lam, vec = np.linalg.eigh(block)
+            row["christoffel_yz"] = block.tolist()
+            row["predicted_speed"]["S_eigen"] = [
+                math.sqrt(v / rho_s) if v > 0 else float("nan") for v in lam
+            ]
+            row["S_eigen_polarisation_angle_deg"] = [
+                float(np.degrees(np.arctan2(v[1], v[0]))) for v in vec.T
+            ]
+            print("s3d probe", copies, row["probe"], row["predicted_speed"], flush=True)
+        args = (work, length, d_mean, sim.t_c)
+        dur = 300.0 if quick else 1200.0
+        # amplitude 1e-6: the S strain v_0 / c_S is 7.5e-6 (1e-4: 7.5e-4, near the mean
+        # overlap over d, 9e-4: contacts open)
+        row["waves"] = [s3d_wave(scene, base, copies, "S", dur, 600, 1e-6, *args)]
+        row["waves"].append(s3d_wave(scene, base, copies, "S", dur, 600, 1e-4, *args))
+        mirrored = tiled_scene(base, swapped_yz(big), 1)
+        row["waves"].append(s3d_wave(mirrored, base, copies, "S", dur, 600, 1e-6, *args))
+        row["waves"][-1]["shear_axis"] = "z"
+        row["waves"].append(s3d_wave(scene, base, copies, "P", 150.0, 600, 1e-6, *args))
+        out["samples"][str(copies)] = row
+    return out
+
+
 # ------------------------------------------------------------------------ 2D S-wave gap
 def part_sgap(work, quick):
     """The 2D frictionless packing of ``packing``: what sets the S speed's gap to the probed
@@ -876,6 +1227,85 @@ def write_md(res, path):
                 + f" | {w['coordination_min']:.3f}, {w['coordination_max']:.3f} |"
             )
         lines.append("")
+    if "s3d_waves" in res:
+        g = res["s3d_waves"]
+        lines += [
+            "## The 3D S wave: the tiled sample's stability",
+            "",
+            f"Quenched cell: force imbalance {g['quenched']['force_imbalance']:.2g}, released "
+            f"E_kin/E_el {g['quenched']['released_energy_ratio']:.2g}; minimised cell: "
+            f"{g['minimised_cell']['force_imbalance']:.2g}, "
+            f"{g['minimised_cell']['released_energy_ratio']:.2g}. A kick of 1e-9 m/s, "
+            "undamped: kinetic energy growth and the largest displacement / d:",
+            "",
+            "| sample | growth | max displacement / d |",
+            "|---|---|---|",
+        ]
+        for c, q in g["growth_of_copies"].items():
+            lines.append(
+                f"| minimised cell x {c} | {q['growth']:.3g} | {q['max_displacement_over_d']:.2g} |"
+            )
+        for c, q in g["samples"].items():
+            ga = q["growth_after"]
+            lines.append(
+                f"| {c} copies minimised as a whole ({q['minimise_tc']:g} t_c) | "
+                f"{ga['growth']:.3g} | {ga['max_displacement_over_d']:.2g} |"
+            )
+        lines += [""]
+        for c, q in g["samples"].items():
+            if "probe" in q:
+                lines.append(
+                    f"Probed ({c} copies, minimised): "
+                    + "; ".join(
+                        f"C_{k} "
+                        + ", ".join(f"{m}: {v:.4g}" for m, v in h.items() if m.isdigit())
+                        + f" (final E_kin/E_el {h['final_energy_ratio']:.2g})"
+                        for k, h in q["probe"].items()
+                    )
+                    + "; predicted "
+                    + ", ".join(
+                        f"{k} {np.round(v, 2).tolist() if isinstance(v, list) else round(v, 2)} m/s"
+                        for k, v in q["predicted_speed"].items()
+                    )
+                )
+                lines.append("")
+        lines += [
+            "| copies | wave | amplitude | duration [t_c] | modes 1-4 [m/s] "
+            "| modes 1-4, of the velocity | wavelengths [d] | amplitude per amplitude "
+            "| source (rattlers left out) |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for c, q in g["samples"].items():
+            for w in q["waves"]:
+                lines.append(
+                    f"| {c} | {w['polarisation']}{w.get('shear_axis', '')} | {w['amplitude']:g} | "
+                    f"{w['duration_tc']:g} | "
+                    + ", ".join(f"{v:.4g}" for v in w["speed_modes"])
+                    + " | "
+                    + ", ".join(f"{v:.4g}" for v in w["speed_modes_velocity"])
+                    + " | "
+                    + ", ".join(f"{v:.3g}" for v in w["wavelength_diameters"])
+                    + " | "
+                    + ", ".join(f"{v:.3g}" for v in w["mode_amplitude_per_amplitude"])
+                    + f" | {w['source_particles']} ({w['source_rattlers_left_out']}) |"
+                )
+        lines.append("")
+    if "s3d_probe" in res:
+        g = res["s3d_probe"]
+        lines += ["## The 3D probe against its relaxation (the quenched cell)", ""]
+        for k, h in g["components"].items():
+            lines.append(
+                f"- C_{k}: "
+                + ", ".join(f"{m} steps {v:.5g}" for m, v in h["C_at"].items())
+                + f"; energy ratio below 1e-8 after {h['first_below_1e-08']} steps"
+            )
+        dm = g["dem_moduli"]
+        lines += [
+            f"- dem_moduli (tol {dm['tol']:g}, max_steps {dm['max_steps']}): C_xyxy "
+            f"{dm['C_xyxy']:.5g}, C_xzxz {dm['C_xzxz']:.5g}, probe_relaxed "
+            f"{dm['probe_relaxed']}, energy ratio {dm['probe_energy_ratio']:.2g}",
+            "",
+        ]
     path.write_text("\n".join(lines))
 
 
@@ -893,11 +1323,15 @@ def main(argv=None):
             "packing3d",
             "sgap",
             "sgap_relax",
+            "s3d_waves",
         ],
     )
     ap.add_argument("--quick", action="store_true", help="toy sizes")
     ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--keep", default=None, help="save raw arrays (s3d_waves) in this folder")
     args = ap.parse_args(argv)
+    global KEEP
+    KEEP = None if args.keep is None else Path(args.keep)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     tag = "_quick" if args.quick else ""
@@ -925,6 +1359,10 @@ def main(argv=None):
             res["sgap"] = part_sgap(work, args.quick)
         if "sgap_relax" in args.parts:
             res["sgap_relax"] = part_sgap_relax(work, args.quick)
+        if "s3d_probe" in args.parts:
+            res["s3d_probe"] = part_s3d_probe(work, args.quick)
+        if "s3d_waves" in args.parts:
+            res["s3d_waves"] = part_s3d_waves(work, args.quick)
     res_path.write_text(json.dumps(res, indent=1))
     write_md(res, out / f"waves{tag}.md")
     print((out / f"waves{tag}.md").read_text())
