@@ -1280,13 +1280,15 @@ def write_md(res, path):
                 lines.append(
                     f"| {c} | {w['polarisation']}{w.get('shear_axis', '')} | {w['amplitude']:g} | "
                     f"{w['duration_tc']:g} | "
-                    + ", ".join(f"{v:.4g}" for v in w["speed_modes"])
-                    + " | "
-                    + ", ".join(f"{v:.4g}" for v in w["speed_modes_velocity"])
-                    + " | "
-                    + ", ".join(f"{v:.3g}" for v in w["wavelength_diameters"])
-                    + " | "
-                    + ", ".join(f"{v:.3g}" for v in w["mode_amplitude_per_amplitude"])
+                    + " | ".join(
+                        ", ".join(format(v, fmt) for v in w[key])
+                        for key, fmt in (
+                            ("speed_modes", ".4g"),
+                            ("speed_modes_velocity", ".4g"),
+                            ("wavelength_diameters", ".3g"),
+                            ("mode_amplitude_per_amplitude", ".3g"),
+                        )
+                    )
                     + f" | {w['source_particles']} ({w['source_rattlers_left_out']}) |"
                 )
         lines.append("")
