@@ -278,6 +278,31 @@ def test_fcc_lattice_speeds_from_its_elastic_constants(tmp_path, pol, speed2):
     assert cij / (rho * c0**2) == pytest.approx(speed2, rel=1e-6)
 
 
+def test_a_packing_source_leaves_out_its_rattlers(monkeypatch):
+    """Exact rule (regression guard of the plumbing): the source of a packing is its slab
+    of one mean diameter at x = 0 without the rattlers of ``_rattlers`` (a kicked rattler
+    flies on at v_0). The 60-disk packing of the checkpoint test repeated twice, one more
+    slab particle declared a rattler: the attrs count it, and after one step the kicked
+    particles move at v_0 while it stays (nearly) at rest."""
+    cfg = {"type": "wave", "geometry": "packing", "copies": 2, "N": 60, "mu": 0.0}
+    cfg.update(friction_off_while_compressing=False, relax_ratio=1e-2)
+    cfg.update(duration=0.01, outputs=1)
+    drv = Driver(parse(cfg))
+    sim = drv.start()
+    rat = drv._rattlers(sim)
+    d_mean = 2.0 * float(np.mean(sim.radius))
+    slab = sim.positions[:, 0] - sim.origin[0] < d_mean
+    planted = int(np.flatnonzero(slab & ~rat)[0])
+    rat[planted] = True
+    monkeypatch.setattr(drv, "_rattlers", lambda s: rat)
+    sim, _ = drv.drive(sim)
+    assert drv.info["source_rattlers_left_out"] == np.count_nonzero(slab & rat) >= 1
+    assert drv.info["source_particles"] == np.count_nonzero(slab & ~rat)
+    v0 = drv.info["source_velocity"]
+    assert np.allclose(sim.v[slab & ~rat, 0], v0, rtol=0.01)
+    assert abs(sim.v[planted, 0]) < 0.01 * v0
+
+
 def test_polydisperse_lattice_relaxes_to_rest_before_the_pulse():
     """A polydisperse lattice is out of balance as built; ``relax`` quenches it. Regression
     guard (a bound from this code's output: 1.3e-10 measured at 50 t_c, Delta a = 0.002
