@@ -11,11 +11,15 @@ edge, 0.6 B far, :func:`continuum.elastoplastic.problems.footing_mesh`):
 
 For each: ``uniform P1`` and ``uniform P2`` solve the start mesh and its uniform
 refinements (every triangle split in four) up to ``--max-dofs``; ``adaptive P2`` is
-``footing(..., adaptive=True)`` cycle by cycle (Doerfler marking of the plastic work,
-fraction 0.5), its CPU time cumulative over the cycles (a user runs them all), together with
+``footing(..., adaptive=True)`` cycle by cycle (Doerfler marking, fraction 0.5, of the
+plastic dissipation of the last load increment), its CPU time cumulative over the cycles
+(a user runs them all), together with
 the Aitken extrapolation of the cycles' limit loads (``limit_pressure_extrapolated``, from
-the third cycle on). CPU time is ``time.process_time`` of this process (the machine may be
-shared; wall time is written too).
+the third cycle on). Every solve steps the settlement as the adaptive loop does
+(``problems.ADAPTIVE_STEPS``). ``--cases strip20 strip35`` run the strip at 20 and 35
+degrees with the same settings (the 35 deg layer larger: its mechanism is wider). CPU time
+is ``time.process_time`` of this process (the machine may be shared; wall time is written
+too).
 
 Usage::
 
@@ -53,13 +57,33 @@ CASES = {
     "strip0": dict(phi=0.0, shape="strip"),
     "strip30": dict(phi=30.0, shape="strip"),
     "circ0": dict(phi=0.0, shape="circular"),
+    # the same settings at other friction angles (not in the default run): is 30 deg a
+    # favourable case? Prandtl's mechanism reaches 3.0 B (20 deg), 4.8 B (30 deg) and
+    # 6.3 B (35 deg) from the footing's centre along the surface, so the 35 deg layer is
+    # 8 B x 4 B instead of 5 B x 3 B
+    "strip20": dict(phi=20.0, shape="strip"),
+    "strip35": dict(phi=35.0, shape="strip", extent=(8.0, 4.0)),
 }
+DEFAULT_CASES = ["strip0", "strip30", "circ0"]
+
+
+def _start(case):
+    """The graded start mesh of ``case`` (h = 0.1 B at the footing edge, 0.6 B far)."""
+    return P.footing_mesh(1.0, 0.1, 0.6, CASES[case].get("extent", (5.0, 3.0)))
 
 
 def _solve(case, mesh, order):
     c = CASES[case]
     cpu, wall = time.process_time(), time.perf_counter()
-    sol = P.footing(card(c["phi"]), mesh=mesh, order=order, settlement=0.1, shape=c["shape"])
+    sol = P.footing(
+        card(c["phi"]),
+        mesh=mesh,
+        order=order,
+        settlement=0.1,
+        shape=c["shape"],
+        extent=c.get("extent", (5.0, 3.0)),
+        control=P.ADAPTIVE_STEPS,  # every method with the adaptive loop's steps
+    )
     a = sol.dataset.attrs
     return sol, {
         "dofs": int(a["dofs"]),
@@ -104,14 +128,14 @@ def adaptive(case, cycles, target, start):
         )
         if not r["converged"] or abs(r["q"] / r["ref"] - 1) < target:
             break
-        mesh = mesh.refined(P.doerfler_marking(P._plastic_work(sol), 0.5))
+        mesh = mesh.refined(P.doerfler_marking(P._dissipation_increment(sol), 0.5))
     return rows
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="coarse meshes only (a minute)")
-    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--cases", nargs="+", default=DEFAULT_CASES, choices=list(CASES))
     ap.add_argument("--max-dofs", type=float, default=3e4, help="uniform meshes up to this")
     ap.add_argument("--cycles", type=int, default=6, help="adaptive cycles at most")
     ap.add_argument("--target", type=float, default=4e-3, help="adaptive: stop below this error")
@@ -133,14 +157,13 @@ def main(argv=None) -> int:
         return report(rows, cases, args.out, rows[0]["cpu_model"])
     if args.quick:
         args.max_dofs, args.cycles = 4e3, 1
-    start = P.footing_mesh(1.0, 0.1, 0.6)
     rows = []
     jobs = [(c, m) for c in args.cases for m in ("uniform P1", "uniform P2", "adaptive P2")]
     for case, method in tqdm(jobs, desc="footings"):
         if method == "adaptive P2":
-            rows += adaptive(case, args.cycles, args.target, start)
+            rows += adaptive(case, args.cycles, args.target, _start(case))
         else:
-            rows += uniform(case, int(method[-1]), args.max_dofs, start)
+            rows += uniform(case, int(method[-1]), args.max_dofs, _start(case))
     for r in rows:
         r["error"] = r["q"] / r["ref"] - 1
         qe = r.get("q_extrapolated", float("nan"))

@@ -168,3 +168,78 @@ def test_scale_benchmark_meshes_hit_their_dof_targets(load_script):
     n = Discretisation(mesh, 2).N
     assert n == mod.p2_dofs(mesh)
     assert abs(n / 5e3 - 1) < 0.05 and 0 < h < 0.2
+
+
+def _elastic_footing_system(target_dofs, load_script):
+    """The elastic stiffness of the scale benchmark's footing mesh on its free DOFs, and
+    their rigid-body modes."""
+    from continuum.elastoplastic.material import elastic_moduli, isotropic_stiffness
+
+    mod = load_script("benchmarks/bench_continuum_scale.py")
+    _, mesh = mod.mesh_for(target_dofs)
+    disc = Discretisation(mesh, 2)
+    tol = 1e-9
+    under = lambda x, y: (np.abs(y) < tol) & (x <= 0.5 + tol)  # noqa: E731
+    fixed = np.unique(
+        np.concatenate(
+            [
+                disc.dofs_where(lambda x, y: x < tol, 0),
+                disc.dofs_where(lambda x, y: x > 5 - tol, 0),
+                disc.dofs_where(lambda x, y: y < -3 + tol, 0),
+                disc.dofs_where(lambda x, y: y < -3 + tol, 1),
+                disc.dofs_where(under, 0),
+                disc.dofs_where(under, 1),
+            ]
+        )
+    )
+    free = np.setdiff1d(np.arange(disc.N), fixed)
+    K = disc.stiffness(isotropic_stiffness(*elastic_moduli(soil(0))))
+    return K[free][:, free].tocsr(), F.rigid_body_modes(disc, free)
+
+
+def test_amg_strength_threshold_builds_a_real_hierarchy(load_script):
+    """Regression guard of the smoothed-aggregation set-up of Newton's systems on the graded
+    footing mesh (1e4 P2 DOFs, elastic stiffness, rigid-body modes): with theta = 0 every
+    connection is strong and one aggregation step coarsens about 20-fold (two levels);
+    theta = NEWTON_AMG_THETA = 0.1 coarsens gently and CG to 1e-8 needs a fraction of the
+    iterations (measured at 3e4 DOFs: 81 against 20)."""
+    import scipy.sparse.linalg as spla
+
+    A, B = _elastic_footing_system(1e4, load_script)
+    b = np.random.default_rng(0).normal(size=A.shape[0])
+    its = {}
+    for theta in (0.0, F.NEWTON_AMG_THETA):
+        M = F.sa_preconditioner(A, B, theta=theta)
+        count = []
+        x, code = spla.cg(A, b, rtol=1e-8, M=M, maxiter=500, callback=count.append)
+        assert code == 0
+        its[theta] = (len(count), M.levels)
+    assert its[F.NEWTON_AMG_THETA][1] >= 3
+    assert its[F.NEWTON_AMG_THETA][0] < 0.6 * its[0.0][0], its
+
+
+def test_superlu_in_symmetric_mode_solves_as_partial_pivoting_does(monkeypatch):
+    """_lu_solve runs SuperLU in its symmetric mode (diagonal pivots, the minimum-degree
+    ordering kept): on a plastic footing tangent it gives partial pivoting's solution to
+    rounding; a factorisation whose residual is too large falls back to partial
+    pivoting; a singular matrix raises FloatingPointError by name."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    seen = {}
+
+    def keep(A, b):
+        seen["A"], seen["b"] = A, b
+        return lu(A, b)
+
+    lu = F._lu_solve
+    monkeypatch.setattr(F, "_lu_solve", keep)
+    P.footing(soil(30), h_edge=0.25, h_far=1.0, settlement=0.05)
+    monkeypatch.setattr(F, "_lu_solve", lu)
+    A, b = sp.csc_matrix(seen["A"]), seen["b"]
+    ref = spla.spsolve(A, b)
+    np.testing.assert_allclose(F._lu_solve(A, b), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+    monkeypatch.setattr(F, "LU_RESIDUAL_MAX", 0.0)  # every solution refused: the fallback
+    np.testing.assert_allclose(F._lu_solve(A, b), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+    with pytest.raises(FloatingPointError, match="singular"):
+        F._lu_solve(sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 1.0]])), np.ones(2))

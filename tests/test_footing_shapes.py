@@ -33,7 +33,8 @@ def test_doerfler_marking_takes_the_fewest_largest_elements():
 def test_adaptive_circular_footing_converges_to_the_exact_nc():
     """Smooth circular footing on a weightless Tresca layer: N_c = 5.6916 (Shield 1955,
     method of characteristics). From a coarse mesh, each refinement of the elements that
-    carry half of the plastic work halves the error (measured 31.9 -> 16.6 -> 8.0 %); the
+    carry half of the plastic dissipation of the last load increment halves the error
+    (measured 31.8 -> 16.6 -> 8.0 %; 31.9, 16.6, 8.0 % with the plastic work); the
     bounds are a regression guard of that rate, the accuracy a user can reach is in
     docs/continuum.md (0.84 % at 1e4 DOFs, rough footing)."""
     sol = problems.footing(
@@ -103,3 +104,18 @@ def test_adaptive_benchmark_runs_at_toy_size(load_script, tmp_path):
     p2 = [abs(float(r["error"])) for r in rows if r["method"] == "uniform P2"]
     assert min(p2) < min(p1)
     assert (tmp_path / "footing_adaptive.png").stat().st_size > 0
+
+
+def test_dissipation_indicator_balances_the_work_of_steady_plastic_flow():
+    """The adaptive indicator, sigma : (eps_p - eps_p of the step before) integrated over
+    each element, summed over the elements is the plastic dissipation of the last load
+    increment. In a homogeneous biaxial test on a perfectly plastic Tresca sample in
+    steady flow the stress no longer changes, so the work of the loads over the last
+    increment, int sigma : d(eps) = f_int . du, is all dissipated (energy balance; the
+    elastic energy is unchanged): the sum equals it."""
+    sol = problems.biaxial(_tresca(), confining_pressure=5e4, axial_strain=0.02, cells=2)
+    r = sol.result
+    eta = problems._dissipation_increment(sol)
+    work = r.disc.internal_force(r.state.sig) @ (r.state.u - r.previous.u)
+    assert work > 0 and np.all(eta >= 0)
+    assert eta.sum() == pytest.approx(work, rel=1e-9)

@@ -299,7 +299,9 @@ class Result:
     the number of failed attempts (each cost up to ``max_iter`` iterations more).
     ``linear`` says how Newton's systems were solved: ``method`` (``"auto"`` resolved)
     and, for ``"krylov"``, the :attr:`NewtonKrylov.stats` of the run (Krylov iterations of
-    every attempt, failed ones included; hierarchies built; wall times).
+    every attempt, failed ones included; hierarchies built; wall times). ``previous`` is
+    the converged state before ``state`` (None when no step converged): their difference
+    is the last increment, at a limit load the collapse mechanism.
     """
 
     disc: Discretisation
@@ -312,15 +314,49 @@ class Result:
     model: object = None
     cuts: int = 0
     linear: dict = field(default_factory=dict)
+    previous: State | None = None
+
+
+#: SuperLU's diagonal pivot threshold of :func:`_lu_solve`: the diagonal entry is the pivot
+#: unless it is smaller than this fraction of the largest entry of its column
+LU_PIVOT_THRESHOLD = 0.1
+#: relative residual above which :func:`_lu_solve` refactors with full partial pivoting
+LU_RESIDUAL_MAX = 1e-8
 
 
 def _lu_solve(A, b):
-    """Sparse direct solve (SuperLU, minimum-degree ordering on A^T + A); a singular
-    matrix raises FloatingPointError instead of warning."""
+    """Sparse direct solve by SuperLU; a singular matrix raises FloatingPointError.
+
+    The finite-element matrices have a symmetric pattern, so SuperLU runs in its symmetric
+    mode: the minimum-degree ordering of A^T + A applied to rows and columns alike, and the
+    diagonal taken as pivot unless it is below ``LU_PIVOT_THRESHOLD`` of its column's
+    largest entry. Partial pivoting (threshold 1, SuperLU's default) swaps rows for pivots
+    a little larger than the diagonal and destroys the ordering: on the footing's plastic
+    tangents it filled the factors 2.8 times more and was 5 times (P2, 15 329 unknowns)
+    to 30 times (P1, 6 314 unknowns) slower (benchmarks/results/footing_adaptive.txt).
+    A solution whose relative residual exceeds ``LU_RESIDUAL_MAX`` (a pivot too small
+    for the threshold) is recomputed with full partial pivoting."""
+    A = sp.csc_matrix(A)
+    b = np.asarray(b, dtype=float)
+    try:
+        lu = spla.splu(
+            A,
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=LU_PIVOT_THRESHOLD,
+            options={"SymmetricMode": True},
+        )
+        x = lu.solve(b)
+        bn = np.linalg.norm(b)
+        if np.all(np.isfinite(x)) and np.linalg.norm(A @ x - b) <= LU_RESIDUAL_MAX * max(
+            bn, 1e-300
+        ):
+            return x
+    except RuntimeError:  # "Factor is exactly singular": try with pivoting
+        pass
     with warnings.catch_warnings():
         warnings.simplefilter("error", spla.MatrixRankWarning)
         try:
-            x = spla.spsolve(A.tocsc(), b, permc_spec="MMD_AT_PLUS_A")
+            x = spla.spsolve(A, b, permc_spec="MMD_AT_PLUS_A")
         except spla.MatrixRankWarning as e:
             raise FloatingPointError("singular tangent matrix") from e
     return x
@@ -595,7 +631,9 @@ def solve(
     if systems.krylov is not None:
         linear.update(systems.krylov.stats)
     wall = time.perf_counter() - t0
-    return Result(disc, state, converged, message, history, wall, total_it, model, cuts, linear)
+    return Result(
+        disc, state, converged, message, history, wall, total_it, model, cuts, linear, prev
+    )
 
 
 #: ``method = "auto"`` solves systems up to this many unknowns with SuperLU and larger
@@ -635,7 +673,7 @@ def rigid_body_modes(disc: Discretisation, dofs: np.ndarray | None = None) -> np
     return B if dofs is None else B[dofs]
 
 
-def sa_preconditioner(A, near_nullspace=None, *, symmetric: bool = True):
+def sa_preconditioner(A, near_nullspace=None, *, symmetric: bool = True, theta: float = 0.0):
     """One V-cycle of pyamg's smoothed-aggregation AMG as a scipy ``LinearOperator``.
 
     Parameters
@@ -650,6 +688,13 @@ def sa_preconditioner(A, near_nullspace=None, *, symmetric: bool = True):
         ``True``: symmetric strength, energy-minimising prolongation by CG, symmetric
         Gauss-Seidel smoothing (an SPD preconditioner for CG). ``False``: evolution
         strength and GMRES-smoothed prolongation for a non-symmetric ``A``.
+    theta : float
+        Strength-of-connection threshold of the symmetric measure (``symmetric``): a
+        connection is strong when ``|a_ij| >= theta sqrt(|a_ii a_jj|)``. 0 takes every
+        connection as strong: few, large aggregates, two levels only on the graded
+        footing meshes (29 391 free P2 DOFs coarsened 22-fold to 1 347 at once) and 81
+        CG iterations to 1e-8 on their elastic stiffness; 0.1 (:data:`NEWTON_AMG_THETA`,
+        Newton's systems) gives three levels (29 391, 8 010, 918) and 20 iterations.
 
     Returns
     -------
@@ -662,7 +707,7 @@ def sa_preconditioner(A, near_nullspace=None, *, symmetric: bool = True):
     if symmetric:
         kw = {
             "symmetry": "hermitian",
-            "strength": ("symmetric", {"theta": 0.0}),
+            "strength": ("symmetric", {"theta": float(theta)}),
             "smooth": ("energy", {"krylov": "cg", "maxiter": 2}),
         }
     else:
@@ -680,6 +725,10 @@ def sa_preconditioner(A, near_nullspace=None, *, symmetric: bool = True):
     M.levels = len(ml.levels)
     return M
 
+
+#: strength-of-connection threshold of the AMG hierarchies of :class:`NewtonKrylov` (see
+#: :func:`sa_preconditioner`)
+NEWTON_AMG_THETA = 0.1
 
 #: ``StepControl(linear="auto")`` solves Newton's systems of more than this many free DOFs
 #: with the inexact AMG-preconditioned Krylov method (``"krylov"``), smaller ones with
@@ -832,7 +881,7 @@ class NewtonKrylov:
         if self.rbm is None:
             self.rbm = rigid_body_modes(self.disc, self.free)
         with _one_blas_thread():
-            self.M = sa_preconditioner(A, self.rbm, symmetric=symmetric)
+            self.M = sa_preconditioner(A, self.rbm, symmetric=symmetric, theta=NEWTON_AMG_THETA)
         self.stats["setups"] += 1
         self.stats["setup_s"] += time.perf_counter() - t0
         self.stats["levels"] = self.M.levels

@@ -428,6 +428,23 @@ def _plastic_work(sol: Solution) -> np.ndarray:
     return np.abs(w) * area
 
 
+def _dissipation_increment(sol: Solution) -> np.ndarray:
+    """Per-element plastic dissipation of the last load increment, sigma : (eps_p - eps_p
+    of the step before) integrated over the element (J/m in plane strain, J in
+    axisymmetry): at a limit load the dissipation of the collapse mechanism, whose
+    discretisation error is the limit load's (an upper bound). Falls back to the plastic
+    work of :func:`_plastic_work` for a run with one step or a model without
+    ``plastic_strain``."""
+    r = sol.result
+    iv = getattr(r.model, "internal_variables", None)
+    if r.previous is None or iv is None or "plastic_strain" not in iv(r.state.state):
+        return _plastic_work(sol)
+    disc = r.disc
+    dep = iv(r.state.state)["plastic_strain"] - iv(r.previous.state)["plastic_strain"]
+    w = np.einsum("qk,qk->q", r.state.sig, dep).reshape(disc.ne, disc.nq)
+    return np.abs((w * disc.dx).sum(axis=1))
+
+
 def limit_load_extrapolation(q) -> tuple[float, float]:
     """The limit of a sequence of limit loads ``q`` from successively refined meshes, and
     the estimated relative error of its last member.
@@ -465,12 +482,23 @@ def limit_load_extrapolation(q) -> tuple[float, float]:
     return q[-1], abs(d1) / max(abs(q[-1]), 1e-300)
 
 
+#: the step control of the adaptive footing's solves when none is given: a first step of
+#: 0.2 and steps growing up to 0.4 of the settlement after at most 12 Newton iterations
+#: (instead of 0.1, 0.25 and 5). Only the limit load at the end of the settlement is
+#: used, and it changes by 1e-4 relative (30 deg strip on one adaptive mesh of 15 350
+#: DOFs: +1.17 % above Prandtl in 10 load steps and 101 Newton iterations with the
+#: defaults, +1.16 % in 5 steps and 72 iterations with these).
+ADAPTIVE_STEPS = {"initial_step": 0.2, "max_step": 0.4, "easy_iter": 12}
+
+
 def _adaptive_footing(card, kw, mesh, cycles, fraction, tol) -> Solution:
     if not (isinstance(cycles, int) and cycles >= 1):
         raise ValueError(f"adapt_cycles = {cycles!r}: an integer >= 1")
     if not 0.0 < tol < 1.0:
         raise ValueError(f"adapt_tol = {tol!r}: in (0, 1)")
     doerfler_marking(np.ones(1), fraction)  # checks the fraction before any work
+    if kw.get("control") is None:
+        kw = {**kw, "control": StepControl(**ADAPTIVE_STEPS)}
     dofs, qs, walls, cpus, errs = [], [], [], [], []
     for cycle in range(cycles + 1):
         cpu = time.process_time()
@@ -487,7 +515,7 @@ def _adaptive_footing(card, kw, mesh, cycles, fraction, tol) -> Solution:
             break
         if cycle == cycles:
             break
-        mesh = mesh.refined(doerfler_marking(_plastic_work(sol), fraction))
+        mesh = mesh.refined(doerfler_marking(_dissipation_increment(sol), fraction))
     q_inf, err = limit_load_extrapolation(qs)
     ds.attrs.update(
         {
@@ -588,10 +616,11 @@ def footing(
     adaptive : bool
         Refine where the plastic dissipation is large: solve on the mesh of ``h_edge`` and
         ``h_far``, mark the elements that carry the fraction ``adapt_fraction`` of the
-        plastic work (Doerfler marking of the element indicator eta_e = sigma : eps_p,
-        integrated over the element, at the limit state), refine them (conforming
-        red-green-blue bisection, :meth:`skfem.MeshTri.refined`), solve again from the
-        start, until the estimated relative error of the limit load is below ``adapt_tol``
+        plastic dissipation of the last load increment (Doerfler marking of the element
+        indicator eta_e = sigma : (eps_p - eps_p of the step before), integrated over the
+        element: at the limit load the dissipation of the collapse mechanism), refine them
+        (conforming red-green-blue bisection, :meth:`skfem.MeshTri.refined`), solve again
+        from the start, until the estimated relative error of the limit load is below ``adapt_tol``
         or after ``adapt_cycles`` refinements. The estimate
         (:func:`limit_load_extrapolation`) is the last relative change over the first two
         cycles, then Aitken's extrapolation of the cycles' limit loads, which converge
@@ -600,6 +629,7 @@ def footing(
         ``adapt_limit_pressure``, ``adapt_wall_time_s`` and ``adapt_cpu_time_s`` list every
         cycle, ``limit_pressure_extrapolated`` is the extrapolated limit (Pa) and
         ``adapt_error_estimate`` the estimated relative error of ``limit_pressure``.
+        Without a ``control`` the cycles step the settlement by :data:`ADAPTIVE_STEPS`.
     mesh : skfem.MeshTri, optional
         The half-domain's mesh instead of :func:`footing_mesh` (x >= 0, the surface at
         y = 0, the footing on 0 <= x <= width / 2 with a node at x = width / 2, the domain
