@@ -2,8 +2,10 @@
 and adaptive P2 (issue 17).
 
 Three footings on a weightless layer (E = 10 MPa, nu = 0.3, c = 10 kPa, associated flow),
-rough, settlement 0.1 B, all from the same graded start mesh (h = 0.1 B at the footing
-edge, 0.6 B far, :func:`continuum.elastoplastic.problems.footing_mesh`):
+rough, settlement 0.1 B (``--settlement``; the run stops earlier once the load curve is
+flat, the ``plateau`` of :func:`~continuum.elastoplastic.problems.footing`), all from the
+same graded start mesh (h = 0.1 B at the footing edge, 0.6 B far,
+:func:`continuum.elastoplastic.problems.footing_mesh`):
 
 * ``strip0``: strip, Tresca (phi = 0), against Prandtl's 2 + pi;
 * ``strip30``: strip, Mohr-Coulomb phi = psi = 30 deg, against Prandtl's N_c = 30.14;
@@ -72,6 +74,9 @@ def _start(case):
     return P.footing_mesh(1.0, 0.1, 0.6, CASES[case].get("extent", (5.0, 3.0)))
 
 
+SETTLEMENT = 0.1  # of the width; --settlement
+
+
 def _solve(case, mesh, order):
     c = CASES[case]
     cpu, wall = time.process_time(), time.perf_counter()
@@ -79,7 +84,7 @@ def _solve(case, mesh, order):
         card(c["phi"]),
         mesh=mesh,
         order=order,
-        settlement=0.1,
+        settlement=SETTLEMENT,
         shape=c["shape"],
         extent=c.get("extent", (5.0, 3.0)),
         control=P.ADAPTIVE_STEPS,  # every method with the adaptive loop's steps
@@ -133,12 +138,19 @@ def adaptive(case, cycles, target, start):
 
 
 def main(argv=None) -> int:
+    global SETTLEMENT
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="coarse meshes only (a minute)")
     ap.add_argument("--cases", nargs="+", default=DEFAULT_CASES, choices=list(CASES))
     ap.add_argument("--max-dofs", type=float, default=3e4, help="uniform meshes up to this")
     ap.add_argument("--cycles", type=int, default=6, help="adaptive cycles at most")
     ap.add_argument("--target", type=float, default=4e-3, help="adaptive: stop below this error")
+    ap.add_argument(
+        "--settlement",
+        type=float,
+        default=SETTLEMENT,
+        help="final settlement / B (the run stops earlier at the load plateau, slope < 0.02)",
+    )
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument(
         "--combine",
@@ -157,6 +169,7 @@ def main(argv=None) -> int:
         return report(rows, cases, args.out, rows[0]["cpu_model"])
     if args.quick:
         args.max_dofs, args.cycles = 4e3, 1
+    SETTLEMENT = args.settlement
     rows = []
     jobs = [(c, m) for c in args.cases for m in ("uniform P1", "uniform P2", "adaptive P2")]
     for case, method in tqdm(jobs, desc="footings"):
