@@ -6,9 +6,10 @@ Jacobians, mass matrices) have a structurally symmetric pattern. SuperLU's defau
 only a little larger than the diagonal, which destroys any fill-reducing ordering; in its
 symmetric mode (the minimum-degree ordering of ``A^T + A`` applied to rows and columns
 alike, the diagonal kept as pivot unless it is small) the factors stay sparse. Measured
-(``benchmarks/bench_footing_adaptive.py``, ``benchmarks/bench_continuum_flow.py``): the
-footing's plastic tangents 5 times (P2) to 30 times (P1) faster, the nonlocal flow's coupled
-Jacobian 5 times.
+(``benchmarks/bench_footing_adaptive.py``, ``benchmarks/bench_continuum_flow.py``): on the
+footing's plastic tangents partial pivoting filled the factors 2.8 times more and was 5 times
+(P2, 15,329 unknowns) to 30 times (P1, 6,314 unknowns) slower; the nonlocal flow's coupled
+Jacobian (39,245 unknowns) factors 5 times faster, the local flow's tangent 1.4 times.
 """
 
 from __future__ import annotations

@@ -219,10 +219,10 @@ def test_amg_strength_threshold_builds_a_real_hierarchy(load_script):
 
 
 def test_superlu_in_symmetric_mode_solves_as_partial_pivoting_does(monkeypatch):
-    """_lu_solve runs SuperLU in its symmetric mode (diagonal pivots, the minimum-degree
-    ordering kept): on a plastic footing tangent it gives partial pivoting's solution to
-    rounding; a factorisation whose residual is too large falls back to partial
-    pivoting; a singular matrix raises FloatingPointError by name."""
+    """_lu_solve (continuum.linalg.lu_solve) runs SuperLU in its symmetric mode (diagonal
+    pivots, the minimum-degree ordering kept): on a plastic footing tangent it gives
+    partial pivoting's solution to rounding; a factorisation whose residual is too large
+    falls back to partial pivoting; a singular matrix raises FloatingPointError by name."""
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
 
@@ -239,7 +239,9 @@ def test_superlu_in_symmetric_mode_solves_as_partial_pivoting_does(monkeypatch):
     A, b = sp.csc_matrix(seen["A"]), seen["b"]
     ref = spla.spsolve(A, b)
     np.testing.assert_allclose(F._lu_solve(A, b), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
-    monkeypatch.setattr(F, "LU_RESIDUAL_MAX", 0.0)  # every solution refused: the fallback
+    import continuum.linalg
+
+    monkeypatch.setattr(continuum.linalg, "LU_RESIDUAL_MAX", 0.0)  # refused: the fallback
     np.testing.assert_allclose(F._lu_solve(A, b), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
     with pytest.raises(FloatingPointError, match="singular"):
         F._lu_solve(sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 1.0]])), np.ones(2))

@@ -14,7 +14,6 @@ import contextlib
 import ctypes
 import math
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -24,6 +23,7 @@ import scipy.sparse.linalg as spla
 import skfem as fe
 
 from continuum.assembly import Assembler
+from continuum.linalg import lu_solve as _lu_solve  # SuperLU, symmetric mode
 
 
 class SolverFailure(RuntimeError):
@@ -315,51 +315,6 @@ class Result:
     cuts: int = 0
     linear: dict = field(default_factory=dict)
     previous: State | None = None
-
-
-#: SuperLU's diagonal pivot threshold of :func:`_lu_solve`: the diagonal entry is the pivot
-#: unless it is smaller than this fraction of the largest entry of its column
-LU_PIVOT_THRESHOLD = 0.1
-#: relative residual above which :func:`_lu_solve` refactors with full partial pivoting
-LU_RESIDUAL_MAX = 1e-8
-
-
-def _lu_solve(A, b):
-    """Sparse direct solve by SuperLU; a singular matrix raises FloatingPointError.
-
-    The finite-element matrices have a symmetric pattern, so SuperLU runs in its symmetric
-    mode: the minimum-degree ordering of A^T + A applied to rows and columns alike, and the
-    diagonal taken as pivot unless it is below ``LU_PIVOT_THRESHOLD`` of its column's
-    largest entry. Partial pivoting (threshold 1, SuperLU's default) swaps rows for pivots
-    a little larger than the diagonal and destroys the ordering: on the footing's plastic
-    tangents it filled the factors 2.8 times more and was 5 times (P2, 15 329 unknowns)
-    to 30 times (P1, 6 314 unknowns) slower (benchmarks/results/footing_adaptive.txt).
-    A solution whose relative residual exceeds ``LU_RESIDUAL_MAX`` (a pivot too small
-    for the threshold) is recomputed with full partial pivoting."""
-    A = sp.csc_matrix(A)
-    b = np.asarray(b, dtype=float)
-    try:
-        lu = spla.splu(
-            A,
-            permc_spec="MMD_AT_PLUS_A",
-            diag_pivot_thresh=LU_PIVOT_THRESHOLD,
-            options={"SymmetricMode": True},
-        )
-        x = lu.solve(b)
-        bn = np.linalg.norm(b)
-        if np.all(np.isfinite(x)) and np.linalg.norm(A @ x - b) <= LU_RESIDUAL_MAX * max(
-            bn, 1e-300
-        ):
-            return x
-    except RuntimeError:  # "Factor is exactly singular": try with pivoting
-        pass
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", spla.MatrixRankWarning)
-        try:
-            x = spla.spsolve(A, b, permc_spec="MMD_AT_PLUS_A")
-        except spla.MatrixRankWarning as e:
-            raise FloatingPointError("singular tangent matrix") from e
-    return x
 
 
 def _guarded_update(model, max_substeps):
