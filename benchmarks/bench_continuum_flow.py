@@ -12,11 +12,17 @@ its own process, interleaved ``--reps`` times (medians): CPU time of one evaluat
 nonlocal system's fields, residual and Jacobian (the assembly of a Newton iteration) and of
 whole solves, with their Newton iterations.
 
-Writes benchmarks/results/continuum_flow_split_bottom.{csv,png},
-benchmarks/results/continuum_flow_bagnold.csv and (``--against``)
-benchmarks/results/continuum_flow_against.csv.
+``--scale``: the split bottom (P2, nonlocal and local) on meshes up to about 1e5 DOFs per
+field, each solve in its own process: DOFs, Newton iterations, CPU time, CPU per Newton
+iteration, unknowns x iterations per CPU second, and peak memory (the process's maximum
+resident set).
 
-Usage: python benchmarks/bench_continuum_flow.py [--quick | --short] [--against REV]
+Writes benchmarks/results/continuum_flow_split_bottom.{csv,png},
+benchmarks/results/continuum_flow_bagnold.csv, (``--against``)
+benchmarks/results/continuum_flow_against.csv and (``--scale``)
+benchmarks/results/continuum_flow_scale.csv.
+
+Usage: python benchmarks/bench_continuum_flow.py [--quick | --short] [--against REV] [--scale]
 """
 
 from __future__ import annotations
@@ -157,6 +163,74 @@ def measure(quick):
     return out
 
 
+#: ``--scale``: (model, nr) of each solve; nz = 0.3 nr, P2 (nr = 256: 79,515 DOFs per field)
+SCALE_PLAN = [("nonlocal", n) for n in (32, 64, 128, 192, 256)] + [
+    ("local", n) for n in (32, 64, 128)
+]
+
+
+def scale_point(model: str, nr: int) -> dict:
+    """One split-bottom solve of ``--scale`` (run in a child process): its figures and the
+    process's peak resident memory."""
+    import resource
+
+    cfg = _split_config(nr, max(4, round(0.3 * nr)), 2, model)
+    t0 = time.process_time()
+    ds = solve(cfg, card())
+    cpu = time.process_time() - t0
+    dofs, its = int(ds.attrs["dofs"]), int(ds.attrs["newton_iterations"])
+    unknowns = dofs * (2 if model == "nonlocal" else 1)
+    return dict(
+        model=model,
+        order=2,
+        nr=nr,
+        nz=cfg["mesh"]["nz"],
+        dofs_per_field=dofs,
+        unknowns=unknowns,
+        newton_iterations=its,
+        cpu_s=cpu,
+        cpu_per_iteration_s=cpu / max(its, 1),
+        unknown_iterations_per_cpu_s=unknowns * its / cpu,
+        peak_rss_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        R_c_over_R_s=ds.attrs["band_centre_m"] / RS,
+        W_over_d=ds.attrs["band_width_m"] / D,
+    )
+
+
+def part_scale(out: Path, quick: bool) -> None:
+    """``--scale``: :data:`SCALE_PLAN` in child processes; prints and writes a CSV."""
+    import subprocess
+
+    from _against import machine
+
+    plan = [("nonlocal", 16), ("local", 16)] if quick else SCALE_PLAN
+    rows = []
+    for model, nr in tqdm(plan, desc="split-bottom scale"):
+        res = subprocess.run(
+            [sys.executable, __file__, "--scale-point", model, str(nr)],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
+    print(f"\nsplit bottom, P2, H/R_s = {H / RS:.3f}; {machine()}")
+    print(
+        f"{'model':>8} {'nr':>4} {'DOFs/field':>10} {'its':>4} {'CPU/s':>7} {'CPU/it/s':>8} "
+        f"{'unk*it/s':>9} {'peak/MiB':>8} {'R_c/R_s':>8}"
+    )
+    for r in rows:
+        print(
+            f"{r['model']:>8} {r['nr']:>4} {r['dofs_per_field']:>10} "
+            f"{r['newton_iterations']:>4} {r['cpu_s']:>7.1f} {r['cpu_per_iteration_s']:>8.3f} "
+            f"{r['unknown_iterations_per_cpu_s']:>9.3g} {r['peak_rss_mib']:>8.0f} "
+            f"{r['R_c_over_R_s']:>8.4f}"
+        )
+    with open(out / "continuum_flow_scale.csv", "w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=list(rows[0]))
+        wr.writeheader()
+        wr.writerows(rows)
+
+
 def _ep_bench():
     """The elasto-plastic benchmark script as a module (its CPU timer and A/B harness)."""
     import importlib.util
@@ -179,13 +253,21 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(RESULTS), help="results directory")
     ap.add_argument("--against", metavar="REV", help="compare with git revision REV only")
     ap.add_argument("--reps", type=int, default=3, help="interleaved runs per side (--against)")
+    ap.add_argument("--scale", action="store_true", help="split bottom to 1e5 DOFs per field")
     ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--scale-point", nargs=2, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     out = Path(args.out)
     if args.measure:  # child process of --against: one JSON line
         print(json.dumps(measure(args.quick)))
         return 0
+    if args.scale_point:  # child process of --scale: one JSON line
+        print(json.dumps(scale_point(args.scale_point[0], int(args.scale_point[1]))))
+        return 0
     out.mkdir(parents=True, exist_ok=True)
+    if args.scale:
+        part_scale(out, args.quick)
+        return 0
     if args.against:
         extra = ["--quick"] if args.quick else []
         table = against(Path(__file__).resolve(), args.against, args.reps, extra)
