@@ -39,6 +39,7 @@ import numpy as np
 
 from dem.protocols import parse
 from dem.protocols.drivers import Driver
+from dem.protocols.wave import force_imbalance, minimise
 from micromacro.moduli import affine_stiffness
 from micromacro.waves import (
     arrival_time,
@@ -536,37 +537,6 @@ def part_packing3d(work, quick):
     return out
 
 
-def minimise(sim, tc_count: float, check: float = 0.25) -> int:
-    """Quenched dynamics: run ``tc_count`` contact durations in chunks of ``check`` t_c and
-    zero the velocities whenever the kinetic energy fell over the last chunk (past a
-    maximum of the motion along the forces); returns the number of quenches. Unlike
-    :func:`quench` (velocities zeroed every 2 t_c, whatever the motion), the soft modes
-    accelerate freely between quenches, so it reaches force balance."""
-    n = max(1, round(check * sim.t_c / sim.dt))
-    prev, zeros = 0.0, 0
-    for _ in range(int(round(tc_count / check))):
-        sim.run(n, chunk=n)
-        ek = sim.kinetic_energy() + sim.rotational_energy()
-        if ek < prev:
-            sim.v[:] = 0.0
-            sim.w[:] = 0.0
-            zeros += 1
-            ek = 0.0
-        prev = ek
-    return zeros
-
-
-def force_imbalance(sim) -> float:
-    """The largest net contact force on a particle over the mean contact force."""
-    c = sim.contacts()
-    pair = (c["j"] >= 0) & (c["overlap"] > 0)
-    net = np.zeros((sim.N, sim.dim))
-    np.add.at(net, c["i"][pair], c["force"][pair])
-    np.add.at(net, c["j"][pair], -c["force"][pair])
-    mean = np.mean(np.linalg.norm(c["force"][pair], axis=1))
-    return float(np.max(np.linalg.norm(net, axis=1)) / mean)
-
-
 def released(sim, tc_count: float = 100.0) -> float:
     """The largest kinetic / elastic energy ratio of ``sim`` released at rest for
     ``tc_count`` t_c (sampled every 10 t_c; the state is restored after)."""
@@ -605,7 +575,7 @@ def at_rest(sim) -> dict:
 
 def minimised_3d(sim) -> dict:
     """Minimise the quenched 3D packing ``sim`` for 800 t_c in place; its record."""
-    zeros = minimise(sim, 800.0)
+    zeros = minimise(sim, 800.0)["quenches"]
     return {"minimise_tc": 800.0, "minimise_quenches": zeros, **at_rest(sim)}
 
 
@@ -751,13 +721,17 @@ def probe_history(sim, components, max_steps: int, amp: float = 1e-5) -> dict:
 
 
 def s3d_wave(scene, base, copies, pol, dur, nout, amp, work, length, d_mean, t_c):
-    """One pulse through the sample ``scene``: mode speeds 1-4 [m/s] of the slab-mean
-    displacement along the pulse, each mode's amplitude per unit ``amplitude`` [m] and the
-    other components' share of it."""
+    """One pulse through the sample ``scene`` (``None``: the protocol's own sample, prepared,
+    tiled and relaxed by ``base``; ``length``, ``d_mean`` then from its attrs): mode speeds
+    1-4 [m/s] of the slab-mean displacement along the pulse, each mode's amplitude per unit
+    ``amplitude`` [m] and the other components' share of it."""
     cfg = {**base, "copies": copies, "polarisation": pol, "duration": dur, "outputs": nout}
     cfg["amplitude"] = amp
     t0 = time.perf_counter()
-    ds, traj = run_on(scene, cfg, work)
+    ds, traj = run_on(scene, cfg, work) if scene is not None else run_on_fresh(cfg, work)
+    if scene is None:
+        length = float(ds.attrs["sample_length"])
+        d_mean = float(ds.attrs["chain_speed"]) / math.sqrt(K2 / float(ds.attrs["mean_mass"]))
     u = layer_displacement(traj, int(round(length / d_mean)))
     t, x = u["time"].values, u["x"].values
     along = "x" if pol == "P" else "y"
@@ -783,6 +757,9 @@ def s3d_wave(scene, base, copies, pol, dur, nout, amp, work, length, d_mean, t_c
     row["coordination_min"] = float(ds["coordination_number"].values.min())
     row["source_particles"] = int(ds.attrs["source_particles"])
     row["source_rattlers_left_out"] = int(ds.attrs["source_rattlers_left_out"])
+    for k in ("relaxed_force_imbalance", "relaxed_energy_ratio", "relax_quenches"):
+        if k in ds.attrs:  # the protocol's own relaxation
+            row[k] = float(ds.attrs[k])
     row["time_s"] = time.perf_counter() - t0
     if KEEP is not None:  # the slab displacements, for a closer look
         name = f"s3d_{copies}_{pol}_{int(dur)}_{amp:g}_{len(list(KEEP.iterdir()))}.npz"
@@ -826,7 +803,7 @@ def part_s3d_waves(work, quick):
         big.v[:] = 1e-9 * np.random.default_rng(1).standard_normal(big.v.shape)  # a seed
         row = {"minimise_tc": 0.0, "minimise_quenches": 0}
         while row["minimise_tc"] < tc_max:  # blocks of tc_min until in force balance
-            row["minimise_quenches"] += minimise(big, tc_min)
+            row["minimise_quenches"] += minimise(big, tc_min)["quenches"]
             row["minimise_tc"] += tc_min
             row.update(at_rest(big))
             print("s3d minimising", copies, row, flush=True)
@@ -877,6 +854,26 @@ def part_s3d_waves(work, quick):
         row["waves"][-1]["shear_axis"] = "z"
         row["waves"].append(s3d_wave(scene, base, copies, "P", 150.0, 600, 1e-6, *args))
         out["samples"][str(copies)] = row
+    return out
+
+
+def part_s3d_protocol(work, quick):
+    """The 3D packing of ``s3d_waves`` through the wave protocol as a user runs it:
+    ``geometry = "packing"``, 4 copies, ``relax = 1500`` (the protocol's minimiser on the
+    tiled sample as a whole; no private quench or minimisation), amplitude 1e-6; an S pulse
+    along y (1200 t_c) and a P pulse (150 t_c), mode speeds of the slab-mean velocity, and
+    each run's relaxation attrs (force imbalance, energy ratio, quenches). Each run
+    prepares and relaxes its own sample (the same input: the same sample)."""
+    copies = 2 if quick else 4
+    base = dict(dimension=3, N=150 if quick else 300, mu=0.0, seed=1, geometry="packing")
+    base.update(distribution="uniform", ratio=1.2, relax=300.0 if quick else 1500.0)
+    out = {"copies": copies, "relax_tc": base["relax"], "waves": []}
+    for pol, dur in (("S", 300.0 if quick else 1200.0), ("P", 150.0)):
+        t0 = time.perf_counter()
+        row = s3d_wave(None, base, copies, pol, dur, 600, 1e-6, work, None, None, None)
+        row["time_total_s"] = time.perf_counter() - t0
+        out["waves"].append(row)
+        print("s3d protocol", pol, row["speed_modes_velocity"], row["relaxed_force_imbalance"])
     return out
 
 
@@ -1365,6 +1362,8 @@ def main(argv=None):
             res["s3d_probe"] = part_s3d_probe(work, args.quick)
         if "s3d_waves" in args.parts:
             res["s3d_waves"] = part_s3d_waves(work, args.quick)
+        if "s3d_protocol" in args.parts:
+            res["s3d_protocol"] = part_s3d_protocol(work, args.quick)
     res_path.write_text(json.dumps(res, indent=1))
     write_md(res, out / f"waves{tag}.md")
     print((out / f"waves{tag}.md").read_text())

@@ -350,7 +350,8 @@ def test_isotropic_from_the_gas_resumes_bit_for_bit(tmp_path, monkeypatch):
 def test_the_wave_resumes_bit_for_bit(tmp_path, monkeypatch):
     """The wave through a polydisperse triangular lattice (24 x 6 disks at mu = 0, the
     feature sets of tests/test_waves.py) with ``relax`` and ``trajectory = true``, resumed
-    from a checkpoint between two quenches of the relaxation, from the sample at rest and
+    from a checkpoint between two chunks of the relaxation's minimiser (its state: the chunks
+    and quenches done and the last kinetic energy, not 0), from the sample at rest and
     from two of the run after the pulse (the second with every frame of the finished run
     already in the file: a killed run leaves frames written after its last checkpoint). The
     series and the trajectory, whose coarse-grained stations are the wave's signals, equal
@@ -360,7 +361,9 @@ def test_the_wave_resumes_bit_for_bit(tmp_path, monkeypatch):
     config.update(duration=16.0, outputs=32, trajectory=True)
     rows = lambda st: len(st["recorder"]["rows"])  # noqa: E731
     wanted = {
-        "relax": lambda phase, st: phase == "relax" and st["quenches"] == 2,
+        "relax": lambda phase, st: (
+            phase == "relax" and st["quenches"] > 0 and st["previous_kinetic_energy"] > 0
+        ),
         "started": lambda phase, st: phase == "started",
         "wave": lambda phase, st: phase == "wave" and 3 < rows(st) < 20,
         "late": lambda phase, st: phase == "wave" and rows(st) >= 20,

@@ -304,9 +304,10 @@ def test_a_packing_source_leaves_out_its_rattlers(monkeypatch):
 
 
 def test_polydisperse_lattice_relaxes_to_rest_before_the_pulse():
-    """A polydisperse lattice is out of balance as built; ``relax`` quenches it. Regression
-    guard (a bound from this code's output: 1.3e-10 measured at 50 t_c, Delta a = 0.002
-    against compression 1e-3): kinetic / elastic energy below 1e-6, the sample handed to
+    """A polydisperse lattice is out of balance as built; ``relax`` minimises it. Regression
+    guard (a bound from this code's output: 5.5e-16 measured at 50 t_c, Delta a = 0.002
+    against compression 1e-3; the largest net force 1.6e-8 of the mean contact force):
+    kinetic / elastic energy below 1e-6, the net force below 1e-6, the sample handed to
     the pulse at rest, the radii within radius (1 +- Delta a); then the pulse finds its
     source layer."""
     cfg = {"type": "wave", "geometry": "lattice", "layers": 24, "cross": 3, "mu": 0.0}
@@ -315,6 +316,7 @@ def test_polydisperse_lattice_relaxes_to_rest_before_the_pulse():
     drv = Driver(parse(cfg))
     sim = drv.start()
     assert drv.info["relaxed_energy_ratio"] < 1e-6
+    assert drv.info["relaxed_force_imbalance"] < 1e-6
     assert not np.any(sim.v) and not np.any(sim.w)
     r0 = drv.spec.radius
     assert np.all(np.abs(sim.radius / r0 - 1) <= 0.002) and np.ptp(sim.radius) > 0
@@ -322,6 +324,35 @@ def test_polydisperse_lattice_relaxes_to_rest_before_the_pulse():
     # some of its particles across the periodic boundary (a bug found by the benchmark)
     drv.drive(sim)
     assert drv.info["source_particles"] == 3
+
+
+def test_relax_brings_a_tiled_packing_to_force_balance():
+    """Validation (force balance is the definition of a static state): the 60-disk packing
+    of the checkpoint test repeated twice, as tiled out of balance (largest net force 1.4e-2
+    of the mean contact force), relaxed for 200 t_c by ``relax``'s quenched dynamics, has a
+    largest net force below 1e-6 of the mean contact force (1.4e-10 measured). The quench
+    it replaces (velocities zeroed every 2 t_c for the same 200 t_c) left 3.1e-3 on the same
+    sample; below 1e-6 it needs some 100 times longer. The attr is the imbalance of the
+    sample handed to the pulse, recomputed here from its contact forces."""
+    cfg = {"type": "wave", "geometry": "packing", "copies": 2, "N": 60, "mu": 0.0}
+    cfg.update(friction_off_while_compressing=False, relax_ratio=1e-2, relax=200.0)
+    cfg.update(duration=0.01, outputs=1)
+    drv = Driver(parse(cfg))
+    sim = drv.start()
+    assert sim.N == 120 and not np.any(sim.v) and not np.any(sim.w)
+    c = sim.contacts()
+    pair = (c["j"] >= 0) & (c["overlap"] > 0)
+    net = np.zeros((sim.N, 2))
+    np.add.at(net, c["i"][pair], c["force"][pair])
+    np.add.at(net, c["j"][pair], -c["force"][pair])
+    mean = np.mean(np.linalg.norm(c["force"][pair], axis=1))
+    imbalance = np.max(np.linalg.norm(net, axis=1)) / mean
+    assert imbalance < 1e-6
+    assert drv.info["relaxed_force_imbalance"] == pytest.approx(imbalance, rel=1e-9)
+    from dem.protocols.wave import force_imbalance
+
+    assert force_imbalance(sim) == pytest.approx(imbalance, rel=1e-9)
+    assert drv.info["relax_quenches"] > 0 and drv.info["relaxed_energy_ratio"] < 1e-12
 
 
 def vibrated_chain(tmp_path, ratio, layers, duration_tau, ramp):

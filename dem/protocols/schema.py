@@ -195,7 +195,13 @@ TYPE_KEYS = {
         "ramp": key(Real, "wave, vibrating source: cycles of its smooth ramp-up", "1", gt=0),
         "duration": key(Real, "wave: run after the pulse", "t_c", gt=0),
         "wave_restitution": key(Real, "wave: normal restitution during the run", "1", gt=0, le=1),
-        "relax": key(Real, "wave: relaxation before the pulse (0: none)", "t_c", ge=0),
+        "relax": key(
+            Real,
+            "wave: contact durations of relaxation of the final sample before the pulse, by "
+            "quenched dynamics (velocities zeroed when the kinetic energy falls; 0: none)",
+            "t_c",
+            ge=0,
+        ),
     },
 }
 

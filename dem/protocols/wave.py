@@ -19,9 +19,15 @@ above it in a packing, without its rattlers), get the velocity
 from x = 0 and meets itself at x = L/2. ``amplitude`` is about the strain the pulse carries
 (``v_0 / c`` with ``c = d sqrt(k2/m)`` the chain's speed): below ``compression`` no contact
 of a chain or lattice opens. The contacts then have the restitution ``wave_restitution``
-(1: no dashpot); ``relax`` > 0 first runs that many contact durations with the scene's
-restitution, setting the velocities to zero every 2 t_c (a quench: a polydisperse lattice
-is not in equilibrium as built), and ends at rest.
+(1: no dashpot); ``relax`` > 0 first minimises the final sample (the tiled packing as a
+whole, or the lattice) for that many contact durations with the scene's restitution by
+quenched dynamics (:func:`minimise`: the velocities are set to zero whenever the kinetic
+energy fell over the last quarter t_c; a polydisperse lattice is not in equilibrium as
+built, and a tiled packing is not where its cell was), and ends at rest. A tiled packing
+is first given random velocities of ``1e-12 d_mean sqrt(k2 / m_mean)`` (the scene's
+seed): its copies are identical, and an exactly periodic state can be a saddle of the
+energy that symmetric motion never leaves. The largest net force on a particle over the
+mean contact force at the end is the attr ``relaxed_force_imbalance``.
 
 ``source = "vibrating"`` drives the same source layer instead as a vibrating wall: its
 particles move rigidly with the prescribed displacement
@@ -97,9 +103,10 @@ class Wave(Protocol):
         Normal restitution of the contacts during the run (1: undamped; the scene's
         ``restitution`` is that of the preparation and of ``relax``).
     relax : float
-        Contact durations of relaxation (scene restitution, velocities quenched every
-        2 t_c) before the pulse; 0: none. The kinetic over elastic energy of its last 2 t_c
-        is the attr ``relaxed_energy_ratio``.
+        Contact durations of relaxation of the final sample before the pulse (scene
+        restitution, quenched dynamics: :func:`minimise`); 0: none. Attrs: the kinetic over
+        elastic energy at its end ``relaxed_energy_ratio``, the largest net force over the
+        mean contact force ``relaxed_force_imbalance`` and the quenches ``relax_quenches``.
     """
 
     type: str = "wave"
@@ -170,6 +177,70 @@ def vibrating_displacement(t, velocity: float, frequency: float, ramp: float):
     return velocity / omega * smooth_step(t * frequency / ramp) * np.sin(omega * t)
 
 
+def minimise(sim, tc_count: float, check: float = 0.25, state=None, callback=None) -> dict:
+    """Quenched dynamics: run ``sim`` for ``tc_count`` contact durations in chunks of
+    ``check`` t_c and set the velocities (and spins) to zero whenever the kinetic energy
+    fell over the last chunk (past a maximum of the motion along the forces).
+
+    Unlike zeroing the velocities at fixed intervals whatever the motion, the soft modes
+    accelerate freely between quenches, so the state reaches force balance (see
+    :func:`force_imbalance`). The damping is the scene's.
+
+    Parameters
+    ----------
+    sim : Simulation
+        Minimised in place.
+    tc_count : float
+        Total length [contact durations t_c]: ``round(tc_count / check)`` chunks.
+    check : float
+        Chunk length [t_c] between two looks at the kinetic energy.
+    state : dict, optional
+        A previous call's returned state to continue from (a resumed checkpoint): the
+        chunks done, the kinetic energy at the end of the last one and the quenches.
+    callback : callable, optional
+        ``callback(sim, state)`` after every chunk (a checkpoint's hook).
+
+    Returns
+    -------
+    dict
+        ``{"chunks": int, "previous_kinetic_energy": float [J], "quenches": int}``.
+    """
+    if not (tc_count >= 0 and check > 0):
+        raise ValueError(f"minimise: tc_count = {tc_count!r} must be >= 0, check = {check!r} > 0")
+    n = max(1, round(check * sim.t_c / sim.dt))
+    st = {"chunks": 0, "previous_kinetic_energy": 0.0, "quenches": 0}
+    if state is not None:
+        st = {k: type(v)(state[k]) for k, v in st.items()}
+    for _ in range(st["chunks"], int(round(tc_count / check))):
+        sim.run(n, chunk=n)
+        ek = float(sim.kinetic_energy() + sim.rotational_energy())
+        if ek < st["previous_kinetic_energy"]:
+            sim.v[:] = 0.0
+            sim.w[:] = 0.0
+            st["quenches"] += 1
+            ek = 0.0
+        st["previous_kinetic_energy"] = ek
+        st["chunks"] += 1
+        if callback is not None:
+            callback(sim, dict(st))
+    return st
+
+
+def force_imbalance(sim) -> float:
+    """The largest net contact force on a particle of ``sim`` over the mean contact force
+    (dimensionless; 0 in a static state; NaN without contacts). Contact forces only: no
+    body force acts in a periodic sample."""
+    c = sim.contacts()
+    pair = (c["j"] >= 0) & (c["overlap"] > 0)
+    if not np.any(pair):
+        return float("nan")
+    net = np.zeros((sim.N, sim.dim))
+    np.add.at(net, c["i"][pair], c["force"][pair])
+    np.add.at(net, c["j"][pair], -c["force"][pair])
+    mean = np.mean(np.linalg.norm(c["force"][pair], axis=1))
+    return float(np.max(np.linalg.norm(net, axis=1)) / mean)
+
+
 class _Vibrator:
     """Moves the source particles (prescribed: ``sim.fixed``) with the vibrating
     displacement, the secant velocity over each coming chunk (a callback of
@@ -202,7 +273,7 @@ class WaveDriver(Driver):
     (:meth:`drive`).
 
     Checkpoints (``checkpoint_every``): the packing's preparation (phase ``"prepare"``), the
-    quenches of ``relax`` (``"relax"``: the quenches done), the sample at rest
+    chunks of ``relax`` (``"relax"``: the state of :func:`minimise`), the sample at rest
     (``"started"``) and the run after the pulse (``"wave"``: the source particles, the
     pulse's start time and step, the sampling interval, the end step and the series so far).
     A source acts from the pulse's start on: its state at a resume is the elapsed time
@@ -219,7 +290,7 @@ class WaveDriver(Driver):
     def start(self):
         """The long sample at rest (relaxed when ``relax`` > 0): a :class:`Simulation`."""
         prot, spec, d = self.prot, self.spec, self.d
-        at = self.resumed_state("relax")  # resumed between two quenches
+        at = self.resumed_state("relax")  # resumed between two chunks of the minimiser
         if at is not None:
             scene = None
         elif prot.geometry == "packing":
@@ -246,19 +317,26 @@ class WaveDriver(Driver):
             self.info["layer_spacing"] = a
         if prot.relax > 0:
             sim = Simulation(scene) if at is None else self._resumed_sim
-            chunk = max(1, round(2.0 * sim.t_c / sim.dt))
-            done = 0 if at is None else int(at["quenches"])
-            for k in range(done, max(1, round(prot.relax / 2.0))):  # quench every 2 t_c
-                sim.v[:] = 0.0
-                sim.w[:] = 0.0
-                sim.run(chunk, chunk=chunk)
-                self.maybe_checkpoint(sim, "relax", lambda k=k: {"quenches": k + 1})
+            if at is None and prot.geometry == "packing":  # off an exactly periodic saddle
+                m, r = float(np.mean(sim.mass)), float(np.mean(sim.radius))
+                v = 1e-12 * 2.0 * r * math.sqrt(spec.k2 / m)
+                sim.v[:] = v * np.random.default_rng(spec.seed).standard_normal(sim.v.shape)
+            st = minimise(
+                sim,
+                prot.relax,
+                state=at,
+                callback=lambda s, st: self.maybe_checkpoint(s, "relax", lambda: st),
+            )
             ek = sim.kinetic_energy() + sim.rotational_energy()
             self.info["relaxed_energy_ratio"] = ek / max(sim.energies()["elastic"], 1e-300)
+            self.info["relax_quenches"] = st["quenches"]
             sim.v[:] = 0.0
             sim.w[:] = 0.0
             scene = build.rebuild(sim, contact=self._contact(prot.wave_restitution))
-        return Simulation(scene)
+        out = Simulation(scene)
+        if prot.relax > 0:  # of the sample handed to the pulse (at rest: no dashpot force)
+            self.info["relaxed_force_imbalance"] = force_imbalance(out)
+        return out
 
     def _tiled(self, sim) -> Scene:
         """The prepared periodic packing ``sim`` repeated ``copies`` times along x, at rest."""
