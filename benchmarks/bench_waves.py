@@ -17,7 +17,9 @@
    sample's instability, the source's rattler, the amplitude, the polarisation) and the P
    and S speeds of the sample minimised as a whole against its own probed moduli (about 15
    min). ``s3d_probe`` (not run by default, about an hour): the probe of the quenched cell
-   against its relaxation steps.
+   against its relaxation steps. ``s3d_protocol`` (not run by default, about 10 min): the
+   same packing through the protocol alone (``relax = 1500``: its minimiser on the tiled
+   sample), P and S speeds and the relaxed sample's force balance.
 
 Writes ``benchmarks/results/waves.json`` (every number), ``waves.md`` (the tables),
 ``waves_chain.png`` and ``waves_polydispersity.png``. ``--quick``: toy sizes (seconds).
@@ -1305,6 +1307,26 @@ def write_md(res, path):
             f"{dm['probe_relaxed']}, energy ratio {dm['probe_energy_ratio']:.2g}",
             "",
         ]
+    if "s3d_protocol" in res:
+        g = res["s3d_protocol"]
+        lines += [
+            "## The 3D packing through the protocol alone (`relax` minimises the tiled sample)",
+            "",
+            f"{g['copies']} copies, relax = {g['relax_tc']:g} t_c, amplitude 1e-6.",
+            "",
+            "| wave | duration [t_c] | modes 1-4, of the velocity [m/s] | force imbalance "
+            "| E_kin/E_el | quenches | Z min | time [s] |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for w in g["waves"]:
+            lines.append(
+                f"| {w['polarisation']} | {w['duration_tc']:g} | "
+                + ", ".join(f"{v:.4g}" for v in w["speed_modes_velocity"])
+                + f" | {w['relaxed_force_imbalance']:.2g} | {w['relaxed_energy_ratio']:.2g} | "
+                f"{w['relax_quenches']:g} | {w['coordination_min']:.3f} | "
+                f"{w['time_total_s']:.0f} |"
+            )
+        lines.append("")
     path.write_text("\n".join(lines))
 
 
