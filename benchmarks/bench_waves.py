@@ -1051,6 +1051,12 @@ def plot_poly(rows, spectra, path):
     plt.close(fig)
 
 
+def md_table(columns, rows) -> list[str]:
+    """A markdown table's lines: the header of ``columns``, then each row's cells (str())."""
+    out = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    return out + ["| " + " | ".join(map(str, r)) + " |" for r in rows]
+
+
 def write_md(res, path):
     lines = ["# Sound propagation checks (benchmarks/bench_waves.py)", ""]
     if "chain" in res:
@@ -1211,20 +1217,22 @@ def write_md(res, path):
                 f"{q['C_xyxy']:.5g} | {q['C_xxxx']:.5g} | "
                 f"{math.sqrt(q['C_xyxy'] / g['rho']):.4g} | {q['time_s']:.0f} |"
             )
-        lines += [
-            "",
-            "| copies | amplitude | duration [t_c] | S speed of modes 1-4 [m/s] "
-            "| wavelengths [cells] | Z min, max |",
-            "|---|---|---|---|---|---|",
-        ]
-        for w in g["waves"]:
-            lines.append(
-                f"| {w['copies']} | {w['amplitude']:g} | {w['duration_tc']:g} | "
-                + ", ".join(f"{v:.4g}" for v in w["S_speed_modes"])
-                + " | "
-                + ", ".join(f"{v:.3g}" for v in w["wavelength_cells"])
-                + f" | {w['coordination_min']:.3f}, {w['coordination_max']:.3f} |"
-            )
+        cols = ("copies", "amplitude", "duration [t_c]", "S speed of modes 1-4 [m/s]")
+        cols += ("wavelengths [cells]", "Z min, max")
+        lines += [""] + md_table(
+            cols,
+            [
+                (
+                    w["copies"],
+                    f"{w['amplitude']:g}",
+                    f"{w['duration_tc']:g}",
+                    ", ".join(f"{v:.4g}" for v in w["S_speed_modes"]),
+                    ", ".join(f"{v:.3g}" for v in w["wavelength_cells"]),
+                    f"{w['coordination_min']:.3f}, {w['coordination_max']:.3f}",
+                )
+                for w in g["waves"]
+            ],
+        )
         lines.append("")
     if "s3d_waves" in res:
         g = res["s3d_waves"]
@@ -1314,18 +1322,25 @@ def write_md(res, path):
             "",
             f"{g['copies']} copies, relax = {g['relax_tc']:g} t_c, amplitude 1e-6.",
             "",
-            "| wave | duration [t_c] | modes 1-4, of the velocity [m/s] | force imbalance "
-            "| E_kin/E_el | quenches | Z min | time [s] |",
-            "|---|---|---|---|---|---|---|---|",
         ]
-        for w in g["waves"]:
-            lines.append(
-                f"| {w['polarisation']} | {w['duration_tc']:g} | "
-                + ", ".join(f"{v:.4g}" for v in w["speed_modes_velocity"])
-                + f" | {w['relaxed_force_imbalance']:.2g} | {w['relaxed_energy_ratio']:.2g} | "
-                f"{w['relax_quenches']:g} | {w['coordination_min']:.3f} | "
-                f"{w['time_total_s']:.0f} |"
-            )
+        cols = ("wave", "duration [t_c]", "modes 1-4, of the velocity [m/s]")
+        cols += ("force imbalance", "E_kin/E_el", "quenches", "Z min", "time [s]")
+        lines += md_table(
+            cols,
+            [
+                (
+                    w["polarisation"],
+                    f"{w['duration_tc']:g}",
+                    ", ".join(f"{v:.4g}" for v in w["speed_modes_velocity"]),
+                    f"{w['relaxed_force_imbalance']:.2g}",
+                    f"{w['relaxed_energy_ratio']:.2g}",
+                    f"{w['relax_quenches']:g}",
+                    f"{w['coordination_min']:.3f}",
+                    f"{w['time_total_s']:.0f}",
+                )
+                for w in g["waves"]
+            ],
+        )
         lines.append("")
     path.write_text("\n".join(lines))
 
@@ -1374,18 +1389,12 @@ def main(argv=None):
         if "transmission" in args.parts:
             res["transmission"] = part_transmission(work, args.quick)
             plot_transmission(res["transmission"], out / f"waves_transmission{tag}.png")
-        if "packing3d" in args.parts:
-            res["packing3d"] = part_packing3d(work, args.quick)
-        if "sgap" in args.parts:
-            res["sgap"] = part_sgap(work, args.quick)
-        if "sgap_relax" in args.parts:
-            res["sgap_relax"] = part_sgap_relax(work, args.quick)
-        if "s3d_probe" in args.parts:
-            res["s3d_probe"] = part_s3d_probe(work, args.quick)
-        if "s3d_waves" in args.parts:
-            res["s3d_waves"] = part_s3d_waves(work, args.quick)
-        if "s3d_protocol" in args.parts:
-            res["s3d_protocol"] = part_s3d_protocol(work, args.quick)
+        plain = {"packing3d": part_packing3d, "sgap": part_sgap, "sgap_relax": part_sgap_relax}
+        plain.update(s3d_probe=part_s3d_probe, s3d_waves=part_s3d_waves)
+        plain.update(s3d_protocol=part_s3d_protocol)
+        for name, part in plain.items():  # the parts without a figure, in this order
+            if name in args.parts:
+                res[name] = part(work, args.quick)
     res_path.write_text(json.dumps(res, indent=1))
     write_md(res, out / f"waves{tag}.md")
     print((out / f"waves{tag}.md").read_text())
