@@ -865,11 +865,15 @@ def part_s3d_protocol(work, quick):
     tiled sample as a whole; no private quench or minimisation), amplitude 1e-6; an S pulse
     along y (1200 t_c) and a P pulse (150 t_c), mode speeds of the slab-mean velocity, and
     each run's relaxation attrs (force imbalance, energy ratio, quenches). Each run
-    prepares and relaxes its own sample (the same input: the same sample)."""
+    prepares and relaxes its own sample (the same input: the same sample). First the
+    relaxed sample's stability (``growth``: kicked with 1e-9 m/s, run undamped 400 t_c)."""
     copies = 2 if quick else 4
     base = dict(dimension=3, N=150 if quick else 300, mu=0.0, seed=1, geometry="packing")
     base.update(distribution="uniform", ratio=1.2, relax=300.0 if quick else 1500.0)
     out = {"copies": copies, "relax_tc": base["relax"], "waves": []}
+    sample = Driver(parse({**base, "type": "wave", "copies": copies})).start()
+    out["growth"] = growth(sample.scene, 200.0 if quick else 400.0)
+    print("s3d protocol, relaxed sample kicked", out["growth"], flush=True)
     for pol, dur in (("S", 300.0 if quick else 1200.0), ("P", 150.0)):
         t0 = time.perf_counter()
         row = s3d_wave(None, base, copies, pol, dur, 600, 1e-6, work, None, None, None)
@@ -1320,7 +1324,9 @@ def write_md(res, path):
         lines += [
             "## The 3D packing through the protocol alone (`relax` minimises the tiled sample)",
             "",
-            f"{g['copies']} copies, relax = {g['relax_tc']:g} t_c, amplitude 1e-6.",
+            f"{g['copies']} copies, relax = {g['relax_tc']:g} t_c, amplitude 1e-6. The relaxed "
+            f"sample kicked with 1e-9 m/s, undamped: kinetic energy x {g['growth']['growth']:.3g}"
+            f", largest displacement {g['growth']['max_displacement_over_d']:.2g} d.",
             "",
         ]
         cols = ("wave", "duration [t_c]", "modes 1-4, of the velocity [m/s]")
