@@ -17,7 +17,9 @@
    sample's instability, the source's rattler, the amplitude, the polarisation) and the P
    and S speeds of the sample minimised as a whole against its own probed moduli (about 15
    min). ``s3d_probe`` (not run by default, about an hour): the probe of the quenched cell
-   against its relaxation steps.
+   against its relaxation steps. ``s3d_protocol`` (not run by default, about 10 min): the
+   same packing through the protocol alone (``relax = 1500``: its minimiser on the tiled
+   sample), P and S speeds and the relaxed sample's force balance.
 
 Writes ``benchmarks/results/waves.json`` (every number), ``waves.md`` (the tables),
 ``waves_chain.png`` and ``waves_polydispersity.png``. ``--quick``: toy sizes (seconds).
@@ -39,6 +41,7 @@ import numpy as np
 
 from dem.protocols import parse
 from dem.protocols.drivers import Driver
+from dem.protocols.wave import force_imbalance, minimise
 from micromacro.moduli import affine_stiffness
 from micromacro.waves import (
     arrival_time,
@@ -536,37 +539,6 @@ def part_packing3d(work, quick):
     return out
 
 
-def minimise(sim, tc_count: float, check: float = 0.25) -> int:
-    """Quenched dynamics: run ``tc_count`` contact durations in chunks of ``check`` t_c and
-    zero the velocities whenever the kinetic energy fell over the last chunk (past a
-    maximum of the motion along the forces); returns the number of quenches. Unlike
-    :func:`quench` (velocities zeroed every 2 t_c, whatever the motion), the soft modes
-    accelerate freely between quenches, so it reaches force balance."""
-    n = max(1, round(check * sim.t_c / sim.dt))
-    prev, zeros = 0.0, 0
-    for _ in range(int(round(tc_count / check))):
-        sim.run(n, chunk=n)
-        ek = sim.kinetic_energy() + sim.rotational_energy()
-        if ek < prev:
-            sim.v[:] = 0.0
-            sim.w[:] = 0.0
-            zeros += 1
-            ek = 0.0
-        prev = ek
-    return zeros
-
-
-def force_imbalance(sim) -> float:
-    """The largest net contact force on a particle over the mean contact force."""
-    c = sim.contacts()
-    pair = (c["j"] >= 0) & (c["overlap"] > 0)
-    net = np.zeros((sim.N, sim.dim))
-    np.add.at(net, c["i"][pair], c["force"][pair])
-    np.add.at(net, c["j"][pair], -c["force"][pair])
-    mean = np.mean(np.linalg.norm(c["force"][pair], axis=1))
-    return float(np.max(np.linalg.norm(net, axis=1)) / mean)
-
-
 def released(sim, tc_count: float = 100.0) -> float:
     """The largest kinetic / elastic energy ratio of ``sim`` released at rest for
     ``tc_count`` t_c (sampled every 10 t_c; the state is restored after)."""
@@ -605,7 +577,7 @@ def at_rest(sim) -> dict:
 
 def minimised_3d(sim) -> dict:
     """Minimise the quenched 3D packing ``sim`` for 800 t_c in place; its record."""
-    zeros = minimise(sim, 800.0)
+    zeros = minimise(sim, 800.0)["quenches"]
     return {"minimise_tc": 800.0, "minimise_quenches": zeros, **at_rest(sim)}
 
 
@@ -751,13 +723,17 @@ def probe_history(sim, components, max_steps: int, amp: float = 1e-5) -> dict:
 
 
 def s3d_wave(scene, base, copies, pol, dur, nout, amp, work, length, d_mean, t_c):
-    """One pulse through the sample ``scene``: mode speeds 1-4 [m/s] of the slab-mean
-    displacement along the pulse, each mode's amplitude per unit ``amplitude`` [m] and the
-    other components' share of it."""
+    """One pulse through the sample ``scene`` (``None``: the protocol's own sample, prepared,
+    tiled and relaxed by ``base``; ``length``, ``d_mean`` then from its attrs): mode speeds
+    1-4 [m/s] of the slab-mean displacement along the pulse, each mode's amplitude per unit
+    ``amplitude`` [m] and the other components' share of it."""
     cfg = {**base, "copies": copies, "polarisation": pol, "duration": dur, "outputs": nout}
     cfg["amplitude"] = amp
     t0 = time.perf_counter()
-    ds, traj = run_on(scene, cfg, work)
+    ds, traj = run_on(scene, cfg, work) if scene is not None else run_on_fresh(cfg, work)
+    if scene is None:
+        length = float(ds.attrs["sample_length"])
+        d_mean = float(ds.attrs["chain_speed"]) / math.sqrt(K2 / float(ds.attrs["mean_mass"]))
     u = layer_displacement(traj, int(round(length / d_mean)))
     t, x = u["time"].values, u["x"].values
     along = "x" if pol == "P" else "y"
@@ -783,6 +759,9 @@ def s3d_wave(scene, base, copies, pol, dur, nout, amp, work, length, d_mean, t_c
     row["coordination_min"] = float(ds["coordination_number"].values.min())
     row["source_particles"] = int(ds.attrs["source_particles"])
     row["source_rattlers_left_out"] = int(ds.attrs["source_rattlers_left_out"])
+    for k in ("relaxed_force_imbalance", "relaxed_energy_ratio", "relax_quenches"):
+        if k in ds.attrs:  # the protocol's own relaxation
+            row[k] = float(ds.attrs[k])
     row["time_s"] = time.perf_counter() - t0
     if KEEP is not None:  # the slab displacements, for a closer look
         name = f"s3d_{copies}_{pol}_{int(dur)}_{amp:g}_{len(list(KEEP.iterdir()))}.npz"
@@ -826,7 +805,7 @@ def part_s3d_waves(work, quick):
         big.v[:] = 1e-9 * np.random.default_rng(1).standard_normal(big.v.shape)  # a seed
         row = {"minimise_tc": 0.0, "minimise_quenches": 0}
         while row["minimise_tc"] < tc_max:  # blocks of tc_min until in force balance
-            row["minimise_quenches"] += minimise(big, tc_min)
+            row["minimise_quenches"] += minimise(big, tc_min)["quenches"]
             row["minimise_tc"] += tc_min
             row.update(at_rest(big))
             print("s3d minimising", copies, row, flush=True)
@@ -877,6 +856,30 @@ def part_s3d_waves(work, quick):
         row["waves"][-1]["shear_axis"] = "z"
         row["waves"].append(s3d_wave(scene, base, copies, "P", 150.0, 600, 1e-6, *args))
         out["samples"][str(copies)] = row
+    return out
+
+
+def part_s3d_protocol(work, quick):
+    """The 3D packing of ``s3d_waves`` through the wave protocol as a user runs it:
+    ``geometry = "packing"``, 4 copies, ``relax = 1500`` (the protocol's minimiser on the
+    tiled sample as a whole; no private quench or minimisation), amplitude 1e-6; an S pulse
+    along y (1200 t_c) and a P pulse (150 t_c), mode speeds of the slab-mean velocity, and
+    each run's relaxation attrs (force imbalance, energy ratio, quenches). Each run
+    prepares and relaxes its own sample (the same input: the same sample). First the
+    relaxed sample's stability (``growth``: kicked with 1e-9 m/s, run undamped 400 t_c)."""
+    copies = 2 if quick else 4
+    base = dict(dimension=3, N=150 if quick else 300, mu=0.0, seed=1, geometry="packing")
+    base.update(distribution="uniform", ratio=1.2, relax=300.0 if quick else 1500.0)
+    out = {"copies": copies, "relax_tc": base["relax"], "waves": []}
+    sample = Driver(parse({**base, "type": "wave", "copies": copies})).start()
+    out["growth"] = growth(sample.scene, 200.0 if quick else 400.0)
+    print("s3d protocol, relaxed sample kicked", out["growth"], flush=True)
+    for pol, dur in (("S", 300.0 if quick else 1200.0), ("P", 150.0)):
+        t0 = time.perf_counter()
+        row = s3d_wave(None, base, copies, pol, dur, 600, 1e-6, work, None, None, None)
+        row["time_total_s"] = time.perf_counter() - t0
+        out["waves"].append(row)
+        print("s3d protocol", pol, row["speed_modes_velocity"], row["relaxed_force_imbalance"])
     return out
 
 
@@ -1052,6 +1055,12 @@ def plot_poly(rows, spectra, path):
     plt.close(fig)
 
 
+def md_table(columns, rows) -> list[str]:
+    """A markdown table's lines: the header of ``columns``, then each row's cells (str())."""
+    out = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    return out + ["| " + " | ".join(map(str, r)) + " |" for r in rows]
+
+
 def write_md(res, path):
     lines = ["# Sound propagation checks (benchmarks/bench_waves.py)", ""]
     if "chain" in res:
@@ -1212,20 +1221,22 @@ def write_md(res, path):
                 f"{q['C_xyxy']:.5g} | {q['C_xxxx']:.5g} | "
                 f"{math.sqrt(q['C_xyxy'] / g['rho']):.4g} | {q['time_s']:.0f} |"
             )
-        lines += [
-            "",
-            "| copies | amplitude | duration [t_c] | S speed of modes 1-4 [m/s] "
-            "| wavelengths [cells] | Z min, max |",
-            "|---|---|---|---|---|---|",
-        ]
-        for w in g["waves"]:
-            lines.append(
-                f"| {w['copies']} | {w['amplitude']:g} | {w['duration_tc']:g} | "
-                + ", ".join(f"{v:.4g}" for v in w["S_speed_modes"])
-                + " | "
-                + ", ".join(f"{v:.3g}" for v in w["wavelength_cells"])
-                + f" | {w['coordination_min']:.3f}, {w['coordination_max']:.3f} |"
-            )
+        cols = ("copies", "amplitude", "duration [t_c]", "S speed of modes 1-4 [m/s]")
+        cols += ("wavelengths [cells]", "Z min, max")
+        lines += [""] + md_table(
+            cols,
+            [
+                (
+                    w["copies"],
+                    f"{w['amplitude']:g}",
+                    f"{w['duration_tc']:g}",
+                    ", ".join(f"{v:.4g}" for v in w["S_speed_modes"]),
+                    ", ".join(f"{v:.3g}" for v in w["wavelength_cells"]),
+                    f"{w['coordination_min']:.3f}, {w['coordination_max']:.3f}",
+                )
+                for w in g["waves"]
+            ],
+        )
         lines.append("")
     if "s3d_waves" in res:
         g = res["s3d_waves"]
@@ -1308,6 +1319,35 @@ def write_md(res, path):
             f"{dm['probe_relaxed']}, energy ratio {dm['probe_energy_ratio']:.2g}",
             "",
         ]
+    if "s3d_protocol" in res:
+        g = res["s3d_protocol"]
+        lines += [
+            "## The 3D packing through the protocol alone (`relax` minimises the tiled sample)",
+            "",
+            f"{g['copies']} copies, relax = {g['relax_tc']:g} t_c, amplitude 1e-6. The relaxed "
+            f"sample kicked with 1e-9 m/s, undamped: kinetic energy x {g['growth']['growth']:.3g}"
+            f", largest displacement {g['growth']['max_displacement_over_d']:.2g} d.",
+            "",
+        ]
+        cols = ("wave", "duration [t_c]", "modes 1-4, of the velocity [m/s]")
+        cols += ("force imbalance", "E_kin/E_el", "quenches", "Z min", "time [s]")
+        lines += md_table(
+            cols,
+            [
+                (
+                    w["polarisation"],
+                    f"{w['duration_tc']:g}",
+                    ", ".join(f"{v:.4g}" for v in w["speed_modes_velocity"]),
+                    f"{w['relaxed_force_imbalance']:.2g}",
+                    f"{w['relaxed_energy_ratio']:.2g}",
+                    f"{w['relax_quenches']:g}",
+                    f"{w['coordination_min']:.3f}",
+                    f"{w['time_total_s']:.0f}",
+                )
+                for w in g["waves"]
+            ],
+        )
+        lines.append("")
     path.write_text("\n".join(lines))
 
 
@@ -1355,16 +1395,12 @@ def main(argv=None):
         if "transmission" in args.parts:
             res["transmission"] = part_transmission(work, args.quick)
             plot_transmission(res["transmission"], out / f"waves_transmission{tag}.png")
-        if "packing3d" in args.parts:
-            res["packing3d"] = part_packing3d(work, args.quick)
-        if "sgap" in args.parts:
-            res["sgap"] = part_sgap(work, args.quick)
-        if "sgap_relax" in args.parts:
-            res["sgap_relax"] = part_sgap_relax(work, args.quick)
-        if "s3d_probe" in args.parts:
-            res["s3d_probe"] = part_s3d_probe(work, args.quick)
-        if "s3d_waves" in args.parts:
-            res["s3d_waves"] = part_s3d_waves(work, args.quick)
+        plain = {"packing3d": part_packing3d, "sgap": part_sgap, "sgap_relax": part_sgap_relax}
+        plain.update(s3d_probe=part_s3d_probe, s3d_waves=part_s3d_waves)
+        plain.update(s3d_protocol=part_s3d_protocol)
+        for name, part in plain.items():  # the parts without a figure, in this order
+            if name in args.parts:
+                res[name] = part(work, args.quick)
     res_path.write_text(json.dumps(res, indent=1))
     write_md(res, out / f"waves{tag}.md")
     print((out / f"waves{tag}.md").read_text())
