@@ -8,10 +8,16 @@ cold minus warm is the compile time. With ``--functions`` the cold process also 
 compile time of each kernel function (exclusive of the functions it calls), from Numba's
 compile events.
 
+With ``--one-process`` the scenes are instead built one after the other in a single process
+with one empty kernel cache, as the test suite, a campaign or the demo do: it prints the CPU
+time each scene's kernel added and the sum (what is compiled once and shared, such as the list
+build of :mod:`dem._kernel_shared`, is paid by the first scene only).
+
 Usage::
 
     python benchmarks/bench_dem_compile.py                      # the default scenes
     python benchmarks/bench_dem_compile.py --scenes hertz3d_cluster --functions
+    python benchmarks/bench_dem_compile.py --scenes all --one-process
 
 CPU times (``time.process_time``), not wall times: compilation is single-threaded, and on a
 shared machine the wall time scatters with the load. Prints one JSON line per scene.
@@ -53,24 +59,37 @@ if {functions}:
     event.register("numba:compile", Timer())
 from golden_scenes import SCENES
 
-sim, protocol = SCENES[{scene!r}]()
-sim.run(1)
-print(json.dumps({{"cpu": time.process_time() - t0, "functions": dict(excl.most_common(12))}}))
+steps = []
+for name in {scenes!r}:
+    t1 = time.process_time()
+    sim, protocol = SCENES[name]()
+    sim.run(1)
+    steps.append((name, time.process_time() - t1))
+print(json.dumps({{"cpu": time.process_time() - t0, "functions": dict(excl.most_common(12)),
+                  "steps": steps}}))
 """
+
+
+def _env(cache: str) -> dict:
+    path = os.pathsep.join([str(ROOT / "tests"), os.environ.get("PYTHONPATH", str(ROOT))])
+    return dict(os.environ, MICROMACRO_KERNEL_CACHE=cache, PYTHONPATH=path)
+
+
+def _cpu(code: str, env: dict) -> dict:
+    res = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    return json.loads(res.stdout.strip().splitlines()[-1])
 
 
 def measure(scene: str, functions: bool) -> dict:
     """Cold and warm start [CPU s] of ``scene``'s kernel, in fresh processes."""
-    path = os.pathsep.join([str(ROOT / "tests"), os.environ.get("PYTHONPATH", str(ROOT))])
-    code = _SNIPPET.format(scene=scene, functions=functions)
+    code = _SNIPPET.format(scenes=[scene], functions=functions)
     out = {"scene": scene}
     with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, MICROMACRO_KERNEL_CACHE=cache, PYTHONPATH=path)
+        env = _env(cache)
         for label in ("cold", "warm"):
-            res = subprocess.run(
-                [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
-            )
-            r = json.loads(res.stdout.strip().splitlines()[-1])
+            r = _cpu(code, env)
             out[f"{label}_cpu"] = round(r["cpu"], 2)
             if label == "cold" and functions:
                 out["functions"] = {k: round(v, 2) for k, v in r["functions"].items()}
@@ -78,11 +97,34 @@ def measure(scene: str, functions: bool) -> dict:
     return out
 
 
+def measure_one_process(scenes: list[str], functions: bool) -> dict:
+    """CPU time [s] each of ``scenes`` adds when they are built one after the other in one
+    process with an empty kernel cache, their sum, and the whole process's CPU time."""
+    code = _SNIPPET.format(scenes=list(scenes), functions=functions)
+    with tempfile.TemporaryDirectory() as cache:
+        r = _cpu(code, _env(cache))
+    out = {"scenes": {k: round(v, 2) for k, v in r["steps"]}}
+    out["sum_cpu"] = round(sum(v for _, v in r["steps"]), 2)
+    out["process_cpu"] = round(r["cpu"], 2)
+    if functions:
+        out["functions"] = {k: round(v, 2) for k, v in r["functions"].items()}
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--scenes", nargs="+", default=list(DEFAULT))
+    ap.add_argument("--scenes", nargs="+", default=list(DEFAULT), help="golden scenes, or all")
     ap.add_argument("--functions", action="store_true", help="per-function compile times")
+    ap.add_argument("--one-process", action="store_true", help="all scenes in one process")
     args = ap.parse_args(argv)
+    if args.scenes == ["all"]:
+        sys.path.insert(0, str(ROOT / "tests"))
+        from golden_scenes import SCENES
+
+        args.scenes = list(SCENES)
+    if args.one_process:
+        print(json.dumps(measure_one_process(args.scenes, args.functions)), flush=True)
+        return 0
     for scene in args.scenes:
         print(json.dumps(measure(scene, args.functions)), flush=True)
     return 0

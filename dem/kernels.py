@@ -12,9 +12,16 @@ starts warm. Numba compiles a function when it is first called or typed as a cal
 feature set compiles only the functions its branches reach (no wall code without walls, no
 threaded force loop on one thread).
 
+What no feature flag changes (the cell grid, the pair and wall lists with their history, the
+rebuild) is not in the template but in :mod:`dem._kernel_shared`, which :func:`shared_module`
+copies into the cache folder once and every kernel imports: Numba compiles it once for all
+feature sets (in this process and, from its cache, in the next) instead of once per feature set.
+
 Each part is a module of its own for readers, linters and tests: its imports of the head and of
 the other parts sit between ``# <imports>`` and ``# </imports>``, which :func:`template_source`
-removes (in the assembled module those names are already defined).
+removes (in the assembled module those names are already defined), all but an import of
+:mod:`dem._kernel_shared` (one line: ``from dem._kernel_shared import name, ...``), which
+names the cache folder's copy in a kernel.
 
 A feature that is off is a compile-time constant ``False`` in its copy: the branch it guards is
 removed by the compiler, and a frictionless linear scene runs the same machine code whether or
@@ -37,6 +44,9 @@ from contracts.atomic import write_text_atomic
 from dem.layout import NEN, NINFO, NPRM, Energy, Info, Param, Status
 
 _TEMPLATE = Path(__file__).with_name("_kernel.py")
+_SHARED = Path(__file__).with_name("_kernel_shared.py")
+#: how the parts import the shared module; a kernel imports the cache folder's copy instead
+_SHARED_IMPORT = "from dem._kernel_shared import"
 _PARTS_DIR = Path(__file__).with_name("_kernel_parts")
 #: the template's parts (modules of :mod:`dem._kernel_parts`), in the order they follow the head
 PARTS = (
@@ -127,27 +137,44 @@ def _replace_block(src: str, begin: str, end: str, text: str) -> str:
 
 def template_source() -> str:
     """The kernel template as one module source: the head :mod:`dem._kernel`, then each of
-    :data:`PARTS` without its import block."""
+    :data:`PARTS` without its import block (but for its imports of
+    :mod:`dem._kernel_shared`)."""
     texts = [_TEMPLATE.read_text()]
     for part in PARTS:
         text = (_PARTS_DIR / f"{part}.py").read_text()
         a = text.index(_IMPORTS_BEGIN)
         b = text.index(_IMPORTS_END) + len(_IMPORTS_END)
-        texts.append(f"# {'-' * 30} part: {part}\n" + text[:a] + text[b:].lstrip("\n"))
+        # the imports of the shared module stay (the other names are defined above)
+        kept = [ln for ln in text[a:b].splitlines() if ln.startswith(_SHARED_IMPORT)]
+        body = "".join(f"{ln}\n" for ln in kept) + text[b:].lstrip("\n")
+        texts.append(f"# {'-' * 30} part: {part}\n" + text[:a] + body)
     return "\n\n".join(t.rstrip("\n") + "\n" for t in texts)
 
 
 def _specialised_source(features: Features) -> str:
     src = template_source()
+    src = src.replace(_SHARED_IMPORT, f"from {shared_module().__name__} import")
     src = _replace_block(src, _LAYOUT_BEGIN, _LAYOUT_END, layout_block())
     return _replace_block(src, _BEGIN, _END, features.source_block())
 
 
+def shared_module() -> ModuleType:
+    """The flag-independent part of every kernel (:mod:`dem._kernel_shared`: cell grid, lists,
+    rebuild), as a copy in the cache folder named by a hash of its source, imported once per
+    process: Numba compiles it once for all feature sets and caches it beside the kernels."""
+    return _load("mm_dem_shared", _SHARED.read_text())
+
+
 def get_kernel(features: Features) -> ModuleType:
     """The kernel module compiled for ``features`` (generated and imported once per process)."""
-    src = _specialised_source(features)
+    return _load("mm_dem_kernel", _specialised_source(features))
+
+
+def _load(prefix: str, src: str) -> ModuleType:
+    """Write ``src`` to ``<cache_dir>/<prefix>_<hash>.py`` (unless it is there) and import it
+    (once per process)."""
     digest = hashlib.sha1(src.encode()).hexdigest()[:16]
-    name = f"mm_dem_kernel_{digest}"
+    name = f"{prefix}_{digest}"
     if name in _loaded:
         return _loaded[name]
     path = cache_dir() / f"{name}.py"

@@ -52,7 +52,27 @@ def test_the_parts_put_together_define_each_function_once():
     assert kernels._IMPORTS_BEGIN not in src
     names = [n.name for n in ast.parse(src).body if isinstance(n, ast.FunctionDef)]
     assert len(names) == len(set(names))
-    assert {"run", "rebuild_only", "forces", "build_neighbors"} <= set(names)
+    assert {"run", "rebuild_only", "forces", "_rebuild"} <= set(names)
+
+
+def test_the_shared_part_has_no_feature_flags():
+    """What every kernel imports from :mod:`dem._kernel_shared` (compiled once for all
+    feature sets) reads no feature flag and no layout constant of the head: whatever it
+    depends on is passed in as an argument."""
+    import ast
+
+    src = kernels._SHARED.read_text()
+    flags = set(Features.__dataclass_fields__)
+    head = {n for n in vars(kernels.get_kernel(Features(DIM=2))) if n.isupper()}
+    used = {n.id for n in ast.walk(ast.parse(src)) if isinstance(n, ast.Name)}
+    assert not used & (flags | head)
+    assert kernels._SHARED_IMPORT in kernels.template_source()
+    # two feature sets call the one function (its flags are arrays, not constants, so that
+    # Numba compiles it once: one signature for all, checked when the change was measured)
+    a = kernels.get_kernel(Features(DIM=2))
+    b = kernels.get_kernel(Features(DIM=3, FRICTION=True, WALLS=True))
+    assert a.rebuild is b.rebuild is kernels.shared_module().rebuild
+    assert a._REBUILD_FLAGS.dtype == b._REBUILD_FLAGS.dtype == "int64"
 
 
 def test_each_part_imports_on_its_own():
