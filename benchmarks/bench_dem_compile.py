@@ -76,8 +76,15 @@ def _env(cache: str) -> dict:
 
 
 def _cpu(code: str, env: dict) -> dict:
+    # run in the cache folder: ``python -c`` puts its working directory first on the path,
+    # which would shadow PYTHONPATH's engine (measuring another revision) from a checkout
     res = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+        [sys.executable, "-c", code],
+        env=env,
+        cwd=env["MICROMACRO_KERNEL_CACHE"],
+        capture_output=True,
+        text=True,
+        check=True,
     )
     return json.loads(res.stdout.strip().splitlines()[-1])
 
