@@ -225,7 +225,12 @@ def part_scale(out: Path, quick: bool) -> None:
             f"{r['unknown_iterations_per_cpu_s']:>9.3g} {r['peak_rss_mib']:>8.0f} "
             f"{r['R_c_over_R_s']:>8.4f}"
         )
-    with open(out / "continuum_flow_scale.csv", "w", newline="") as f:
+    _write_csv(out / "continuum_flow_scale.csv", rows)
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    """Rows (dicts with the same keys) as a CSV file with a header."""
+    with open(path, "w", newline="") as f:
         wr = csv.DictWriter(f, fieldnames=list(rows[0]))
         wr.writeheader()
         wr.writerows(rows)
@@ -309,10 +314,7 @@ def main(argv=None) -> int:
             f"{r['wall_s']:>7.2f} {r['dof_iterations_per_s']:>9.3g} {r['err_R_c'] * 1e3:>9.3f} "
             f"{r['err_W'] * 1e3:>8.3f} {r['R_c_over_fenistein']:>9.4f}"
         )
-    with open(out / "continuum_flow_split_bottom.csv", "w", newline="") as f:
-        wr = csv.DictWriter(f, fieldnames=list(rows[0]))
-        wr.writeheader()
-        wr.writerows(rows)
+    _write_csv(out / "continuum_flow_split_bottom.csv", rows)
 
     brows = []
     for order, n in bag:
@@ -340,10 +342,7 @@ def main(argv=None) -> int:
             f"{r['order']:>2} {r['elements']:>4} {r['dofs']:>5} {r['wall_s']:>7.3f} "
             f"{r['l2_error']:>10.3e}"
         )
-    with open(out / "continuum_flow_bagnold.csv", "w", newline="") as f:
-        wr = csv.DictWriter(f, fieldnames=list(brows[0]))
-        wr.writeheader()
-        wr.writerows(brows)
+    _write_csv(out / "continuum_flow_bagnold.csv", brows)
 
     fig, ax = plt.subplots(1, 3, figsize=(13, 4))
     for order, mk in ((1, "o-"), (2, "s-")):
