@@ -107,7 +107,13 @@ def _solve_condensed(J, R, free):
     dc = 1.0 / np.maximum(abs(A).max(axis=0).toarray().ravel(), 1e-300)
     A = (A @ diags(dc)).tocsc()
     du = np.zeros(R.shape[0])
-    du[free] = dc * lu_solve(A, -dr * R[free])
+    try:
+        du[free] = dc * lu_solve(A, -dr * R[free])
+    except FloatingPointError:
+        # a singular Jacobian: a NaN step, as SuperLU's default solve gave, so the Newton
+        # loops end as before (the nonlocal line search rejects it and the continuation
+        # backs off; the local loop ends in NewtonError), not in a bare exception
+        du[free] = np.nan
     return du
 
 
